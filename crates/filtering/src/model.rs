@@ -1,0 +1,628 @@
+//! The Laplace-Gaussian free energy of a set of sensory channels and
+//! dynamics flows, and the belief and action updates that descend it.
+
+use crate::convention::{ErrorRule, TraceRule, UpdateRules};
+use crate::error::{check_finite, check_len, FilteringError, Result};
+use crate::generalized::{shift, Beliefs};
+use crate::traits::{Dynamics, Precision, SenseJacobian, SensoryChannel};
+
+/// One sensory channel of the model with its precision and weight.
+pub struct ChannelTerm {
+    /// Name used in errors and reports.
+    pub name: String,
+    /// The generative mapping.
+    pub channel: Box<dyn SensoryChannel + Send>,
+    /// Its precision.
+    pub precision: Box<dyn Precision + Send + Sync>,
+    /// Weight `alpha` multiplying the channel's whole free-energy term.
+    pub weight: f64,
+}
+
+/// One dynamics component of the model, linking order `order` to `order + 1`.
+pub struct DynamicsTerm {
+    /// Name used in errors and reports.
+    pub name: String,
+    /// Lower order `d` of the flows (`e_k = mu^[d+1] - f_k(mu^[d])`).
+    pub order: usize,
+    /// The flows.
+    pub dynamics: Box<dyn Dynamics + Send>,
+}
+
+/// Scratch buffers reused across steps (no allocation after warm-up).
+#[derive(Default)]
+struct ChannelBuffers {
+    prediction: Vec<f64>,
+    error: Vec<f64>,
+    precision: Vec<f64>,
+    upstream: Vec<f64>,
+    vjp: Vec<f64>,
+    weights: Vec<f64>,
+    attention: Vec<f64>,
+    sense_grad: Vec<f64>,
+}
+
+#[derive(Default)]
+struct Workspace {
+    mu0: Vec<f64>,
+    channels: Vec<ChannelBuffers>,
+    flow: Vec<f64>,
+    dyn_error: Vec<f64>,
+    dyn_vjp: Vec<f64>,
+}
+
+fn resize(v: &mut Vec<f64>, n: usize) {
+    v.clear();
+    v.resize(n, 0.0);
+}
+
+/// A generative model in generalized coordinates: sensory channels observing
+/// the 0-th order and dynamics flows between consecutive orders.
+///
+/// Free energy of one sample (MODEL.md section 3, constants dropped):
+///
+/// `F = sum_ch alpha_ch/2 [e_s^T Pi_s e_s - ln|Pi_s|] + sum_k 1/2 [e_k^T Gamma_k e_k - ln|Gamma_k|]`
+///
+/// with `e_s = s - g(mu)` and `e_k = mu^[d+1] - f_k(mu^[d])`.
+pub struct GenerativeModel {
+    dim: usize,
+    orders: usize,
+    channels: Vec<ChannelTerm>,
+    dynamics: Vec<DynamicsTerm>,
+    ws: Workspace,
+}
+
+impl GenerativeModel {
+    /// A model with no channels and no dynamics over `orders` x `dim` beliefs.
+    pub fn new(orders: usize, dim: usize) -> Result<Self> {
+        if orders == 0 || dim == 0 {
+            return Err(FilteringError::InvalidParameter {
+                name: "orders/dim".into(),
+                reason: format!("need at least one order and one entry (got {orders} x {dim})"),
+            });
+        }
+        Ok(Self {
+            dim,
+            orders,
+            channels: Vec::new(),
+            dynamics: Vec::new(),
+            ws: Workspace::default(),
+        })
+    }
+
+    /// Adds a sensory channel; checks that its sizes agree with the model.
+    pub fn add_channel(&mut self, term: ChannelTerm) -> Result<()> {
+        check_len(
+            &format!("belief_dim of channel '{}'", term.name),
+            self.dim,
+            term.channel.belief_dim(),
+        )?;
+        check_len(
+            &format!("cells of the precision of channel '{}'", term.name),
+            term.channel.cells(),
+            term.precision.cells(),
+        )?;
+        if !term.weight.is_finite() || term.weight < 0.0 {
+            return Err(FilteringError::InvalidParameter {
+                name: format!("weight of channel '{}'", term.name),
+                reason: format!("must be finite and >= 0, got {}", term.weight),
+            });
+        }
+        self.channels.push(term);
+        self.ws.channels.push(ChannelBuffers::default());
+        Ok(())
+    }
+
+    /// Adds a dynamics component; checks its order and sizes.
+    pub fn add_dynamics(&mut self, term: DynamicsTerm) -> Result<()> {
+        check_len(
+            &format!("dim of dynamics '{}'", term.name),
+            self.dim,
+            term.dynamics.dim(),
+        )?;
+        if term.order + 1 >= self.orders {
+            return Err(FilteringError::InvalidParameter {
+                name: format!("order of dynamics '{}'", term.name),
+                reason: format!(
+                    "links order {} to {}, but the model has {} orders",
+                    term.order,
+                    term.order + 1,
+                    self.orders
+                ),
+            });
+        }
+        for k in 0..term.dynamics.terms() {
+            let gamma = term.dynamics.precision(k);
+            check_len(
+                &format!("Gamma_{k} of '{}'", term.name),
+                self.dim,
+                gamma.len(),
+            )?;
+            if let Some(c) = gamma.iter().position(|g| !(g.is_finite() && *g > 0.0)) {
+                return Err(FilteringError::InvalidParameter {
+                    name: format!("Gamma_{k} of '{}'", term.name),
+                    reason: format!("entry {c} is {}, must be finite and > 0", gamma[c]),
+                });
+            }
+        }
+        self.dynamics.push(term);
+        Ok(())
+    }
+
+    /// Entries per order.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+    /// Number of temporal orders.
+    pub fn orders(&self) -> usize {
+        self.orders
+    }
+    /// The channels, in the order senses must be given.
+    pub fn channels(&self) -> &[ChannelTerm] {
+        &self.channels
+    }
+    /// Mutable access to the channels (e.g. to swap a weight).
+    pub fn channels_mut(&mut self) -> &mut [ChannelTerm] {
+        &mut self.channels
+    }
+    /// The dynamics components.
+    pub fn dynamics(&self) -> &[DynamicsTerm] {
+        &self.dynamics
+    }
+    /// Mutable access to the dynamics components.
+    pub fn dynamics_mut(&mut self) -> &mut [DynamicsTerm] {
+        &mut self.dynamics
+    }
+
+    /// Freezes the step-constant quantities of every dynamics component
+    /// (intention targets) at the given beliefs. Call once per step before
+    /// [`belief_update`](Self::belief_update); [`free_energy`](Self::free_energy)
+    /// uses the frozen quantities.
+    pub fn begin_step(&mut self, beliefs: &Beliefs) -> Result<()> {
+        self.check_beliefs(beliefs)?;
+        for term in &mut self.dynamics {
+            term.dynamics
+                .begin_step(beliefs.as_slice(), beliefs.orders(), beliefs.batch())
+                .map_err(|source| FilteringError::Component {
+                    component: "dynamics",
+                    name: term.name.clone(),
+                    source,
+                })?;
+        }
+        Ok(())
+    }
+
+    fn check_beliefs(&self, beliefs: &Beliefs) -> Result<()> {
+        check_len("belief dim", self.dim, beliefs.dim())?;
+        check_len("belief orders", self.orders, beliefs.orders())?;
+        check_finite("beliefs", beliefs.as_slice())
+    }
+
+    fn check_senses(&self, senses: &[&[f64]], batch: usize) -> Result<()> {
+        check_len(
+            "number of senses (one per channel)",
+            self.channels.len(),
+            senses.len(),
+        )?;
+        for (term, s) in self.channels.iter().zip(senses) {
+            check_len(
+                &format!("sense of channel '{}'", term.name),
+                batch * term.channel.sense_dim(),
+                s.len(),
+            )?;
+            check_finite(&format!("sense of channel '{}'", term.name), s)?;
+        }
+        Ok(())
+    }
+
+    /// Predictions, errors and precisions of every channel for the batch.
+    fn evaluate_channels(&mut self, beliefs: &Beliefs, senses: &[&[f64]]) -> Result<()> {
+        self.check_beliefs(beliefs)?;
+        let batch = beliefs.batch();
+        self.check_senses(senses, batch)?;
+        let dim = self.dim;
+        resize(&mut self.ws.mu0, batch * dim);
+        beliefs.gather_order(0, &mut self.ws.mu0)?;
+        for ((term, buf), sense) in self
+            .channels
+            .iter_mut()
+            .zip(&mut self.ws.channels)
+            .zip(senses)
+        {
+            let l = term.channel.sense_dim();
+            let cells = term.channel.cells();
+            resize(&mut buf.prediction, batch * l);
+            term.channel
+                .predict(&self.ws.mu0, batch, &mut buf.prediction)
+                .map_err(|source| FilteringError::Component {
+                    component: "channel",
+                    name: term.name.clone(),
+                    source,
+                })?;
+            check_finite(
+                &format!("prediction of channel '{}'", term.name),
+                &buf.prediction,
+            )?;
+            resize(&mut buf.error, batch * l);
+            for ((e, s), p) in buf.error.iter_mut().zip(sense.iter()).zip(&buf.prediction) {
+                *e = s - p;
+            }
+            resize(&mut buf.precision, batch * cells);
+            for b in 0..batch {
+                let pi = &mut buf.precision[b * cells..(b + 1) * cells];
+                term.precision
+                    .precision(
+                        &self.ws.mu0[b * dim..(b + 1) * dim],
+                        &sense[b * l..(b + 1) * l],
+                        pi,
+                    )
+                    .map_err(|source| FilteringError::Component {
+                        component: "precision",
+                        name: term.name.clone(),
+                        source,
+                    })?;
+                if let Some(c) = pi.iter().position(|p| !(p.is_finite() && *p > 0.0)) {
+                    return Err(FilteringError::InvalidPrecision {
+                        channel: term.name.clone(),
+                        cell: c,
+                        value: pi[c],
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Free energy of every sample (MODEL.md section 3), with the dynamics'
+    /// step-constant quantities as frozen by the last
+    /// [`begin_step`](Self::begin_step).
+    pub fn free_energy(&mut self, beliefs: &Beliefs, senses: &[&[f64]]) -> Result<Vec<f64>> {
+        self.evaluate_channels(beliefs, senses)?;
+        let batch = beliefs.batch();
+        let mut energy = vec![0.0; batch];
+        for (term, buf) in self.channels.iter().zip(&self.ws.channels) {
+            let l = term.channel.sense_dim();
+            let cells = term.channel.cells();
+            let replicas = term.channel.replicas() as f64;
+            for (b, f) in energy.iter_mut().enumerate() {
+                let e = &buf.error[b * l..(b + 1) * l];
+                let pi = &buf.precision[b * cells..(b + 1) * cells];
+                let mut quad = 0.0;
+                for (i, ei) in e.iter().enumerate() {
+                    quad += pi[i % cells] * ei * ei;
+                }
+                let logdet: f64 = pi.iter().map(|p| p.ln()).sum::<f64>() * replicas;
+                *f += 0.5 * term.weight * (quad - logdet);
+            }
+        }
+        let dim = self.dim;
+        resize(&mut self.ws.flow, dim);
+        for term in &self.dynamics {
+            for k in 0..term.dynamics.terms() {
+                let gamma = term.dynamics.precision(k);
+                let logdet: f64 = gamma.iter().map(|g| g.ln()).sum();
+                for (b, f) in energy.iter_mut().enumerate() {
+                    term.dynamics
+                        .flow(k, b, beliefs.order(b, term.order), &mut self.ws.flow)
+                        .map_err(|source| FilteringError::Component {
+                            component: "dynamics",
+                            name: term.name.clone(),
+                            source,
+                        })?;
+                    let next = beliefs.order(b, term.order + 1);
+                    let quad: f64 = (0..dim)
+                        .map(|j| {
+                            let e = next[j] - self.ws.flow[j];
+                            gamma[j] * e * e
+                        })
+                        .sum();
+                    *f += 0.5 * (quad - logdet);
+                }
+            }
+        }
+        Ok(energy)
+    }
+
+    /// Attention weights of one sample of one channel: row 0 the trace-term
+    /// weights, row 1 the error-term weights, such that the attention part of
+    /// `-dF/dmu` is `sum_c (row0_c + row1_c) d pi_c / d mu` under exact rules.
+    fn attention_weights(
+        rules: &UpdateRules,
+        e: &[f64],
+        pi: &[f64],
+        replicas: usize,
+        weights: &mut [f64],
+    ) {
+        let cells = pi.len();
+        let (trace_w, error_w) = weights.split_at_mut(cells);
+        let r = replicas as f64;
+        for c in 0..cells {
+            trace_w[c] = match rules.trace {
+                TraceRule::Sum => 0.5 * r / pi[c],
+                TraceRule::MeanOverCells => 0.5 / (cells as f64 * pi[c]),
+            };
+            error_w[c] = match rules.error {
+                ErrorRule::Sum => {
+                    -0.5 * (0..replicas).map(|k| e[k * cells + c].powi(2)).sum::<f64>()
+                }
+                ErrorRule::ReplicaMeanSquared => {
+                    let mean = (0..replicas).map(|k| e[k * cells + c]).sum::<f64>() / r;
+                    -0.5 * mean * mean
+                }
+            };
+        }
+    }
+
+    /// The belief update of the paper's eq. (belief_update) for every sample:
+    /// `mu~_dot = D mu~ - dF/dmu~` under exact rules, i.e.
+    /// `mu_dot = mu' + J^T Pi e + (df/dmu)^T Gamma e_mu + 1/2 Tr[Pi^-1 dPi/dmu] - 1/2 e^T dPi/dmu e`
+    /// and `mu'_dot = -Gamma e_mu` for two orders. The rules' trace/error
+    /// reductions and gains apply to the attention terms. Written into `out`
+    /// (same shape as `beliefs`); not clipped (see [`integrate`]).
+    pub fn belief_update(
+        &mut self,
+        beliefs: &Beliefs,
+        senses: &[&[f64]],
+        rules: &UpdateRules,
+        out: &mut Beliefs,
+    ) -> Result<()> {
+        rules.validate(self.dim)?;
+        self.evaluate_channels(beliefs, senses)?;
+        let batch = beliefs.batch();
+        let (dim, orders) = (self.dim, self.orders);
+        check_len("update batch", batch, out.batch())?;
+        check_len("update orders", orders, out.orders())?;
+        check_len("update dim", dim, out.dim())?;
+        for b in 0..batch {
+            shift(beliefs.sample(b), orders, out.sample_mut(b));
+        }
+        for ((term, buf), sense) in self
+            .channels
+            .iter_mut()
+            .zip(&mut self.ws.channels)
+            .zip(senses)
+        {
+            let l = term.channel.sense_dim();
+            let cells = term.channel.cells();
+            let replicas = term.channel.replicas();
+            // Likelihood error J^T (alpha Pi e): one batched VJP.
+            resize(&mut buf.upstream, batch * l);
+            for b in 0..batch {
+                for i in 0..l {
+                    buf.upstream[b * l + i] =
+                        term.weight * buf.precision[b * cells + i % cells] * buf.error[b * l + i];
+                }
+            }
+            resize(&mut buf.vjp, batch * dim);
+            term.channel
+                .vjp(&self.ws.mu0, &buf.upstream, batch, &mut buf.vjp)
+                .map_err(|source| FilteringError::Component {
+                    component: "channel",
+                    name: term.name.clone(),
+                    source,
+                })?;
+            for b in 0..batch {
+                let o = out.order_mut(b, 0);
+                for j in 0..dim {
+                    o[j] += buf.vjp[b * dim + j];
+                }
+            }
+            // Attention terms from belief-dependent precisions.
+            if !term.precision.depends_on_belief() {
+                continue;
+            }
+            resize(&mut buf.weights, 2 * cells);
+            resize(&mut buf.attention, 2 * dim);
+            for b in 0..batch {
+                Self::attention_weights(
+                    rules,
+                    &buf.error[b * l..(b + 1) * l],
+                    &buf.precision[b * cells..(b + 1) * cells],
+                    replicas,
+                    &mut buf.weights,
+                );
+                term.precision
+                    .precision_vjp_belief(
+                        &self.ws.mu0[b * dim..(b + 1) * dim],
+                        &sense[b * l..(b + 1) * l],
+                        &buf.weights,
+                        2,
+                        &mut buf.attention,
+                    )
+                    .map_err(|source| FilteringError::Component {
+                        component: "precision",
+                        name: term.name.clone(),
+                        source,
+                    })?;
+                let o = out.order_mut(b, 0);
+                for j in 0..dim {
+                    o[j] += term.weight
+                        * (rules.trace_gain[j] * buf.attention[j]
+                            + rules.error_gain[j] * buf.attention[dim + j]);
+                }
+            }
+        }
+        // Dynamics: backward error (df/dmu)^T Gamma e on order d, forward
+        // error -Gamma e on order d + 1.
+        resize(&mut self.ws.flow, dim);
+        resize(&mut self.ws.dyn_error, dim);
+        resize(&mut self.ws.dyn_vjp, dim);
+        for term in &self.dynamics {
+            let d = term.order;
+            for k in 0..term.dynamics.terms() {
+                let gamma = term.dynamics.precision(k);
+                for b in 0..batch {
+                    let mu_d = beliefs.order(b, d);
+                    term.dynamics
+                        .flow(k, b, mu_d, &mut self.ws.flow)
+                        .map_err(|source| FilteringError::Component {
+                            component: "dynamics",
+                            name: term.name.clone(),
+                            source,
+                        })?;
+                    let next = beliefs.order(b, d + 1);
+                    for j in 0..dim {
+                        self.ws.dyn_error[j] = gamma[j] * (next[j] - self.ws.flow[j]);
+                    }
+                    term.dynamics
+                        .flow_vjp(k, b, mu_d, &self.ws.dyn_error, &mut self.ws.dyn_vjp)
+                        .map_err(|source| FilteringError::Component {
+                            component: "dynamics",
+                            name: term.name.clone(),
+                            source,
+                        })?;
+                    let sample = out.sample_mut(b);
+                    for j in 0..dim {
+                        sample[d * dim + j] += self.ws.dyn_vjp[j];
+                        sample[(d + 1) * dim + j] -= self.ws.dyn_error[j];
+                    }
+                }
+            }
+        }
+        check_finite("belief update", out.as_slice())
+    }
+
+    /// The action update of the paper's eq. (action_update) for every sample:
+    /// `a_dot = -dF/da = -(ds/da)^T dF/ds`, where
+    /// `dF/ds = alpha (Pi e - sum_c (dpi_c/ds) [trace_c + error_c])` with the
+    /// rules' trace/error reductions (exact rules: exactly `-dF/da`).
+    /// `out`: `batch * action_dim`.
+    pub fn action_update(
+        &mut self,
+        beliefs: &Beliefs,
+        senses: &[&[f64]],
+        rules: &UpdateRules,
+        sense_jacobian: &dyn SenseJacobian,
+        out: &mut [f64],
+    ) -> Result<()> {
+        rules.validate(self.dim)?;
+        self.evaluate_channels(beliefs, senses)?;
+        let batch = beliefs.batch();
+        let na = sense_jacobian.action_dim();
+        check_len("action update", batch * na, out.len())?;
+        out.iter_mut().for_each(|v| *v = 0.0);
+        let dim = self.dim;
+        for (ch, ((term, buf), sense)) in self
+            .channels
+            .iter()
+            .zip(&mut self.ws.channels)
+            .zip(senses)
+            .enumerate()
+        {
+            let l = term.channel.sense_dim();
+            let cells = term.channel.cells();
+            let replicas = term.channel.replicas();
+            resize(&mut buf.sense_grad, l);
+            resize(&mut buf.weights, 2 * cells);
+            resize(&mut buf.upstream, l);
+            for b in 0..batch {
+                let e = &buf.error[b * l..(b + 1) * l];
+                let pi = &buf.precision[b * cells..(b + 1) * cells];
+                let s = &sense[b * l..(b + 1) * l];
+                // -dF/ds, first through the error ...
+                for i in 0..l {
+                    buf.upstream[i] = -term.weight * pi[i % cells] * e[i];
+                }
+                // ... then through the precision.
+                if term.precision.depends_on_sense() {
+                    Self::attention_weights(rules, e, pi, replicas, &mut buf.weights);
+                    let (tw, ew) = buf.weights.split_at_mut(cells);
+                    for (t, e) in tw.iter_mut().zip(ew.iter()) {
+                        *t += e;
+                    }
+                    term.precision
+                        .precision_vjp_sense(
+                            &self.ws.mu0[b * dim..(b + 1) * dim],
+                            s,
+                            &buf.weights[..cells],
+                            &mut buf.sense_grad,
+                        )
+                        .map_err(|source| FilteringError::Component {
+                            component: "precision",
+                            name: term.name.clone(),
+                            source,
+                        })?;
+                    for i in 0..l {
+                        buf.upstream[i] += term.weight * buf.sense_grad[i];
+                    }
+                }
+                sense_jacobian
+                    .sense_vjp(ch, b, &buf.upstream, &mut out[b * na..(b + 1) * na])
+                    .map_err(|source| FilteringError::Component {
+                        component: "sense Jacobian",
+                        name: term.name.clone(),
+                        source,
+                    })?;
+            }
+        }
+        check_finite("action update", out)
+    }
+
+    /// One inference step: [`begin_step`](Self::begin_step),
+    /// [`belief_update`](Self::belief_update) into `update`, then
+    /// [`integrate`] with the rules.
+    pub fn step(
+        &mut self,
+        beliefs: &mut Beliefs,
+        senses: &[&[f64]],
+        rules: &UpdateRules,
+        update: &mut Beliefs,
+    ) -> Result<()> {
+        self.begin_step(beliefs)?;
+        self.belief_update(beliefs, senses, rules, update)?;
+        integrate(
+            beliefs.as_mut_slice(),
+            update.as_slice(),
+            self.dim,
+            self.orders,
+            rules,
+        )
+    }
+}
+
+/// Explicit Euler step of a batch of generalized beliefs (flat layout of
+/// [`Beliefs`]): `x += dt clip(x_dot)` elementwise (clip only if the rules
+/// set one), then the rules' bounds on 0-th order entries.
+pub fn integrate(
+    values: &mut [f64],
+    update: &[f64],
+    dim: usize,
+    orders: usize,
+    rules: &UpdateRules,
+) -> Result<()> {
+    check_len("update", values.len(), update.len())?;
+    rules.validate(dim)?;
+    for (x, u) in values.iter_mut().zip(update) {
+        let u = match rules.clip {
+            Some(c) => u.clamp(-c, c),
+            None => *u,
+        };
+        *x += rules.dt * u;
+    }
+    let n = dim * orders;
+    if n > 0 {
+        for sample in values.chunks_exact_mut(n) {
+            for &(entry, lo, hi) in &rules.bounds {
+                sample[entry] = sample[entry].clamp(lo, hi);
+            }
+        }
+    }
+    check_finite("beliefs after integration", values)
+}
+
+/// Explicit Euler step of an action (`a += dt clip(a_dot)`, then clamp to
+/// `[-limit, limit]` when given).
+pub fn integrate_action(
+    action: &mut [f64],
+    a_dot: &[f64],
+    dt: f64,
+    limit: Option<f64>,
+) -> Result<()> {
+    check_len("action update", action.len(), a_dot.len())?;
+    for (a, d) in action.iter_mut().zip(a_dot) {
+        *a += dt * d;
+        if let Some(l) = limit {
+            *a = a.clamp(-l, l);
+        }
+    }
+    check_finite("action", action)
+}

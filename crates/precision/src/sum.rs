@@ -1,0 +1,194 @@
+//! Floored, scaled sums of precision fields: the [`Precision`] the
+//! filtering layer sees.
+
+use crate::error::{check_len, PrecisionError, Result};
+use crate::fields::PrecisionField;
+use aif_filtering::{ComponentResult, Precision};
+
+/// Default floor of a precision: 1% of the foveal precision at the focus
+/// centre for `A = 1`. Cells whose summed field is below it get exactly this
+/// value and zero derivative, so no focus position or amplitude gives a
+/// non-positive precision or a NaN.
+pub const PRECISION_FLOOR: f64 = 1e-2;
+
+/// `pi_c = max(scale * sum_k field_k(c), floor)`.
+///
+/// With a foveal field and a salience field and `scale = pi_vis / 2 = 1`
+/// this is the paper's visual precision (MODEL.md section 4).
+pub struct FlooredSum {
+    cells: usize,
+    scale: f64,
+    floor: f64,
+    fields: Vec<Box<dyn PrecisionField>>,
+}
+
+impl std::fmt::Debug for FlooredSum {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FlooredSum")
+            .field("cells", &self.cells)
+            .field("scale", &self.scale)
+            .field("floor", &self.floor)
+            .field("fields", &self.fields.len())
+            .finish()
+    }
+}
+
+impl FlooredSum {
+    /// An empty sum over `cells` cells.
+    pub fn new(cells: usize, scale: f64, floor: f64) -> Result<Self> {
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(PrecisionError::InvalidParameter {
+                name: "scale".into(),
+                reason: format!("must be finite and > 0, got {scale}"),
+            });
+        }
+        if !(floor.is_finite() && floor > 0.0) {
+            return Err(PrecisionError::InvalidParameter {
+                name: "floor".into(),
+                reason: format!("must be finite and > 0, got {floor}"),
+            });
+        }
+        Ok(Self {
+            cells,
+            scale,
+            floor,
+            fields: Vec::new(),
+        })
+    }
+
+    /// A uniform precision `value` on `cells` cells (the cue and
+    /// proprioceptive channels: 0.5).
+    pub fn uniform(cells: usize, value: f64) -> Result<Self> {
+        if !(value.is_finite() && value > 0.0) {
+            return Err(PrecisionError::InvalidParameter {
+                name: "uniform precision".into(),
+                reason: format!("must be finite and > 0, got {value}"),
+            });
+        }
+        let mut sum = Self::new(cells, 1.0, value.min(PRECISION_FLOOR))?;
+        sum.push(Box::new(crate::fields::UniformField(value)));
+        Ok(sum)
+    }
+
+    /// Adds a field.
+    pub fn with(mut self, field: Box<dyn PrecisionField>) -> Self {
+        self.push(field);
+        self
+    }
+
+    /// Adds a field.
+    pub fn push(&mut self, field: Box<dyn PrecisionField>) {
+        self.fields.push(field);
+    }
+
+    /// The floor.
+    pub fn floor(&self) -> f64 {
+        self.floor
+    }
+
+    /// The scale.
+    pub fn scale(&self) -> f64 {
+        self.scale
+    }
+
+    /// The fields.
+    pub fn fields(&self) -> &[Box<dyn PrecisionField>] {
+        &self.fields
+    }
+
+    /// Unfloored `scale * sum` into `out`.
+    fn raw(&self, mu: &[f64], sense: &[f64], out: &mut [f64]) -> Result<()> {
+        check_len("precision output", self.cells, out.len())?;
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for f in &self.fields {
+            f.add_values(mu, sense, out)?;
+        }
+        out.iter_mut().for_each(|v| *v *= self.scale);
+        Ok(())
+    }
+
+    /// Per-cell factor `d pi / d raw-sum` (scale off the floor, 0 on it).
+    /// The weights multiplied by `d pi / d raw-sum` (scale off the floor,
+    /// 0 on it), ready for the fields' VJPs.
+    fn gate(&self, mu: &[f64], sense: &[f64], weights: &[f64], rows: usize) -> Result<Vec<f64>> {
+        check_len("precision weights", rows * self.cells, weights.len())?;
+        let mut raw = vec![0.0; self.cells];
+        self.raw(mu, sense, &mut raw)?;
+        Ok((0..rows * self.cells)
+            .map(|i| {
+                if raw[i % self.cells] > self.floor {
+                    self.scale * weights[i]
+                } else {
+                    0.0
+                }
+            })
+            .collect())
+    }
+
+    /// Evaluates the precision (same as the trait method, with this crate's error).
+    pub fn evaluate(&self, mu: &[f64], sense: &[f64], out: &mut [f64]) -> Result<()> {
+        self.raw(mu, sense, out)?;
+        out.iter_mut().for_each(|v| {
+            // NaN never reaches here (fields are finite for finite beliefs),
+            // but `max` would also map it to the floor.
+            *v = v.max(self.floor);
+        });
+        Ok(())
+    }
+}
+
+impl Precision for FlooredSum {
+    fn cells(&self) -> usize {
+        self.cells
+    }
+    fn precision(&self, mu: &[f64], sense: &[f64], out: &mut [f64]) -> ComponentResult {
+        Ok(self.evaluate(mu, sense, out)?)
+    }
+    fn precision_vjp_belief(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        weights: &[f64],
+        rows: usize,
+        out: &mut [f64],
+    ) -> ComponentResult {
+        check_len("belief VJP output", rows * mu.len(), out.len())?;
+        out.iter_mut().for_each(|v| *v = 0.0);
+        if !self.depends_on_belief() {
+            return Ok(());
+        }
+        let gated = self.gate(mu, sense, weights, rows)?;
+        for f in &self.fields {
+            if f.depends_on_belief() {
+                f.add_vjp_belief(mu, sense, &gated, rows, out)?;
+            }
+        }
+        Ok(())
+    }
+    fn precision_vjp_sense(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        weights: &[f64],
+        out: &mut [f64],
+    ) -> ComponentResult {
+        check_len("sense VJP output", sense.len(), out.len())?;
+        out.iter_mut().for_each(|v| *v = 0.0);
+        if !self.depends_on_sense() {
+            return Ok(());
+        }
+        let gated = self.gate(mu, sense, weights, 1)?;
+        for f in &self.fields {
+            if f.depends_on_sense() {
+                f.add_vjp_sense(mu, sense, &gated, out)?;
+            }
+        }
+        Ok(())
+    }
+    fn depends_on_belief(&self) -> bool {
+        self.fields.iter().any(|f| f.depends_on_belief())
+    }
+    fn depends_on_sense(&self) -> bool {
+        self.fields.iter().any(|f| f.depends_on_sense())
+    }
+}

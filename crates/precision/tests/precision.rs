@@ -1,0 +1,405 @@
+//! Finite-difference checks of every precision derivative, the floors, the
+//! reference departures and the paper's precision figure.
+
+use aif_filtering::*;
+use aif_intentions::BeliefLayout as L;
+use aif_precision::*;
+use proptest::prelude::*;
+
+const FOCUS: FocusIndices = FocusIndices {
+    amplitude: 0,
+    u: 1,
+    v: 2,
+};
+
+fn visual(convention: Convention) -> FlooredSum {
+    VisualPrecisionConfig::default()
+        .build(convention, PixelGrid::paper(), FOCUS)
+        .unwrap()
+}
+
+/// A grey image with an anti-aliased red disk of radius `r` px at pixel
+/// centre `(cx, cy)` (supersampled 8 x 8), or none when `r == 0`.
+fn red_disk(cx: f64, cy: f64, r: f64) -> Vec<f64> {
+    let mut img = vec![0.8; 3 * 1024];
+    for row in 0..32 {
+        for col in 0..32 {
+            let mut cov = 0.0;
+            for sy in 0..8 {
+                for sx in 0..8 {
+                    let x = col as f64 + (sx as f64 + 0.5) / 8.0;
+                    let y = row as f64 + (sy as f64 + 0.5) / 8.0;
+                    if (x - cx).powi(2) + (y - cy).powi(2) <= r * r {
+                        cov += 1.0 / 64.0;
+                    }
+                }
+            }
+            let c = row * 32 + col;
+            img[c] = 0.8 + 0.2 * cov;
+            img[1024 + c] = 0.8 * (1.0 - cov);
+            img[2048 + c] = 0.8 * (1.0 - cov);
+        }
+    }
+    img
+}
+
+fn eval(p: &FlooredSum, mu: &[f64], s: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; 1024];
+    p.precision(mu, s, &mut out).unwrap();
+    out
+}
+
+// Derivative checks use central differences with h = 1e-6 on f64 values of
+// order 1: truncation ~h^2 |rho'''| <= 1e-12 * 1e4 (rho''' grows like
+// 1/arg^3 near the log floor 0.01) = 1e-8, round-off ~1e-16 / 1e-6 = 1e-10
+// per cell; sums over 1024 cells with O(1) weights stay below 1e-6, so a
+// tolerance of 1e-5 relative to max(1, |derivative|) is safe yet far below
+// any real error (a missing factor or sign is O(1)). Cells whose forward
+// and backward differences disagree straddle a floor (a kink of the floored
+// function, where no derivative exists) and get weight 0.
+const H: f64 = 1e-6;
+const TOL: f64 = 1e-5;
+
+/// Per-cell central differences of the precision along `dir`, and the
+/// smoothness mask.
+fn fd_cells(
+    p: &FlooredSum,
+    mu: &[f64],
+    s: &[f64],
+    dmu: &[f64],
+    ds: &[f64],
+) -> (Vec<f64>, Vec<bool>) {
+    let shift = |k: f64| -> (Vec<f64>, Vec<f64>) {
+        (
+            mu.iter().zip(dmu).map(|(m, d)| m + k * d).collect(),
+            s.iter().zip(ds).map(|(m, d)| m + k * d).collect(),
+        )
+    };
+    let (mp, sp) = shift(H);
+    let (mm, sm) = shift(-H);
+    let (p0, pp, pm) = (eval(p, mu, s), eval(p, &mp, &sp), eval(p, &mm, &sm));
+    let central: Vec<f64> = (0..1024).map(|c| (pp[c] - pm[c]) / (2.0 * H)).collect();
+    let smooth = (0..1024)
+        .map(|c| {
+            let fwd = (pp[c] - p0[c]) / H;
+            let bwd = (p0[c] - pm[c]) / H;
+            (fwd - bwd).abs() < 1e-3 * (1.0 + central[c].abs())
+        })
+        .collect();
+    (central, smooth)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// d Pi / d mu of the foveal + salience precision (both conventions)
+    /// against finite differences; the reference centre derivative is exactly
+    /// -1/A^2 times the analytic one, its amplitude derivative analytic.
+    #[test]
+    fn belief_derivatives_match_finite_differences(
+        a in 0.1f64..1.0, u in -1.0f64..1.0, v in -1.0f64..1.0,
+        cx in -2.0f64..34.0, cy in -2.0f64..34.0, red in prop::bool::ANY,
+        seed in any::<u64>(),
+    ) {
+        let mu = [a, u, v];
+        let s = red_disk(cx, cy, if red { 3.0 } else { 0.0 });
+        let mut state = seed;
+        let mut next = move || { state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0 };
+        let weights: Vec<f64> = (0..1024).map(|_| next()).collect();
+        let exact = visual(Convention::Exact);
+        let reference = visual(Convention::Reference);
+        for j in 0..3 {
+            let mut dmu = [0.0; 3];
+            dmu[j] = 1.0;
+            for (name, p) in [("exact", &exact), ("reference", &reference)] {
+                let (fd, smooth) = fd_cells(p, &mu, &s, &dmu, &[0.0; 3072]);
+                let w: Vec<f64> = (0..1024).map(|c| if smooth[c] { weights[c] } else { 0.0 }).collect();
+                let expected: f64 = (0..1024).map(|c| w[c] * fd[c]).sum();
+                let mut grad = [0.0; 3];
+                p.precision_vjp_belief(&mu, &s, &w, 1, &mut grad).unwrap();
+                let got = if name == "reference" && j > 0 { grad[j] * -(a * a) } else { grad[j] };
+                prop_assert!((got - expected).abs() <= TOL * expected.abs().max(1.0),
+                    "{name} entry {j}: analytic {got} vs fd {expected}");
+            }
+        }
+        // Reference centre derivative = -1/A^2 x analytic (same weights).
+        let mut ge = [0.0; 3];
+        let mut gr = [0.0; 3];
+        // Exact on a red-free image has no salience; the reference's salience
+        // term does not depend on the belief, so the foveal parts compare.
+        exact.precision_vjp_belief(&mu, &s, &weights, 1, &mut ge).unwrap();
+        reference.precision_vjp_belief(&mu, &s, &weights, 1, &mut gr).unwrap();
+        let pe = eval(&exact, &mu, &s);
+        let pr = eval(&reference, &mu, &s);
+        let same_gate = (0..1024).all(|c| (pe[c] > 0.01) == (pr[c] > 0.01));
+        if same_gate {
+            for j in 1..3 {
+                prop_assert!((gr[j] + ge[j] / (a * a)).abs() <= 1e-9 * ge[j].abs().max(1.0));
+            }
+        }
+    }
+
+    /// d Pi / d s through the red centroid r(s) (exact convention) against
+    /// finite differences along random image directions.
+    #[test]
+    fn sense_derivatives_match_finite_differences(
+        a in 0.1f64..1.0, u in -1.0f64..1.0, v in -1.0f64..1.0,
+        cx in 3.0f64..29.0, cy in 3.0f64..29.0, r in 1.5f64..5.0, seed in any::<u64>(),
+    ) {
+        let mu = [a, u, v];
+        let s = red_disk(cx, cy, r);
+        let p = visual(Convention::Exact);
+        let mut state = seed;
+        let mut next = move || { state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407); ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0 };
+        let weights: Vec<f64> = (0..1024).map(|_| next()).collect();
+        // Perturb only the pixels of the red region (a perturbation elsewhere
+        // that crossed the threshold would change the region: no derivative).
+        let region = RedRegionCentroid::new(PixelGrid::paper(), REDNESS_THRESHOLD).region(&s).unwrap();
+        let mut ds = vec![0.0; 3072];
+        for &c in &region.cells {
+            for plane in 0..3 {
+                ds[plane * 1024 + c] = next();
+            }
+        }
+        let (fd, smooth) = fd_cells(&p, &mu, &s, &[0.0; 3], &ds);
+        let w: Vec<f64> = (0..1024).map(|c| if smooth[c] { weights[c] } else { 0.0 }).collect();
+        let expected: f64 = (0..1024).map(|c| w[c] * fd[c]).sum();
+        let mut grad = vec![0.0; 3072];
+        p.precision_vjp_sense(&mu, &s, &w, &mut grad).unwrap();
+        let got: f64 = grad.iter().zip(&ds).map(|(g, d)| g * d).sum();
+        prop_assert!((got - expected).abs() <= TOL * expected.abs().max(1.0), "analytic {got} vs fd {expected}");
+    }
+}
+
+/// The floors: no focus in [-1, 1]^2 and no amplitude in [0.1, 1] gives NaN
+/// or a non-positive precision, and every derivative is finite.
+#[test]
+fn floors_keep_precisions_positive_and_finite() {
+    let images = [
+        red_disk(0.0, 0.0, 0.0),
+        red_disk(2.0, 30.0, 3.0),
+        red_disk(16.0, 16.0, 6.0),
+    ];
+    let ones = vec![1.0; 2048];
+    let mut checked = 0;
+    for convention in [Convention::Exact, Convention::Reference] {
+        let p = visual(convention);
+        for iu in 0..=20 {
+            for iv in 0..=20 {
+                for ia in 0..=9 {
+                    let mu = [
+                        0.1 + 0.1 * ia as f64,
+                        -1.0 + 0.1 * iu as f64,
+                        -1.0 + 0.1 * iv as f64,
+                    ];
+                    for s in &images {
+                        let pi = eval(&p, &mu, s);
+                        assert!(
+                            pi.iter().all(|v| v.is_finite() && *v >= PRECISION_FLOOR),
+                            "{convention} {mu:?}"
+                        );
+                        let mut g = [0.0; 6];
+                        p.precision_vjp_belief(&mu, s, &ones, 2, &mut g).unwrap();
+                        assert!(
+                            g.iter().all(|v| v.is_finite()),
+                            "{convention} {mu:?}: {g:?}"
+                        );
+                        let mut gs = vec![0.0; 3072];
+                        p.precision_vjp_sense(&mu, s, &ones[..1024], &mut gs)
+                            .unwrap();
+                        assert!(gs.iter().all(|v| v.is_finite()));
+                        checked += 1;
+                    }
+                }
+            }
+        }
+    }
+    println!("floors: {checked} (convention, focus, amplitude, image) points finite and >= {PRECISION_FLOOR}");
+}
+
+/// The salience term is absent without red under the exact convention and
+/// always present at the image centre under the reference convention.
+#[test]
+fn salience_term_follows_the_convention() {
+    let mu = [0.5, 0.0, 0.0];
+    let grey = red_disk(0.0, 0.0, 0.0);
+    let rbf = LogRbf::default();
+    let centre = |p: &[f64]| p[16 * 32 + 16];
+    let (x, y) = PixelGrid::paper().coords(16 * 32 + 16);
+    let foveal = rbf.value(0.5, x, y);
+    assert!((centre(&eval(&visual(Convention::Exact), &mu, &grey)) - foveal).abs() < 1e-12);
+    let both = foveal + rbf.value(1.0, x, y);
+    assert!((centre(&eval(&visual(Convention::Reference), &mu, &grey)) - both).abs() < 1e-12);
+    // With red at pixel (8.5, 8.5) the exact salience is centred there.
+    let img = red_disk(8.5, 8.5, 3.0);
+    let r = RedRegionCentroid::new(PixelGrid::paper(), REDNESS_THRESHOLD)
+        .locate(&img)
+        .unwrap();
+    let expected = 2.0 * 8.5 / 32.0 - 1.0;
+    assert!(
+        (r[0] - expected).abs() < 0.05 / 16.0 && (r[1] - expected).abs() < 0.05 / 16.0,
+        "{r:?}"
+    );
+    let pi = eval(&visual(Convention::Exact), &mu, &img);
+    let c = 16 * 32 + 16;
+    let (x, y) = PixelGrid::paper().coords(c);
+    assert!((pi[c] - foveal - rbf.value(1.0, x - r[0], y - r[1])).abs() < 1e-12);
+}
+
+/// The red centroid recovers sub-pixel disk centres.
+#[test]
+fn red_centroid_is_sub_pixel_accurate() {
+    let locator = RedRegionCentroid::new(PixelGrid::paper(), REDNESS_THRESHOLD);
+    let mut worst: f64 = 0.0;
+    for i in 0..40 {
+        let cx = 4.0 + 0.61 * i as f64;
+        let cy = 27.0 - 0.53 * i as f64;
+        let r = locator.locate(&red_disk(cx, cy, 3.0)).unwrap();
+        let (px, py) = ((r[0] + 1.0) * 16.0, (r[1] + 1.0) * 16.0);
+        worst = worst.max((px - cx).hypot(py - cy));
+    }
+    println!("red centroid: worst error {worst:.4} px");
+    assert!(worst < 0.05, "{worst}");
+    assert!(locator.locate(&red_disk(0.0, 0.0, 0.0)).is_none());
+    // Two blobs: the larger one wins.
+    let mut img = red_disk(8.0, 8.0, 2.0);
+    let big = red_disk(24.0, 24.0, 4.0);
+    for c in 0..1024 {
+        if big[c] > 0.8 {
+            img[c] = big[c];
+            img[1024 + c] = big[1024 + c];
+            img[2048 + c] = big[2048 + c];
+        }
+    }
+    let r = locator.locate(&img).unwrap();
+    assert!(r[0] > 0.4 && r[1] > 0.4, "{r:?}");
+}
+
+/// A stand-in decoder that predicts the empty grey scene whatever the belief.
+struct GreyScene;
+impl SensoryChannel for GreyScene {
+    fn belief_dim(&self) -> usize {
+        L::DIM
+    }
+    fn cells(&self) -> usize {
+        1024
+    }
+    fn replicas(&self) -> usize {
+        3
+    }
+    fn predict(&mut self, _: &[f64], batch: usize, out: &mut [f64]) -> ComponentResult {
+        out[..batch * 3072].iter_mut().for_each(|v| *v = 0.8);
+        Ok(())
+    }
+    fn vjp(&mut self, _: &[f64], _: &[f64], _: usize, out: &mut [f64]) -> ComponentResult {
+        out.iter_mut().for_each(|v| *v = 0.0);
+        Ok(())
+    }
+}
+
+/// The paper's precision figure: focus at (-0.25, 0), a prediction error at
+/// (-0.75, 0). The reference update moves u_f toward the error (negative),
+/// the exact one away from it.
+#[test]
+fn precision_figure_reference_pulls_exact_pushes() {
+    let grid = PixelGrid::paper();
+    let mut sense = vec![0.8; 3072];
+    for c in 0..1024 {
+        let (x, y) = grid.coords(c);
+        let blob = (-((x + 0.75).powi(2) + y * y) / (2.0 * 0.1f64.powi(2))).exp();
+        for plane in 0..3 {
+            sense[plane * 1024 + c] -= 0.5 * blob; // a dark (not red) error blob
+        }
+    }
+    let focus = FocusIndices {
+        amplitude: L::FOCUS_AMPLITUDE,
+        u: L::FOCUS_U,
+        v: L::FOCUS_V,
+    };
+    let mut mu = vec![0.0; L::DIM];
+    mu[L::FOCUS_AMPLITUDE] = 1.0;
+    mu[L::FOCUS_U] = -0.25;
+    let beliefs = Beliefs::single(&[&mu, &[0.0; L::DIM]]).unwrap();
+    let mut results = Vec::new();
+    for convention in [Convention::Reference, Convention::Exact] {
+        let mut model = GenerativeModel::new(2, L::DIM).unwrap();
+        model
+            .add_channel(ChannelTerm {
+                name: "vision".into(),
+                channel: Box::new(GreyScene),
+                precision: Box::new(
+                    VisualPrecisionConfig::default()
+                        .build(convention, grid.clone(), focus)
+                        .unwrap(),
+                ),
+                weight: 1.0,
+            })
+            .unwrap();
+        let rules = L::update_rules(convention, 0.4);
+        let mut update = beliefs.clone();
+        model
+            .belief_update(&beliefs, &[&sense], &rules, &mut update)
+            .unwrap();
+        let total = update.order(0, 0)[L::FOCUS_U];
+        // The part caused by the error alone: same update with no error.
+        let mut none = beliefs.clone();
+        model
+            .belief_update(&beliefs, &[&vec![0.8; 3072]], &rules, &mut none)
+            .unwrap();
+        let from_error = total - none.order(0, 0)[L::FOCUS_U];
+        println!("precision figure ({convention}): mu_dot_u = {total:.4} (error part {from_error:.4}; paper: -0.839)");
+        results.push((total, from_error));
+    }
+    assert!(
+        results[0].0 < 0.0 && results[0].1 < 0.0,
+        "reference pulls toward the error: {:?}",
+        results[0]
+    );
+    assert!(
+        results[1].0 > 0.0 && results[1].1 > 0.0,
+        "exact pushes away from the error: {:?}",
+        results[1]
+    );
+}
+
+#[test]
+fn bad_parameters_and_beliefs_are_errors() {
+    assert!(FlooredSum::new(4, f64::NAN, 0.01).is_err());
+    assert!(FlooredSum::new(4, 1.0, 0.0).is_err());
+    assert!(FlooredSum::uniform(4, -0.5).is_err());
+    assert!(PixelGrid::new(1, 32, GridConvention::PixelCentres).is_err());
+    let bad = VisualPrecisionConfig {
+        rbf_width: -1.0,
+        ..Default::default()
+    };
+    assert!(bad
+        .build(Convention::Exact, PixelGrid::paper(), FOCUS)
+        .is_err());
+    let bad = VisualPrecisionConfig {
+        log_floor: 1.5,
+        ..Default::default()
+    };
+    assert!(bad.validate().is_err());
+    let p = visual(Convention::Reference);
+    let grey = vec![0.8; 3072];
+    let mut out = vec![0.0; 1024];
+    assert!(
+        p.precision(&[0.0, 0.0, 0.0], &grey, &mut out).is_err(),
+        "A = 0 under the reference 1/A^2"
+    );
+    assert!(p.precision(&[1.0, f64::NAN, 0.0], &grey, &mut out).is_err());
+    assert!(
+        p.precision(&[1.0, 0.0], &grey, &mut out).is_err(),
+        "belief too short"
+    );
+    assert!(p
+        .precision(&[1.0, 0.0, 0.0], &grey, &mut out[..10])
+        .is_err());
+    let mut g = [0.0; 3];
+    assert!(p
+        .precision_vjp_belief(&[1.0, 0.0, 0.0], &grey, &[1.0; 10], 1, &mut g)
+        .is_err());
+    let u = FlooredSum::uniform(3, 0.5).unwrap();
+    u.precision(&[], &[], &mut out[..3]).unwrap();
+    assert_eq!(&out[..3], &[0.5; 3]);
+}
