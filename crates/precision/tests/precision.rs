@@ -122,20 +122,18 @@ proptest! {
                     "{name} entry {j}: analytic {got} vs fd {expected}");
             }
         }
-        // Reference centre derivative = -1/A^2 x analytic (same weights).
+        // Reference centre derivative = -1/A^2 x analytic, amplitude
+        // derivative unchanged (same weights, foveal fields alone so the
+        // floors gate the same cells).
+        let foveal = |rule| FlooredSum::new(1024, 1.0, PRECISION_FLOOR).unwrap().with(Box::new(
+            FovealField::new(PixelGrid::paper(), LogRbf::default(), FOCUS, rule)));
         let mut ge = [0.0; 3];
         let mut gr = [0.0; 3];
-        // Exact on a red-free image has no salience; the reference's salience
-        // term does not depend on the belief, so the foveal parts compare.
-        exact.precision_vjp_belief(&mu, &s, &weights, 1, &mut ge).unwrap();
-        reference.precision_vjp_belief(&mu, &s, &weights, 1, &mut gr).unwrap();
-        let pe = eval(&exact, &mu, &s);
-        let pr = eval(&reference, &mu, &s);
-        let same_gate = (0..1024).all(|c| (pe[c] > 0.01) == (pr[c] > 0.01));
-        if same_gate {
-            for j in 1..3 {
-                prop_assert!((gr[j] + ge[j] / (a * a)).abs() <= 1e-9 * ge[j].abs().max(1.0));
-            }
+        foveal(CentreDerivative::Analytic).precision_vjp_belief(&mu, &s, &weights, 1, &mut ge).unwrap();
+        foveal(CentreDerivative::Reference).precision_vjp_belief(&mu, &s, &weights, 1, &mut gr).unwrap();
+        prop_assert_eq!(gr[0], ge[0]);
+        for j in 1..3 {
+            prop_assert!((gr[j] + ge[j] / (a * a)).abs() <= 1e-12 * ge[j].abs().max(1.0), "entry {}: {} vs {}", j, gr[j], ge[j]);
         }
     }
 
