@@ -1,0 +1,406 @@
+//! The pre-activation bottleneck residual block (downscale and upscale).
+//!
+//! ```text
+//! main:  LN(cin) -> ReLU -> 1x1 (cin->mid) -> LN(mid) -> ReLU -> MID (mid->mid)
+//!        -> LN(mid) -> ReLU -> 1x1 (mid->cout)
+//! side:  LN(cin) -> ReLU -> 1x1 (cin->cout, stride 2 when down) [-> nearest x2 when up]
+//! out  = main + side,   mid = cin / 2
+//! ```
+//! `MID` is a 3x3 stride-2 pad-1 conv (down), a 4x4 stride-2 pad-1
+//! transposed conv (up) or a 3x3 stride-1 conv (same).
+
+use crate::error::check_len;
+use crate::layers::{
+    grow, relu_backward_inplace, relu_inplace, upsample2_nearest, upsample2_nearest_backward,
+    Conv2d, ConvTranspose2d, LayerNorm,
+};
+use crate::{Error, Result, Scalar};
+use faer::Par;
+
+/// Which way a block scales the image.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum BlockKind {
+    /// Same size (3x3 stride-1 middle conv, stride-1 skip).
+    Same,
+    /// Half size (3x3 stride-2 middle conv, stride-2 skip).
+    Down,
+    /// Double size (4x4 stride-2 transposed middle conv, skip upsampled x2).
+    Up,
+}
+
+/// The middle layer of a block.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MidConv<T> {
+    /// Conv2d 3x3 (stride 1 or 2).
+    Conv(Conv2d<T>),
+    /// ConvTranspose2d 4x4 stride 2.
+    Transposed(ConvTranspose2d<T>),
+}
+
+/// A residual block; field names follow the PyTorch tensor names
+/// (`block.0`, `block.2`, ... , `id.0`, `id.2`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResBlock<T> {
+    /// Scaling kind.
+    pub kind: BlockKind,
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Bottleneck channels (`cin / 2`).
+    pub mid: usize,
+    /// `block.0`.
+    pub norm0: LayerNorm<T>,
+    /// `block.2`.
+    pub conv2: Conv2d<T>,
+    /// `block.3`.
+    pub norm3: LayerNorm<T>,
+    /// `block.5`.
+    pub mid_conv: MidConv<T>,
+    /// `block.6`.
+    pub norm6: LayerNorm<T>,
+    /// `block.8`.
+    pub conv8: Conv2d<T>,
+    /// `id.0`.
+    pub id_norm: LayerNorm<T>,
+    /// `id.2`.
+    pub id_conv: Conv2d<T>,
+}
+
+/// Activations a block caches in its forward pass, and its backward scratch.
+#[derive(Clone, Debug, Default)]
+pub struct ResBlockCache<T> {
+    n: usize,
+    h: usize,
+    w: usize,
+    ready: bool,
+    xhat0: Vec<T>,
+    rstd0: Vec<T>,
+    r0: Vec<T>,
+    xhat3: Vec<T>,
+    rstd3: Vec<T>,
+    r3: Vec<T>,
+    xhat6: Vec<T>,
+    rstd6: Vec<T>,
+    r6: Vec<T>,
+    xhat_s: Vec<T>,
+    rstd_s: Vec<T>,
+    rs: Vec<T>,
+    tmp: Vec<T>,
+    g1: Vec<T>,
+    g2: Vec<T>,
+    s1: Vec<T>,
+    s2: Vec<T>,
+    cols: Vec<T>,
+}
+
+fn sized<T: Scalar>(v: &mut Vec<T>, len: usize) -> &mut [T] {
+    grow(v, len);
+    &mut v[..len]
+}
+
+impl<T: Scalar> ResBlock<T> {
+    /// A block with zero convolution weights and identity norms.
+    pub fn new(kind: BlockKind, cin: usize, cout: usize) -> Self {
+        let mid = (cin / 2).max(1);
+        let (mid_conv, id_stride) = match kind {
+            BlockKind::Same => (MidConv::Conv(Conv2d::new(mid, mid, 3, 1, 1)), 1),
+            BlockKind::Down => (MidConv::Conv(Conv2d::new(mid, mid, 3, 2, 1)), 2),
+            BlockKind::Up => (
+                MidConv::Transposed(ConvTranspose2d::new(mid, mid, 4, 2, 1)),
+                1,
+            ),
+        };
+        ResBlock {
+            kind,
+            cin,
+            cout,
+            mid,
+            norm0: LayerNorm::new(cin),
+            conv2: Conv2d::new(cin, mid, 1, 1, 0),
+            norm3: LayerNorm::new(mid),
+            mid_conv,
+            norm6: LayerNorm::new(mid),
+            conv8: Conv2d::new(mid, cout, 1, 1, 0),
+            id_norm: LayerNorm::new(cin),
+            id_conv: Conv2d::new(cin, cout, 1, id_stride, 0),
+        }
+    }
+
+    /// Output height and width for an `h x w` input.
+    pub fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
+        match self.kind {
+            BlockKind::Same => (h, w),
+            BlockKind::Down => (h.div_ceil(2), w.div_ceil(2)),
+            BlockKind::Up => (2 * h, 2 * w),
+        }
+    }
+
+    /// Forward pass of CNHW `x [cin][n*h*w]` into `out [cout][n*ho*wo]`,
+    /// caching what the backward pass needs in `cache`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        x: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        out: &mut [T],
+        cache: &mut ResBlockCache<T>,
+        par: Par,
+    ) -> Result<()> {
+        let (ho, wo) = self.out_hw(h, w);
+        let (p, p2) = (n * h * w, n * ho * wo);
+        check_len("res-block input", self.cin * p, x.len())?;
+        check_len("res-block output", self.cout * p2, out.len())?;
+        let c = cache;
+        c.ready = false;
+        let (cin, mid, cout) = (self.cin, self.mid, self.cout);
+        // main path
+        {
+            let r0 = sized(&mut c.r0, cin * p);
+            self.norm0.forward(
+                x,
+                p,
+                r0,
+                sized(&mut c.xhat0, cin * p),
+                sized(&mut c.rstd0, p),
+            )?;
+            relu_inplace(r0);
+        }
+        let h1 = sized(&mut c.tmp, mid * p);
+        self.conv2
+            .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
+        {
+            let r3 = sized(&mut c.r3, mid * p);
+            self.norm3.forward(
+                &c.tmp[..mid * p],
+                p,
+                r3,
+                sized(&mut c.xhat3, mid * p),
+                sized(&mut c.rstd3, p),
+            )?;
+            relu_inplace(r3);
+        }
+        let h4 = sized(&mut c.tmp, mid * p2);
+        match &self.mid_conv {
+            MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
+            MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
+        }
+        {
+            let r6 = sized(&mut c.r6, mid * p2);
+            self.norm6.forward(
+                &c.tmp[..mid * p2],
+                p2,
+                r6,
+                sized(&mut c.xhat6, mid * p2),
+                sized(&mut c.rstd6, p2),
+            )?;
+            relu_inplace(r6);
+        }
+        self.conv8
+            .forward(&c.r6[..mid * p2], n, ho, wo, out, &mut c.cols, par)?;
+        // side path
+        {
+            let rs = sized(&mut c.rs, cin * p);
+            self.id_norm.forward(
+                x,
+                p,
+                rs,
+                sized(&mut c.xhat_s, cin * p),
+                sized(&mut c.rstd_s, p),
+            )?;
+            relu_inplace(rs);
+        }
+        match self.kind {
+            BlockKind::Up => {
+                let s2 = sized(&mut c.tmp, cout * p);
+                self.id_conv
+                    .forward(&c.rs[..cin * p], n, h, w, s2, &mut c.cols, par)?;
+                upsample2_nearest(&c.tmp[..cout * p], cout * n, h, w, out, true)?;
+            }
+            BlockKind::Down | BlockKind::Same => {
+                let s2 = sized(&mut c.tmp, cout * p2);
+                self.id_conv
+                    .forward(&c.rs[..cin * p], n, h, w, s2, &mut c.cols, par)?;
+                for (o, &s) in out.iter_mut().zip(&c.tmp[..cout * p2]) {
+                    *o += s;
+                }
+            }
+        }
+        c.n = n;
+        c.h = h;
+        c.w = w;
+        c.ready = true;
+        Ok(())
+    }
+
+    /// Backward pass from `dout [cout][n*ho*wo]` to `dx [cin][n*h*w]`
+    /// (overwritten), using the activations of the last `forward` on `cache`.
+    /// With `grads`, parameter gradients are *accumulated* into it.
+    pub fn backward(
+        &self,
+        dout: &[T],
+        dx: &mut [T],
+        cache: &mut ResBlockCache<T>,
+        mut grads: Option<&mut ResBlock<T>>,
+        par: Par,
+    ) -> Result<()> {
+        let c = cache;
+        if !c.ready {
+            return Err(Error::Workspace(
+                "res-block backward called before forward".into(),
+            ));
+        }
+        let (n, h, w) = (c.n, c.h, c.w);
+        let (ho, wo) = self.out_hw(h, w);
+        let (p, p2) = (n * h * w, n * ho * wo);
+        let (cin, mid, cout) = (self.cin, self.mid, self.cout);
+        check_len("res-block output grad", cout * p2, dout.len())?;
+        check_len("res-block input grad", cin * p, dx.len())?;
+        let pmax = p.max(p2);
+        grow(&mut c.s1, pmax);
+        grow(&mut c.s2, pmax);
+        // conv8
+        let g1 = sized(&mut c.g1, mid * p2);
+        self.conv8
+            .backward_input(dout, n, ho, wo, g1, &mut c.cols, par)?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.conv8.backward_params(
+                &c.r6[..mid * p2],
+                dout,
+                n,
+                ho,
+                wo,
+                &mut g.conv8,
+                &mut c.cols,
+                par,
+            )?;
+        }
+        relu_backward_inplace(g1, &c.r6[..mid * p2])?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.norm6
+                .backward_params(g1, &c.xhat6[..mid * p2], p2, &mut g.norm6)?;
+        }
+        let g2 = sized(&mut c.g2, mid * p2);
+        self.norm6.backward_input(
+            g1,
+            &c.xhat6[..mid * p2],
+            &c.rstd6[..p2],
+            p2,
+            g2,
+            &mut c.s1[..p2],
+            &mut c.s2[..p2],
+        )?;
+        // middle conv
+        let g1 = sized(&mut c.g1, mid * p);
+        let g2 = &c.g2[..mid * p2];
+        match (&self.mid_conv, grads.as_deref_mut()) {
+            (MidConv::Conv(m), g) => {
+                m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?;
+                if let Some(g) = g {
+                    if let MidConv::Conv(gm) = &mut g.mid_conv {
+                        m.backward_params(&c.r3[..mid * p], g2, n, h, w, gm, &mut c.cols, par)?;
+                    }
+                }
+            }
+            (MidConv::Transposed(m), g) => {
+                m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?;
+                if let Some(g) = g {
+                    if let MidConv::Transposed(gm) = &mut g.mid_conv {
+                        m.backward_params(&c.r3[..mid * p], g2, n, h, w, gm, &mut c.cols, par)?;
+                    }
+                }
+            }
+        }
+        relu_backward_inplace(g1, &c.r3[..mid * p])?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.norm3
+                .backward_params(g1, &c.xhat3[..mid * p], p, &mut g.norm3)?;
+        }
+        let g2 = sized(&mut c.g2, mid * p);
+        self.norm3.backward_input(
+            g1,
+            &c.xhat3[..mid * p],
+            &c.rstd3[..p],
+            p,
+            g2,
+            &mut c.s1[..p],
+            &mut c.s2[..p],
+        )?;
+        // conv2
+        let g1 = sized(&mut c.g1, cin * p);
+        self.conv2
+            .backward_input(&c.g2[..mid * p], n, h, w, g1, &mut c.cols, par)?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.conv2.backward_params(
+                &c.r0[..cin * p],
+                &c.g2[..mid * p],
+                n,
+                h,
+                w,
+                &mut g.conv2,
+                &mut c.cols,
+                par,
+            )?;
+        }
+        relu_backward_inplace(g1, &c.r0[..cin * p])?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.norm0
+                .backward_params(g1, &c.xhat0[..cin * p], p, &mut g.norm0)?;
+        }
+        self.norm0.backward_input(
+            g1,
+            &c.xhat0[..cin * p],
+            &c.rstd0[..p],
+            p,
+            dx,
+            &mut c.s1[..p],
+            &mut c.s2[..p],
+        )?;
+        // side path: gradient at the skip conv's output
+        let ds_len = match self.kind {
+            BlockKind::Up => cout * p,
+            _ => cout * p2,
+        };
+        let ds = sized(&mut c.tmp, ds_len);
+        match self.kind {
+            BlockKind::Up => upsample2_nearest_backward(dout, cout * n, h, w, ds)?,
+            _ => ds.copy_from_slice(dout),
+        }
+        let g2 = sized(&mut c.g2, cin * p);
+        self.id_conv
+            .backward_input(&c.tmp[..ds_len], n, h, w, g2, &mut c.cols, par)?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.id_conv.backward_params(
+                &c.rs[..cin * p],
+                &c.tmp[..ds_len],
+                n,
+                h,
+                w,
+                &mut g.id_conv,
+                &mut c.cols,
+                par,
+            )?;
+        }
+        relu_backward_inplace(g2, &c.rs[..cin * p])?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.id_norm
+                .backward_params(g2, &c.xhat_s[..cin * p], p, &mut g.id_norm)?;
+        }
+        let g1 = sized(&mut c.g1, cin * p);
+        self.id_norm.backward_input(
+            &c.g2[..cin * p],
+            &c.xhat_s[..cin * p],
+            &c.rstd_s[..p],
+            p,
+            g1,
+            &mut c.s1[..p],
+            &mut c.s2[..p],
+        )?;
+        for (d, &s) in dx.iter_mut().zip(&c.g1[..cin * p]) {
+            *d += s;
+        }
+        Ok(())
+    }
+}

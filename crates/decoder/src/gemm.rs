@@ -1,0 +1,104 @@
+//! Thin wrapper over faer's matrix product for row-major, strided buffers.
+
+use crate::Scalar;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+/// A row-major operand: `data` holds `rows x cols` (before transposition)
+/// with `row_stride` elements between the starts of consecutive rows.
+#[derive(Clone, Copy)]
+pub(crate) struct Op<'a, T> {
+    pub data: &'a [T],
+    pub row_stride: usize,
+    /// Use the transpose of the stored matrix.
+    pub trans: bool,
+}
+
+impl<'a, T> Op<'a, T> {
+    pub fn n(data: &'a [T], row_stride: usize) -> Self {
+        Op {
+            data,
+            row_stride,
+            trans: false,
+        }
+    }
+    pub fn t(data: &'a [T], row_stride: usize) -> Self {
+        Op {
+            data,
+            row_stride,
+            trans: true,
+        }
+    }
+}
+
+fn view<T: Scalar>(op: Op<'_, T>, rows: usize, cols: usize) -> MatRef<'_, T> {
+    if op.trans {
+        MatRef::from_row_major_slice_with_stride(op.data, cols, rows, op.row_stride).transpose()
+    } else {
+        MatRef::from_row_major_slice_with_stride(op.data, rows, cols, op.row_stride)
+    }
+}
+
+/// `dst[m x n] (+)= op(lhs)[m x k] * op(rhs)[k x n]`; `dst` row-major with
+/// row stride `dst_rs`. Callers guarantee the slices are long enough (all
+/// call sites check shapes before).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm<T: Scalar>(
+    dst: &mut [T],
+    dst_rs: usize,
+    m: usize,
+    n: usize,
+    k: usize,
+    lhs: Op<'_, T>,
+    rhs: Op<'_, T>,
+    accumulate: bool,
+    par: Par,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    // Note: faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut`
+    // builds the view with the strides swapped (column-major), which makes
+    // its GEMM write out of bounds; go through the column-major constructor.
+    let d = MatMut::from_column_major_slice_with_stride_mut(dst, n, m, dst_rs).transpose_mut();
+    if k == 0 {
+        if !accumulate {
+            let mut d = d;
+            for i in 0..m {
+                for j in 0..n {
+                    d[(i, j)] = T::ZERO;
+                }
+            }
+        }
+        return;
+    }
+    let a = view(lhs, m, k);
+    let b = view(rhs, k, n);
+    let beta = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
+    matmul(d, beta, a, b, T::ONE, par);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn gemm_shapes_repro() {
+        let (m, n, k) = (32usize, 256usize, 64usize);
+        let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 - 3.0).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 - 2.0).collect();
+        let mut c = vec![0.0f32; m * n];
+        for _ in 0..3 {
+            gemm(&mut c, n, m, n, k, Op::n(&a, k), Op::n(&b, n), false, Par::Seq);
+        }
+        for i in 0..m {
+            for j in 0..n {
+                let s: f32 = (0..k).map(|l| a[i * k + l] * b[l * n + j]).sum();
+                assert_eq!(s, c[i * n + j]);
+            }
+        }
+    }
+}

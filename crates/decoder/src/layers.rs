@@ -1,0 +1,1026 @@
+//! The layers: linear, 2-D convolution, 4x4 stride-2 transposed convolution,
+//! positional norm (LayerNorm over channels at each pixel), ReLU, nearest x2
+//! upsampling and global average pooling.
+//!
+//! # Layout
+//!
+//! Activations are stored **channel-major over the whole batch** ("CNHW"):
+//! element `(n, c, y, x)` of a batch of `N` images of `C x H x W` lives at
+//! `((c * N + n) * H + y) * W + x`. A `C x (N*H*W)` row-major matrix is then
+//! exactly the activation, so a 1x1 convolution on a batch is one GEMM
+//! `[out, in] x [in, N*H*W]`, and im2col/col2im produce and consume the same
+//! layout. The public network API (encoder, decoder) takes and returns the
+//! usual NCHW/row-major-per-sample buffers and converts at the edges.
+//!
+//! Every layer has a batched `forward`, a `backward_input` (the input
+//! vector-Jacobian product, no parameter gradients) and a `backward_params`
+//! that *accumulates* parameter gradients. Scratch buffers are passed in as
+//! `&mut Vec<T>` and only grow, so repeated calls with the same batch size do
+//! not allocate.
+
+use crate::error::check_len;
+use crate::gemm::{gemm, Op};
+use crate::{Result, Scalar};
+use faer::Par;
+
+/// Upper bound (elements) of an im2col buffer; larger batches are processed
+/// in chunks of samples, each chunk still one GEMM.
+const COLS_CAP: usize = 1 << 21;
+
+pub(crate) fn grow<T: Scalar>(v: &mut Vec<T>, len: usize) {
+    if v.len() < len {
+        v.resize(len, T::ZERO);
+    }
+}
+
+/// Number of samples per chunk so that `rows_per_sample` elements per sample fit the cap.
+fn chunk_samples(per_sample: usize, n: usize) -> usize {
+    (COLS_CAP / per_sample.max(1)).clamp(1, n.max(1))
+}
+
+/// Geometry of an im2col: a `c x h x w` image (batch `nt`) read by a `k x k`
+/// window with stride `s` and padding `p`, giving `ho x wo` positions.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Geom {
+    pub c: usize,
+    pub nt: usize,
+    pub h: usize,
+    pub w: usize,
+    pub k: usize,
+    pub s: usize,
+    pub p: usize,
+    pub ho: usize,
+    pub wo: usize,
+}
+
+/// Range of output columns `ox` whose input column `ox*s + kx - p` lies in `[0, w)`.
+#[inline]
+fn valid_range(wo: usize, w: usize, s: usize, kx: usize, p: usize) -> (usize, usize) {
+    // ox*s + kx >= p  and  ox*s + kx < w + p
+    let lo = if kx >= p { 0 } else { (p - kx).div_ceil(s) };
+    let hi = if w + p > kx {
+        ((w + p - kx - 1) / s + 1).min(wo)
+    } else {
+        0
+    };
+    (lo.min(hi), hi)
+}
+
+/// `cols[(c*k + ky)*k + kx][n*ho*wo + oy*wo + ox] = x[c][n0+n][oy*s-p+ky][ox*s-p+kx]` (0 outside).
+pub(crate) fn im2col<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T]) {
+    let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
+    let row_len = nc * ohw;
+    for ci in 0..g.c {
+        for ky in 0..g.k {
+            for kx in 0..g.k {
+                let row = ((ci * g.k + ky) * g.k + kx) * row_len;
+                let dst = &mut cols[row..row + row_len];
+                let (lo, hi) = valid_range(g.wo, g.w, g.s, kx, g.p);
+                for n in 0..nc {
+                    let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
+                    for oy in 0..g.ho {
+                        let d = &mut dst[n * ohw + oy * g.wo..][..g.wo];
+                        let iy = (oy * g.s + ky) as isize - g.p as isize;
+                        if iy < 0 || iy >= g.h as isize {
+                            d.fill(T::ZERO);
+                            continue;
+                        }
+                        let srow = &src[iy as usize * g.w..][..g.w];
+                        d[..lo].fill(T::ZERO);
+                        d[hi..].fill(T::ZERO);
+                        if g.s == 1 {
+                            let off = lo + kx - g.p;
+                            d[lo..hi].copy_from_slice(&srow[off..off + (hi - lo)]);
+                        } else {
+                            for (ox, dv) in d.iter_mut().enumerate().take(hi).skip(lo) {
+                                *dv = srow[ox * g.s + kx - g.p];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adjoint of [`im2col`]: `x[c][n0+n][..] += cols[..]` (scatter-add).
+pub(crate) fn col2im_add<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut [T]) {
+    let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
+    let row_len = nc * ohw;
+    for ci in 0..g.c {
+        for ky in 0..g.k {
+            for kx in 0..g.k {
+                let row = ((ci * g.k + ky) * g.k + kx) * row_len;
+                let srcr = &cols[row..row + row_len];
+                let (lo, hi) = valid_range(g.wo, g.w, g.s, kx, g.p);
+                for n in 0..nc {
+                    let dst = &mut x[(ci * g.nt + n0 + n) * hw..][..hw];
+                    for oy in 0..g.ho {
+                        let d = &srcr[n * ohw + oy * g.wo..][..g.wo];
+                        let iy = (oy * g.s + ky) as isize - g.p as isize;
+                        if iy < 0 || iy >= g.h as isize {
+                            continue;
+                        }
+                        let xrow = &mut dst[iy as usize * g.w..][..g.w];
+                        if g.s == 1 {
+                            let off = lo + kx - g.p;
+                            for (xv, dv) in xrow[off..off + (hi - lo)].iter_mut().zip(&d[lo..hi]) {
+                                *xv += *dv;
+                            }
+                        } else {
+                            for (ox, dv) in d.iter().enumerate().take(hi).skip(lo) {
+                                xrow[ox * g.s + kx - g.p] += *dv;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Zeroes samples `n0..n0+nc` of a CNHW buffer with `c` channels and `hw` pixels.
+fn zero_samples<T: Scalar>(x: &mut [T], c: usize, nt: usize, hw: usize, n0: usize, nc: usize) {
+    for ci in 0..c {
+        x[(ci * nt + n0) * hw..(ci * nt + n0 + nc) * hw].fill(T::ZERO);
+    }
+}
+
+fn add_bias<T: Scalar>(y: &mut [T], bias: &[T], p: usize) {
+    for (o, &b) in bias.iter().enumerate() {
+        for v in &mut y[o * p..(o + 1) * p] {
+            *v += b;
+        }
+    }
+}
+
+fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize) {
+    for (o, g) in gb.iter_mut().enumerate() {
+        let s: f64 = dy[o * p..(o + 1) * p].iter().map(|v| v.to_f64()).sum();
+        *g += T::from_f64(s);
+    }
+}
+
+/// Fully connected layer `y = W x + b`, `W: [out, in]` (PyTorch layout).
+/// Batched input is `[in][N]` (feature-major), output `[out][N]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Linear<T> {
+    /// Input features.
+    pub n_in: usize,
+    /// Output features.
+    pub n_out: usize,
+    /// `[out][in]` row-major.
+    pub weight: Vec<T>,
+    /// `[out]`.
+    pub bias: Vec<T>,
+}
+
+impl<T: Scalar> Linear<T> {
+    /// A zero-initialised layer.
+    pub fn new(n_in: usize, n_out: usize) -> Self {
+        Linear {
+            n_in,
+            n_out,
+            weight: vec![T::ZERO; n_in * n_out],
+            bias: vec![T::ZERO; n_out],
+        }
+    }
+
+    /// `y[out][N] = W x[in][N] + b`.
+    pub fn forward(&self, x: &[T], n: usize, y: &mut [T], par: Par) -> Result<()> {
+        check_len("linear input", self.n_in * n, x.len())?;
+        check_len("linear output", self.n_out * n, y.len())?;
+        gemm(
+            y,
+            n,
+            self.n_out,
+            n,
+            self.n_in,
+            Op::n(&self.weight, self.n_in),
+            Op::n(x, n),
+            false,
+            par,
+        );
+        add_bias(y, &self.bias, n);
+        Ok(())
+    }
+
+    /// `dx = W^T dy`.
+    pub fn backward_input(&self, dy: &[T], n: usize, dx: &mut [T], par: Par) -> Result<()> {
+        check_len("linear output grad", self.n_out * n, dy.len())?;
+        check_len("linear input grad", self.n_in * n, dx.len())?;
+        gemm(
+            dx,
+            n,
+            self.n_in,
+            n,
+            self.n_out,
+            Op::t(&self.weight, self.n_in),
+            Op::n(dy, n),
+            false,
+            par,
+        );
+        Ok(())
+    }
+
+    /// `grad.weight += dy x^T`, `grad.bias += sum_n dy`.
+    pub fn backward_params(
+        &self,
+        x: &[T],
+        dy: &[T],
+        n: usize,
+        grad: &mut Linear<T>,
+        par: Par,
+    ) -> Result<()> {
+        check_len("linear input", self.n_in * n, x.len())?;
+        check_len("linear output grad", self.n_out * n, dy.len())?;
+        check_len("linear weight grad", self.weight.len(), grad.weight.len())?;
+        check_len("linear bias grad", self.bias.len(), grad.bias.len())?;
+        gemm(
+            &mut grad.weight,
+            self.n_in,
+            self.n_out,
+            self.n_in,
+            n,
+            Op::n(dy, n),
+            Op::t(x, n),
+            true,
+            par,
+        );
+        accumulate_bias_grad(&mut grad.bias, dy, n);
+        Ok(())
+    }
+}
+
+/// 2-D convolution (cross-correlation), `W: [out, in, k, k]`, square kernel,
+/// stride `stride`, zero padding `pad`. Covers 3x3/s1/"same", 3x3/s2/p1 and
+/// 1x1 with stride 1 or 2.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Conv2d<T> {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel size.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on each side.
+    pub pad: usize,
+    /// `[out][in][k][k]` row-major.
+    pub weight: Vec<T>,
+    /// `[out]`.
+    pub bias: Vec<T>,
+}
+
+impl<T: Scalar> Conv2d<T> {
+    /// A zero-initialised layer.
+    pub fn new(cin: usize, cout: usize, k: usize, stride: usize, pad: usize) -> Self {
+        Conv2d {
+            cin,
+            cout,
+            k,
+            stride,
+            pad,
+            weight: vec![T::ZERO; cout * cin * k * k],
+            bias: vec![T::ZERO; cout],
+        }
+    }
+
+    /// Output height and width for an `h x w` input.
+    pub fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
+        let s = self.stride.max(1);
+        (
+            (h + 2 * self.pad).saturating_sub(self.k) / s + 1,
+            (w + 2 * self.pad).saturating_sub(self.k) / s + 1,
+        )
+    }
+
+    fn pointwise(&self) -> bool {
+        self.k == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    fn geom(&self, n: usize, h: usize, w: usize) -> Geom {
+        let (ho, wo) = self.out_hw(h, w);
+        Geom {
+            c: self.cin,
+            nt: n,
+            h,
+            w,
+            k: self.k,
+            s: self.stride.max(1),
+            p: self.pad,
+            ho,
+            wo,
+        }
+    }
+
+    fn check_io(
+        &self,
+        x_len: usize,
+        y_len: usize,
+        n: usize,
+        h: usize,
+        w: usize,
+        what: (&str, &str),
+    ) -> Result<()> {
+        let (ho, wo) = self.out_hw(h, w);
+        check_len(what.0, self.cin * n * h * w, x_len)?;
+        check_len(what.1, self.cout * n * ho * wo, y_len)
+    }
+
+    /// `y [cout][n*ho*wo] = conv(x [cin][n*h*w])` (CNHW layout).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        x: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        y: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_io(x.len(), y.len(), n, h, w, ("conv2d input", "conv2d output"))?;
+        let g = self.geom(n, h, w);
+        let ohw = g.ho * g.wo;
+        let ckk = self.cin * self.k * self.k;
+        if self.pointwise() {
+            gemm(
+                y,
+                n * ohw,
+                self.cout,
+                n * ohw,
+                self.cin,
+                Op::n(&self.weight, self.cin),
+                Op::n(x, n * h * w),
+                false,
+                par,
+            );
+        } else {
+            let cn = chunk_samples(ckk * ohw, n);
+            grow(cols, ckk * cn * ohw);
+            let mut n0 = 0;
+            while n0 < n {
+                let nc = cn.min(n - n0);
+                let cols = &mut cols[..ckk * nc * ohw];
+                im2col(x, &g, n0, nc, cols);
+                gemm(
+                    &mut y[n0 * ohw..],
+                    n * ohw,
+                    self.cout,
+                    nc * ohw,
+                    ckk,
+                    Op::n(&self.weight, ckk),
+                    Op::n(cols, nc * ohw),
+                    false,
+                    par,
+                );
+                n0 += nc;
+            }
+        }
+        add_bias(y, &self.bias, n * ohw);
+        Ok(())
+    }
+
+    /// Input VJP: `dx = conv(.)^T dy` (overwrites `dx`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_input(
+        &self,
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        dx: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_io(
+            dx.len(),
+            dy.len(),
+            n,
+            h,
+            w,
+            ("conv2d input grad", "conv2d output grad"),
+        )?;
+        let g = self.geom(n, h, w);
+        let ohw = g.ho * g.wo;
+        let ckk = self.cin * self.k * self.k;
+        if self.pointwise() {
+            gemm(
+                dx,
+                n * ohw,
+                self.cin,
+                n * ohw,
+                self.cout,
+                Op::t(&self.weight, self.cin),
+                Op::n(dy, n * ohw),
+                false,
+                par,
+            );
+            return Ok(());
+        }
+        let cn = chunk_samples(ckk * ohw, n);
+        grow(cols, ckk * cn * ohw);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let cols = &mut cols[..ckk * nc * ohw];
+            gemm(
+                cols,
+                nc * ohw,
+                ckk,
+                nc * ohw,
+                self.cout,
+                Op::t(&self.weight, ckk),
+                Op::n(&dy[n0 * ohw..], n * ohw),
+                false,
+                par,
+            );
+            zero_samples(dx, self.cin, n, h * w, n0, nc);
+            col2im_add(cols, &g, n0, nc, dx);
+            n0 += nc;
+        }
+        Ok(())
+    }
+
+    /// Accumulates `grad.weight += dy (im2col x)^T`, `grad.bias += sum dy`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_params(
+        &self,
+        x: &[T],
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        grad: &mut Conv2d<T>,
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_io(
+            x.len(),
+            dy.len(),
+            n,
+            h,
+            w,
+            ("conv2d input", "conv2d output grad"),
+        )?;
+        check_len("conv2d weight grad", self.weight.len(), grad.weight.len())?;
+        check_len("conv2d bias grad", self.bias.len(), grad.bias.len())?;
+        let g = self.geom(n, h, w);
+        let ohw = g.ho * g.wo;
+        let ckk = self.cin * self.k * self.k;
+        if self.pointwise() {
+            gemm(
+                &mut grad.weight,
+                self.cin,
+                self.cout,
+                self.cin,
+                n * ohw,
+                Op::n(dy, n * ohw),
+                Op::t(x, n * ohw),
+                true,
+                par,
+            );
+        } else {
+            let cn = chunk_samples(ckk * ohw, n);
+            grow(cols, ckk * cn * ohw);
+            let mut n0 = 0;
+            while n0 < n {
+                let nc = cn.min(n - n0);
+                let cols = &mut cols[..ckk * nc * ohw];
+                im2col(x, &g, n0, nc, cols);
+                gemm(
+                    &mut grad.weight,
+                    ckk,
+                    self.cout,
+                    ckk,
+                    nc * ohw,
+                    Op::n(&dy[n0 * ohw..], n * ohw),
+                    Op::t(cols, nc * ohw),
+                    true,
+                    par,
+                );
+                n0 += nc;
+            }
+        }
+        accumulate_bias_grad(&mut grad.bias, dy, n * ohw);
+        Ok(())
+    }
+}
+
+/// Transposed 2-D convolution, `W: [in, out, k, k]` (PyTorch layout), as used
+/// with `k = 4, stride = 2, pad = 1` (output `2H x 2W`):
+/// `out[o, s*iy - p + ky, s*ix - p + kx] += W[i, o, ky, kx] * in[i, iy, ix]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConvTranspose2d<T> {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel size.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Padding.
+    pub pad: usize,
+    /// `[in][out][k][k]` row-major.
+    pub weight: Vec<T>,
+    /// `[out]`.
+    pub bias: Vec<T>,
+}
+
+impl<T: Scalar> ConvTranspose2d<T> {
+    /// A zero-initialised layer.
+    pub fn new(cin: usize, cout: usize, k: usize, stride: usize, pad: usize) -> Self {
+        ConvTranspose2d {
+            cin,
+            cout,
+            k,
+            stride,
+            pad,
+            weight: vec![T::ZERO; cin * cout * k * k],
+            bias: vec![T::ZERO; cout],
+        }
+    }
+
+    /// Output size `(h-1)*s - 2p + k` (= `2h` for 4x4/s2/p1).
+    pub fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
+        let f = |v: usize| ((v.max(1) - 1) * self.stride + self.k).saturating_sub(2 * self.pad);
+        (f(h), f(w))
+    }
+
+    /// Geometry of the equivalent convolution read on the output side.
+    fn geom(&self, n: usize, h: usize, w: usize) -> Geom {
+        let (ho, wo) = self.out_hw(h, w);
+        Geom {
+            c: self.cout,
+            nt: n,
+            h: ho,
+            w: wo,
+            k: self.k,
+            s: self.stride.max(1),
+            p: self.pad,
+            ho: h,
+            wo: w,
+        }
+    }
+
+    fn check_io(
+        &self,
+        x_len: usize,
+        y_len: usize,
+        n: usize,
+        h: usize,
+        w: usize,
+        what: (&str, &str),
+    ) -> Result<()> {
+        let (ho, wo) = self.out_hw(h, w);
+        check_len(what.0, self.cin * n * h * w, x_len)?;
+        check_len(what.1, self.cout * n * ho * wo, y_len)
+    }
+
+    /// `y [cout][n*ho*wo] = convT(x [cin][n*h*w])`: one GEMM `W^T x` per chunk, then col2im.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        x: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        y: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_io(
+            x.len(),
+            y.len(),
+            n,
+            h,
+            w,
+            ("conv_transpose2d input", "conv_transpose2d output"),
+        )?;
+        let g = self.geom(n, h, w);
+        let hw = h * w;
+        let okk = self.cout * self.k * self.k;
+        let cn = chunk_samples(okk * hw, n);
+        grow(cols, okk * cn * hw);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let cols = &mut cols[..okk * nc * hw];
+            gemm(
+                cols,
+                nc * hw,
+                okk,
+                nc * hw,
+                self.cin,
+                Op::t(&self.weight, okk),
+                Op::n(&x[n0 * hw..], n * hw),
+                false,
+                par,
+            );
+            zero_samples(y, self.cout, n, g.h * g.w, n0, nc);
+            col2im_add(cols, &g, n0, nc, y);
+            n0 += nc;
+        }
+        add_bias(y, &self.bias, n * g.h * g.w);
+        Ok(())
+    }
+
+    /// Input VJP: `dx = W (im2col dy)` (overwrites `dx`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_input(
+        &self,
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        dx: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_io(
+            dx.len(),
+            dy.len(),
+            n,
+            h,
+            w,
+            (
+                "conv_transpose2d input grad",
+                "conv_transpose2d output grad",
+            ),
+        )?;
+        let g = self.geom(n, h, w);
+        let hw = h * w;
+        let okk = self.cout * self.k * self.k;
+        let cn = chunk_samples(okk * hw, n);
+        grow(cols, okk * cn * hw);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let cols = &mut cols[..okk * nc * hw];
+            im2col(dy, &g, n0, nc, cols);
+            gemm(
+                &mut dx[n0 * hw..],
+                n * hw,
+                self.cin,
+                nc * hw,
+                okk,
+                Op::n(&self.weight, okk),
+                Op::n(cols, nc * hw),
+                false,
+                par,
+            );
+            n0 += nc;
+        }
+        Ok(())
+    }
+
+    /// Accumulates `grad.weight += x (im2col dy)^T`, `grad.bias += sum dy`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_params(
+        &self,
+        x: &[T],
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        grad: &mut ConvTranspose2d<T>,
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_io(
+            x.len(),
+            dy.len(),
+            n,
+            h,
+            w,
+            ("conv_transpose2d input", "conv_transpose2d output grad"),
+        )?;
+        check_len(
+            "conv_transpose2d weight grad",
+            self.weight.len(),
+            grad.weight.len(),
+        )?;
+        check_len(
+            "conv_transpose2d bias grad",
+            self.bias.len(),
+            grad.bias.len(),
+        )?;
+        let g = self.geom(n, h, w);
+        let hw = h * w;
+        let okk = self.cout * self.k * self.k;
+        let cn = chunk_samples(okk * hw, n);
+        grow(cols, okk * cn * hw);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let cols = &mut cols[..okk * nc * hw];
+            im2col(dy, &g, n0, nc, cols);
+            gemm(
+                &mut grad.weight,
+                okk,
+                self.cin,
+                okk,
+                nc * hw,
+                Op::n(&x[n0 * hw..], n * hw),
+                Op::t(cols, nc * hw),
+                true,
+                par,
+            );
+            n0 += nc;
+        }
+        accumulate_bias_grad(&mut grad.bias, dy, n * g.h * g.w);
+        Ok(())
+    }
+}
+
+/// Positional norm: LayerNorm over the `c` channels at each pixel
+/// (`eps = 1e-5`, biased variance), then `gamma[c] * xhat + beta[c]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerNorm<T> {
+    /// Channels.
+    pub c: usize,
+    /// Variance epsilon.
+    pub eps: f64,
+    /// Scale `[c]`.
+    pub gamma: Vec<T>,
+    /// Shift `[c]`.
+    pub beta: Vec<T>,
+}
+
+impl<T: Scalar> LayerNorm<T> {
+    /// Identity-initialised norm (`gamma = 1`, `beta = 0`, `eps = 1e-5`).
+    pub fn new(c: usize) -> Self {
+        LayerNorm {
+            c,
+            eps: 1e-5,
+            gamma: vec![T::ONE; c],
+            beta: vec![T::ZERO; c],
+        }
+    }
+
+    /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y`, the
+    /// normalised input `xhat [c][p]` and `rstd [p] = 1/sqrt(var + eps)`
+    /// (both cached for the backward pass).
+    pub fn forward(
+        &self,
+        x: &[T],
+        p: usize,
+        y: &mut [T],
+        xhat: &mut [T],
+        rstd: &mut [T],
+    ) -> Result<()> {
+        let c = self.c;
+        check_len("layer-norm input", c * p, x.len())?;
+        check_len("layer-norm output", c * p, y.len())?;
+        check_len("layer-norm xhat cache", c * p, xhat.len())?;
+        check_len("layer-norm rstd cache", p, rstd.len())?;
+        let inv_c = T::from_f64(1.0 / c as f64);
+        // mean -> rstd (temporarily)
+        rstd.fill(T::ZERO);
+        for ci in 0..c {
+            for (m, &v) in rstd.iter_mut().zip(&x[ci * p..(ci + 1) * p]) {
+                *m += v;
+            }
+        }
+        for m in rstd.iter_mut() {
+            *m *= inv_c;
+        }
+        for ci in 0..c {
+            for ((d, &v), &m) in xhat[ci * p..(ci + 1) * p]
+                .iter_mut()
+                .zip(&x[ci * p..(ci + 1) * p])
+                .zip(rstd.iter())
+            {
+                *d = v - m;
+            }
+        }
+        rstd.fill(T::ZERO);
+        for ci in 0..c {
+            for (s, &d) in rstd.iter_mut().zip(&xhat[ci * p..(ci + 1) * p]) {
+                *s += d * d;
+            }
+        }
+        let eps = T::from_f64(self.eps);
+        for s in rstd.iter_mut() {
+            *s = T::ONE / (*s * inv_c + eps).sqrt_s();
+        }
+        for ci in 0..c {
+            let (g, b) = (self.gamma[ci], self.beta[ci]);
+            let xh = &mut xhat[ci * p..(ci + 1) * p];
+            let yy = &mut y[ci * p..(ci + 1) * p];
+            for ((d, o), &r) in xh.iter_mut().zip(yy.iter_mut()).zip(rstd.iter()) {
+                *d *= r;
+                *o = *d * g + b;
+            }
+        }
+        Ok(())
+    }
+
+    /// Input VJP: `dx = rstd * (g - mean_c g - xhat * mean_c(g * xhat))`
+    /// with `g = gamma * dy`. `s1`, `s2` are scratch of length `p`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_input(
+        &self,
+        dy: &[T],
+        xhat: &[T],
+        rstd: &[T],
+        p: usize,
+        dx: &mut [T],
+        s1: &mut [T],
+        s2: &mut [T],
+    ) -> Result<()> {
+        let c = self.c;
+        check_len("layer-norm output grad", c * p, dy.len())?;
+        check_len("layer-norm xhat cache", c * p, xhat.len())?;
+        check_len("layer-norm rstd cache", p, rstd.len())?;
+        check_len("layer-norm input grad", c * p, dx.len())?;
+        check_len("layer-norm scratch", 2 * p, s1.len() + s2.len())?;
+        s1.fill(T::ZERO);
+        s2.fill(T::ZERO);
+        for ci in 0..c {
+            let g = self.gamma[ci];
+            let d = &dy[ci * p..(ci + 1) * p];
+            let xh = &xhat[ci * p..(ci + 1) * p];
+            for (((a, b), &dv), &xv) in s1.iter_mut().zip(s2.iter_mut()).zip(d).zip(xh) {
+                let gv = dv * g;
+                *a += gv;
+                *b += gv * xv;
+            }
+        }
+        let inv_c = T::from_f64(1.0 / c as f64);
+        for (a, b) in s1.iter_mut().zip(s2.iter_mut()) {
+            *a *= inv_c;
+            *b *= inv_c;
+        }
+        for ci in 0..c {
+            let g = self.gamma[ci];
+            let d = &dy[ci * p..(ci + 1) * p];
+            let xh = &xhat[ci * p..(ci + 1) * p];
+            let o = &mut dx[ci * p..(ci + 1) * p];
+            for (((((ov, &dv), &xv), &r), &a), &b) in o
+                .iter_mut()
+                .zip(d)
+                .zip(xh)
+                .zip(rstd)
+                .zip(s1.iter())
+                .zip(s2.iter())
+            {
+                *ov = r * (dv * g - a - xv * b);
+            }
+        }
+        Ok(())
+    }
+
+    /// Accumulates `grad.gamma += sum_p dy * xhat`, `grad.beta += sum_p dy`.
+    pub fn backward_params(
+        &self,
+        dy: &[T],
+        xhat: &[T],
+        p: usize,
+        grad: &mut LayerNorm<T>,
+    ) -> Result<()> {
+        let c = self.c;
+        check_len("layer-norm output grad", c * p, dy.len())?;
+        check_len("layer-norm xhat cache", c * p, xhat.len())?;
+        check_len("layer-norm gamma grad", c, grad.gamma.len())?;
+        check_len("layer-norm beta grad", c, grad.beta.len())?;
+        for ci in 0..c {
+            let d = &dy[ci * p..(ci + 1) * p];
+            let xh = &xhat[ci * p..(ci + 1) * p];
+            let sg: f64 = d.iter().zip(xh).map(|(&a, &b)| (a * b).to_f64()).sum();
+            let sb: f64 = d.iter().map(|v| v.to_f64()).sum();
+            grad.gamma[ci] += T::from_f64(sg);
+            grad.beta[ci] += T::from_f64(sb);
+        }
+        Ok(())
+    }
+}
+
+/// ReLU in place: `x = max(x, 0)`.
+pub fn relu_inplace<T: Scalar>(x: &mut [T]) {
+    for v in x {
+        *v = v.max_s(T::ZERO);
+    }
+}
+
+/// ReLU VJP in place given the ReLU's *output* `y`: `dy *= (y > 0)`
+/// (the gradient is 1 where the input is > 0, and input > 0 iff output > 0).
+pub fn relu_backward_inplace<T: Scalar>(dy: &mut [T], y: &[T]) -> Result<()> {
+    check_len("relu grad", y.len(), dy.len())?;
+    for (d, &v) in dy.iter_mut().zip(y) {
+        if v <= T::ZERO {
+            *d = T::ZERO;
+        }
+    }
+    Ok(())
+}
+
+/// Nearest-neighbour x2 upsampling of CNHW `x [c][n][h][w]`, *added* into
+/// `y [c][n][2h][2w]` when `accumulate`, else written.
+pub fn upsample2_nearest<T: Scalar>(
+    x: &[T],
+    cn: usize,
+    h: usize,
+    w: usize,
+    y: &mut [T],
+    accumulate: bool,
+) -> Result<()> {
+    check_len("upsample input", cn * h * w, x.len())?;
+    check_len("upsample output", cn * 4 * h * w, y.len())?;
+    let w2 = 2 * w;
+    for i in 0..cn {
+        let src = &x[i * h * w..(i + 1) * h * w];
+        let dst = &mut y[i * 4 * h * w..(i + 1) * 4 * h * w];
+        for yy in 0..2 * h {
+            let srow = &src[(yy / 2) * w..(yy / 2 + 1) * w];
+            let drow = &mut dst[yy * w2..(yy + 1) * w2];
+            for (xx, d) in drow.iter_mut().enumerate() {
+                let v = srow[xx / 2];
+                if accumulate {
+                    *d += v;
+                } else {
+                    *d = v;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// VJP of [`upsample2_nearest`]: `dx[c][n][y][x] = sum of the 2x2 block of dy`.
+pub fn upsample2_nearest_backward<T: Scalar>(
+    dy: &[T],
+    cn: usize,
+    h: usize,
+    w: usize,
+    dx: &mut [T],
+) -> Result<()> {
+    check_len("upsample output grad", cn * 4 * h * w, dy.len())?;
+    check_len("upsample input grad", cn * h * w, dx.len())?;
+    let w2 = 2 * w;
+    for i in 0..cn {
+        let src = &dy[i * 4 * h * w..(i + 1) * 4 * h * w];
+        let dst = &mut dx[i * h * w..(i + 1) * h * w];
+        for yy in 0..h {
+            for xx in 0..w {
+                let a = 2 * yy * w2 + 2 * xx;
+                dst[yy * w + xx] = src[a] + src[a + 1] + src[a + w2] + src[a + w2 + 1];
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Global average pool of CNHW `x [c][n][hw]` into `y [c][n]`.
+pub fn global_avg_pool<T: Scalar>(x: &[T], cn: usize, hw: usize, y: &mut [T]) -> Result<()> {
+    check_len("avg-pool input", cn * hw, x.len())?;
+    check_len("avg-pool output", cn, y.len())?;
+    let inv = T::from_f64(1.0 / hw as f64);
+    for (i, o) in y.iter_mut().enumerate() {
+        let mut s = T::ZERO;
+        for &v in &x[i * hw..(i + 1) * hw] {
+            s += v;
+        }
+        *o = s * inv;
+    }
+    Ok(())
+}
+
+/// VJP of [`global_avg_pool`]: `dx = dy / hw` broadcast.
+pub fn global_avg_pool_backward<T: Scalar>(
+    dy: &[T],
+    cn: usize,
+    hw: usize,
+    dx: &mut [T],
+) -> Result<()> {
+    check_len("avg-pool output grad", cn, dy.len())?;
+    check_len("avg-pool input grad", cn * hw, dx.len())?;
+    let inv = T::from_f64(1.0 / hw as f64);
+    for (i, &d) in dy.iter().enumerate() {
+        dx[i * hw..(i + 1) * hw].fill(d * inv);
+    }
+    Ok(())
+}
+
+/// Converts `n` samples of `c x hw` from NCHW (per-sample row-major) to CNHW.
+pub fn nchw_to_cnhw<T: Copy>(src: &[T], n: usize, c: usize, hw: usize, dst: &mut [T]) {
+    for ni in 0..n {
+        for ci in 0..c {
+            dst[(ci * n + ni) * hw..(ci * n + ni + 1) * hw]
+                .copy_from_slice(&src[(ni * c + ci) * hw..(ni * c + ci + 1) * hw]);
+        }
+    }
+}
+
+/// Converts `n` samples of `c x hw` from CNHW to NCHW.
+pub fn cnhw_to_nchw<T: Copy>(src: &[T], n: usize, c: usize, hw: usize, dst: &mut [T]) {
+    for ni in 0..n {
+        for ci in 0..c {
+            dst[(ni * c + ci) * hw..(ni * c + ci + 1) * hw]
+                .copy_from_slice(&src[(ci * n + ni) * hw..(ci * n + ni + 1) * hw]);
+        }
+    }
+}

@@ -1,0 +1,16 @@
+//! placeholder
+pub mod arch;
+pub mod block;
+pub mod error;
+mod gemm;
+pub mod import;
+pub mod layers;
+pub mod nets;
+pub mod rng;
+pub mod scalar;
+
+pub use arch::Architecture;
+pub use error::{Error, Result};
+pub use faer::Par;
+pub use nets::{Decoder, DecoderWorkspace, Encoder, EncoderWorkspace, Vae};
+pub use scalar::Scalar;

@@ -1,0 +1,73 @@
+//! The floating-point types the layers are generic over.
+//!
+//! The network runs in `f32`; `f64` exists so that finite-difference tests
+//! of the analytic gradients are not drowned by rounding noise.
+
+use faer::traits::RealField;
+
+/// A real scalar the layers can compute in: `f32` (production) or `f64` (tests).
+pub trait Scalar:
+    RealField + Copy + Default + Send + Sync + std::fmt::Debug + std::ops::Neg<Output = Self> + 'static
+{
+    /// 0.
+    const ZERO: Self;
+    /// 1.
+    const ONE: Self;
+    /// Conversion from `f64` (rounding for `f32`).
+    fn from_f64(x: f64) -> Self;
+    /// Conversion from `f32` (exact).
+    fn from_f32(x: f32) -> Self;
+    /// Conversion to `f64` (exact).
+    fn to_f64(self) -> f64;
+    /// Conversion to `f32` (rounding for `f64`).
+    fn to_f32(self) -> f32;
+    /// Square root.
+    fn sqrt_s(self) -> Self;
+    /// Exponential.
+    fn exp_s(self) -> Self;
+    /// Larger of two values.
+    fn max_s(self, other: Self) -> Self;
+}
+
+macro_rules! impl_scalar {
+    ($t:ty) => {
+        impl Scalar for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            #[inline(always)]
+            fn from_f64(x: f64) -> Self {
+                x as $t
+            }
+            #[inline(always)]
+            fn from_f32(x: f32) -> Self {
+                x as $t
+            }
+            #[inline(always)]
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+            #[inline(always)]
+            fn to_f32(self) -> f32 {
+                self as f32
+            }
+            #[inline(always)]
+            fn sqrt_s(self) -> Self {
+                self.sqrt()
+            }
+            #[inline(always)]
+            fn exp_s(self) -> Self {
+                self.exp()
+            }
+            #[inline(always)]
+            fn max_s(self, other: Self) -> Self {
+                if self > other {
+                    self
+                } else {
+                    other
+                }
+            }
+        }
+    };
+}
+impl_scalar!(f32);
+impl_scalar!(f64);
