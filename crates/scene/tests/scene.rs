@@ -1,0 +1,284 @@
+//! Geometry, rendering and world tests of the scene crate.
+
+use aif_scene::*;
+use proptest::prelude::*;
+
+/// Centre of the image ellipse of a sphere (exact perspective): a sphere of
+/// angular radius alpha whose centre is theta off the optical axis images to
+/// an ellipse centred at f (tan(theta + alpha) + tan(theta - alpha)) / 2 from
+/// the principal point, along the radial direction; plus its half major axis.
+fn ellipse(cam: &Camera, centre: [f64; 3], o: Orientation) -> (f64, f64, f64) {
+    let c = cam.to_camera(centre, o);
+    let f = cam.focal_px();
+    let dist = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+    let theta = c[1].hypot(c[2]).atan2(c[0]);
+    let alpha = (0.5 / dist).asin();
+    let p = cam.project(centre, o).unwrap().unwrap();
+    let (rp, rc) = (
+        f * theta.tan(),
+        f * ((theta + alpha).tan() + (theta - alpha).tan()) / 2.0,
+    );
+    let scale = if rp > 1e-9 { rc / rp } else { 1.0 };
+    let half_major = f * ((theta + alpha).tan() - (theta - alpha).tan()) / 2.0;
+    (
+        16.0 + (p.u - 16.0) * scale,
+        16.0 + (p.v - 16.0) * scale,
+        half_major,
+    )
+}
+
+/// A red sphere at distance `d` along the ray through pixel `(pu, pv)`.
+fn sphere_at_pixel(cam: &Camera, pu: f64, pv: f64, d: f64, o: Orientation) -> [f64; 3] {
+    let r = cam.ray(pu, pv, o);
+    [
+        cam.position[0] + d * r[0],
+        cam.position[1] + d * r[1],
+        cam.position[2] + d * r[2],
+    ]
+}
+
+fn centroid_px(image: &[f32], cam: &Camera) -> [f64; 2] {
+    let [u, v] = red_centroid(image, cam).expect("red in view");
+    cam.to_pixel(u, v)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// Whole view, orientations within +-40 deg, fully visible spheres: the
+    /// red centroid of the render is the centre of the sphere's image (the
+    /// exact perspective ellipse) within 0.1 px, and the projected 3-D centre
+    /// within 0.3 px wherever perspective leaves it there (distance >= 4, the
+    /// experiments' range, and projected centre within 12 px of the image
+    /// centre; farther out the ellipse centre moves outward by up to ~0.45 px:
+    /// geometry, not rendering error).
+    #[test]
+    fn red_centroid_matches_the_projection(
+        pu in 0.5f64..31.5, pv in 0.5f64..31.5, d in 3.0f64..7.0,
+        pitch in -40.0f64..40.0, yaw in -40.0f64..40.0,
+    ) {
+        let o = Orientation::new(pitch, yaw).unwrap();
+        let mut scene = Scene::paper();
+        let cam = scene.camera;
+        let c = sphere_at_pixel(&cam, pu, pv, d, o);
+        let (eu, ev, r) = ellipse(&cam, c, o);
+        prop_assume!(eu - r > 0.5 && eu + r < 31.5 && ev - r > 0.5 && ev + r < 31.5);
+        scene.set_position(0, c).unwrap();
+        let img = scene.render_image(o).unwrap();
+        let [u, v] = centroid_px(&img, &cam);
+        prop_assert!((u - eu).hypot(v - ev) < 0.1, "centroid ({u}, {v}) vs ellipse centre ({eu}, {ev})");
+        if d >= 4.0 && (pu - 16.0).hypot(pv - 16.0) <= 12.0 {
+            prop_assert!((u - pu).hypot(v - pv) < 0.3, "centroid ({u}, {v}) vs projected ({pu}, {pv})");
+        }
+    }
+
+    /// Turning the camera to the exact gimbal angles of a visible sphere's
+    /// pixel centres it within 0.5 px (measured on the render).
+    #[test]
+    fn turning_to_a_sphere_centres_it(
+        pu in 2.0f64..30.0, pv in 2.0f64..30.0, d in 3.5f64..7.0,
+        pitch in -40.0f64..40.0, yaw in -40.0f64..40.0,
+    ) {
+        let o = Orientation::new(pitch, yaw).unwrap();
+        let mut scene = Scene::paper();
+        let cam = scene.camera;
+        let c = sphere_at_pixel(&cam, pu, pv, d, o);
+        scene.set_position(0, c).unwrap();
+        let turned = cam.turn_to_centre(pu, pv, o);
+        let img = scene.render_image(turned).unwrap();
+        let [u, v] = centroid_px(&img, &cam);
+        prop_assert!((u - 16.0).hypot(v - 16.0) < 0.5, "after the turn the sphere is at ({u}, {v})");
+    }
+}
+
+/// The reference's independent pitch/yaw offsets (used by the agent) from
+/// the zero orientation: exact on the axes, and the residual of about 1 px
+/// MODEL.md section 1 mentions elsewhere (at most 1.5 px within 14 px of
+/// the centre, the reach task's range).
+#[test]
+fn independent_offsets_leave_a_small_residual() {
+    let cam = Camera::default();
+    let o = Orientation::default();
+    let mut worst: f64 = 0.0;
+    for i in 0..=28 {
+        for j in 0..=28 {
+            let (pu, pv) = (2.0 + i as f64, 2.0 + j as f64);
+            if (pu - 16.0).hypot(pv - 16.0) > 14.0 {
+                continue;
+            }
+            let c = sphere_at_pixel(&cam, pu, pv, 5.0, o);
+            let turned = cam.pixel_offset_deg(pu, pv);
+            let p = cam.project(c, turned).unwrap().unwrap();
+            let residual = (p.u - 16.0).hypot(p.v - 16.0);
+            if pu == 16.0 || pv == 16.0 {
+                assert!(
+                    residual < 1e-9,
+                    "on an axis the offsets are exact: {residual}"
+                );
+            }
+            worst = worst.max(residual);
+        }
+    }
+    println!("independent offsets: worst residual {worst:.3} px within 14 px");
+    assert!(worst < 1.5, "{worst}");
+}
+
+#[test]
+fn projection_and_sign_conventions() {
+    let cam = Camera::default();
+    assert!((cam.focal_px() - 19.07).abs() < 0.005);
+    let o = Orientation::default();
+    let p = cam.project([4.0, 1.0, 0.0], o).unwrap().unwrap();
+    // u = 16 + f (-y)/x, v = 16 + f (-(z - 1))/x
+    assert!((p.u - (16.0 - cam.focal_px() / 4.0)).abs() < 1e-12);
+    assert!((p.v - (16.0 + cam.focal_px() / 4.0)).abs() < 1e-12);
+    assert!(
+        cam.project(ABSENT_POSITION, o).unwrap().is_none(),
+        "behind the camera"
+    );
+    // Positive yaw turns left: a point to the left moves right in the image.
+    let left = cam
+        .project(
+            [4.0, 1.0, 1.0],
+            Orientation {
+                pitch_deg: 0.0,
+                yaw_deg: 10.0,
+            },
+        )
+        .unwrap()
+        .unwrap();
+    assert!(left.u > cam.project([4.0, 1.0, 1.0], o).unwrap().unwrap().u);
+    // Positive pitch looks down: a point below moves up in the image.
+    let low = cam
+        .project(
+            [4.0, 0.0, 0.0],
+            Orientation {
+                pitch_deg: 10.0,
+                yaw_deg: 0.0,
+            },
+        )
+        .unwrap()
+        .unwrap();
+    assert!(low.v < cam.project([4.0, 0.0, 0.0], o).unwrap().unwrap().v);
+    // Normalized coordinates.
+    assert_eq!(cam.to_normalized(16.0, 0.0), [0.0, -1.0]);
+    assert_eq!(cam.to_pixel(1.0, 0.0), [32.0, 16.0]);
+    // Offsets: right of centre -> negative yaw; below -> positive pitch.
+    let off = cam.pixel_offset_deg(24.0, 24.0);
+    assert!(off.yaw_deg < 0.0 && off.pitch_deg > 0.0);
+}
+
+/// The intention layer's copy of the pixel -> angle rule agrees with the camera's.
+#[test]
+fn intentions_pinhole_agrees_with_the_camera() {
+    let cam = Camera::default();
+    let pinhole = aif_intentions::PinholeAngles::default();
+    for i in 0..=20 {
+        for j in 0..=20 {
+            let (un, vn) = (-1.0 + 0.1 * i as f64, -1.0 + 0.1 * j as f64);
+            let [u, v] = cam.to_pixel(un, vn);
+            let a = cam.pixel_offset_deg(u, v);
+            let [pitch, yaw] = pinhole.offset_deg(un, vn);
+            assert!((a.pitch_deg - pitch).abs() < 1e-9 && (a.yaw_deg - yaw).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn absent_sphere_renders_the_empty_background() {
+    let scene = Scene::paper();
+    let img = scene.render_image(Orientation::default()).unwrap();
+    assert!(img.iter().all(|&v| (v - 0.8).abs() < 1e-6));
+    assert!(red_centroid(&img, &scene.camera).is_none());
+}
+
+/// Anti-aliasing makes the image a continuous function of the position:
+/// no pixel jumps when the sphere moves a little. Each sub-sample's coverage
+/// ramps over one sub-pixel (0.25 px, 0.052 world units at distance 4), so
+/// a move of delta changes a pixel by at most ~delta / 0.052 x (1 - 0.8 + 0.8)
+/// = 19 delta; a discontinuity would show as a jump of 1/16 per sub-sample.
+#[test]
+fn image_is_continuous_in_position() {
+    let mut scene = Scene::paper();
+    let o = Orientation::default();
+    let delta = 1e-3;
+    let mut prev: Option<Vec<f32>> = None;
+    let mut worst: f32 = 0.0;
+    for k in 0..300 {
+        let y = 0.3 + delta * k as f64;
+        scene.set_position(0, [4.0, y, 1.2]).unwrap();
+        let img = scene.render_image(o).unwrap();
+        if let Some(p) = &prev {
+            let step = p
+                .iter()
+                .zip(&img)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            worst = worst.max(step);
+        }
+        prev = Some(img);
+    }
+    println!("largest pixel change per {delta} move: {worst}");
+    assert!(worst > 0.0 && worst < 25.0 * delta as f32, "{worst}");
+}
+
+#[test]
+fn non_finite_inputs_are_errors() {
+    let mut scene = Scene::paper();
+    assert!(scene.set_position(0, [f64::NAN, 0.0, 0.0]).is_err());
+    assert!(
+        scene.set_position(3, [1.0, 0.0, 0.0]).is_err(),
+        "no such object"
+    );
+    assert!(Orientation::new(f64::INFINITY, 0.0).is_err());
+    let bad = Orientation {
+        pitch_deg: f64::NAN,
+        yaw_deg: 0.0,
+    };
+    assert!(scene.render_image(bad).is_err());
+    assert!(scene
+        .camera
+        .project([f64::NAN, 0.0, 0.0], Orientation::default())
+        .is_err());
+    let mut small = vec![0.0; 10];
+    assert!(scene.render(Orientation::default(), &mut small).is_err());
+    scene.objects[0].radius = -1.0;
+    assert!(scene.render_image(Orientation::default()).is_err());
+    let mut world = SimulatedWorld::new(Scene::paper(), ACTION_NOISE_VARIANCE, 1).unwrap();
+    assert!(world.act([f64::NAN, 0.0], 0.4).is_err());
+    assert!(world.act([0.0, 0.0], f64::INFINITY).is_err());
+    assert!(world
+        .set_cue(Cue {
+            u_n: f64::NAN,
+            v_n: 0.0,
+            strength: 1.0
+        })
+        .is_err());
+    assert!(SimulatedWorld::new(Scene::paper(), -1.0, 1).is_err());
+}
+
+#[test]
+fn world_senses_and_acts_deterministically() {
+    let run = |seed| {
+        let mut w = SimulatedWorld::new(Scene::paper(), ACTION_NOISE_VARIANCE, seed).unwrap();
+        w.set_object_position(0, [4.0, 0.5, 1.0]).unwrap();
+        w.set_cue(Cue::at(0.2, -0.1)).unwrap();
+        for _ in 0..10 {
+            w.act([1.0, -2.0], 0.4).unwrap();
+        }
+        let s = w.sense().unwrap();
+        (s.camera, s.cue, s.image.to_vec())
+    };
+    let (a, cue, img) = run(5);
+    let (b, _, img_b) = run(5);
+    assert_eq!(a, b, "same seed, same trajectory");
+    assert_eq!(img, img_b);
+    assert_eq!(cue.to_array(), [0.2, -0.1, 1.0]);
+    // 10 steps of 0.4 x (1, -2) plus small noise.
+    assert!(
+        (a.pitch_deg - 4.0).abs() < 0.1 && (a.yaw_deg + 8.0).abs() < 0.1,
+        "{a:?}"
+    );
+    assert_ne!(run(6).0, a, "another seed, another noise draw");
+    assert_eq!(Cue::off().to_array(), [0.0; 3]);
+}
