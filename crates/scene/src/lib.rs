@@ -8,7 +8,7 @@
 //! the red centroid `r(s)` ([`red_centroid`]), the cue sense ([`Cue`]), and
 //! the [`World`] trait with the simulated scene as its first implementation
 //! ([`SimulatedWorld`]), so that a recorded or live camera could take its
-//! place.
+//! place, and the labelled training images of the VAE ([`TrainingSampler`]).
 //!
 //! It must not know about: beliefs, free energy, networks, experiments. (The
 //! red centroid is the precision layer's salience detector, re-exported here
@@ -29,11 +29,13 @@
 //! ```
 
 mod camera;
+mod dataset;
 mod error;
 mod scene;
 mod world;
 
 pub use camera::{Camera, Orientation, PixelPoint};
+pub use dataset::{SampleInfo, SamplingConfig, TrainingSampler, LABEL_LEN};
 pub use error::{Result, SceneError};
 pub use scene::{Scene, Sphere, ABSENT_POSITION, GREY, RED};
 pub use world::{Cue, Senses, SimulatedWorld, World, ACTION_NOISE_VARIANCE};

@@ -282,3 +282,60 @@ fn world_senses_and_acts_deterministically() {
     assert_ne!(run(6).0, a, "another seed, another noise draw");
     assert_eq!(Cue::off().to_array(), [0.0; 3]);
 }
+
+#[test]
+fn training_sampler_is_seeded_and_labelled() {
+    let cfg = SamplingConfig::default();
+    let mut a = TrainingSampler::new(cfg, 11).unwrap();
+    let mut b = TrainingSampler::new(cfg, 11).unwrap();
+    let (mut ia, mut la, mut ib, mut lb) = (vec![], vec![], vec![], vec![]);
+    a.batch(64, &mut ia, &mut la).unwrap();
+    b.batch(64, &mut ib, &mut lb).unwrap();
+    assert_eq!((ia.clone(), la.clone()), (ib, lb), "same seed, same data");
+    let cam = Camera::default();
+    let (mut absent, mut checked) = (0, 0);
+    for k in 0..64 {
+        let img = &ia[k * 3072..(k + 1) * 3072];
+        let l = &la[k * 8..(k + 1) * 8];
+        assert!(l[3..].iter().all(|&v| v == 0.0));
+        if l[2] < 0.0 {
+            absent += 1;
+            assert!(
+                img.iter().all(|&v| (v - 0.8).abs() < 1e-6),
+                "absent images are empty"
+            );
+            assert_eq!((l[0], l[1]), (0.0, 0.0));
+        } else {
+            let [u, v] = cam.to_pixel(l[0] as f64, l[1] as f64);
+            assert!((-2.0..=34.0).contains(&u) && (-2.0..=34.0).contains(&v));
+            // A fully visible sphere's centroid is near its label.
+            if (4.0..28.0).contains(&u) && (4.0..28.0).contains(&v) {
+                let [cu, cv] = {
+                    let [a, b] = red_centroid(img, &cam).unwrap();
+                    cam.to_pixel(a, b)
+                };
+                assert!(
+                    (cu - u).hypot(cv - v) < 0.6,
+                    "label ({u}, {v}) vs centroid ({cu}, {cv})"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(absent > 3 && absent < 30, "{absent} absent of 64");
+    assert!(checked > 5);
+    assert!(SamplingConfig {
+        absent_fraction: 1.5,
+        ..cfg
+    }
+    .validate()
+    .is_err());
+    assert!(TrainingSampler::new(
+        SamplingConfig {
+            distance_range: [0.5, 2.0],
+            ..cfg
+        },
+        0
+    )
+    .is_err());
+}

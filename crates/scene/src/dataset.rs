@@ -1,0 +1,185 @@
+//! Labelled training images for the VAE, streamed from a seeded generator.
+//!
+//! Labels (MODEL.md section 7): `y = (u_n, v_n, presence, 0, 0, 0, 0, 0)`,
+//! with `(u_n, v_n)` the normalized projection of the sphere's centre and
+//! presence +1 when that centre projects within `[-2, 34]` px; an image with
+//! no sphere is labelled `(0, 0, -1, 0, ...)`. The distribution is documented
+//! in `docs/training-data.md`.
+
+use crate::camera::Orientation;
+use crate::error::{Result, SceneError};
+use crate::scene::{Scene, Sphere, ABSENT_POSITION};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Length of a label vector (the latent size of the paper's VAE).
+pub const LABEL_LEN: usize = 8;
+
+/// The sampling distribution of the training images.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplingConfig {
+    /// Fraction of images with no sphere.
+    pub absent_fraction: f64,
+    /// Range of the projected centre in pixels, both axes (`[-2, 34]`: the
+    /// presence window, so partly visible spheres are included).
+    pub centre_range_px: [f64; 2],
+    /// Range of the sphere's distance from the camera (the Posner and reach
+    /// targets lie at 4.0 .. 5.83).
+    pub distance_range: [f64; 2],
+    /// Fraction of images taken from a turned camera (the reach task).
+    pub turned_fraction: f64,
+    /// Largest |pitch| and |yaw| of a turned camera, degrees.
+    pub max_turn_deg: f64,
+}
+
+impl Default for SamplingConfig {
+    fn default() -> Self {
+        Self {
+            absent_fraction: 0.2,
+            centre_range_px: [-2.0, 34.0],
+            distance_range: [3.8, 6.0],
+            turned_fraction: 0.5,
+            max_turn_deg: 30.0,
+        }
+    }
+}
+
+impl SamplingConfig {
+    /// Checks the ranges.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |name: &str, reason: String| {
+            Err(SceneError::InvalidParameter {
+                name: name.into(),
+                reason,
+            })
+        };
+        for (name, f) in [
+            ("absent_fraction", self.absent_fraction),
+            ("turned_fraction", self.turned_fraction),
+        ] {
+            if !(0.0..=1.0).contains(&f) {
+                return bad(name, format!("must be in [0, 1], got {f}"));
+            }
+        }
+        let [lo, hi] = self.centre_range_px;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return bad("centre_range_px", format!("{lo} .. {hi}"));
+        }
+        let [lo, hi] = self.distance_range;
+        if !(lo.is_finite() && hi.is_finite() && 1.0 < lo && lo < hi) {
+            return bad(
+                "distance_range",
+                format!("{lo} .. {hi} (need 1 < lo < hi: outside the sphere)"),
+            );
+        }
+        if !(self.max_turn_deg.is_finite() && (0.0..=80.0).contains(&self.max_turn_deg)) {
+            return bad(
+                "max_turn_deg",
+                format!("{} (need 0 ..= 80)", self.max_turn_deg),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// One labelled sample's geometry (what was drawn).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleInfo {
+    /// Camera orientation.
+    pub orientation: Orientation,
+    /// Sphere centre (the absent position when no sphere).
+    pub centre: [f64; 3],
+    /// The label.
+    pub label: [f32; LABEL_LEN],
+}
+
+/// Streams labelled renders of the paper's scene from a seeded generator:
+/// the same seed gives the same images in the same order.
+#[derive(Debug, Clone)]
+pub struct TrainingSampler {
+    scene: Scene,
+    config: SamplingConfig,
+    rng: ChaCha8Rng,
+}
+
+impl TrainingSampler {
+    /// A sampler over the paper's scene.
+    pub fn new(config: SamplingConfig, seed: u64) -> Result<Self> {
+        config.validate()?;
+        Ok(Self {
+            scene: Scene::paper(),
+            config,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        })
+    }
+
+    /// The scene (camera) the sampler renders.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// Draws the geometry of the next sample without rendering it.
+    pub fn next_info(&mut self) -> SampleInfo {
+        let c = self.config;
+        let cam = self.scene.camera;
+        let turn = if self.rng.random::<f64>() < c.turned_fraction {
+            let m = c.max_turn_deg;
+            Orientation {
+                pitch_deg: self.rng.random_range(-m..=m),
+                yaw_deg: self.rng.random_range(-m..=m),
+            }
+        } else {
+            Orientation::default()
+        };
+        if self.rng.random::<f64>() < c.absent_fraction {
+            let mut label = [0.0; LABEL_LEN];
+            label[2] = -1.0;
+            return SampleInfo {
+                orientation: turn,
+                centre: ABSENT_POSITION,
+                label,
+            };
+        }
+        let [lo, hi] = c.centre_range_px;
+        let (pu, pv) = (self.rng.random_range(lo..hi), self.rng.random_range(lo..hi));
+        let [dlo, dhi] = c.distance_range;
+        let d = self.rng.random_range(dlo..dhi);
+        let ray = cam.ray(pu, pv, turn);
+        let p = cam.position;
+        let centre = [p[0] + d * ray[0], p[1] + d * ray[1], p[2] + d * ray[2]];
+        let [u_n, v_n] = cam.to_normalized(pu, pv);
+        let mut label = [0.0; LABEL_LEN];
+        label[0] = u_n as f32;
+        label[1] = v_n as f32;
+        label[2] = 1.0;
+        SampleInfo {
+            orientation: turn,
+            centre,
+            label,
+        }
+    }
+
+    /// Renders the next sample into `image` (`3 x 32 x 32`) and returns its
+    /// geometry and label.
+    pub fn next_into(&mut self, image: &mut [f32]) -> Result<SampleInfo> {
+        let info = self.next_info();
+        self.scene.objects[0] = Sphere::red(info.centre);
+        self.scene.render(info.orientation, image)?;
+        Ok(info)
+    }
+
+    /// Renders `n` samples: images (`n x 3072`) and labels (`n x 8`).
+    pub fn batch(&mut self, n: usize, images: &mut Vec<f32>, labels: &mut Vec<f32>) -> Result<()> {
+        let len = self.scene.image_len();
+        images.clear();
+        images.resize(n * len, 0.0);
+        labels.clear();
+        for k in 0..n {
+            let info = self.next_into(&mut images[k * len..(k + 1) * len])?;
+            labels.extend_from_slice(&info.label);
+        }
+        Ok(())
+    }
+}
