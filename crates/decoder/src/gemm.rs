@@ -92,7 +92,17 @@ mod tests {
         let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 - 2.0).collect();
         let mut c = vec![0.0f32; m * n];
         for _ in 0..3 {
-            gemm(&mut c, n, m, n, k, Op::n(&a, k), Op::n(&b, n), false, Par::Seq);
+            gemm(
+                &mut c,
+                n,
+                m,
+                n,
+                k,
+                Op::n(&a, k),
+                Op::n(&b, n),
+                false,
+                Par::Seq,
+            );
         }
         for i in 0..m {
             for j in 0..n {

@@ -8,6 +8,7 @@ pub mod layers;
 pub mod nets;
 pub mod rng;
 pub mod scalar;
+pub mod train;
 
 pub use arch::Architecture;
 pub use error::{Error, Result};

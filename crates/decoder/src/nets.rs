@@ -135,6 +135,12 @@ fn init_tensors<T: Scalar>(tensors: Vec<TensorMut<'_, T>>, rng: &mut Rng) {
     }
 }
 
+fn zero_all<T: Scalar>(tensors: Vec<TensorMut<'_, T>>) {
+    for t in tensors {
+        t.data.iter_mut().for_each(|v| *v = T::ZERO);
+    }
+}
+
 fn fp_arch_check(ws_arch: &Option<Architecture>, arch: &Architecture, what: &str) -> Result<()> {
     match ws_arch {
         Some(a) if a == arch => Ok(()),
@@ -281,21 +287,24 @@ impl<T: Scalar> DecoderWorkspace<T> {
 }
 
 impl<T: Scalar> Decoder<T> {
-    /// A decoder of architecture `arch` with zero weights (identity norms).
+    /// A decoder of architecture `arch` with every parameter zero (also
+    /// the norms' scales), e.g. as a gradient accumulator.
     pub fn zeros(arch: &Architecture) -> Result<Self> {
         arch.validate()?;
         let b = arch.blocks();
         let blocks = (0..b)
             .map(|j| ResBlock::new(BlockKind::Up, arch.widths[b - j], arch.widths[b - 1 - j]))
             .collect();
-        Ok(Decoder {
+        let mut d = Decoder {
             arch: arch.clone(),
             fc0: Linear::new(arch.latent, arch.hidden),
             fc2: Linear::new(arch.hidden, arch.deepest() * 4),
             blocks,
             norm: LayerNorm::new(arch.widths[0]),
             conv: Conv2d::new(arch.widths[0], arch.image_channels, 3, 1, 1),
-        })
+        };
+        zero_all(d.tensors_mut());
+        Ok(d)
     }
 
     /// A decoder with PyTorch-default random initialisation from `rng`.
@@ -700,11 +709,11 @@ impl<T: Scalar> EncoderWorkspace<T> {
 }
 
 impl<T: Scalar> Encoder<T> {
-    /// An encoder of architecture `arch` with zero weights.
+    /// An encoder of architecture `arch` with every parameter zero.
     pub fn zeros(arch: &Architecture) -> Result<Self> {
         arch.validate()?;
         let b = arch.blocks();
-        Ok(Encoder {
+        let mut e = Encoder {
             arch: arch.clone(),
             conv: Conv2d::new(arch.image_channels, arch.widths[0], 3, 1, 1),
             blocks: (0..b)
@@ -713,7 +722,9 @@ impl<T: Scalar> Encoder<T> {
             norm: LayerNorm::new(arch.deepest()),
             fc1: Linear::new(arch.deepest(), arch.hidden),
             fc2: Linear::new(arch.hidden, 2 * arch.latent),
-        })
+        };
+        zero_all(e.tensors_mut());
+        Ok(e)
     }
 
     /// An encoder with PyTorch-default random initialisation.
@@ -1021,7 +1032,7 @@ pub struct Vae<T = f32> {
 }
 
 impl<T: Scalar> Vae<T> {
-    /// Zero weights.
+    /// All parameters zero (also the norms' scales): a gradient accumulator.
     pub fn zeros(arch: &Architecture) -> Result<Self> {
         Ok(Vae {
             arch: arch.clone(),
