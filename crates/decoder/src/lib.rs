@@ -9,6 +9,7 @@ pub mod nets;
 pub mod rng;
 pub mod scalar;
 pub mod train;
+pub mod weights;
 
 pub use arch::Architecture;
 pub use error::{Error, Result};

@@ -659,3 +659,50 @@ impl Trainer {
         (0..epochs).map(|_| self.train_epoch(data)).collect()
     }
 }
+
+impl Trainer {
+    /// Metadata recorded in files written by this trainer, plus `extra`.
+    pub fn metadata(&self, extra: &crate::weights::Metadata) -> crate::weights::Metadata {
+        let mut m = extra.clone();
+        m.insert("seed".into(), self.config.seed.to_string());
+        m.insert("images_seen".into(), self.state.images_seen.to_string());
+        m.insert("steps".into(), self.state.step.to_string());
+        m.insert("epochs".into(), self.state.epoch.to_string());
+        m
+    }
+
+    /// The network as a weights file image (with the trainer's metadata).
+    pub fn weights_bytes(&self, extra: &crate::weights::Metadata) -> Result<Vec<u8>> {
+        self.vae.to_weights_bytes(&self.metadata(extra))
+    }
+
+    /// A checkpoint image: weights, Adam moments, step counters, RNG state
+    /// and configuration. Resuming from it continues bit-identically.
+    pub fn checkpoint_bytes(&self, extra: &crate::weights::Metadata) -> Result<Vec<u8>> {
+        let p = crate::weights::checkpoint_payload(
+            &self.vae,
+            &self.adam_m,
+            &self.adam_v,
+            &self.state,
+            &self.config,
+            &self.metadata(extra),
+        );
+        crate::weights::encode_container(crate::weights::KIND_CHECKPOINT, &p)
+    }
+
+    /// Writes a checkpoint file.
+    pub fn save_checkpoint(&self, path: &std::path::Path, extra: &crate::weights::Metadata) -> Result<()> {
+        crate::weights::write_file(path, &self.checkpoint_bytes(extra)?)
+    }
+
+    /// Restores a trainer from a checkpoint image.
+    pub fn from_checkpoint_bytes(bytes: &[u8], par: Par) -> Result<(Self, crate::weights::Metadata)> {
+        let (vae, m, v, state, config, meta) = crate::weights::checkpoint_from_bytes(bytes)?;
+        Ok((Self::from_parts(vae, config, state, Some((m, v)), par)?, meta))
+    }
+
+    /// Restores a trainer from a checkpoint file.
+    pub fn load_checkpoint(path: &std::path::Path, par: Par) -> Result<(Self, crate::weights::Metadata)> {
+        Self::from_checkpoint_bytes(&crate::weights::read_path(path)?, par)
+    }
+}
