@@ -1,5 +1,6 @@
 //! placeholder
 pub mod arch;
+pub mod bench;
 pub mod block;
 pub mod error;
 mod gemm;

@@ -1,0 +1,196 @@
+//! Throughput measurement of the paper-size decoder (wired to
+//! `cargo xtask bench decoder`; also `cargo run --release -p aif-decoder
+//! --example bench_decoder`).
+//!
+//! Measures, per sample: decoder forward and input-VJP time at batch 1 and
+//! at a large batch (256), the achieved GFLOP/s (the decoder forward costs
+//! [`Architecture::decoder_macs`] = 26.18 M multiply-accumulates per sample
+//! and the VJP the same again; 1 MAC = 2 FLOP), training images/s at the
+//! large batch, and faer's f32 GEMM GFLOP/s on 2048 x 2048 in the same run.
+
+use crate::nets::{DecoderWorkspace, Vae};
+use crate::rng::Rng;
+use crate::train::{TrainConfig, Trainer};
+use crate::{Architecture, Result};
+use faer::{Mat, Par};
+use std::fmt;
+use std::time::Instant;
+
+/// What to measure.
+#[derive(Clone, Debug)]
+pub struct BenchConfig {
+    /// Network (default: the paper's).
+    pub arch: Architecture,
+    /// Large batch size (default 256).
+    pub batch: usize,
+    /// Parallelism of the large-batch runs and of the GEMM reference.
+    pub par_large: Par,
+    /// Parallelism of the batch-1 runs.
+    pub par_small: Par,
+    /// Minimum seconds spent per batch-1 measurement.
+    pub min_seconds: f64,
+    /// Repetitions of the large-batch forward/VJP and of the GEMM.
+    pub reps: usize,
+    /// Training steps timed (after one warm-up step).
+    pub train_steps: usize,
+    /// GEMM size for the reference figure.
+    pub gemm_n: usize,
+}
+
+impl Default for BenchConfig {
+    fn default() -> Self {
+        BenchConfig {
+            arch: Architecture::paper(),
+            batch: 256,
+            par_large: Par::rayon(2),
+            par_small: Par::Seq,
+            min_seconds: 1.0,
+            reps: 3,
+            train_steps: 3,
+            gemm_n: 2048,
+        }
+    }
+}
+
+/// Measured figures (times are per sample).
+#[derive(Clone, Debug)]
+pub struct BenchReport {
+    /// Network measured.
+    pub arch: Architecture,
+    /// Large batch size.
+    pub batch: usize,
+    /// Forward MACs per sample.
+    pub macs_per_sample: u64,
+    /// Batch 1: forward, ms.
+    pub b1_forward_ms: f64,
+    /// Batch 1: input VJP, ms.
+    pub b1_vjp_ms: f64,
+    /// Large batch: forward, ms per sample.
+    pub bn_forward_ms: f64,
+    /// Large batch: input VJP, ms per sample.
+    pub bn_vjp_ms: f64,
+    /// Training images per second at the large batch.
+    pub train_images_per_s: f64,
+    /// faer f32 GEMM GFLOP/s (n x n x n).
+    pub gemm_gflops: f64,
+}
+
+impl BenchReport {
+    /// Batch-1 forward + VJP, ms.
+    pub fn b1_total_ms(&self) -> f64 {
+        self.b1_forward_ms + self.b1_vjp_ms
+    }
+    /// Large-batch forward + VJP, ms per sample.
+    pub fn bn_total_ms(&self) -> f64 {
+        self.bn_forward_ms + self.bn_vjp_ms
+    }
+    fn gflops(&self, ms: f64) -> f64 {
+        2.0 * 2.0 * self.macs_per_sample as f64 / (ms * 1e-3) / 1e9
+    }
+    /// Batch-1 forward + VJP GFLOP/s.
+    pub fn b1_gflops(&self) -> f64 {
+        self.gflops(self.b1_total_ms())
+    }
+    /// Large-batch forward + VJP GFLOP/s.
+    pub fn bn_gflops(&self) -> f64 {
+        self.gflops(self.bn_total_ms())
+    }
+}
+
+impl fmt::Display for BenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let g = self.gemm_gflops;
+        writeln!(f, "decoder benchmark: {}", self.arch)?;
+        writeln!(f, "  forward MACs per sample        {:.2} M (VJP the same again)", self.macs_per_sample as f64 / 1e6)?;
+        writeln!(
+            f,
+            "  batch 1:   forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
+            self.b1_forward_ms,
+            self.b1_vjp_ms,
+            self.b1_total_ms(),
+            self.b1_gflops(),
+            100.0 * self.b1_gflops() / g
+        )?;
+        writeln!(
+            f,
+            "  batch {}: forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
+            self.batch,
+            self.bn_forward_ms,
+            self.bn_vjp_ms,
+            self.bn_total_ms(),
+            self.bn_gflops(),
+            100.0 * self.bn_gflops() / g
+        )?;
+        writeln!(f, "  training at batch {}: {:.1} images/s", self.batch, self.train_images_per_s)?;
+        write!(f, "  faer f32 GEMM reference:       {:.1} GFLOP/s", g)
+    }
+}
+
+fn time<F: FnMut() -> Result<()>>(min_seconds: f64, min_reps: usize, mut f: F) -> Result<f64> {
+    f()?; // warm-up (sizes the workspaces)
+    let start = Instant::now();
+    let mut reps = 0usize;
+    while reps < min_reps || start.elapsed().as_secs_f64() < min_seconds {
+        f()?;
+        reps += 1;
+    }
+    Ok(start.elapsed().as_secs_f64() / reps as f64)
+}
+
+/// Times `batch`-sample forward and VJP; returns (forward s, VJP s) per call.
+fn time_decoder(vae: &Vae<f32>, batch: usize, par: Par, min_seconds: f64, reps: usize) -> Result<(f64, f64)> {
+    let a = &vae.arch;
+    let mut rng = Rng::new(1);
+    let z: Vec<f32> = (0..batch * a.latent).map(|_| rng.normal() as f32).collect();
+    let g: Vec<f32> = (0..batch * a.image_len()).map(|_| rng.normal() as f32).collect();
+    let mut out = vec![0.0f32; batch * a.image_len()];
+    let mut gz = vec![0.0f32; batch * a.latent];
+    let mut ws = DecoderWorkspace::new(par);
+    let d = &vae.decoder;
+    let tf = time(min_seconds, reps, || d.forward(&z, batch, &mut ws, &mut out))?;
+    let tv = time(min_seconds, reps, || d.vjp_input(&mut ws, &g, &mut gz))?;
+    Ok((tf, tv))
+}
+
+/// faer f32 GEMM GFLOP/s on `n x n x n`.
+pub fn gemm_gflops(n: usize, par: Par, reps: usize) -> f64 {
+    let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 11) as f32 * 0.1);
+    let b = Mat::<f32>::from_fn(n, n, |i, j| ((i * 5 + j) % 13) as f32 * 0.1);
+    let mut c = Mat::<f32>::zeros(n, n);
+    faer::linalg::matmul::matmul(c.as_mut(), faer::Accum::Replace, a.as_ref(), b.as_ref(), 1.0, par);
+    let start = Instant::now();
+    for _ in 0..reps.max(1) {
+        faer::linalg::matmul::matmul(c.as_mut(), faer::Accum::Replace, a.as_ref(), b.as_ref(), 1.0, par);
+    }
+    let t = start.elapsed().as_secs_f64() / reps.max(1) as f64;
+    2.0 * (n as f64).powi(3) / t / 1e9
+}
+
+/// Runs the benchmark.
+pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
+    let a = &cfg.arch;
+    let vae = Vae::<f32>::random(a, &mut Rng::new(0))?;
+    let (f1, v1) = time_decoder(&vae, 1, cfg.par_small, cfg.min_seconds, 5)?;
+    let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, 0.0, cfg.reps)?;
+    // training
+    let mut tc = TrainConfig::reference(a.latent);
+    tc.batch_size = cfg.batch;
+    let mut trainer = Trainer::from_vae(vae, tc, cfg.par_large)?;
+    let mut rng = Rng::new(2);
+    let images: Vec<f32> = (0..cfg.batch * a.image_len()).map(|_| rng.uniform() as f32).collect();
+    let labels: Vec<f32> = (0..cfg.batch * a.latent).map(|_| rng.normal() as f32).collect();
+    let tt = time(0.0, cfg.train_steps.max(1), || trainer.step(&images, &labels).map(|_| ()))?;
+    let gemm = gemm_gflops(cfg.gemm_n, cfg.par_large, cfg.reps);
+    let bn = cfg.batch as f64;
+    Ok(BenchReport {
+        arch: a.clone(),
+        batch: cfg.batch,
+        macs_per_sample: a.decoder_macs(),
+        b1_forward_ms: f1 * 1e3,
+        b1_vjp_ms: v1 * 1e3,
+        bn_forward_ms: fnn * 1e3 / bn,
+        bn_vjp_ms: vn * 1e3 / bn,
+        train_images_per_s: bn / tt,
+        gemm_gflops: gemm,
+    })
+}
