@@ -11,7 +11,7 @@
 
 use crate::error::check_len;
 use crate::layers::{
-    grow, relu_backward_inplace, relu_inplace, upsample2_nearest, upsample2_nearest_backward,
+    grow, upsample2_nearest, upsample2_nearest_backward,
     Conv2d, ConvTranspose2d, LayerNorm,
 };
 use crate::{Error, Result, Scalar};
@@ -89,8 +89,6 @@ pub struct ResBlockCache<T> {
     tmp: Vec<T>,
     g1: Vec<T>,
     g2: Vec<T>,
-    s1: Vec<T>,
-    s2: Vec<T>,
     cols: Vec<T>,
 }
 
@@ -159,28 +157,30 @@ impl<T: Scalar> ResBlock<T> {
         // main path
         {
             let r0 = sized(&mut c.r0, cin * p);
-            self.norm0.forward(
+            self.norm0.forward_fused(
                 x,
                 p,
                 r0,
                 sized(&mut c.xhat0, cin * p),
                 sized(&mut c.rstd0, p),
+                true,
+                par,
             )?;
-            relu_inplace(r0);
         }
         let h1 = sized(&mut c.tmp, mid * p);
         self.conv2
             .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
         {
             let r3 = sized(&mut c.r3, mid * p);
-            self.norm3.forward(
+            self.norm3.forward_fused(
                 &c.tmp[..mid * p],
                 p,
                 r3,
                 sized(&mut c.xhat3, mid * p),
                 sized(&mut c.rstd3, p),
+                true,
+                par,
             )?;
-            relu_inplace(r3);
         }
         let h4 = sized(&mut c.tmp, mid * p2);
         match &self.mid_conv {
@@ -189,28 +189,30 @@ impl<T: Scalar> ResBlock<T> {
         }
         {
             let r6 = sized(&mut c.r6, mid * p2);
-            self.norm6.forward(
+            self.norm6.forward_fused(
                 &c.tmp[..mid * p2],
                 p2,
                 r6,
                 sized(&mut c.xhat6, mid * p2),
                 sized(&mut c.rstd6, p2),
+                true,
+                par,
             )?;
-            relu_inplace(r6);
         }
         self.conv8
             .forward(&c.r6[..mid * p2], n, ho, wo, out, &mut c.cols, par)?;
         // side path
         {
             let rs = sized(&mut c.rs, cin * p);
-            self.id_norm.forward(
+            self.id_norm.forward_fused(
                 x,
                 p,
                 rs,
                 sized(&mut c.xhat_s, cin * p),
                 sized(&mut c.rstd_s, p),
+                true,
+                par,
             )?;
-            relu_inplace(rs);
         }
         match self.kind {
             BlockKind::Up => {
@@ -258,40 +260,16 @@ impl<T: Scalar> ResBlock<T> {
         let (cin, mid, cout) = (self.cin, self.mid, self.cout);
         check_len("res-block output grad", cout * p2, dout.len())?;
         check_len("res-block input grad", cin * p, dx.len())?;
-        let pmax = p.max(p2);
-        grow(&mut c.s1, pmax);
-        grow(&mut c.s2, pmax);
         // conv8
         let g1 = sized(&mut c.g1, mid * p2);
-        self.conv8
-            .backward_input(dout, n, ho, wo, g1, &mut c.cols, par)?;
+        self.conv8.backward_input(dout, n, ho, wo, g1, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
-            self.conv8.backward_params(
-                &c.r6[..mid * p2],
-                dout,
-                n,
-                ho,
-                wo,
-                &mut g.conv8,
-                &mut c.cols,
-                par,
-            )?;
+            self.conv8.backward_params(&c.r6[..mid * p2], dout, n, ho, wo, &mut g.conv8, &mut c.cols, par)?;
         }
-        relu_backward_inplace(g1, &c.r6[..mid * p2])?;
-        if let Some(g) = grads.as_deref_mut() {
-            self.norm6
-                .backward_params(g1, &c.xhat6[..mid * p2], p2, &mut g.norm6)?;
-        }
+        // ReLU + norm6
         let g2 = sized(&mut c.g2, mid * p2);
-        self.norm6.backward_input(
-            g1,
-            &c.xhat6[..mid * p2],
-            &c.rstd6[..p2],
-            p2,
-            g2,
-            &mut c.s1[..p2],
-            &mut c.s2[..p2],
-        )?;
+        let gn = grads.as_deref_mut().map(|g| &mut g.norm6);
+        self.norm6.backward_fused(&c.g1[..mid * p2], Some(&c.r6[..mid * p2]), &c.xhat6[..mid * p2], &c.rstd6[..p2], p2, g2, false, gn, par)?;
         // middle conv
         let g1 = sized(&mut c.g1, mid * p);
         let g2 = &c.g2[..mid * p2];
@@ -313,94 +291,36 @@ impl<T: Scalar> ResBlock<T> {
                 }
             }
         }
-        relu_backward_inplace(g1, &c.r3[..mid * p])?;
-        if let Some(g) = grads.as_deref_mut() {
-            self.norm3
-                .backward_params(g1, &c.xhat3[..mid * p], p, &mut g.norm3)?;
-        }
+        // ReLU + norm3
         let g2 = sized(&mut c.g2, mid * p);
-        self.norm3.backward_input(
-            g1,
-            &c.xhat3[..mid * p],
-            &c.rstd3[..p],
-            p,
-            g2,
-            &mut c.s1[..p],
-            &mut c.s2[..p],
-        )?;
+        let gn = grads.as_deref_mut().map(|g| &mut g.norm3);
+        self.norm3.backward_fused(&c.g1[..mid * p], Some(&c.r3[..mid * p]), &c.xhat3[..mid * p], &c.rstd3[..p], p, g2, false, gn, par)?;
         // conv2
         let g1 = sized(&mut c.g1, cin * p);
-        self.conv2
-            .backward_input(&c.g2[..mid * p], n, h, w, g1, &mut c.cols, par)?;
+        self.conv2.backward_input(&c.g2[..mid * p], n, h, w, g1, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
-            self.conv2.backward_params(
-                &c.r0[..cin * p],
-                &c.g2[..mid * p],
-                n,
-                h,
-                w,
-                &mut g.conv2,
-                &mut c.cols,
-                par,
-            )?;
+            self.conv2.backward_params(&c.r0[..cin * p], &c.g2[..mid * p], n, h, w, &mut g.conv2, &mut c.cols, par)?;
         }
-        relu_backward_inplace(g1, &c.r0[..cin * p])?;
-        if let Some(g) = grads.as_deref_mut() {
-            self.norm0
-                .backward_params(g1, &c.xhat0[..cin * p], p, &mut g.norm0)?;
-        }
-        self.norm0.backward_input(
-            g1,
-            &c.xhat0[..cin * p],
-            &c.rstd0[..p],
-            p,
-            dx,
-            &mut c.s1[..p],
-            &mut c.s2[..p],
-        )?;
+        // ReLU + norm0 -> dx
+        let gn = grads.as_deref_mut().map(|g| &mut g.norm0);
+        self.norm0.backward_fused(&c.g1[..cin * p], Some(&c.r0[..cin * p]), &c.xhat0[..cin * p], &c.rstd0[..p], p, dx, false, gn, par)?;
         // side path: gradient at the skip conv's output
-        let ds_len = match self.kind {
-            BlockKind::Up => cout * p,
-            _ => cout * p2,
+        let ds: &[T] = match self.kind {
+            BlockKind::Up => {
+                let ds = sized(&mut c.tmp, cout * p);
+                upsample2_nearest_backward(dout, cout * n, h, w, ds)?;
+                &c.tmp[..cout * p]
+            }
+            _ => dout,
         };
-        let ds = sized(&mut c.tmp, ds_len);
-        match self.kind {
-            BlockKind::Up => upsample2_nearest_backward(dout, cout * n, h, w, ds)?,
-            _ => ds.copy_from_slice(dout),
-        }
         let g2 = sized(&mut c.g2, cin * p);
-        self.id_conv
-            .backward_input(&c.tmp[..ds_len], n, h, w, g2, &mut c.cols, par)?;
+        self.id_conv.backward_input(ds, n, h, w, g2, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
-            self.id_conv.backward_params(
-                &c.rs[..cin * p],
-                &c.tmp[..ds_len],
-                n,
-                h,
-                w,
-                &mut g.id_conv,
-                &mut c.cols,
-                par,
-            )?;
+            self.id_conv.backward_params(&c.rs[..cin * p], ds, n, h, w, &mut g.id_conv, &mut c.cols, par)?;
         }
-        relu_backward_inplace(g2, &c.rs[..cin * p])?;
-        if let Some(g) = grads.as_deref_mut() {
-            self.id_norm
-                .backward_params(g2, &c.xhat_s[..cin * p], p, &mut g.id_norm)?;
-        }
-        let g1 = sized(&mut c.g1, cin * p);
-        self.id_norm.backward_input(
-            &c.g2[..cin * p],
-            &c.xhat_s[..cin * p],
-            &c.rstd_s[..p],
-            p,
-            g1,
-            &mut c.s1[..p],
-            &mut c.s2[..p],
-        )?;
-        for (d, &s) in dx.iter_mut().zip(&c.g1[..cin * p]) {
-            *d += s;
-        }
+        // ReLU + id norm, added into dx
+        let gn = grads.as_deref_mut().map(|g| &mut g.id_norm);
+        self.id_norm.backward_fused(&c.g2[..cin * p], Some(&c.rs[..cin * p]), &c.xhat_s[..cin * p], &c.rstd_s[..p], p, dx, true, gn, par)?;
         Ok(())
     }
 }

@@ -20,6 +20,7 @@
 
 use crate::error::check_len;
 use crate::gemm::{gemm, Op};
+use crate::par::{for_each, SyncPtr};
 use crate::{Result, Scalar};
 use faer::Par;
 
@@ -67,54 +68,62 @@ fn valid_range(wo: usize, w: usize, s: usize, kx: usize, p: usize) -> (usize, us
 }
 
 /// `cols[(c*k + ky)*k + kx][n*ho*wo + oy*wo + ox] = x[c][n0+n][oy*s-p+ky][ox*s-p+kx]` (0 outside).
-pub(crate) fn im2col<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T]) {
-    let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
+pub(crate) fn im2col<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T], par: Par) {
+    let ohw = g.ho * g.wo;
     let row_len = nc * ohw;
-    for ci in 0..g.c {
-        for ky in 0..g.k {
-            for kx in 0..g.k {
-                let row = ((ci * g.k + ky) * g.k + kx) * row_len;
-                let dst = &mut cols[row..row + row_len];
-                let (lo, hi) = valid_range(g.wo, g.w, g.s, kx, g.p);
-                for n in 0..nc {
-                    let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
-                    for oy in 0..g.ho {
-                        let d = &mut dst[n * ohw + oy * g.wo..][..g.wo];
-                        let iy = (oy * g.s + ky) as isize - g.p as isize;
-                        if iy < 0 || iy >= g.h as isize {
-                            d.fill(T::ZERO);
-                            continue;
-                        }
-                        let srow = &src[iy as usize * g.w..][..g.w];
-                        d[..lo].fill(T::ZERO);
-                        d[hi..].fill(T::ZERO);
-                        if g.s == 1 {
-                            let off = lo + kx - g.p;
-                            d[lo..hi].copy_from_slice(&srow[off..off + (hi - lo)]);
-                        } else {
-                            for (ox, dv) in d.iter_mut().enumerate().take(hi).skip(lo) {
-                                *dv = srow[ox * g.s + kx - g.p];
-                            }
-                        }
-                    }
+    let rows = g.c * g.k * g.k;
+    let cp = SyncPtr(cols.as_mut_ptr());
+    for_each(par, rows, rows * row_len, |r| {
+        // SAFETY: task r owns row r of `cols` (which holds rows * row_len elements).
+        let dst = unsafe { cp.slice(r * row_len, row_len) };
+        im2col_row(x, g, n0, nc, r, dst);
+    });
+}
+
+fn im2col_row<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, r: usize, dst: &mut [T]) {
+    let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
+    let (ci, ky, kx) = (r / (g.k * g.k), (r / g.k) % g.k, r % g.k);
+    let (lo, hi) = valid_range(g.wo, g.w, g.s, kx, g.p);
+    for n in 0..nc {
+        let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
+        for oy in 0..g.ho {
+            let d = &mut dst[n * ohw + oy * g.wo..][..g.wo];
+            let iy = (oy * g.s + ky) as isize - g.p as isize;
+            if iy < 0 || iy >= g.h as isize {
+                d.fill(T::ZERO);
+                continue;
+            }
+            let srow = &src[iy as usize * g.w..][..g.w];
+            d[..lo].fill(T::ZERO);
+            d[hi..].fill(T::ZERO);
+            if g.s == 1 {
+                let off = lo + kx - g.p;
+                d[lo..hi].copy_from_slice(&srow[off..off + (hi - lo)]);
+            } else {
+                for (ox, dv) in d.iter_mut().enumerate().take(hi).skip(lo) {
+                    *dv = srow[ox * g.s + kx - g.p];
                 }
             }
         }
     }
 }
 
-/// Adjoint of [`im2col`]: `x[c][n0+n][..] += cols[..]` (scatter-add).
-pub(crate) fn col2im_add<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut [T]) {
+/// Adjoint of [`im2col`]: `x[c][n0+n][..] += cols[..]` (scatter-add),
+/// parallel over channels.
+pub(crate) fn col2im_add<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut [T], par: Par) {
     let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
     let row_len = nc * ohw;
-    for ci in 0..g.c {
+    let xp = SyncPtr(x.as_mut_ptr());
+    for_each(par, g.c, g.c * g.k * g.k * row_len, |ci| {
+        // SAFETY: task ci owns samples n0..n0+nc of channel ci.
+        let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
         for ky in 0..g.k {
             for kx in 0..g.k {
                 let row = ((ci * g.k + ky) * g.k + kx) * row_len;
                 let srcr = &cols[row..row + row_len];
                 let (lo, hi) = valid_range(g.wo, g.w, g.s, kx, g.p);
                 for n in 0..nc {
-                    let dst = &mut x[(ci * g.nt + n0 + n) * hw..][..hw];
+                    let dst = &mut dst_all[n * hw..(n + 1) * hw];
                     for oy in 0..g.ho {
                         let d = &srcr[n * ohw + oy * g.wo..][..g.wo];
                         let iy = (oy * g.s + ky) as isize - g.p as isize;
@@ -136,7 +145,59 @@ pub(crate) fn col2im_add<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, 
                 }
             }
         }
-    }
+    });
+}
+
+/// Longest input row of the specialised transposed-conv col2im.
+const MAX_ROW: usize = 256;
+
+/// col2im of a 4x4 / stride 2 / pad 1 transposed convolution written as a
+/// gather: each output pixel `(2m+a, 2n+b)` is the bias plus the sum of the
+/// four `cols` entries that land on it, so the output is written once
+/// (no read-modify-write) and rows are read contiguously.
+/// `cols [(o*4+ky)*4+kx][nc*h*w]`, output `y [c][nt][2h][2w]` (samples n0..n0+nc).
+#[allow(clippy::too_many_arguments)]
+fn col2im_k4s2p1<T: Scalar>(cols: &[T], c: usize, nt: usize, h: usize, w: usize, n0: usize, nc: usize, bias: &[T], y: &mut [T], par: Par) {
+    let (hw, ohw) = (h * w, 4 * h * w);
+    let row_len = nc * hw;
+    let yp = SyncPtr(y.as_mut_ptr());
+    // (k, input offset) pairs feeding output phase 0 and 1
+    const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
+    for_each(par, c, 16 * c * row_len, |o| {
+        // SAFETY: task o owns samples n0..n0+nc of output channel o.
+        let dst = unsafe { yp.slice((o * nt + n0) * ohw, nc * ohw) };
+        let bv = bias[o];
+        let mut acc = [[T::ZERO; MAX_ROW]; 2];
+        for s in 0..nc {
+            for yy in 0..2 * h {
+                let (a, m) = (yy % 2, yy / 2);
+                for (b, accb) in acc.iter_mut().enumerate() {
+                    let accb = &mut accb[..w];
+                    accb.fill(bv);
+                    for &(ky, dy) in &TAPS[a] {
+                        let iy = m as isize + dy;
+                        if iy < 0 || iy >= h as isize {
+                            continue;
+                        }
+                        for &(kx, dx) in &TAPS[b] {
+                            let row = &cols[((o * 4 + ky) * 4 + kx) * row_len + s * hw + iy as usize * w..][..w];
+                            // accb[n] += row[n + dx] for 0 <= n + dx < w
+                            match dx {
+                                0 => accb.iter_mut().zip(row).for_each(|(q, &v)| *q += v),
+                                1 => accb[..w - 1].iter_mut().zip(&row[1..]).for_each(|(q, &v)| *q += v),
+                                _ => accb[1..].iter_mut().zip(&row[..w - 1]).for_each(|(q, &v)| *q += v),
+                            }
+                        }
+                    }
+                }
+                let out = &mut dst[s * ohw + yy * 2 * w..][..2 * w];
+                for (nn, pair) in out.chunks_exact_mut(2).enumerate() {
+                    pair[0] = acc[0][nn];
+                    pair[1] = acc[1][nn];
+                }
+            }
+        }
+    });
 }
 
 /// Zeroes samples `n0..n0+nc` of a CNHW buffer with `c` channels and `hw` pixels.
@@ -364,7 +425,7 @@ impl<T: Scalar> Conv2d<T> {
             while n0 < n {
                 let nc = cn.min(n - n0);
                 let cols = &mut cols[..ckk * nc * ohw];
-                im2col(x, &g, n0, nc, cols);
+                im2col(x, &g, n0, nc, cols, par);
                 gemm(
                     &mut y[n0 * ohw..],
                     n * ohw,
@@ -438,7 +499,7 @@ impl<T: Scalar> Conv2d<T> {
                 par,
             );
             zero_samples(dx, self.cin, n, h * w, n0, nc);
-            col2im_add(cols, &g, n0, nc, dx);
+            col2im_add(cols, &g, n0, nc, dx, par);
             n0 += nc;
         }
         Ok(())
@@ -489,7 +550,7 @@ impl<T: Scalar> Conv2d<T> {
             while n0 < n {
                 let nc = cn.min(n - n0);
                 let cols = &mut cols[..ckk * nc * ohw];
-                im2col(x, &g, n0, nc, cols);
+                im2col(x, &g, n0, nc, cols, par);
                 gemm(
                     &mut grad.weight,
                     ckk,
@@ -602,6 +663,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
         )?;
         let g = self.geom(n, h, w);
         let hw = h * w;
+        let fast = self.k == 4 && self.stride == 2 && self.pad == 1 && w <= MAX_ROW;
         let okk = self.cout * self.k * self.k;
         let cn = chunk_samples(okk * hw, n);
         grow(cols, okk * cn * hw);
@@ -620,11 +682,17 @@ impl<T: Scalar> ConvTranspose2d<T> {
                 false,
                 par,
             );
-            zero_samples(y, self.cout, n, g.h * g.w, n0, nc);
-            col2im_add(cols, &g, n0, nc, y);
+            if fast {
+                col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, y, par);
+            } else {
+                zero_samples(y, self.cout, n, g.h * g.w, n0, nc);
+                col2im_add(cols, &g, n0, nc, y, par);
+            }
             n0 += nc;
         }
-        add_bias(y, &self.bias, n * g.h * g.w);
+        if !fast {
+            add_bias(y, &self.bias, n * g.h * g.w);
+        }
         Ok(())
     }
 
@@ -660,7 +728,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
         while n0 < n {
             let nc = cn.min(n - n0);
             let cols = &mut cols[..okk * nc * hw];
-            im2col(dy, &g, n0, nc, cols);
+            im2col(dy, &g, n0, nc, cols, par);
             gemm(
                 &mut dx[n0 * hw..],
                 n * hw,
@@ -717,7 +785,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
         while n0 < n {
             let nc = cn.min(n - n0);
             let cols = &mut cols[..okk * nc * hw];
-            im2col(dy, &g, n0, nc, cols);
+            im2col(dy, &g, n0, nc, cols, par);
             gemm(
                 &mut grad.weight,
                 okk,
@@ -750,6 +818,14 @@ pub struct LayerNorm<T> {
     pub beta: Vec<T>,
 }
 
+/// Pixels per block of the blocked norm loops (so that a block of all
+/// channels stays in cache).
+fn norm_block(c: usize) -> usize {
+    (16384 / c.max(1)).clamp(16, 1024)
+}
+
+const MAX_BLOCK: usize = 1024;
+
 impl<T: Scalar> LayerNorm<T> {
     /// Identity-initialised norm (`gamma = 1`, `beta = 0`, `eps = 1e-5`).
     pub fn new(c: usize) -> Self {
@@ -764,13 +840,22 @@ impl<T: Scalar> LayerNorm<T> {
     /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y`, the
     /// normalised input `xhat [c][p]` and `rstd [p] = 1/sqrt(var + eps)`
     /// (both cached for the backward pass).
-    pub fn forward(
+    pub fn forward(&self, x: &[T], p: usize, y: &mut [T], xhat: &mut [T], rstd: &mut [T]) -> Result<()> {
+        self.forward_fused(x, p, y, xhat, rstd, false, Par::Seq)
+    }
+
+    /// [`LayerNorm::forward`], optionally followed by a ReLU (`y = max(., 0)`),
+    /// blocked over pixels and parallel over pixel blocks when `par` says so.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_fused(
         &self,
         x: &[T],
         p: usize,
         y: &mut [T],
         xhat: &mut [T],
         rstd: &mut [T],
+        relu: bool,
+        par: Par,
     ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm input", c * p, x.len())?;
@@ -778,44 +863,48 @@ impl<T: Scalar> LayerNorm<T> {
         check_len("layer-norm xhat cache", c * p, xhat.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
         let inv_c = T::from_f64(1.0 / c as f64);
-        // mean -> rstd (temporarily)
-        rstd.fill(T::ZERO);
-        for ci in 0..c {
-            for (m, &v) in rstd.iter_mut().zip(&x[ci * p..(ci + 1) * p]) {
-                *m += v;
-            }
-        }
-        for m in rstd.iter_mut() {
-            *m *= inv_c;
-        }
-        for ci in 0..c {
-            for ((d, &v), &m) in xhat[ci * p..(ci + 1) * p]
-                .iter_mut()
-                .zip(&x[ci * p..(ci + 1) * p])
-                .zip(rstd.iter())
-            {
-                *d = v - m;
-            }
-        }
-        rstd.fill(T::ZERO);
-        for ci in 0..c {
-            for (s, &d) in rstd.iter_mut().zip(&xhat[ci * p..(ci + 1) * p]) {
-                *s += d * d;
-            }
-        }
         let eps = T::from_f64(self.eps);
-        for s in rstd.iter_mut() {
-            *s = T::ONE / (*s * inv_c + eps).sqrt_s();
-        }
-        for ci in 0..c {
-            let (g, b) = (self.gamma[ci], self.beta[ci]);
-            let xh = &mut xhat[ci * p..(ci + 1) * p];
-            let yy = &mut y[ci * p..(ci + 1) * p];
-            for ((d, o), &r) in xh.iter_mut().zip(yy.iter_mut()).zip(rstd.iter()) {
-                *d *= r;
-                *o = *d * g + b;
+        let pb = norm_block(c);
+        let nb = p.div_ceil(pb);
+        let (yp, xp, rp) = (SyncPtr(y.as_mut_ptr()), SyncPtr(xhat.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
+        for_each(par, nb, c * p, |b| {
+            let p0 = b * pb;
+            let len = pb.min(p - p0);
+            // SAFETY: block b owns columns [p0, p0 + len) of every row.
+            let rs = unsafe { rp.slice(p0, len) };
+            let mut mean = [T::ZERO; MAX_BLOCK];
+            let mean = &mut mean[..len];
+            for ci in 0..c {
+                for (m, &v) in mean.iter_mut().zip(&x[ci * p + p0..ci * p + p0 + len]) {
+                    *m += v;
+                }
             }
-        }
+            for m in mean.iter_mut() {
+                *m *= inv_c;
+            }
+            rs.fill(T::ZERO);
+            for ci in 0..c {
+                let xh = unsafe { xp.slice(ci * p + p0, len) };
+                for (((d, &v), &m), s) in xh.iter_mut().zip(&x[ci * p + p0..ci * p + p0 + len]).zip(mean.iter()).zip(rs.iter_mut()) {
+                    let dv = v - m;
+                    *d = dv;
+                    *s += dv * dv;
+                }
+            }
+            for s in rs.iter_mut() {
+                *s = T::ONE / (*s * inv_c + eps).sqrt_s();
+            }
+            for ci in 0..c {
+                let (g, bt) = (self.gamma[ci], self.beta[ci]);
+                let xh = unsafe { xp.slice(ci * p + p0, len) };
+                let yy = unsafe { yp.slice(ci * p + p0, len) };
+                for ((d, o), &r) in xh.iter_mut().zip(yy.iter_mut()).zip(rs.iter()) {
+                    *d *= r;
+                    let v = *d * g + bt;
+                    *o = if relu { v.max_s(T::ZERO) } else { v };
+                }
+            }
+        });
         Ok(())
     }
 
@@ -832,56 +921,130 @@ impl<T: Scalar> LayerNorm<T> {
         s1: &mut [T],
         s2: &mut [T],
     ) -> Result<()> {
+        check_len("layer-norm scratch", 2 * p, s1.len() + s2.len())?;
+        self.backward_fused(dy, None, xhat, rstd, p, dx, false, None, Par::Seq)
+    }
+
+    /// Fused backward of `[ReLU o] LayerNorm`: with `relu_out = Some(r)` (the
+    /// ReLU's output) the upstream `dy` is first masked by `r > 0`. Writes
+    /// (or with `accumulate` adds) the input gradient to `dx`, and with
+    /// `grad` accumulates the gamma/beta gradients.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_fused(
+        &self,
+        dy: &[T],
+        relu_out: Option<&[T]>,
+        xhat: &[T],
+        rstd: &[T],
+        p: usize,
+        dx: &mut [T],
+        accumulate: bool,
+        grad: Option<&mut LayerNorm<T>>,
+        par: Par,
+    ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm output grad", c * p, dy.len())?;
         check_len("layer-norm xhat cache", c * p, xhat.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
         check_len("layer-norm input grad", c * p, dx.len())?;
-        check_len("layer-norm scratch", 2 * p, s1.len() + s2.len())?;
-        s1.fill(T::ZERO);
-        s2.fill(T::ZERO);
-        for ci in 0..c {
-            let g = self.gamma[ci];
-            let d = &dy[ci * p..(ci + 1) * p];
-            let xh = &xhat[ci * p..(ci + 1) * p];
-            for (((a, b), &dv), &xv) in s1.iter_mut().zip(s2.iter_mut()).zip(d).zip(xh) {
-                let gv = dv * g;
-                *a += gv;
-                *b += gv * xv;
-            }
+        if let Some(r) = relu_out {
+            check_len("relu output cache", c * p, r.len())?;
+        }
+        if let Some(g) = grad {
+            check_len("layer-norm gamma grad", c, g.gamma.len())?;
+            check_len("layer-norm beta grad", c, g.beta.len())?;
+            let (gp, bp) = (SyncPtr(g.gamma.as_mut_ptr()), SyncPtr(g.beta.as_mut_ptr()));
+            for_each(par, c, c * p, |ci| {
+                let (mut sg, mut sb) = (0.0f64, 0.0f64);
+                let row = &xhat[ci * p..(ci + 1) * p];
+                match relu_out {
+                    Some(r) => {
+                        let rr = &r[ci * p..(ci + 1) * p];
+                        for ((&d, &xv), &rv) in dy[ci * p..(ci + 1) * p].iter().zip(row).zip(rr) {
+                            if rv > T::ZERO {
+                                sg += (d * xv).to_f64();
+                                sb += d.to_f64();
+                            }
+                        }
+                    }
+                    None => {
+                        for (&d, &xv) in dy[ci * p..(ci + 1) * p].iter().zip(row) {
+                            sg += (d * xv).to_f64();
+                            sb += d.to_f64();
+                        }
+                    }
+                }
+                // SAFETY: task ci owns element ci.
+                unsafe {
+                    gp.slice(ci, 1)[0] += T::from_f64(sg);
+                    bp.slice(ci, 1)[0] += T::from_f64(sb);
+                }
+            });
         }
         let inv_c = T::from_f64(1.0 / c as f64);
-        for (a, b) in s1.iter_mut().zip(s2.iter_mut()) {
-            *a *= inv_c;
-            *b *= inv_c;
-        }
-        for ci in 0..c {
-            let g = self.gamma[ci];
-            let d = &dy[ci * p..(ci + 1) * p];
-            let xh = &xhat[ci * p..(ci + 1) * p];
-            let o = &mut dx[ci * p..(ci + 1) * p];
-            for (((((ov, &dv), &xv), &r), &a), &b) in o
-                .iter_mut()
-                .zip(d)
-                .zip(xh)
-                .zip(rstd)
-                .zip(s1.iter())
-                .zip(s2.iter())
-            {
-                *ov = r * (dv * g - a - xv * b);
+        let pb = norm_block(c);
+        let nb = p.div_ceil(pb);
+        let dxp = SyncPtr(dx.as_mut_ptr());
+        for_each(par, nb, c * p, |b| {
+            let p0 = b * pb;
+            let len = pb.min(p - p0);
+            let mut s1 = [T::ZERO; MAX_BLOCK];
+            let mut s2 = [T::ZERO; MAX_BLOCK];
+            let mut gm = [T::ZERO; MAX_BLOCK];
+            let (s1, s2, gm) = (&mut s1[..len], &mut s2[..len], &mut gm[..len]);
+            // the masked upstream of row ci, times gamma
+            let load = |ci: usize, gm: &mut [T]| {
+                let g = self.gamma[ci];
+                let d = &dy[ci * p + p0..ci * p + p0 + len];
+                match relu_out {
+                    Some(r) => {
+                        let rr = &r[ci * p + p0..ci * p + p0 + len];
+                        for ((o, &dv), &rv) in gm.iter_mut().zip(d).zip(rr) {
+                            *o = if rv > T::ZERO { dv * g } else { T::ZERO };
+                        }
+                    }
+                    None => {
+                        for (o, &dv) in gm.iter_mut().zip(d) {
+                            *o = dv * g;
+                        }
+                    }
+                }
+            };
+            for ci in 0..c {
+                load(ci, gm);
+                let xh = &xhat[ci * p + p0..ci * p + p0 + len];
+                for (((a, bb), &xv), &gv) in s1.iter_mut().zip(s2.iter_mut()).zip(xh).zip(gm.iter()) {
+                    *a += gv;
+                    *bb += gv * xv;
+                }
             }
-        }
+            for (a, bb) in s1.iter_mut().zip(s2.iter_mut()) {
+                *a *= inv_c;
+                *bb *= inv_c;
+            }
+            let rs = &rstd[p0..p0 + len];
+            for ci in 0..c {
+                load(ci, gm);
+                let xh = &xhat[ci * p + p0..ci * p + p0 + len];
+                // SAFETY: block b owns columns [p0, p0 + len) of every row.
+                let o = unsafe { dxp.slice(ci * p + p0, len) };
+                let it = o.iter_mut().zip(xh).zip(rs).zip(s1.iter()).zip(s2.iter()).zip(gm.iter());
+                if accumulate {
+                    for (((((ov, &xv), &r), &a), &bb), &gv) in it {
+                        *ov += r * (gv - a - xv * bb);
+                    }
+                } else {
+                    for (((((ov, &xv), &r), &a), &bb), &gv) in it {
+                        *ov = r * (gv - a - xv * bb);
+                    }
+                }
+            }
+        });
         Ok(())
     }
 
     /// Accumulates `grad.gamma += sum_p dy * xhat`, `grad.beta += sum_p dy`.
-    pub fn backward_params(
-        &self,
-        dy: &[T],
-        xhat: &[T],
-        p: usize,
-        grad: &mut LayerNorm<T>,
-    ) -> Result<()> {
+    pub fn backward_params(&self, dy: &[T], xhat: &[T], p: usize, grad: &mut LayerNorm<T>) -> Result<()> {
         let c = self.c;
         check_len("layer-norm output grad", c * p, dy.len())?;
         check_len("layer-norm xhat cache", c * p, xhat.len())?;

@@ -7,6 +7,7 @@ mod gemm;
 pub mod import;
 pub mod layers;
 pub mod nets;
+mod par;
 pub mod rng;
 pub mod scalar;
 pub mod train;

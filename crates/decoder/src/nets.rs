@@ -192,14 +192,11 @@ pub struct DecoderWorkspace<T = f32> {
     img: Vec<T>,
     g_img: Vec<T>,
     g_rn: Vec<T>,
-    g_an: Vec<T>,
     g_xs: Vec<Vec<T>>,
     g_v: Vec<T>,
     g_h0: Vec<T>,
     g_a0: Vec<T>,
     g_zt: Vec<T>,
-    s1: Vec<T>,
-    s2: Vec<T>,
     cols: Vec<T>,
 }
 
@@ -221,14 +218,11 @@ impl<T: Scalar> DecoderWorkspace<T> {
             img: vec![],
             g_img: vec![],
             g_rn: vec![],
-            g_an: vec![],
             g_xs: vec![],
             g_v: vec![],
             g_h0: vec![],
             g_a0: vec![],
             g_zt: vec![],
-            s1: vec![],
-            s2: vec![],
             cols: vec![],
         }
     }
@@ -419,14 +413,15 @@ impl<T: Scalar> Decoder<T> {
         let (w0, p) = (a.widths[0], n * side * side);
         {
             let rn = sized(&mut ws.r_n, w0 * p);
-            self.norm.forward(
+            self.norm.forward_fused(
                 &ws.xs[b][..w0 * p],
                 p,
                 rn,
                 sized(&mut ws.xhat_n, w0 * p),
                 sized(&mut ws.rstd_n, p),
+                true,
+                par,
             )?;
-            relu_inplace(rn);
         }
         let img = sized(&mut ws.img, a.image_channels * p);
         self.conv
@@ -493,8 +488,6 @@ impl<T: Scalar> Decoder<T> {
         }
         let side = a.image_size();
         let (w0, p, ic) = (a.widths[0], n * side * side, a.image_channels);
-        grow(&mut ws.s1, p);
-        grow(&mut ws.s2, p);
         let g_img = sized(&mut ws.g_img, ic * p);
         nchw_to_cnhw(upstream, n, ic, side * side, g_img);
         let g_rn = sized(&mut ws.g_rn, w0 * p);
@@ -512,23 +505,9 @@ impl<T: Scalar> Decoder<T> {
                 par,
             )?;
         }
-        let g_an = sized(&mut ws.g_an, w0 * p);
-        g_an.copy_from_slice(&ws.g_rn[..w0 * p]);
-        relu_backward_inplace(g_an, &ws.r_n[..w0 * p])?;
-        if let Some(g) = grads.as_deref_mut() {
-            self.norm
-                .backward_params(g_an, &ws.xhat_n[..w0 * p], p, &mut g.norm)?;
-        }
         let gx = sized(&mut ws.g_xs[b], w0 * p);
-        self.norm.backward_input(
-            &ws.g_an[..w0 * p],
-            &ws.xhat_n[..w0 * p],
-            &ws.rstd_n[..p],
-            p,
-            gx,
-            &mut ws.s1[..p],
-            &mut ws.s2[..p],
-        )?;
+        let gn = grads.as_deref_mut().map(|g| &mut g.norm);
+        self.norm.backward_fused(&ws.g_rn[..w0 * p], Some(&ws.r_n[..w0 * p]), &ws.xhat_n[..w0 * p], &ws.rstd_n[..p], p, gx, false, gn, par)?;
         let mut s = side / 2;
         for j in (0..b).rev() {
             let blk = &self.blocks[j];
@@ -637,8 +616,6 @@ pub struct EncoderWorkspace<T = f32> {
     g_rn: Vec<T>,
     g_xs: Vec<Vec<T>>,
     g_in: Vec<T>,
-    s1: Vec<T>,
-    s2: Vec<T>,
     cols: Vec<T>,
 }
 
@@ -665,8 +642,6 @@ impl<T: Scalar> EncoderWorkspace<T> {
             g_rn: vec![],
             g_xs: vec![],
             g_in: vec![],
-            s1: vec![],
-            s2: vec![],
             cols: vec![],
         }
     }
@@ -831,14 +806,15 @@ impl<T: Scalar> Encoder<T> {
         let (wb, p) = (a.deepest(), n * side * side);
         {
             let rn = sized(&mut ws.r_n, wb * p);
-            self.norm.forward(
+            self.norm.forward_fused(
                 &ws.xs[b][..wb * p],
                 p,
                 rn,
                 sized(&mut ws.xhat_n, wb * p),
                 sized(&mut ws.rstd_n, p),
+                true,
+                par,
             )?;
-            relu_inplace(rn);
         }
         let pooled = sized(&mut ws.pooled, wb * n);
         global_avg_pool(&ws.r_n[..wb * p], wb * n, side * side, pooled)?;
@@ -952,25 +928,10 @@ impl<T: Scalar> Encoder<T> {
         let p = n * bottom * bottom;
         let g_rn = sized(&mut ws.g_rn, wb * p);
         global_avg_pool_backward(&ws.g_pooled[..wb * n], wb * n, bottom * bottom, g_rn)?;
-        relu_backward_inplace(g_rn, &ws.r_n[..wb * p])?;
-        if let Some(g) = grads.as_deref_mut() {
-            self.norm
-                .backward_params(g_rn, &ws.xhat_n[..wb * p], p, &mut g.norm)?;
-        }
         let s_img = a.image_size();
-        let pmax = n * s_img * s_img;
-        grow(&mut ws.s1, pmax);
-        grow(&mut ws.s2, pmax);
         let gx = sized(&mut ws.g_xs[b], wb * p);
-        self.norm.backward_input(
-            &ws.g_rn[..wb * p],
-            &ws.xhat_n[..wb * p],
-            &ws.rstd_n[..p],
-            p,
-            gx,
-            &mut ws.s1[..p],
-            &mut ws.s2[..p],
-        )?;
+        let gn = grads.as_deref_mut().map(|g| &mut g.norm);
+        self.norm.backward_fused(&ws.g_rn[..wb * p], Some(&ws.r_n[..wb * p]), &ws.xhat_n[..wb * p], &ws.rstd_n[..p], p, gx, false, gn, par)?;
         let mut side = bottom;
         for i in (0..b).rev() {
             let blk = &self.blocks[i];
