@@ -136,6 +136,33 @@ impl UpdateRules {
         self
     }
 
+    /// Attention weights of one sample of one channel, written to `weights`
+    /// (`2 * cells`): row 0 the trace-term weights, row 1 the error-term
+    /// weights, such that the attention part of `-dF/dmu` is
+    /// `sum_c row0_c d pi_c/dmu` (trace) and `sum_c row1_c d pi_c/dmu` (error).
+    /// Exact rules: `row0_c = R / (2 pi_c)`, `row1_c = -1/2 sum_r e_rc^2`.
+    /// `e`: the channel's `replicas * cells` errors; `pi`: its `cells` precisions.
+    pub fn attention_weights(&self, e: &[f64], pi: &[f64], replicas: usize, weights: &mut [f64]) {
+        let cells = pi.len();
+        let (trace_w, error_w) = weights.split_at_mut(cells);
+        let r = replicas as f64;
+        for c in 0..cells {
+            trace_w[c] = match self.trace {
+                TraceRule::Sum => 0.5 * r / pi[c],
+                TraceRule::MeanOverCells => 0.5 / (cells as f64 * pi[c]),
+            };
+            error_w[c] = match self.error {
+                ErrorRule::Sum => {
+                    -0.5 * (0..replicas).map(|k| e[k * cells + c].powi(2)).sum::<f64>()
+                }
+                ErrorRule::ReplicaMeanSquared => {
+                    let mean = (0..replicas).map(|k| e[k * cells + c]).sum::<f64>() / r;
+                    -0.5 * mean * mean
+                }
+            };
+        }
+    }
+
     /// Checks the rules against a state of `dim` entries.
     pub fn validate(&self, dim: usize) -> Result<()> {
         crate::error::check_len("trace_gain", dim, self.trace_gain.len())?;

@@ -74,5 +74,7 @@ pub use convention::{Convention, ErrorRule, TraceRule, UpdateRules, REFERENCE_CL
 pub use error::{ComponentError, FilteringError, Result};
 pub use generalized::{shift, Beliefs};
 pub use identity::IdentityChannel;
-pub use model::{integrate, integrate_action, ChannelTerm, DynamicsTerm, GenerativeModel};
+pub use model::{
+    integrate, integrate_action, ChannelState, ChannelTerm, DynamicsTerm, GenerativeModel,
+};
 pub use traits::{ComponentResult, Dynamics, Precision, SenseJacobian, SensoryChannel};

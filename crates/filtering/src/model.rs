@@ -1,7 +1,7 @@
 //! The Laplace-Gaussian free energy of a set of sensory channels and
 //! dynamics flows, and the belief and action updates that descend it.
 
-use crate::convention::{ErrorRule, TraceRule, UpdateRules};
+use crate::convention::UpdateRules;
 use crate::error::{check_finite, check_len, FilteringError, Result};
 use crate::generalized::{shift, Beliefs};
 use crate::traits::{Dynamics, Precision, SenseJacobian, SensoryChannel};
@@ -26,6 +26,17 @@ pub struct DynamicsTerm {
     pub order: usize,
     /// The flows.
     pub dynamics: Box<dyn Dynamics + Send>,
+}
+
+/// Read-only view of one channel's last evaluation (batch-major buffers).
+#[derive(Debug, Clone, Copy)]
+pub struct ChannelState<'a> {
+    /// `g(mu)` (`batch * sense_dim`).
+    pub prediction: &'a [f64],
+    /// `e = s - g(mu)` (`batch * sense_dim`).
+    pub error: &'a [f64],
+    /// `pi` (`batch * cells`).
+    pub precision: &'a [f64],
 }
 
 /// Scratch buffers reused across steps (no allocation after warm-up).
@@ -171,6 +182,19 @@ impl GenerativeModel {
     /// Mutable access to the dynamics components.
     pub fn dynamics_mut(&mut self) -> &mut [DynamicsTerm] {
         &mut self.dynamics
+    }
+
+    /// Predictions, errors and precisions of channel `index` from the last
+    /// evaluation ([`free_energy`](Self::free_energy),
+    /// [`belief_update`](Self::belief_update) or
+    /// [`action_update`](Self::action_update)), for the whole batch.
+    pub fn channel_state(&self, index: usize) -> Option<ChannelState<'_>> {
+        let buf = self.ws.channels.get(index)?;
+        Some(ChannelState {
+            prediction: &buf.prediction,
+            error: &buf.error,
+            precision: &buf.precision,
+        })
     }
 
     /// Freezes the step-constant quantities of every dynamics component
@@ -322,36 +346,6 @@ impl GenerativeModel {
         Ok(energy)
     }
 
-    /// Attention weights of one sample of one channel: row 0 the trace-term
-    /// weights, row 1 the error-term weights, such that the attention part of
-    /// `-dF/dmu` is `sum_c (row0_c + row1_c) d pi_c / d mu` under exact rules.
-    fn attention_weights(
-        rules: &UpdateRules,
-        e: &[f64],
-        pi: &[f64],
-        replicas: usize,
-        weights: &mut [f64],
-    ) {
-        let cells = pi.len();
-        let (trace_w, error_w) = weights.split_at_mut(cells);
-        let r = replicas as f64;
-        for c in 0..cells {
-            trace_w[c] = match rules.trace {
-                TraceRule::Sum => 0.5 * r / pi[c],
-                TraceRule::MeanOverCells => 0.5 / (cells as f64 * pi[c]),
-            };
-            error_w[c] = match rules.error {
-                ErrorRule::Sum => {
-                    -0.5 * (0..replicas).map(|k| e[k * cells + c].powi(2)).sum::<f64>()
-                }
-                ErrorRule::ReplicaMeanSquared => {
-                    let mean = (0..replicas).map(|k| e[k * cells + c]).sum::<f64>() / r;
-                    -0.5 * mean * mean
-                }
-            };
-        }
-    }
-
     /// The belief update of the paper's eq. (belief_update) for every sample:
     /// `mu~_dot = D mu~ - dF/dmu~` under exact rules, i.e.
     /// `mu_dot = mu' + J^T Pi e + (df/dmu)^T Gamma e_mu + 1/2 Tr[Pi^-1 dPi/dmu] - 1/2 e^T dPi/dmu e`
@@ -413,8 +407,7 @@ impl GenerativeModel {
             resize(&mut buf.weights, 2 * cells);
             resize(&mut buf.attention, 2 * dim);
             for b in 0..batch {
-                Self::attention_weights(
-                    rules,
+                rules.attention_weights(
                     &buf.error[b * l..(b + 1) * l],
                     &buf.precision[b * cells..(b + 1) * cells],
                     replicas,
@@ -524,7 +517,7 @@ impl GenerativeModel {
                 }
                 // ... then through the precision.
                 if term.precision.depends_on_sense() {
-                    Self::attention_weights(rules, e, pi, replicas, &mut buf.weights);
+                    rules.attention_weights(e, pi, replicas, &mut buf.weights);
                     let (tw, ew) = buf.weights.split_at_mut(cells);
                     for (t, e) in tw.iter_mut().zip(ew.iter()) {
                         *t += e;

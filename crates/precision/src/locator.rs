@@ -155,3 +155,15 @@ impl SalienceLocator for RedRegionCentroid {
         }
     }
 }
+
+impl<L: SalienceLocator + ?Sized> SalienceLocator for Box<L> {
+    fn locate(&self, sense: &[f64]) -> Option<[f64; 2]> {
+        (**self).locate(sense)
+    }
+    fn locate_vjp(&self, sense: &[f64], g: [f64; 2], out: &mut [f64]) {
+        (**self).locate_vjp(sense, g, out)
+    }
+    fn depends_on_sense(&self) -> bool {
+        (**self).depends_on_sense()
+    }
+}

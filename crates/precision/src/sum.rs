@@ -108,9 +108,15 @@ impl FlooredSum {
     }
 
     /// Per-cell factor `d pi / d raw-sum` (scale off the floor, 0 on it).
-    /// The weights multiplied by `d pi / d raw-sum` (scale off the floor,
-    /// 0 on it), ready for the fields' VJPs.
-    fn gate(&self, mu: &[f64], sense: &[f64], weights: &[f64], rows: usize) -> Result<Vec<f64>> {
+    /// The weights (`rows * cells`) multiplied by `d pi / d raw-sum` (the
+    /// scale off the floor, 0 on it), ready for a field's own VJPs.
+    pub fn gate(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        weights: &[f64],
+        rows: usize,
+    ) -> Result<Vec<f64>> {
         check_len("precision weights", rows * self.cells, weights.len())?;
         let mut raw = vec![0.0; self.cells];
         self.raw(mu, sense, &mut raw)?;

@@ -3,7 +3,7 @@
 use crate::error::Result;
 use crate::fields::{CentreDerivative, FocusIndices, FovealField, SalienceField};
 use crate::grid::PixelGrid;
-use crate::locator::{FixedCentre, RedRegionCentroid, REDNESS_THRESHOLD};
+use crate::locator::{FixedCentre, RedRegionCentroid, SalienceLocator, REDNESS_THRESHOLD};
 use crate::rbf::LogRbf;
 use crate::sum::{FlooredSum, PRECISION_FLOOR};
 use aif_filtering::Convention;
@@ -91,6 +91,29 @@ impl VisualPrecisionConfig {
                 FixedCentre([0.0, 0.0]),
             ))),
         })
+    }
+
+    /// The salience field of a convention alone (the bottom-up action reads
+    /// its centre derivative): centred on `r(s)` (`Exact`) or on the image
+    /// centre (`Reference`).
+    pub fn salience(
+        &self,
+        convention: Convention,
+        grid: PixelGrid,
+    ) -> Result<SalienceField<Box<dyn SalienceLocator>>> {
+        self.validate()?;
+        let locator: Box<dyn SalienceLocator> = match convention {
+            Convention::Exact => {
+                Box::new(RedRegionCentroid::new(grid.clone(), self.redness_threshold))
+            }
+            Convention::Reference => Box::new(FixedCentre([0.0, 0.0])),
+        };
+        Ok(SalienceField::new(
+            grid,
+            self.rbf(),
+            self.salience_amplitude,
+            locator,
+        ))
     }
 
     /// Checks every constant's domain, naming the offending one.

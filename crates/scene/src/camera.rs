@@ -139,10 +139,14 @@ impl Camera {
 
     /// Unit world direction of the ray through pixel point `(u, v)`.
     pub fn ray(&self, u: f64, v: f64, orientation: Orientation) -> [f64; 3] {
+        self.ray_rotated(u, v, &orientation.rotation())
+    }
+
+    /// [`ray`](Self::ray) with the rotation already computed.
+    pub fn ray_rotated(&self, u: f64, v: f64, r: &[[f64; 3]; 3]) -> [f64; 3] {
         let (cx, cy) = self.principal_point();
         let dc = [self.focal_px(), -(u - cx), -(v - cy)];
         let n = (dc[0] * dc[0] + dc[1] * dc[1] + dc[2] * dc[2]).sqrt();
-        let r = orientation.rotation();
         let mut d = [0.0; 3];
         for (i, di) in d.iter_mut().enumerate() {
             *di = (r[i][0] * dc[0] + r[i][1] * dc[1] + r[i][2] * dc[2]) / n;

@@ -163,6 +163,7 @@ impl Scene {
             .collect();
         let mut hits: Vec<(f64, f64, [f32; 3])> = Vec::with_capacity(visible.len());
         let inv = 1.0 / (ss * ss) as f64;
+        let rotation = orientation.rotation();
         for row in 0..h {
             for col in 0..w {
                 let mut acc = [0.0f64; 3];
@@ -170,7 +171,7 @@ impl Scene {
                     for sx in 0..ss {
                         let u = col as f64 + (sx as f64 + 0.5) / ss as f64;
                         let v = row as f64 + (sy as f64 + 0.5) / ss as f64;
-                        let dir = cam.ray(u, v, orientation);
+                        let dir = cam.ray_rotated(u, v, &rotation);
                         hits.clear();
                         for (s, d, dist2) in &visible {
                             let t = d[0] * dir[0] + d[1] * dir[1] + d[2] * dir[2];

@@ -146,12 +146,31 @@ impl SimulatedWorld {
     }
 }
 
-impl World for SimulatedWorld {
-    fn sense(&mut self) -> Result<Senses<'_>> {
+impl SimulatedWorld {
+    /// Renders the image if something changed since the last render.
+    pub fn refresh(&mut self) -> Result<()> {
         if self.dirty {
             self.scene.render(self.orientation, &mut self.image)?;
             self.dirty = false;
         }
+        Ok(())
+    }
+
+    /// The senses as of the last [`refresh`](Self::refresh) (or
+    /// [`World::sense`]); `None` when the scene changed since, so a stale
+    /// image is never returned.
+    pub fn senses(&self) -> Option<Senses<'_>> {
+        (!self.dirty).then_some(Senses {
+            image: &self.image,
+            camera: self.orientation,
+            cue: self.cue,
+        })
+    }
+}
+
+impl World for SimulatedWorld {
+    fn sense(&mut self) -> Result<Senses<'_>> {
+        self.refresh()?;
         Ok(Senses {
             image: &self.image,
             camera: self.orientation,

@@ -1,0 +1,386 @@
+//! The agent: the paper's generative model composed from the layers, stepped
+//! for a lockstep batch of independent agents (one agent is a batch of 1).
+
+use crate::config::AgentConfig;
+use crate::error::{AgentError, Result};
+use crate::networks::{DecoderChannel, LatentDecoder, LatentEncoder};
+use aif_filtering::{
+    integrate, Beliefs, ChannelTerm, Convention, DynamicsTerm, GenerativeModel, IdentityChannel,
+    UpdateRules,
+};
+use aif_intentions::{BeliefLayout as L, BeliefView, PinholeAngles};
+use aif_precision::{
+    CentreDerivative, FlooredSum, FocusIndices, PixelGrid, SalienceField, SalienceLocator,
+    VisualPrecisionConfig,
+};
+use serde::{Deserialize, Serialize};
+
+/// Which part of the action update drives the camera (MODEL.md section 6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionMode {
+    /// No overt attention (the Posner task): the camera stays still.
+    #[default]
+    None,
+    /// Bottom-up: the salience precision's gradient with respect to the
+    /// sensed red position.
+    BottomUp,
+    /// Top-down: the proprioceptive prediction error.
+    TopDown,
+}
+
+impl std::str::FromStr for ActionMode {
+    type Err = AgentError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "none" => Ok(Self::None),
+            "bottom-up" => Ok(Self::BottomUp),
+            "top-down" => Ok(Self::TopDown),
+            other => Err(AgentError::Config {
+                key: "action".into(),
+                reason: format!(
+                    "unknown action mode '{other}' (expected none, bottom-up or top-down)"
+                ),
+            }),
+        }
+    }
+}
+
+/// What one agent senses at one step.
+#[derive(Debug, Clone, Copy)]
+pub struct SenseFrame<'a> {
+    /// Channel-first RGB image (`3 x 32 x 32`).
+    pub image: &'a [f32],
+    /// Camera `(pitch, yaw)` in degrees.
+    pub camera_deg: [f64; 2],
+    /// Cue sense `(u_n, v_n, strength)`.
+    pub cue: [f64; 3],
+}
+
+const PROPRIOCEPTION: usize = 1;
+const VISION: usize = 2;
+
+/// A batch of independent agents stepped together: one batched decoder call
+/// per step for all of them.
+pub struct Agent {
+    config: AgentConfig,
+    model: GenerativeModel,
+    rules: UpdateRules,
+    beliefs: Beliefs,
+    update: Beliefs,
+    actions: Vec<[f64; 2]>,
+    encoder: Box<dyn LatentEncoder>,
+    gate: FlooredSum,
+    salience: SalienceField<Box<dyn SalienceLocator>>,
+    pinhole: PinholeAngles,
+    image_len: usize,
+    cue: Vec<f64>,
+    proprioception: Vec<f64>,
+    image: Vec<f64>,
+    images_f32: Vec<f32>,
+    latent: Vec<f32>,
+    weights: Vec<f64>,
+}
+
+impl Agent {
+    /// Builds the agent of `config` around a decoder (the visual generative
+    /// model) and an encoder (for the initial latent belief).
+    pub fn new(
+        config: AgentConfig,
+        decoder: Box<dyn LatentDecoder>,
+        encoder: Box<dyn LatentEncoder>,
+    ) -> Result<Self> {
+        config.validate()?;
+        if decoder.latent_dim() != L::LATENT_DIM || encoder.latent_dim() != L::LATENT_DIM {
+            return Err(AgentError::Network(format!(
+                "latent sizes {} (decoder) / {} (encoder), the belief layout needs {}",
+                decoder.latent_dim(),
+                encoder.latent_dim(),
+                L::LATENT_DIM
+            )));
+        }
+        if decoder.image_len() != encoder.image_len() || decoder.image_len() != 3 * 32 * 32 {
+            return Err(AgentError::Network(format!(
+                "image sizes {} (decoder) / {} (encoder), the camera gives {}",
+                decoder.image_len(),
+                encoder.image_len(),
+                3 * 32 * 32
+            )));
+        }
+        let image_len = decoder.image_len();
+        let convention = config.convention;
+        let grid = PixelGrid::paper();
+        let focus = FocusIndices {
+            amplitude: L::FOCUS_AMPLITUDE,
+            u: L::FOCUS_U,
+            v: L::FOCUS_V,
+        };
+        let visual: &VisualPrecisionConfig = &config.visual;
+        let mut model = GenerativeModel::new(2, L::DIM)?;
+        let [w_cue, w_prop, w_vis] = config.channel_weights;
+        model.add_channel(ChannelTerm {
+            name: "cue".into(),
+            channel: Box::new(IdentityChannel::new(L::DIM, L::CUE.collect())?),
+            precision: Box::new(FlooredSum::uniform(3, config.cue_precision)?),
+            weight: w_cue,
+        })?;
+        model.add_channel(ChannelTerm {
+            name: "proprioception".into(),
+            channel: Box::new(IdentityChannel::new(L::DIM, L::CAMERA.collect())?),
+            precision: Box::new(FlooredSum::uniform(2, config.proprioceptive_precision)?),
+            weight: w_prop,
+        })?;
+        model.add_channel(ChannelTerm {
+            name: "vision".into(),
+            channel: Box::new(
+                DecoderChannel::new(decoder, L::DIM, L::LATENT).map_err(AgentError::Network)?,
+            ),
+            precision: Box::new(visual.build(convention, grid.clone(), focus)?),
+            weight: w_vis,
+        })?;
+        model.add_dynamics(DynamicsTerm {
+            name: "intentions".into(),
+            order: 0,
+            dynamics: Box::new(config.intentions.build()?),
+        })?;
+        let rules = L::update_rules(convention, config.dt);
+        Ok(Self {
+            gate: visual.build(convention, grid.clone(), focus)?,
+            salience: visual.salience(convention, grid)?,
+            pinhole: config.intentions.attend_red.camera,
+            rules,
+            model,
+            beliefs: Beliefs::zeros(0, 2, L::DIM)?,
+            update: Beliefs::zeros(0, 2, L::DIM)?,
+            actions: Vec::new(),
+            encoder,
+            image_len,
+            cue: Vec::new(),
+            proprioception: Vec::new(),
+            image: Vec::new(),
+            images_f32: Vec::new(),
+            latent: Vec::new(),
+            weights: Vec::new(),
+            config,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AgentConfig {
+        &self.config
+    }
+    /// Number of agents in the batch.
+    pub fn batch(&self) -> usize {
+        self.beliefs.batch()
+    }
+    /// The beliefs (`batch x 2 x 16`).
+    pub fn beliefs(&self) -> &Beliefs {
+        &self.beliefs
+    }
+    /// The 0-th order belief of agent `b`, as a typed view.
+    pub fn view(&self, b: usize) -> BeliefView<'_> {
+        BeliefView(self.beliefs.order(b, 0))
+    }
+    /// Whether agent `b` believes a target is present (`z2 > threshold`).
+    pub fn detected(&self, b: usize) -> bool {
+        self.view(b).presence() > self.config.detection_threshold
+    }
+    /// The current actions `a` (pitch, yaw velocities in degrees).
+    pub fn actions(&self) -> &[[f64; 2]] {
+        &self.actions
+    }
+    /// The model (channels, dynamics, last evaluation).
+    pub fn model(&self) -> &GenerativeModel {
+        &self.model
+    }
+
+    fn load_senses(&mut self, frames: &[SenseFrame<'_>]) -> Result<()> {
+        let n = frames.len();
+        self.cue.clear();
+        self.proprioception.clear();
+        self.image.clear();
+        self.images_f32.clear();
+        for (b, f) in frames.iter().enumerate() {
+            if f.image.len() != self.image_len {
+                return Err(AgentError::DimensionMismatch {
+                    what: format!("image of agent {b}"),
+                    expected: self.image_len,
+                    found: f.image.len(),
+                });
+            }
+            if f.cue.iter().chain(&f.camera_deg).any(|v| !v.is_finite())
+                || f.image.iter().any(|v| !v.is_finite())
+            {
+                return Err(AgentError::NonFinite {
+                    what: format!("senses of agent {b}"),
+                });
+            }
+            self.cue.extend_from_slice(&f.cue);
+            self.proprioception.extend_from_slice(&f.camera_deg);
+            self.image.extend(f.image.iter().map(|&v| v as f64));
+            self.images_f32.extend_from_slice(f.image);
+        }
+        debug_assert_eq!(self.cue.len(), 3 * n);
+        Ok(())
+    }
+
+    /// Starts a trial for every agent of a new batch of `frames.len()`:
+    /// `mu = (cue sense, camera sense, encoder mean of the image,
+    /// (A = initial_amplitude, 0, 0))`, `mu' = 0`, `a = 0` (MODEL.md section 2).
+    pub fn init(&mut self, frames: &[SenseFrame<'_>]) -> Result<()> {
+        let n = frames.len();
+        if n == 0 {
+            return Err(AgentError::DimensionMismatch {
+                what: "agents to initialise".into(),
+                expected: 1,
+                found: 0,
+            });
+        }
+        self.load_senses(frames)?;
+        self.latent.resize(n * L::LATENT_DIM, 0.0);
+        self.encoder
+            .encode_mean(&self.images_f32, n, &mut self.latent)
+            .map_err(|e| AgentError::Network(e.to_string()))?;
+        let mut beliefs = Beliefs::zeros(n, 2, L::DIM)?;
+        for b in 0..n {
+            let mu = beliefs.order_mut(b, 0);
+            mu[L::CUE].copy_from_slice(&self.cue[3 * b..3 * b + 3]);
+            mu[L::CAMERA].copy_from_slice(&self.proprioception[2 * b..2 * b + 2]);
+            for (k, j) in L::LATENT.enumerate() {
+                mu[j] = self.latent[b * L::LATENT_DIM + k] as f64;
+            }
+            mu[L::FOCUS_AMPLITUDE] = self.config.initial_amplitude;
+        }
+        if beliefs.as_slice().iter().any(|v| !v.is_finite()) {
+            return Err(AgentError::NonFinite {
+                what: "encoder output".into(),
+            });
+        }
+        self.update = beliefs.clone();
+        self.beliefs = beliefs;
+        self.actions = vec![[0.0; 2]; n];
+        Ok(())
+    }
+
+    /// One inference step for every agent: belief update, action update for
+    /// the agents whose mode is not `None`, Euler integration. Returns the
+    /// actions `a` to apply to the worlds (zeros for mode `None`).
+    pub fn step(&mut self, frames: &[SenseFrame<'_>], modes: &[ActionMode]) -> Result<&[[f64; 2]]> {
+        let n = self.batch();
+        for (what, len) in [
+            ("sense frames", frames.len()),
+            ("action modes", modes.len()),
+        ] {
+            if len != n {
+                return Err(AgentError::DimensionMismatch {
+                    what: what.into(),
+                    expected: n,
+                    found: len,
+                });
+            }
+        }
+        self.load_senses(frames)?;
+        let senses: [&[f64]; 3] = [&self.cue, &self.proprioception, &self.image];
+        self.model.begin_step(&self.beliefs)?;
+        self.model
+            .belief_update(&self.beliefs, &senses, &self.rules, &mut self.update)?;
+        // Actions from this step's errors (before the beliefs move).
+        let dt = self.config.dt;
+        let limit = self.config.action.limit;
+        for b in 0..n {
+            let a_dot = match modes[b] {
+                ActionMode::None => [0.0, 0.0],
+                ActionMode::TopDown => self.top_down(b),
+                ActionMode::BottomUp => self.bottom_up(b)?,
+            };
+            if modes[b] != ActionMode::None {
+                for k in 0..2 {
+                    self.actions[b][k] = (self.actions[b][k] + dt * a_dot[k]).clamp(-limit, limit);
+                }
+            }
+        }
+        integrate(
+            self.beliefs.as_mut_slice(),
+            self.update.as_slice(),
+            L::DIM,
+            2,
+            &self.rules,
+        )?;
+        Ok(&self.actions)
+    }
+
+    /// `-dF/da` of the proprioceptive term, with `camera += dt a`:
+    /// `a_dot = -dt alpha pi_prop (s_prop - mu_prop)`.
+    fn top_down(&self, b: usize) -> [f64; 2] {
+        let state = self.model.channel_state(PROPRIOCEPTION);
+        let e = state.map_or([0.0; 2], |s| [s.error[2 * b], s.error[2 * b + 1]]);
+        let k =
+            -self.config.dt * self.config.channel_weights[1] * self.config.proprioceptive_precision;
+        [k * e[0], k * e[1]]
+    }
+
+    /// The bottom-up action: the attention vector of the salience centre.
+    fn bottom_up(&mut self, b: usize) -> Result<[f64; 2]> {
+        let Some(state) = self.model.channel_state(VISION) else {
+            return Ok([0.0; 2]);
+        };
+        let (len, cells) = (self.image_len, self.image_len / 3);
+        let e = &state.error[b * len..(b + 1) * len];
+        let pi = &state.precision[b * cells..(b + 1) * cells];
+        let s = &self.image[b * len..(b + 1) * len];
+        let mu = self.beliefs.order(b, 0);
+        self.weights.resize(2 * cells, 0.0);
+        self.rules.attention_weights(e, pi, 3, &mut self.weights);
+        let gated = self.gate.gate(mu, s, &self.weights, 2)?;
+        let convention = self.config.convention;
+        let Some(g) =
+            self.salience
+                .centre_vjp(s, &gated, 2, CentreDerivative::for_convention(convention))
+        else {
+            return Ok([0.0; 2]); // nothing salient in view
+        };
+        let (tg, eg) = (&self.rules.trace_gain, &self.rules.error_gain);
+        let w = self.config.channel_weights[2];
+        let attention = [
+            w * (tg[L::FOCUS_U] * g[0][0] + eg[L::FOCUS_U] * g[1][0]),
+            w * (tg[L::FOCUS_V] * g[0][1] + eg[L::FOCUS_V] * g[1][1]),
+        ];
+        Ok(match convention {
+            // Reference: the vector read as a normalized image point, turned
+            // into the camera offset that would centre that point.
+            Convention::Reference => self.pinhole.offset_deg(attention[0], attention[1]),
+            // Exact: a_dot = -dF/da = (-dF/dr) . dr/da, with r moving in the
+            // image as the camera turns (camera += dt a), per axis.
+            Convention::Exact => {
+                let centre = self.salience.locator().locate(s).unwrap_or([0.0, 0.0]);
+                let f = self.pinhole.focal_px();
+                let (w_px, h_px) = (self.pinhole.width_px, self.pinhole.height_px);
+                let du = centre[0] * w_px / 2.0;
+                let dv = centre[1] * h_px / 2.0;
+                let deg = std::f64::consts::PI / 180.0;
+                let dru_dyaw = (2.0 / w_px) * (f + du * du / f) * deg;
+                let drv_dpitch = -(2.0 / h_px) * (f + dv * dv / f) * deg;
+                let dt = self.config.dt;
+                [dt * attention[1] * drv_dpitch, dt * attention[0] * dru_dyaw]
+            }
+        })
+    }
+
+    /// Drops the agents whose `keep` flag is false (finished trials).
+    pub fn retain(&mut self, keep: &[bool]) -> Result<()> {
+        self.beliefs.retain(keep)?;
+        self.update.retain(keep)?;
+        let mut k = keep.iter();
+        self.actions.retain(|_| *k.next().unwrap_or(&false));
+        Ok(())
+    }
+
+    /// Free energy of every agent at the current beliefs for `frames`
+    /// (with the intention targets frozen at the current beliefs).
+    pub fn free_energy(&mut self, frames: &[SenseFrame<'_>]) -> Result<Vec<f64>> {
+        self.load_senses(frames)?;
+        let senses: [&[f64]; 3] = [&self.cue, &self.proprioception, &self.image];
+        self.model.begin_step(&self.beliefs)?;
+        Ok(self.model.free_energy(&self.beliefs, &senses)?)
+    }
+}

@@ -1,0 +1,138 @@
+//! The agent's configuration: every constant of MODEL.md sections 4-6.
+
+use crate::error::{AgentError, Result};
+use aif_filtering::Convention;
+use aif_intentions::IntentionConfig;
+use aif_precision::VisualPrecisionConfig;
+use serde::{Deserialize, Serialize};
+
+/// Overt-attention constants (MODEL.md section 6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActionConfig {
+    /// The action `a` (deg per time unit) is clamped to `[-limit, limit]` (2).
+    pub limit: f64,
+    /// Variance of the Gaussian noise added to `a` when the world applies it (5e-5).
+    pub noise_variance: f64,
+}
+
+impl Default for ActionConfig {
+    fn default() -> Self {
+        Self {
+            limit: 2.0,
+            noise_variance: 5e-5,
+        }
+    }
+}
+
+/// Everything that defines the agent. Defaults are the paper's values
+/// (reference convention where the paper is silent); each field's doc gives
+/// its source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    /// Which gradients the agent follows (MODEL.md section 9).
+    pub convention: Convention,
+    /// Euler step `dt` (reference: 0.4).
+    pub dt: f64,
+    /// Precision of the cue channel, `Pi_cue = 0.5 I`.
+    pub cue_precision: f64,
+    /// Precision of the proprioceptive channel, `Pi_prop = 0.5 I`.
+    pub proprioceptive_precision: f64,
+    /// Channel weights `alpha` (cue, proprioception, vision): (1, 1, 1).
+    pub channel_weights: [f64; 3],
+    /// Focus amplitude at initialisation (`pi_vis = 2`; clipped to 1 after the first step).
+    pub initial_amplitude: f64,
+    /// A target is detected when the presence belief `z2` exceeds this (0.1).
+    pub detection_threshold: f64,
+    /// The visual precision (MODEL.md section 4).
+    pub visual: VisualPrecisionConfig,
+    /// The intention dynamics (MODEL.md section 5).
+    pub intentions: IntentionConfig,
+    /// Overt attention (MODEL.md section 6).
+    pub action: ActionConfig,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            convention: Convention::Reference,
+            dt: 0.4,
+            cue_precision: 0.5,
+            proprioceptive_precision: 0.5,
+            channel_weights: [1.0, 1.0, 1.0],
+            initial_amplitude: 2.0,
+            detection_threshold: 0.1,
+            visual: VisualPrecisionConfig::default(),
+            intentions: IntentionConfig::default(),
+            action: ActionConfig::default(),
+        }
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<()> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(AgentError::Config {
+            key: key.into(),
+            reason: format!("must be finite and > 0, got {v}"),
+        })
+    }
+}
+
+impl AgentConfig {
+    /// Parses a TOML document (unknown keys are errors).
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let config: Self = toml::from_str(text).map_err(|e| AgentError::Parse(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The configuration as TOML.
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| AgentError::Parse(e.to_string()))
+    }
+
+    /// Checks every value's range, naming the key of the first bad one
+    /// (keys are relative to the agent table, e.g. `visual.rbf_width`).
+    pub fn validate(&self) -> Result<()> {
+        positive("dt", self.dt)?;
+        positive("cue_precision", self.cue_precision)?;
+        positive("proprioceptive_precision", self.proprioceptive_precision)?;
+        for (i, w) in self.channel_weights.iter().enumerate() {
+            if !(w.is_finite() && *w >= 0.0) {
+                return Err(AgentError::Config {
+                    key: format!("channel_weights[{i}]"),
+                    reason: format!("must be finite and >= 0, got {w}"),
+                });
+            }
+        }
+        positive("initial_amplitude", self.initial_amplitude)?;
+        if !self.detection_threshold.is_finite() {
+            return Err(AgentError::Config {
+                key: "detection_threshold".into(),
+                reason: format!("must be finite, got {}", self.detection_threshold),
+            });
+        }
+        positive("action.limit", self.action.limit)?;
+        if !(self.action.noise_variance.is_finite() && self.action.noise_variance >= 0.0) {
+            return Err(AgentError::Config {
+                key: "action.noise_variance".into(),
+                reason: format!(
+                    "must be finite and >= 0, got {}",
+                    self.action.noise_variance
+                ),
+            });
+        }
+        self.visual.validate().map_err(|e| AgentError::Config {
+            key: "visual".into(),
+            reason: e.to_string(),
+        })?;
+        self.intentions.build().map_err(|e| AgentError::Config {
+            key: "intentions".into(),
+            reason: e.to_string(),
+        })?;
+        Ok(())
+    }
+}

@@ -1,0 +1,197 @@
+//! The visual generative model as a sensory channel: anything that decodes
+//! a latent into an image and back-propagates through it.
+
+use aif_decoder::{Decoder, DecoderWorkspace, Encoder, EncoderWorkspace, Par};
+use aif_filtering::{ComponentError, ComponentResult, SensoryChannel};
+use std::ops::Range;
+
+/// A latent -> image model with its input vector-Jacobian product (the VAE
+/// decoder, a small test network or an analytic stand-in).
+pub trait LatentDecoder: Send {
+    /// Latent size.
+    fn latent_dim(&self) -> usize;
+    /// Values per image (`3 x 32 x 32`).
+    fn image_len(&self) -> usize;
+    /// Decodes `batch` latents (`batch x latent`) into `out` (`batch x image_len`).
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError>;
+    /// `J^T upstream` at the latents of the last `decode` (`out_z`: `batch x latent`).
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError>;
+}
+
+/// An image -> latent-mean model (used to initialise the beliefs).
+pub trait LatentEncoder: Send {
+    /// Latent size.
+    fn latent_dim(&self) -> usize;
+    /// Values per image.
+    fn image_len(&self) -> usize;
+    /// Posterior means of `batch` images into `out` (`batch x latent`).
+    fn encode_mean(
+        &mut self,
+        images: &[f32],
+        batch: usize,
+        out: &mut [f32],
+    ) -> Result<(), ComponentError>;
+}
+
+/// The VAE decoder of `aif-decoder` with its reusable workspace.
+pub struct NeuralDecoder {
+    decoder: Decoder<f32>,
+    ws: DecoderWorkspace<f32>,
+}
+
+impl NeuralDecoder {
+    /// Wraps a decoder; `par` is the parallelism of its GEMMs.
+    pub fn new(decoder: Decoder<f32>, par: Par) -> Self {
+        Self {
+            decoder,
+            ws: DecoderWorkspace::new(par),
+        }
+    }
+}
+
+impl LatentDecoder for NeuralDecoder {
+    fn latent_dim(&self) -> usize {
+        self.decoder.arch.latent
+    }
+    fn image_len(&self) -> usize {
+        self.decoder.arch.image_len()
+    }
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        Ok(self.decoder.forward(z, batch, &mut self.ws, out)?)
+    }
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        Ok(self.decoder.vjp_input(&mut self.ws, upstream, out_z)?)
+    }
+}
+
+/// The VAE encoder of `aif-decoder` with its reusable workspace.
+pub struct NeuralEncoder {
+    encoder: Encoder<f32>,
+    ws: EncoderWorkspace<f32>,
+    log_std: Vec<f32>,
+}
+
+impl NeuralEncoder {
+    /// Wraps an encoder.
+    pub fn new(encoder: Encoder<f32>, par: Par) -> Self {
+        Self {
+            encoder,
+            ws: EncoderWorkspace::new(par),
+            log_std: Vec::new(),
+        }
+    }
+}
+
+impl LatentEncoder for NeuralEncoder {
+    fn latent_dim(&self) -> usize {
+        self.encoder.arch.latent
+    }
+    fn image_len(&self) -> usize {
+        self.encoder.arch.image_len()
+    }
+    fn encode_mean(
+        &mut self,
+        images: &[f32],
+        batch: usize,
+        out: &mut [f32],
+    ) -> Result<(), ComponentError> {
+        self.log_std.resize(batch * self.encoder.arch.latent, 0.0);
+        Ok(self
+            .encoder
+            .forward(images, batch, &mut self.ws, out, &mut self.log_std)?)
+    }
+}
+
+/// The visual channel: `g(mu) = decoder(mu[latent])`, a channel-first image
+/// of `cells = pixels` and `replicas = 3` colours. Converts the filtering
+/// layer's f64 to the network's f32 and back.
+pub struct DecoderChannel {
+    decoder: Box<dyn LatentDecoder>,
+    belief_dim: usize,
+    latent: Range<usize>,
+    replicas: usize,
+    z: Vec<f32>,
+    image: Vec<f32>,
+    upstream: Vec<f32>,
+    grad_z: Vec<f32>,
+}
+
+impl DecoderChannel {
+    /// A channel reading `latent` of a `belief_dim`-entry belief.
+    pub fn new(
+        decoder: Box<dyn LatentDecoder>,
+        belief_dim: usize,
+        latent: Range<usize>,
+    ) -> Result<Self, String> {
+        if latent.len() != decoder.latent_dim() || latent.end > belief_dim {
+            return Err(format!(
+                "decoder latent size {} does not fit belief entries {latent:?} of {belief_dim}",
+                decoder.latent_dim()
+            ));
+        }
+        if decoder.image_len() % 3 != 0 {
+            return Err(format!(
+                "decoder image length {} is not 3 colour planes",
+                decoder.image_len()
+            ));
+        }
+        Ok(Self {
+            decoder,
+            belief_dim,
+            latent,
+            replicas: 3,
+            z: Vec::new(),
+            image: Vec::new(),
+            upstream: Vec::new(),
+            grad_z: Vec::new(),
+        })
+    }
+}
+
+impl SensoryChannel for DecoderChannel {
+    fn belief_dim(&self) -> usize {
+        self.belief_dim
+    }
+    fn cells(&self) -> usize {
+        self.decoder.image_len() / self.replicas
+    }
+    fn replicas(&self) -> usize {
+        self.replicas
+    }
+    fn predict(&mut self, beliefs: &[f64], batch: usize, out: &mut [f64]) -> ComponentResult {
+        let (n, l) = (self.belief_dim, self.latent.len());
+        self.z.clear();
+        for b in 0..batch {
+            let row = &beliefs[b * n..(b + 1) * n];
+            self.z
+                .extend(row[self.latent.clone()].iter().map(|&v| v as f32));
+        }
+        self.image.resize(batch * self.decoder.image_len(), 0.0);
+        self.decoder.decode(&self.z, batch, &mut self.image)?;
+        debug_assert_eq!(self.z.len(), batch * l);
+        for (o, &v) in out.iter_mut().zip(&self.image) {
+            *o = v as f64;
+        }
+        Ok(())
+    }
+    fn vjp(
+        &mut self,
+        _beliefs: &[f64],
+        upstream: &[f64],
+        batch: usize,
+        out: &mut [f64],
+    ) -> ComponentResult {
+        let (n, l) = (self.belief_dim, self.latent.len());
+        self.upstream.clear();
+        self.upstream.extend(upstream.iter().map(|&v| v as f32));
+        self.grad_z.resize(batch * l, 0.0);
+        self.decoder.decode_vjp(&self.upstream, &mut self.grad_z)?;
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for b in 0..batch {
+            for (k, j) in self.latent.clone().enumerate() {
+                out[b * n + j] = self.grad_z[b * l + k] as f64;
+            }
+        }
+        Ok(())
+    }
+}
