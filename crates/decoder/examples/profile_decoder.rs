@@ -5,15 +5,33 @@ use aif_decoder::{Architecture, DecoderWorkspace, Par, Vae};
 use std::time::Instant;
 
 fn main() -> aif_decoder::Result<()> {
-    let args: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
-    let (batch, reps, threads) = (*args.first().unwrap_or(&256), *args.get(1).unwrap_or(&5), *args.get(2).unwrap_or(&2));
-    let par = if threads > 1 { Par::rayon(threads) } else { Par::Seq };
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .filter_map(|a| a.parse().ok())
+        .collect();
+    let (batch, reps, threads) = (
+        *args.first().unwrap_or(&256),
+        *args.get(1).unwrap_or(&5),
+        *args.get(2).unwrap_or(&2),
+    );
+    let par = if threads > 1 {
+        Par::rayon(threads)
+    } else {
+        Par::Seq
+    };
     let arch = Architecture::paper();
     let vae = Vae::<f32>::random(&arch, &mut Rng::new(0))?;
     let mut rng = Rng::new(1);
-    let z: Vec<f32> = (0..batch * arch.latent).map(|_| rng.normal() as f32).collect();
-    let g: Vec<f32> = (0..batch * arch.image_len()).map(|_| rng.normal() as f32).collect();
-    let (mut out, mut gz) = (vec![0.0f32; batch * arch.image_len()], vec![0.0f32; batch * arch.latent]);
+    let z: Vec<f32> = (0..batch * arch.latent)
+        .map(|_| rng.normal() as f32)
+        .collect();
+    let g: Vec<f32> = (0..batch * arch.image_len())
+        .map(|_| rng.normal() as f32)
+        .collect();
+    let (mut out, mut gz) = (
+        vec![0.0f32; batch * arch.image_len()],
+        vec![0.0f32; batch * arch.latent],
+    );
     let mut ws = DecoderWorkspace::new(par);
     let (mut tf, mut tv) = (0.0, 0.0);
     for r in 0..=reps {
@@ -27,6 +45,10 @@ fn main() -> aif_decoder::Result<()> {
         }
     }
     let per = |t: f64| t / reps as f64 / batch as f64 * 1e3;
-    println!("batch {batch}: forward {:.3} ms/sample, vjp {:.3} ms/sample", per(tf), per(tv));
+    println!(
+        "batch {batch}: forward {:.3} ms/sample, vjp {:.3} ms/sample",
+        per(tf),
+        per(tv)
+    );
     Ok(())
 }

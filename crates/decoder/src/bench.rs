@@ -101,7 +101,11 @@ impl fmt::Display for BenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let g = self.gemm_gflops;
         writeln!(f, "decoder benchmark: {}", self.arch)?;
-        writeln!(f, "  forward MACs per sample        {:.2} M (VJP the same again)", self.macs_per_sample as f64 / 1e6)?;
+        writeln!(
+            f,
+            "  forward MACs per sample        {:.2} M (VJP the same again)",
+            self.macs_per_sample as f64 / 1e6
+        )?;
         writeln!(
             f,
             "  batch 1:   forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
@@ -121,7 +125,11 @@ impl fmt::Display for BenchReport {
             self.bn_gflops(),
             100.0 * self.bn_gflops() / g
         )?;
-        writeln!(f, "  training at batch {}: {:.1} images/s", self.batch, self.train_images_per_s)?;
+        writeln!(
+            f,
+            "  training at batch {}: {:.1} images/s",
+            self.batch, self.train_images_per_s
+        )?;
         write!(f, "  faer f32 GEMM reference:       {:.1} GFLOP/s", g)
     }
 }
@@ -138,16 +146,26 @@ fn time<F: FnMut() -> Result<()>>(min_seconds: f64, min_reps: usize, mut f: F) -
 }
 
 /// Times `batch`-sample forward and VJP; returns (forward s, VJP s) per call.
-fn time_decoder(vae: &Vae<f32>, batch: usize, par: Par, min_seconds: f64, reps: usize) -> Result<(f64, f64)> {
+fn time_decoder(
+    vae: &Vae<f32>,
+    batch: usize,
+    par: Par,
+    min_seconds: f64,
+    reps: usize,
+) -> Result<(f64, f64)> {
     let a = &vae.arch;
     let mut rng = Rng::new(1);
     let z: Vec<f32> = (0..batch * a.latent).map(|_| rng.normal() as f32).collect();
-    let g: Vec<f32> = (0..batch * a.image_len()).map(|_| rng.normal() as f32).collect();
+    let g: Vec<f32> = (0..batch * a.image_len())
+        .map(|_| rng.normal() as f32)
+        .collect();
     let mut out = vec![0.0f32; batch * a.image_len()];
     let mut gz = vec![0.0f32; batch * a.latent];
     let mut ws = DecoderWorkspace::new(par);
     let d = &vae.decoder;
-    let tf = time(min_seconds, reps, || d.forward(&z, batch, &mut ws, &mut out))?;
+    let tf = time(min_seconds, reps, || {
+        d.forward(&z, batch, &mut ws, &mut out)
+    })?;
     let tv = time(min_seconds, reps, || d.vjp_input(&mut ws, &g, &mut gz))?;
     Ok((tf, tv))
 }
@@ -157,10 +175,24 @@ pub fn gemm_gflops(n: usize, par: Par, reps: usize) -> f64 {
     let a = Mat::<f32>::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 11) as f32 * 0.1);
     let b = Mat::<f32>::from_fn(n, n, |i, j| ((i * 5 + j) % 13) as f32 * 0.1);
     let mut c = Mat::<f32>::zeros(n, n);
-    faer::linalg::matmul::matmul(c.as_mut(), faer::Accum::Replace, a.as_ref(), b.as_ref(), 1.0, par);
+    faer::linalg::matmul::matmul(
+        c.as_mut(),
+        faer::Accum::Replace,
+        a.as_ref(),
+        b.as_ref(),
+        1.0,
+        par,
+    );
     let start = Instant::now();
     for _ in 0..reps.max(1) {
-        faer::linalg::matmul::matmul(c.as_mut(), faer::Accum::Replace, a.as_ref(), b.as_ref(), 1.0, par);
+        faer::linalg::matmul::matmul(
+            c.as_mut(),
+            faer::Accum::Replace,
+            a.as_ref(),
+            b.as_ref(),
+            1.0,
+            par,
+        );
     }
     let t = start.elapsed().as_secs_f64() / reps.max(1) as f64;
     2.0 * (n as f64).powi(3) / t / 1e9
@@ -177,9 +209,15 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     tc.batch_size = cfg.batch;
     let mut trainer = Trainer::from_vae(vae, tc, cfg.par_large)?;
     let mut rng = Rng::new(2);
-    let images: Vec<f32> = (0..cfg.batch * a.image_len()).map(|_| rng.uniform() as f32).collect();
-    let labels: Vec<f32> = (0..cfg.batch * a.latent).map(|_| rng.normal() as f32).collect();
-    let tt = time(0.0, cfg.train_steps.max(1), || trainer.step(&images, &labels).map(|_| ()))?;
+    let images: Vec<f32> = (0..cfg.batch * a.image_len())
+        .map(|_| rng.uniform() as f32)
+        .collect();
+    let labels: Vec<f32> = (0..cfg.batch * a.latent)
+        .map(|_| rng.normal() as f32)
+        .collect();
+    let tt = time(0.0, cfg.train_steps.max(1), || {
+        trainer.step(&images, &labels).map(|_| ())
+    })?;
     let gemm = gemm_gflops(cfg.gemm_n, cfg.par_large, cfg.reps);
     let bn = cfg.batch as f64;
     Ok(BenchReport {

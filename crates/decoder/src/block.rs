@@ -11,8 +11,7 @@
 
 use crate::error::check_len;
 use crate::layers::{
-    grow, upsample2_nearest, upsample2_nearest_backward,
-    Conv2d, ConvTranspose2d, LayerNorm,
+    grow, upsample2_nearest, upsample2_nearest_backward, Conv2d, ConvTranspose2d, LayerNorm,
 };
 use crate::{Error, Result, Scalar};
 use faer::Par;
@@ -262,14 +261,34 @@ impl<T: Scalar> ResBlock<T> {
         check_len("res-block input grad", cin * p, dx.len())?;
         // conv8
         let g1 = sized(&mut c.g1, mid * p2);
-        self.conv8.backward_input(dout, n, ho, wo, g1, &mut c.cols, par)?;
+        self.conv8
+            .backward_input(dout, n, ho, wo, g1, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
-            self.conv8.backward_params(&c.r6[..mid * p2], dout, n, ho, wo, &mut g.conv8, &mut c.cols, par)?;
+            self.conv8.backward_params(
+                &c.r6[..mid * p2],
+                dout,
+                n,
+                ho,
+                wo,
+                &mut g.conv8,
+                &mut c.cols,
+                par,
+            )?;
         }
         // ReLU + norm6
         let g2 = sized(&mut c.g2, mid * p2);
         let gn = grads.as_deref_mut().map(|g| &mut g.norm6);
-        self.norm6.backward_fused(&c.g1[..mid * p2], Some(&c.r6[..mid * p2]), &c.xhat6[..mid * p2], &c.rstd6[..p2], p2, g2, false, gn, par)?;
+        self.norm6.backward_fused(
+            &c.g1[..mid * p2],
+            Some(&c.r6[..mid * p2]),
+            &c.xhat6[..mid * p2],
+            &c.rstd6[..p2],
+            p2,
+            g2,
+            false,
+            gn,
+            par,
+        )?;
         // middle conv
         let g1 = sized(&mut c.g1, mid * p);
         let g2 = &c.g2[..mid * p2];
@@ -294,16 +313,46 @@ impl<T: Scalar> ResBlock<T> {
         // ReLU + norm3
         let g2 = sized(&mut c.g2, mid * p);
         let gn = grads.as_deref_mut().map(|g| &mut g.norm3);
-        self.norm3.backward_fused(&c.g1[..mid * p], Some(&c.r3[..mid * p]), &c.xhat3[..mid * p], &c.rstd3[..p], p, g2, false, gn, par)?;
+        self.norm3.backward_fused(
+            &c.g1[..mid * p],
+            Some(&c.r3[..mid * p]),
+            &c.xhat3[..mid * p],
+            &c.rstd3[..p],
+            p,
+            g2,
+            false,
+            gn,
+            par,
+        )?;
         // conv2
         let g1 = sized(&mut c.g1, cin * p);
-        self.conv2.backward_input(&c.g2[..mid * p], n, h, w, g1, &mut c.cols, par)?;
+        self.conv2
+            .backward_input(&c.g2[..mid * p], n, h, w, g1, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
-            self.conv2.backward_params(&c.r0[..cin * p], &c.g2[..mid * p], n, h, w, &mut g.conv2, &mut c.cols, par)?;
+            self.conv2.backward_params(
+                &c.r0[..cin * p],
+                &c.g2[..mid * p],
+                n,
+                h,
+                w,
+                &mut g.conv2,
+                &mut c.cols,
+                par,
+            )?;
         }
         // ReLU + norm0 -> dx
         let gn = grads.as_deref_mut().map(|g| &mut g.norm0);
-        self.norm0.backward_fused(&c.g1[..cin * p], Some(&c.r0[..cin * p]), &c.xhat0[..cin * p], &c.rstd0[..p], p, dx, false, gn, par)?;
+        self.norm0.backward_fused(
+            &c.g1[..cin * p],
+            Some(&c.r0[..cin * p]),
+            &c.xhat0[..cin * p],
+            &c.rstd0[..p],
+            p,
+            dx,
+            false,
+            gn,
+            par,
+        )?;
         // side path: gradient at the skip conv's output
         let ds: &[T] = match self.kind {
             BlockKind::Up => {
@@ -314,13 +363,33 @@ impl<T: Scalar> ResBlock<T> {
             _ => dout,
         };
         let g2 = sized(&mut c.g2, cin * p);
-        self.id_conv.backward_input(ds, n, h, w, g2, &mut c.cols, par)?;
+        self.id_conv
+            .backward_input(ds, n, h, w, g2, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
-            self.id_conv.backward_params(&c.rs[..cin * p], ds, n, h, w, &mut g.id_conv, &mut c.cols, par)?;
+            self.id_conv.backward_params(
+                &c.rs[..cin * p],
+                ds,
+                n,
+                h,
+                w,
+                &mut g.id_conv,
+                &mut c.cols,
+                par,
+            )?;
         }
         // ReLU + id norm, added into dx
         let gn = grads.as_deref_mut().map(|g| &mut g.id_norm);
-        self.id_norm.backward_fused(&c.g2[..cin * p], Some(&c.rs[..cin * p]), &c.xhat_s[..cin * p], &c.rstd_s[..p], p, dx, true, gn, par)?;
+        self.id_norm.backward_fused(
+            &c.g2[..cin * p],
+            Some(&c.rs[..cin * p]),
+            &c.xhat_s[..cin * p],
+            &c.rstd_s[..p],
+            p,
+            dx,
+            true,
+            gn,
+            par,
+        )?;
         Ok(())
     }
 }

@@ -4,6 +4,9 @@ use crate::Scalar;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+/// Column count up to which [`gemm`] computes through a column-major scratch.
+const SKINNY_N: usize = 16;
+
 /// A row-major operand: `data` holds `rows x cols` (before transposition)
 /// with `row_stride` elements between the starts of consecutive rows.
 #[derive(Clone, Copy)]
@@ -74,11 +77,29 @@ pub(crate) fn gemm<T: Scalar>(
     }
     let a = view(lhs, m, k);
     let b = view(rhs, k, n);
-    let beta = if accumulate {
-        Accum::Add
-    } else {
-        Accum::Replace
-    };
+    if n <= SKINNY_N && m >= 2 * n {
+        // Few columns (batch 1, 2x2 images): a row-major destination makes
+        // faer run its micro-kernel across the short dimension. Compute into
+        // a column-major scratch instead and copy.
+        drop(d);
+        T::with_scratch(m * n, |tmp| {
+            let t = MatMut::from_column_major_slice_mut(tmp, m, n);
+            matmul(t, Accum::Replace, a, b, T::ONE, par);
+            for i in 0..m {
+                let row = &mut dst[i * dst_rs..i * dst_rs + n];
+                for (j, dv) in row.iter_mut().enumerate() {
+                    let v = tmp[j * m + i];
+                    if accumulate {
+                        *dv += v;
+                    } else {
+                        *dv = v;
+                    }
+                }
+            }
+        });
+        return;
+    }
+    let beta = if accumulate { Accum::Add } else { Accum::Replace };
     matmul(d, beta, a, b, T::ONE, par);
 }
 

@@ -110,7 +110,14 @@ fn im2col_row<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, r: usize, dst:
 
 /// Adjoint of [`im2col`]: `x[c][n0+n][..] += cols[..]` (scatter-add),
 /// parallel over channels.
-pub(crate) fn col2im_add<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut [T], par: Par) {
+pub(crate) fn col2im_add<T: Scalar>(
+    cols: &[T],
+    g: &Geom,
+    n0: usize,
+    nc: usize,
+    x: &mut [T],
+    par: Par,
+) {
     let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
     let row_len = nc * ohw;
     let xp = SyncPtr(x.as_mut_ptr());
@@ -157,7 +164,18 @@ const MAX_ROW: usize = 256;
 /// (no read-modify-write) and rows are read contiguously.
 /// `cols [(o*4+ky)*4+kx][nc*h*w]`, output `y [c][nt][2h][2w]` (samples n0..n0+nc).
 #[allow(clippy::too_many_arguments)]
-fn col2im_k4s2p1<T: Scalar>(cols: &[T], c: usize, nt: usize, h: usize, w: usize, n0: usize, nc: usize, bias: &[T], y: &mut [T], par: Par) {
+fn col2im_k4s2p1<T: Scalar>(
+    cols: &[T],
+    c: usize,
+    nt: usize,
+    h: usize,
+    w: usize,
+    n0: usize,
+    nc: usize,
+    bias: &[T],
+    y: &mut [T],
+    par: Par,
+) {
     let (hw, ohw) = (h * w, 4 * h * w);
     let row_len = nc * hw;
     let yp = SyncPtr(y.as_mut_ptr());
@@ -180,12 +198,20 @@ fn col2im_k4s2p1<T: Scalar>(cols: &[T], c: usize, nt: usize, h: usize, w: usize,
                             continue;
                         }
                         for &(kx, dx) in &TAPS[b] {
-                            let row = &cols[((o * 4 + ky) * 4 + kx) * row_len + s * hw + iy as usize * w..][..w];
+                            let row = &cols
+                                [((o * 4 + ky) * 4 + kx) * row_len + s * hw + iy as usize * w..]
+                                [..w];
                             // accb[n] += row[n + dx] for 0 <= n + dx < w
                             match dx {
                                 0 => accb.iter_mut().zip(row).for_each(|(q, &v)| *q += v),
-                                1 => accb[..w - 1].iter_mut().zip(&row[1..]).for_each(|(q, &v)| *q += v),
-                                _ => accb[1..].iter_mut().zip(&row[..w - 1]).for_each(|(q, &v)| *q += v),
+                                1 => accb[..w - 1]
+                                    .iter_mut()
+                                    .zip(&row[1..])
+                                    .for_each(|(q, &v)| *q += v),
+                                _ => accb[1..]
+                                    .iter_mut()
+                                    .zip(&row[..w - 1])
+                                    .for_each(|(q, &v)| *q += v),
                             }
                         }
                     }
@@ -840,7 +866,14 @@ impl<T: Scalar> LayerNorm<T> {
     /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y`, the
     /// normalised input `xhat [c][p]` and `rstd [p] = 1/sqrt(var + eps)`
     /// (both cached for the backward pass).
-    pub fn forward(&self, x: &[T], p: usize, y: &mut [T], xhat: &mut [T], rstd: &mut [T]) -> Result<()> {
+    pub fn forward(
+        &self,
+        x: &[T],
+        p: usize,
+        y: &mut [T],
+        xhat: &mut [T],
+        rstd: &mut [T],
+    ) -> Result<()> {
         self.forward_fused(x, p, y, xhat, rstd, false, Par::Seq)
     }
 
@@ -866,7 +899,11 @@ impl<T: Scalar> LayerNorm<T> {
         let eps = T::from_f64(self.eps);
         let pb = norm_block(c);
         let nb = p.div_ceil(pb);
-        let (yp, xp, rp) = (SyncPtr(y.as_mut_ptr()), SyncPtr(xhat.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
+        let (yp, xp, rp) = (
+            SyncPtr(y.as_mut_ptr()),
+            SyncPtr(xhat.as_mut_ptr()),
+            SyncPtr(rstd.as_mut_ptr()),
+        );
         for_each(par, nb, c * p, |b| {
             let p0 = b * pb;
             let len = pb.min(p - p0);
@@ -885,7 +922,12 @@ impl<T: Scalar> LayerNorm<T> {
             rs.fill(T::ZERO);
             for ci in 0..c {
                 let xh = unsafe { xp.slice(ci * p + p0, len) };
-                for (((d, &v), &m), s) in xh.iter_mut().zip(&x[ci * p + p0..ci * p + p0 + len]).zip(mean.iter()).zip(rs.iter_mut()) {
+                for (((d, &v), &m), s) in xh
+                    .iter_mut()
+                    .zip(&x[ci * p + p0..ci * p + p0 + len])
+                    .zip(mean.iter())
+                    .zip(rs.iter_mut())
+                {
                     let dv = v - m;
                     *d = dv;
                     *s += dv * dv;
@@ -1013,7 +1055,8 @@ impl<T: Scalar> LayerNorm<T> {
             for ci in 0..c {
                 load(ci, gm);
                 let xh = &xhat[ci * p + p0..ci * p + p0 + len];
-                for (((a, bb), &xv), &gv) in s1.iter_mut().zip(s2.iter_mut()).zip(xh).zip(gm.iter()) {
+                for (((a, bb), &xv), &gv) in s1.iter_mut().zip(s2.iter_mut()).zip(xh).zip(gm.iter())
+                {
                     *a += gv;
                     *bb += gv * xv;
                 }
@@ -1028,7 +1071,13 @@ impl<T: Scalar> LayerNorm<T> {
                 let xh = &xhat[ci * p + p0..ci * p + p0 + len];
                 // SAFETY: block b owns columns [p0, p0 + len) of every row.
                 let o = unsafe { dxp.slice(ci * p + p0, len) };
-                let it = o.iter_mut().zip(xh).zip(rs).zip(s1.iter()).zip(s2.iter()).zip(gm.iter());
+                let it = o
+                    .iter_mut()
+                    .zip(xh)
+                    .zip(rs)
+                    .zip(s1.iter())
+                    .zip(s2.iter())
+                    .zip(gm.iter());
                 if accumulate {
                     for (((((ov, &xv), &r), &a), &bb), &gv) in it {
                         *ov += r * (gv - a - xv * bb);
@@ -1044,7 +1093,13 @@ impl<T: Scalar> LayerNorm<T> {
     }
 
     /// Accumulates `grad.gamma += sum_p dy * xhat`, `grad.beta += sum_p dy`.
-    pub fn backward_params(&self, dy: &[T], xhat: &[T], p: usize, grad: &mut LayerNorm<T>) -> Result<()> {
+    pub fn backward_params(
+        &self,
+        dy: &[T],
+        xhat: &[T],
+        p: usize,
+        grad: &mut LayerNorm<T>,
+    ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm output grad", c * p, dy.len())?;
         check_len("layer-norm xhat cache", c * p, xhat.len())?;

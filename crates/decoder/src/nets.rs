@@ -507,7 +507,17 @@ impl<T: Scalar> Decoder<T> {
         }
         let gx = sized(&mut ws.g_xs[b], w0 * p);
         let gn = grads.as_deref_mut().map(|g| &mut g.norm);
-        self.norm.backward_fused(&ws.g_rn[..w0 * p], Some(&ws.r_n[..w0 * p]), &ws.xhat_n[..w0 * p], &ws.rstd_n[..p], p, gx, false, gn, par)?;
+        self.norm.backward_fused(
+            &ws.g_rn[..w0 * p],
+            Some(&ws.r_n[..w0 * p]),
+            &ws.xhat_n[..w0 * p],
+            &ws.rstd_n[..p],
+            p,
+            gx,
+            false,
+            gn,
+            par,
+        )?;
         let mut s = side / 2;
         for j in (0..b).rev() {
             let blk = &self.blocks[j];
@@ -931,7 +941,17 @@ impl<T: Scalar> Encoder<T> {
         let s_img = a.image_size();
         let gx = sized(&mut ws.g_xs[b], wb * p);
         let gn = grads.as_deref_mut().map(|g| &mut g.norm);
-        self.norm.backward_fused(&ws.g_rn[..wb * p], Some(&ws.r_n[..wb * p]), &ws.xhat_n[..wb * p], &ws.rstd_n[..p], p, gx, false, gn, par)?;
+        self.norm.backward_fused(
+            &ws.g_rn[..wb * p],
+            Some(&ws.r_n[..wb * p]),
+            &ws.xhat_n[..wb * p],
+            &ws.rstd_n[..p],
+            p,
+            gx,
+            false,
+            gn,
+            par,
+        )?;
         let mut side = bottom;
         for i in (0..b).rev() {
             let blk = &self.blocks[i];

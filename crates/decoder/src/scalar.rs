@@ -27,10 +27,16 @@ pub trait Scalar:
     fn exp_s(self) -> Self;
     /// Larger of two values.
     fn max_s(self, other: Self) -> Self;
+    /// Runs `f` on a thread-local scratch buffer of at least `len` values
+    /// (grown on demand, kept for later calls: no allocation once warm).
+    fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R;
 }
 
 macro_rules! impl_scalar {
-    ($t:ty) => {
+    ($t:ty, $tls:ident) => {
+        thread_local! {
+            static $tls: std::cell::RefCell<Vec<$t>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
         impl Scalar for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -66,8 +72,20 @@ macro_rules! impl_scalar {
                     other
                 }
             }
+            fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R {
+                $tls.with(|cell| match cell.try_borrow_mut() {
+                    Ok(mut v) => {
+                        if v.len() < len {
+                            v.resize(len, 0.0);
+                        }
+                        f(&mut v[..len])
+                    }
+                    // re-entrant use (not expected): fall back to a fresh buffer
+                    Err(_) => f(&mut vec![0.0; len]),
+                })
+            }
         }
     };
 }
-impl_scalar!(f32);
-impl_scalar!(f64);
+impl_scalar!(f32, SCRATCH_F32);
+impl_scalar!(f64, SCRATCH_F64);

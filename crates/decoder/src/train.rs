@@ -691,18 +691,31 @@ impl Trainer {
     }
 
     /// Writes a checkpoint file.
-    pub fn save_checkpoint(&self, path: &std::path::Path, extra: &crate::weights::Metadata) -> Result<()> {
+    pub fn save_checkpoint(
+        &self,
+        path: &std::path::Path,
+        extra: &crate::weights::Metadata,
+    ) -> Result<()> {
         crate::weights::write_file(path, &self.checkpoint_bytes(extra)?)
     }
 
     /// Restores a trainer from a checkpoint image.
-    pub fn from_checkpoint_bytes(bytes: &[u8], par: Par) -> Result<(Self, crate::weights::Metadata)> {
+    pub fn from_checkpoint_bytes(
+        bytes: &[u8],
+        par: Par,
+    ) -> Result<(Self, crate::weights::Metadata)> {
         let (vae, m, v, state, config, meta) = crate::weights::checkpoint_from_bytes(bytes)?;
-        Ok((Self::from_parts(vae, config, state, Some((m, v)), par)?, meta))
+        Ok((
+            Self::from_parts(vae, config, state, Some((m, v)), par)?,
+            meta,
+        ))
     }
 
     /// Restores a trainer from a checkpoint file.
-    pub fn load_checkpoint(path: &std::path::Path, par: Par) -> Result<(Self, crate::weights::Metadata)> {
+    pub fn load_checkpoint(
+        path: &std::path::Path,
+        par: Par,
+    ) -> Result<(Self, crate::weights::Metadata)> {
         Self::from_checkpoint_bytes(&crate::weights::read_path(path)?, par)
     }
 }

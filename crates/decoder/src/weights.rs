@@ -89,7 +89,8 @@ fn bincode_config() -> impl bincode::config::Config {
 
 /// Wraps a serialisable payload in the header.
 pub fn encode_container<P: Serialize>(kind: u32, payload: &P) -> Result<Vec<u8>> {
-    let body = bincode::serde::encode_to_vec(payload, bincode_config()).map_err(|e| Error::Encode(e.to_string()))?;
+    let body = bincode::serde::encode_to_vec(payload, bincode_config())
+        .map_err(|e| Error::Encode(e.to_string()))?;
     let mut out = Vec::with_capacity(HEADER_LEN + body.len());
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -115,14 +116,22 @@ fn u64_at(b: &[u8], at: usize) -> u64 {
 /// Checks the header and checksum and decodes the payload.
 pub fn decode_container<P: DeserializeOwned>(bytes: &[u8], kind: u32) -> Result<P> {
     if bytes.len() < HEADER_LEN {
-        return Err(Error::Format(format!("{} bytes is shorter than the {HEADER_LEN}-byte header", bytes.len())));
+        return Err(Error::Format(format!(
+            "{} bytes is shorter than the {HEADER_LEN}-byte header",
+            bytes.len()
+        )));
     }
     if bytes[..8] != MAGIC {
-        return Err(Error::Format("bad magic: not an aif-decoder weights file".into()));
+        return Err(Error::Format(
+            "bad magic: not an aif-decoder weights file".into(),
+        ));
     }
     let version = u32_at(bytes, 8);
     if version != FORMAT_VERSION {
-        return Err(Error::Version { found: version, supported: FORMAT_VERSION });
+        return Err(Error::Version {
+            found: version,
+            supported: FORMAT_VERSION,
+        });
     }
     let found_kind = u32_at(bytes, 12);
     if found_kind != kind {
@@ -131,17 +140,27 @@ pub fn decode_container<P: DeserializeOwned>(bytes: &[u8], kind: u32) -> Result<
             KIND_CHECKPOINT => "checkpoint".to_string(),
             k => format!("unknown kind {k}"),
         };
-        return Err(Error::Format(format!("file holds {}, expected {}", name(found_kind), name(kind))));
+        return Err(Error::Format(format!(
+            "file holds {}, expected {}",
+            name(found_kind),
+            name(kind)
+        )));
     }
     let len = u64_at(bytes, 16);
     if len > MAX_PAYLOAD {
-        return Err(Error::Format(format!("payload length {len} exceeds the limit {MAX_PAYLOAD}")));
+        return Err(Error::Format(format!(
+            "payload length {len} exceeds the limit {MAX_PAYLOAD}"
+        )));
     }
     let avail = (bytes.len() - HEADER_LEN) as u64;
     if len != avail {
         return Err(Error::Format(format!(
             "payload length {len} in the header, {avail} bytes present ({})",
-            if avail < len { "truncated file" } else { "trailing bytes" }
+            if avail < len {
+                "truncated file"
+            } else {
+                "trailing bytes"
+            }
         )));
     }
     let body = &bytes[HEADER_LEN..];
@@ -150,10 +169,13 @@ pub fn decode_container<P: DeserializeOwned>(bytes: &[u8], kind: u32) -> Result<
     if stored != computed {
         return Err(Error::Checksum { stored, computed });
     }
-    let (p, used): (P, usize) =
-        bincode::serde::decode_from_slice(body, bincode_config()).map_err(|e| Error::Format(format!("payload: {e}")))?;
+    let (p, used): (P, usize) = bincode::serde::decode_from_slice(body, bincode_config())
+        .map_err(|e| Error::Format(format!("payload: {e}")))?;
     if used != body.len() {
-        return Err(Error::Format(format!("payload has {} unused trailing bytes", body.len() - used)));
+        return Err(Error::Format(format!(
+            "payload has {} unused trailing bytes",
+            body.len() - used
+        )));
     }
     Ok(p)
 }
@@ -172,7 +194,8 @@ fn records_of(vae: &Vae<f32>) -> Vec<TensorRecord> {
 /// Copies records into a network of the same architecture, checking names,
 /// shapes and lengths.
 fn fill_from_records(vae: &mut Vae<f32>, records: &[TensorRecord], what: &str) -> Result<()> {
-    let by_name: HashMap<&str, &TensorRecord> = records.iter().map(|r| (r.name.as_str(), r)).collect();
+    let by_name: HashMap<&str, &TensorRecord> =
+        records.iter().map(|r| (r.name.as_str(), r)).collect();
     let tensors = vae.tensors_mut();
     if records.len() != tensors.len() || by_name.len() != records.len() {
         return Err(Error::Format(format!(
@@ -183,13 +206,23 @@ fn fill_from_records(vae: &mut Vae<f32>, records: &[TensorRecord], what: &str) -
         )));
     }
     for t in tensors {
-        let r = by_name.get(t.name.as_str()).ok_or_else(|| Error::MissingTensor {
-            name: t.name.clone(),
-            source_desc: what.to_string(),
-        })?;
-        let shape: Vec<usize> = r.shape.iter().map(|&s| usize::try_from(s).unwrap_or(usize::MAX)).collect();
+        let r = by_name
+            .get(t.name.as_str())
+            .ok_or_else(|| Error::MissingTensor {
+                name: t.name.clone(),
+                source_desc: what.to_string(),
+            })?;
+        let shape: Vec<usize> = r
+            .shape
+            .iter()
+            .map(|&s| usize::try_from(s).unwrap_or(usize::MAX))
+            .collect();
         if shape != t.shape || r.data.len() != t.data.len() {
-            return Err(Error::TensorShape { name: t.name.clone(), expected: t.shape.clone(), found: shape });
+            return Err(Error::TensorShape {
+                name: t.name.clone(),
+                expected: t.shape.clone(),
+                found: shape,
+            });
         }
         t.data.copy_from_slice(&r.data);
     }
@@ -204,15 +237,25 @@ fn vae_from_payload(p: &WeightsPayload) -> Result<Vae<f32>> {
 }
 
 pub(crate) fn weights_payload(vae: &Vae<f32>, metadata: &Metadata) -> WeightsPayload {
-    WeightsPayload { architecture: vae.arch.clone(), metadata: metadata.clone(), tensors: records_of(vae) }
+    WeightsPayload {
+        architecture: vae.arch.clone(),
+        metadata: metadata.clone(),
+        tensors: records_of(vae),
+    }
 }
 
 fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })
+    std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    std::fs::write(path, bytes).map_err(|source| Error::Io { path: path.to_path_buf(), source })
+    std::fs::write(path, bytes).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 impl Vae<f32> {
@@ -229,10 +272,16 @@ impl Vae<f32> {
     }
 
     /// Parses a weights file image, requiring architecture `arch`.
-    pub fn from_weights_bytes_expecting(bytes: &[u8], arch: &Architecture) -> Result<(Self, Metadata)> {
+    pub fn from_weights_bytes_expecting(
+        bytes: &[u8],
+        arch: &Architecture,
+    ) -> Result<(Self, Metadata)> {
         let p: WeightsPayload = decode_container(bytes, KIND_WEIGHTS)?;
         if &p.architecture != arch {
-            return Err(Error::ArchitectureMismatch { expected: arch.to_string(), found: p.architecture.to_string() });
+            return Err(Error::ArchitectureMismatch {
+                expected: arch.to_string(),
+                found: p.architecture.to_string(),
+            });
         }
         let vae = vae_from_payload(&p)?;
         Ok((vae, p.metadata))
@@ -272,7 +321,14 @@ pub(crate) fn checkpoint_payload(
 }
 
 /// Decodes a checkpoint into (network, Adam m, Adam v, state, config, metadata).
-pub(crate) type CheckpointParts = (Vae<f32>, Vae<f32>, Vae<f32>, TrainState, TrainConfig, Metadata);
+pub(crate) type CheckpointParts = (
+    Vae<f32>,
+    Vae<f32>,
+    Vae<f32>,
+    TrainState,
+    TrainConfig,
+    Metadata,
+);
 
 pub(crate) fn checkpoint_from_bytes(bytes: &[u8]) -> Result<CheckpointParts> {
     let p: CheckpointPayload = decode_container(bytes, KIND_CHECKPOINT)?;

@@ -78,7 +78,12 @@ trait Params: Clone {
     fn randomize(&mut self, rng: &mut Rng) {
         for t in self.params() {
             for v in t.data.iter_mut() {
-                *v = rng.normal() * 0.5 + if t.shape.len() == 1 && t.name.ends_with("weight") { 1.0 } else { 0.0 };
+                *v = rng.normal() * 0.5
+                    + if t.shape.len() == 1 && t.name.ends_with("weight") {
+                        1.0
+                    } else {
+                        0.0
+                    };
             }
         }
     }
@@ -94,7 +99,13 @@ macro_rules! impl_params {
         }
     )*};
 }
-impl_params!(Linear<f64>, Conv2d<f64>, ConvTranspose2d<f64>, LayerNorm<f64>, ResBlock<f64>);
+impl_params!(
+    Linear<f64>,
+    Conv2d<f64>,
+    ConvTranspose2d<f64>,
+    LayerNorm<f64>,
+    ResBlock<f64>
+);
 impl Params for Vae<f64> {
     fn params(&mut self) -> Vec<TensorMut<'_, f64>> {
         self.tensors_mut()
@@ -122,7 +133,11 @@ fn check<M: Params>(
         let mut m0 = model.clone();
         let total: usize = m0.params().iter().map(|t| t.data.len()).sum();
         let dir = unit(rng, total);
-        let gflat: Vec<f64> = g.params().iter().flat_map(|t| t.data.iter().copied().collect::<Vec<_>>()).collect();
+        let gflat: Vec<f64> = g
+            .params()
+            .iter()
+            .flat_map(|t| t.data.iter().copied().collect::<Vec<_>>())
+            .collect();
         let an = dot(&gflat, &dir);
         let f = |h: f64| {
             let mut m = model.clone();
@@ -142,21 +157,37 @@ fn check<M: Params>(
 }
 
 fn run(name: &str, cases: u32, f: impl Fn(&mut Rng) -> f64) {
-    if let Some(seed) = std::env::var("FD_SEED").ok().and_then(|s| s.parse::<u64>().ok()) {
+    if let Some(seed) = std::env::var("FD_SEED")
+        .ok()
+        .and_then(|s| s.parse::<u64>().ok())
+    {
         println!("{name}: seed {seed}: error {:.3e}", f(&mut Rng::new(seed)));
         return;
     }
-    let config = Config { cases, failure_persistence: None, ..Config::default() };
-    let mut runner = TestRunner::new_with_rng(config.clone(), TestRng::deterministic_rng(config.rng_algorithm));
+    let config = Config {
+        cases,
+        failure_persistence: None,
+        ..Config::default()
+    };
+    let mut runner = TestRunner::new_with_rng(
+        config.clone(),
+        TestRng::deterministic_rng(config.rng_algorithm),
+    );
     let worst = Cell::new(0.0f64);
     let result = runner.run(&any::<u64>(), |seed| {
         let mut rng = Rng::new(seed);
         let e = f(&mut rng);
         worst.set(worst.get().max(e));
-        prop_assert!(e <= TOL, "relative FD error {e:.3e} > {TOL:.0e} (seed {seed})");
+        prop_assert!(
+            e <= TOL,
+            "relative FD error {e:.3e} > {TOL:.0e} (seed {seed})"
+        );
         Ok(())
     });
-    println!("{name:<40} {cases:>4} cases, largest relative FD error {:.2e} (tol {TOL:.0e})", worst.get());
+    println!(
+        "{name:<40} {cases:>4} cases, largest relative FD error {:.2e} (tol {TOL:.0e})",
+        worst.get()
+    );
     if let Err(e) = result {
         panic!("{name}: {e}");
     }
@@ -195,7 +226,13 @@ fn fd_linear() {
 fn fd_conv2d() {
     run("conv2d (3x3 s1/s2, 1x1 s1/s2)", 256, |rng| {
         let (k, s, p) = [(3, 1, 1), (3, 2, 1), (1, 1, 0), (1, 2, 0)][rng.below(4)];
-        let (ci, co, n, h, w) = (1 + rng.below(4), 1 + rng.below(4), 1 + rng.below(3), 1 + rng.below(7), 1 + rng.below(7));
+        let (ci, co, n, h, w) = (
+            1 + rng.below(4),
+            1 + rng.below(4),
+            1 + rng.below(3),
+            1 + rng.below(7),
+            1 + rng.below(7),
+        );
         let mut m = Conv2d::<f64>::new(ci, co, k, s, p);
         m.randomize(rng);
         let (ho, wo) = m.out_hw(h, w);
@@ -203,14 +240,17 @@ fn fd_conv2d() {
         let g = randv(rng, co * n * ho * wo, 1.0);
         let loss = |m: &Conv2d<f64>, x: &[f64]| {
             let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq).unwrap();
+            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
+                .unwrap();
             dot(&y, &g)
         };
         let mut dx = vec![0.0; x.len()];
         let mut cols = vec![];
-        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq).unwrap();
+        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
+            .unwrap();
         let mut gm = zeros_like(&m);
-        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq).unwrap();
+        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
+            .unwrap();
         check(&m, &x, rng, &loss, &(dx, Some(gm)))
     });
 }
@@ -218,7 +258,13 @@ fn fd_conv2d() {
 #[test]
 fn fd_conv_transpose2d() {
     run("conv_transpose2d 4x4 s2 p1", 256, |rng| {
-        let (ci, co, n, h, w) = (1 + rng.below(4), 1 + rng.below(4), 1 + rng.below(3), 1 + rng.below(5), 1 + rng.below(5));
+        let (ci, co, n, h, w) = (
+            1 + rng.below(4),
+            1 + rng.below(4),
+            1 + rng.below(3),
+            1 + rng.below(5),
+            1 + rng.below(5),
+        );
         let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
         m.randomize(rng);
         let (ho, wo) = m.out_hw(h, w);
@@ -227,14 +273,17 @@ fn fd_conv_transpose2d() {
         let g = randv(rng, co * n * ho * wo, 1.0);
         let loss = |m: &ConvTranspose2d<f64>, x: &[f64]| {
             let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq).unwrap();
+            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
+                .unwrap();
             dot(&y, &g)
         };
         let mut dx = vec![0.0; x.len()];
         let mut cols = vec![];
-        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq).unwrap();
+        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
+            .unwrap();
         let mut gm = zeros_like(&m);
-        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq).unwrap();
+        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
+            .unwrap();
         check(&m, &x, rng, &loss, &(dx, Some(gm)))
     });
 }
@@ -255,7 +304,16 @@ fn fd_layer_norm() {
         let loss = |m: &LayerNorm<f64>, x: &[f64]| dot(&fwd(m, x).0, &g);
         let (_, xh, r) = fwd(&m, &x);
         let mut dx = vec![0.0; c * p];
-        m.backward_input(&g, &xh, &r, p, &mut dx, &mut vec![0.0; p], &mut vec![0.0; p]).unwrap();
+        m.backward_input(
+            &g,
+            &xh,
+            &r,
+            p,
+            &mut dx,
+            &mut vec![0.0; p],
+            &mut vec![0.0; p],
+        )
+        .unwrap();
         let mut gm = zeros_like(&m);
         m.backward_params(&g, &xh, p, &mut gm).unwrap();
         check(&m, &x, rng, &loss, &(dx, Some(gm)))
@@ -307,18 +365,22 @@ fn fd_res_blocks() {
             let g = randv(rng, co * n * ho * wo, 1.0);
             let loss = |m: &ResBlock<f64>, x: &[f64]| {
                 let mut y = vec![0.0; co * n * ho * wo];
-                m.forward(x, n, h, w, &mut y, &mut ResBlockCache::default(), Par::Seq).unwrap();
+                m.forward(x, n, h, w, &mut y, &mut ResBlockCache::default(), Par::Seq)
+                    .unwrap();
                 dot(&y, &g)
             };
             let mut cache = ResBlockCache::default();
             let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(&x, n, h, w, &mut y, &mut cache, Par::Seq).unwrap();
+            m.forward(&x, n, h, w, &mut y, &mut cache, Par::Seq)
+                .unwrap();
             let mut dx = vec![0.0; x.len()];
             let mut gm = zeros_like(&m);
-            m.backward(&g, &mut dx, &mut cache, Some(&mut gm), Par::Seq).unwrap();
+            m.backward(&g, &mut dx, &mut cache, Some(&mut gm), Par::Seq)
+                .unwrap();
             // the VJP-only path must give the same input gradient
             let mut dx2 = vec![0.0; x.len()];
-            m.backward(&g, &mut dx2, &mut cache, None, Par::Seq).unwrap();
+            m.backward(&g, &mut dx2, &mut cache, None, Par::Seq)
+                .unwrap();
             assert_eq!(dx, dx2);
             check(&m, &x, rng, &loss, &(dx, Some(gm)))
         });
@@ -344,7 +406,9 @@ fn fd_decoder() {
         let g = randv(rng, n * arch.image_len(), 1.0);
         let loss = |v: &Vae<f64>, z: &[f64]| {
             let mut out = vec![0.0; n * arch.image_len()];
-            v.decoder.forward(z, n, &mut DecoderWorkspace::new(Par::Seq), &mut out).unwrap();
+            v.decoder
+                .forward(z, n, &mut DecoderWorkspace::new(Par::Seq), &mut out)
+                .unwrap();
             dot(&out, &g)
         };
         let mut ws = DecoderWorkspace::new(Par::Seq);
@@ -354,7 +418,9 @@ fn fd_decoder() {
         vae.decoder.vjp_input(&mut ws, &g, &mut gz).unwrap();
         let mut grads = Vae::<f64>::zeros(&arch).unwrap();
         let mut gz2 = vec![0.0; z.len()];
-        vae.decoder.backward(&mut ws, &g, Some(&mut gz2), &mut grads.decoder).unwrap();
+        vae.decoder
+            .backward(&mut ws, &g, Some(&mut gz2), &mut grads.decoder)
+            .unwrap();
         assert_eq!(gz, gz2);
         check(&vae, &z, rng, &loss, &(gz, Some(grads)))
     });
@@ -371,16 +437,22 @@ fn fd_encoder() {
         let (gm, gl) = (randv(rng, n * l, 1.0), randv(rng, n * l, 1.0));
         let loss = |v: &Vae<f64>, x: &[f64]| {
             let (mut mu, mut ls) = (vec![0.0; n * l], vec![0.0; n * l]);
-            v.encoder.forward(x, n, &mut EncoderWorkspace::new(Par::Seq), &mut mu, &mut ls).unwrap();
+            v.encoder
+                .forward(x, n, &mut EncoderWorkspace::new(Par::Seq), &mut mu, &mut ls)
+                .unwrap();
             dot(&mu, &gm) + dot(&ls, &gl)
         };
         let mut ws = EncoderWorkspace::new(Par::Seq);
         let (mut mu, mut ls) = (vec![0.0; n * l], vec![0.0; n * l]);
-        vae.encoder.forward(&x, n, &mut ws, &mut mu, &mut ls).unwrap();
+        vae.encoder
+            .forward(&x, n, &mut ws, &mut mu, &mut ls)
+            .unwrap();
         let mut gx = vec![0.0; x.len()];
         vae.encoder.vjp_input(&mut ws, &gm, &gl, &mut gx).unwrap();
         let mut grads = Vae::<f64>::zeros(&arch).unwrap();
-        vae.encoder.backward(&mut ws, &gm, &gl, None, &mut grads.encoder).unwrap();
+        vae.encoder
+            .backward(&mut ws, &gm, &gl, None, &mut grads.encoder)
+            .unwrap();
         check(&vae, &x, rng, &loss, &(gx, Some(grads)))
     });
 }
@@ -400,14 +472,37 @@ fn fd_training_step() {
         let eps = randv(rng, n * l, 1.0);
         let prior: Vec<f64> = (0..l).map(|_| rng.uniform_range(0.1, 1.5)).collect();
         let (rv, beta) = (rng.uniform_range(0.05, 2.0), rng.uniform_range(0.0, 3.0));
-        let batch = BatchRef { images: &images, targets: &targets, labels: &labels, eps: &eps };
+        let batch = BatchRef {
+            images: &images,
+            targets: &targets,
+            labels: &labels,
+            eps: &eps,
+        };
         let loss = |v: &Vae<f64>, _: &[f64]| {
             let mut g = Vae::<f64>::zeros(&arch).unwrap();
-            loss_and_grad(v, &mut g, &mut TrainWorkspace::new(Par::Seq), &batch, &prior, rv, beta).unwrap().loss
+            loss_and_grad(
+                v,
+                &mut g,
+                &mut TrainWorkspace::new(Par::Seq),
+                &batch,
+                &prior,
+                rv,
+                beta,
+            )
+            .unwrap()
+            .loss
         };
         let mut grads = Vae::<f64>::zeros(&arch).unwrap();
-        loss_and_grad(&vae, &mut grads, &mut TrainWorkspace::new(Par::Seq), &batch, &prior, rv, beta).unwrap();
+        loss_and_grad(
+            &vae,
+            &mut grads,
+            &mut TrainWorkspace::new(Par::Seq),
+            &batch,
+            &prior,
+            rv,
+            beta,
+        )
+        .unwrap();
         check(&vae, &[], rng, &loss, &(vec![], Some(grads)))
     });
 }
-

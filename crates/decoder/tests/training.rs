@@ -26,7 +26,12 @@ fn data(n: usize, arch: &Architecture, seed: u64) -> InMemoryData {
         labels.push(y as f32);
         labels.extend(std::iter::repeat_n(0.0f32, arch.latent - 2));
     }
-    InMemoryData { images, labels, image_len: arch.image_len(), latent: arch.latent }
+    InMemoryData {
+        images,
+        labels,
+        image_len: arch.image_len(),
+        latent: arch.latent,
+    }
 }
 
 fn config(arch: &Architecture) -> TrainConfig {
@@ -88,7 +93,10 @@ fn loss_decreases() {
     let mut t = Trainer::new(&a, c, Par::Seq).unwrap();
     let stats = t.train(&mut d, 12).unwrap();
     let (first, last) = (stats[0].mean.loss, stats[stats.len() - 1].mean.loss);
-    println!("loss per epoch: {:?}", stats.iter().map(|s| s.mean.loss).collect::<Vec<_>>());
+    println!(
+        "loss per epoch: {:?}",
+        stats.iter().map(|s| s.mean.loss).collect::<Vec<_>>()
+    );
     assert!(last < 0.7 * first, "loss {first} -> {last}");
 }
 

@@ -31,14 +31,20 @@ fn round_trip() {
     vae.save(&path, &meta).unwrap();
     assert_eq!(Vae::load(&path).unwrap().0, vae);
     std::fs::remove_dir_all(&dir).ok();
-    assert!(matches!(Vae::load(&dir.join("missing.bin")), Err(Error::Io { .. })));
+    assert!(matches!(
+        Vae::load(&dir.join("missing.bin")),
+        Err(Error::Io { .. })
+    ));
 }
 
 #[test]
 fn other_architecture_is_an_error() {
     let (_, bytes, _) = small();
     let r = Vae::from_weights_bytes_expecting(&bytes, &Architecture::paper());
-    assert!(matches!(r, Err(Error::ArchitectureMismatch { .. })), "{r:?}");
+    assert!(
+        matches!(r, Err(Error::ArchitectureMismatch { .. })),
+        "{r:?}"
+    );
 }
 
 #[test]
@@ -48,7 +54,10 @@ fn truncations_are_errors() {
     let mut lens: Vec<usize> = (0..HEADER_LEN + 8).collect();
     lens.extend((0..300).map(|_| rng.below(bytes.len())));
     for len in lens {
-        assert!(Vae::from_weights_bytes(&bytes[..len]).is_err(), "truncated to {len} bytes accepted");
+        assert!(
+            Vae::from_weights_bytes(&bytes[..len]).is_err(),
+            "truncated to {len} bytes accepted"
+        );
     }
     let mut longer = bytes.clone();
     longer.push(0);
@@ -63,7 +72,11 @@ fn byte_flips_are_errors() {
         let mut b = bytes.clone();
         let flips = 1 + (i % 3);
         for _ in 0..flips {
-            let pos = if i % 5 == 0 { rng.below(HEADER_LEN) } else { rng.below(b.len()) };
+            let pos = if i % 5 == 0 {
+                rng.below(HEADER_LEN)
+            } else {
+                rng.below(b.len())
+            };
             b[pos] ^= 1 + rng.below(255) as u8;
         }
         if b == bytes {
@@ -83,7 +96,10 @@ fn hostile_headers_and_payloads_are_errors() {
     // other version / kind / magic
     let mut b = bytes.clone();
     b[8] = 99;
-    assert!(matches!(Vae::from_weights_bytes(&b), Err(Error::Version { .. })));
+    assert!(matches!(
+        Vae::from_weights_bytes(&b),
+        Err(Error::Version { .. })
+    ));
     let mut b = bytes.clone();
     b[12] = 2;
     assert!(Vae::from_weights_bytes(&b).is_err());
@@ -124,7 +140,20 @@ fn hostile_headers_and_payloads_are_errors() {
         metadata: Metadata,
         tensors: Vec<u8>,
     }
-    let arch = Architecture { widths: vec![1 << 40, 3], hidden: 1, latent: 1, image_channels: 3 };
-    let f = encode_container(KIND_WEIGHTS, &Payload { architecture: arch, metadata: Metadata::new(), tensors: vec![] }).unwrap();
+    let arch = Architecture {
+        widths: vec![1 << 40, 3],
+        hidden: 1,
+        latent: 1,
+        image_channels: 3,
+    };
+    let f = encode_container(
+        KIND_WEIGHTS,
+        &Payload {
+            architecture: arch,
+            metadata: Metadata::new(),
+            tensors: vec![],
+        },
+    )
+    .unwrap();
     assert!(matches!(Vae::from_weights_bytes(&f), Err(Error::Config(_))));
 }
