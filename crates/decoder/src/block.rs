@@ -378,7 +378,7 @@ impl<T: Scalar> ResBlock<T> {
             )?;
         }
         // ReLU + id norm, added into dx
-        let gn = grads.as_deref_mut().map(|g| &mut g.id_norm);
+        let gn = grads.map(|g| &mut g.id_norm);
         self.id_norm.backward_fused(
             &c.g2[..cin * p],
             Some(&c.rs[..cin * p]),

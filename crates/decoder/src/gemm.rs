@@ -60,17 +60,10 @@ pub(crate) fn gemm<T: Scalar>(
     if m == 0 || n == 0 {
         return;
     }
-    // Note: faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut`
-    // builds the view with the strides swapped (column-major), which makes
-    // its GEMM write out of bounds; go through the column-major constructor.
-    let d = MatMut::from_column_major_slice_with_stride_mut(dst, n, m, dst_rs).transpose_mut();
     if k == 0 {
         if !accumulate {
-            let mut d = d;
             for i in 0..m {
-                for j in 0..n {
-                    d[(i, j)] = T::ZERO;
-                }
+                dst[i * dst_rs..i * dst_rs + n].fill(T::ZERO);
             }
         }
         return;
@@ -81,7 +74,6 @@ pub(crate) fn gemm<T: Scalar>(
         // Few columns (batch 1, 2x2 images): a row-major destination makes
         // faer run its micro-kernel across the short dimension. Compute into
         // a column-major scratch instead and copy.
-        drop(d);
         T::with_scratch(m * n, |tmp| {
             let t = MatMut::from_column_major_slice_mut(tmp, m, n);
             matmul(t, Accum::Replace, a, b, T::ONE, par);
@@ -99,7 +91,15 @@ pub(crate) fn gemm<T: Scalar>(
         });
         return;
     }
-    let beta = if accumulate { Accum::Add } else { Accum::Replace };
+    // Note: faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut`
+    // builds the view with the strides swapped (column-major), which makes
+    // its GEMM write out of bounds; go through the column-major constructor.
+    let d = MatMut::from_column_major_slice_with_stride_mut(dst, n, m, dst_rs).transpose_mut();
+    let beta = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
     matmul(d, beta, a, b, T::ONE, par);
 }
 

@@ -1,4 +1,67 @@
-//! placeholder
+//! # aif-decoder: the visual generative model (a convolutional VAE) on faer
+//!
+//! This crate owns
+//!
+//! * the **layers** ([`layers`]): linear, 2-D convolution (3x3 stride 1/2,
+//!   1x1 stride 1/2), 4x4 stride-2 transposed convolution, positional norm
+//!   (LayerNorm over channels per pixel), ReLU, nearest x2 upsampling, global
+//!   average pooling, and the pre-activation bottleneck residual block
+//!   ([`block`]), each with a batched forward pass, an input vector-Jacobian
+//!   product and parameter gradients;
+//! * the **encoder and decoder** ([`Encoder`], [`Decoder`], [`Vae`]) of the
+//!   paper's architecture, with configurable widths ([`Architecture`]);
+//! * **training** ([`train`]): beta-VAE loss with per-image supervised prior
+//!   means, AdamW, warm-ups, checkpoint and resume;
+//! * the **weights file format** ([`weights`], documented in
+//!   `docs/weights-format.md`) and an **importer** for PyTorch exports
+//!   ([`import`]);
+//! * a **benchmark** ([`bench`]).
+//!
+//! It knows nothing of active inference, beliefs, precisions or the scene:
+//! it maps latents to images and back, and gives the vector-Jacobian
+//! products an agent needs. Training data come through the
+//! [`train::BatchProvider`] trait.
+//!
+//! ## Numerics and performance
+//!
+//! Everything runs in `f32` (the layers are generic over [`Scalar`] so that
+//! the tests can check gradients in `f64`). Activations are stored
+//! channel-major over the batch (see [`layers`]), so that every
+//! convolution over a batch is one GEMM through faer (im2col/col2im), not a
+//! loop over samples. Parallelism is an explicit [`Par`] held by each
+//! workspace, never global state. Workspaces ([`DecoderWorkspace`],
+//! [`EncoderWorkspace`]) keep the activations of the last forward pass for
+//! the VJP and only grow, so repeated calls with the same batch size do not
+//! allocate.
+//!
+//! The outputs and VJPs match the PyTorch reference to ~2e-6 relative
+//! (`tests/conformance_reference_vae.rs`).
+//!
+//! ## Example
+//!
+//! ```
+//! use aif_decoder::{rng::Rng, Architecture, DecoderWorkspace, Par, Vae};
+//!
+//! // a small network (the paper's is `Architecture::paper()`)
+//! let arch = Architecture::new(vec![8, 16, 16], 16, 8)?; // 8x8 images
+//! let vae = Vae::<f32>::random(&arch, &mut Rng::new(0))?;
+//!
+//! let batch = 2;
+//! let z = vec![0.1f32; batch * arch.latent];
+//! let mut image = vec![0.0f32; batch * arch.image_len()];
+//! let mut ws = DecoderWorkspace::new(Par::Seq);
+//! vae.decoder.forward(&z, batch, &mut ws, &mut image)?;
+//!
+//! // J^T g at the same latents, reusing the activations cached in `ws`
+//! let upstream = vec![1.0f32; image.len()];
+//! let mut grad_z = vec![0.0f32; z.len()];
+//! vae.decoder.vjp_input(&mut ws, &upstream, &mut grad_z)?;
+//!
+//! // shape mismatches are errors, not panics
+//! assert!(vae.decoder.forward(&z[..3], batch, &mut ws, &mut image).is_err());
+//! # Ok::<(), aif_decoder::Error>(())
+//! ```
+
 pub mod arch;
 pub mod bench;
 pub mod block;

@@ -141,9 +141,14 @@ fn zero_all<T: Scalar>(tensors: Vec<TensorMut<'_, T>>) {
     }
 }
 
-fn fp_arch_check(ws_arch: &Option<Architecture>, arch: &Architecture, what: &str) -> Result<()> {
+fn fp_arch_check(
+    ready: bool,
+    ws_arch: &Option<Architecture>,
+    arch: &Architecture,
+    what: &str,
+) -> Result<()> {
     match ws_arch {
-        Some(a) if a == arch => Ok(()),
+        Some(a) if ready && a == arch => Ok(()),
         _ => Err(Error::Workspace(format!(
             "{what}: no forward pass of this network on this workspace yet"
         ))),
@@ -181,6 +186,7 @@ pub struct DecoderWorkspace<T = f32> {
     par: Par,
     batch: usize,
     arch: Option<Architecture>,
+    ready: bool,
     zt: Vec<T>,
     h0: Vec<T>,
     v: Vec<T>,
@@ -207,6 +213,7 @@ impl<T: Scalar> DecoderWorkspace<T> {
             par,
             batch: 0,
             arch: None,
+            ready: false,
             zt: vec![],
             h0: vec![],
             v: vec![],
@@ -248,7 +255,7 @@ impl<T: Scalar> DecoderWorkspace<T> {
     /// grad)` in CNHW layout (`[c][batch][pixels]`). `None` for positions
     /// that are not stored.
     pub fn stage(&self, after_index: usize) -> Option<(usize, usize, &[T], &[T])> {
-        let a = self.arch.as_ref()?;
+        let a = self.arch.as_ref().filter(|_| self.ready)?;
         let (b, n) = (a.blocks(), self.batch);
         let side = |j: usize| 2usize << j; // input side of block j
         let (c, hw, act, grad): (usize, usize, &Vec<T>, &Vec<T>) = match after_index {
@@ -370,7 +377,7 @@ impl<T: Scalar> Decoder<T> {
             out.len(),
         )?;
         let (n, par, b) = (batch, ws.par, self.blocks.len());
-        ws.arch = None;
+        ws.ready = false;
         let zt = sized(&mut ws.zt, a.latent * n);
         for (i, row) in z.chunks_exact(a.latent).enumerate() {
             for (j, &v) in row.iter().enumerate() {
@@ -428,7 +435,10 @@ impl<T: Scalar> Decoder<T> {
             .forward(&ws.r_n[..w0 * p], n, side, side, img, &mut ws.cols, par)?;
         cnhw_to_nchw(img, n, a.image_channels, side * side, out);
         ws.batch = n;
-        ws.arch = Some(a.clone());
+        if ws.arch.as_ref() != Some(a) {
+            ws.arch = Some(a.clone());
+        }
+        ws.ready = true;
         Ok(())
     }
 
@@ -471,7 +481,7 @@ impl<T: Scalar> Decoder<T> {
         out_z: Option<&mut [T]>,
         mut grads: Option<&mut Decoder<T>>,
     ) -> Result<()> {
-        fp_arch_check(&ws.arch, &self.arch, "decoder VJP")?;
+        fp_arch_check(ws.ready, &ws.arch, &self.arch, "decoder VJP")?;
         let a = &self.arch;
         let (n, par, b) = (ws.batch, ws.par, self.blocks.len());
         check_len(
@@ -560,7 +570,7 @@ impl<T: Scalar> Decoder<T> {
         let g_zt = sized(&mut ws.g_zt, a.latent * n);
         self.fc0
             .backward_input(&ws.g_a0[..a.hidden * n], n, g_zt, par)?;
-        if let Some(g) = grads.as_deref_mut() {
+        if let Some(g) = grads {
             self.fc0.backward_params(
                 &ws.zt[..a.latent * n],
                 &ws.g_a0[..a.hidden * n],
@@ -610,6 +620,7 @@ pub struct EncoderWorkspace<T = f32> {
     par: Par,
     batch: usize,
     arch: Option<Architecture>,
+    ready: bool,
     x_in: Vec<T>,
     xs: Vec<Vec<T>>,
     caches: Vec<ResBlockCache<T>>,
@@ -636,6 +647,7 @@ impl<T: Scalar> EncoderWorkspace<T> {
             par,
             batch: 0,
             arch: None,
+            ready: false,
             x_in: vec![],
             xs: vec![],
             caches: vec![],
@@ -674,7 +686,7 @@ impl<T: Scalar> EncoderWorkspace<T> {
     /// Activation (and gradient, after a VJP) after encoder layer
     /// `after_index`, as `(channels, pixels, activation, grad)` in CNHW.
     pub fn stage(&self, after_index: usize) -> Option<(usize, usize, &[T], &[T])> {
-        let a = self.arch.as_ref()?;
+        let a = self.arch.as_ref().filter(|_| self.ready)?;
         let (b, n, s) = (a.blocks(), self.batch, a.image_size());
         let (c, hw, act, grad): (usize, usize, &Vec<T>, &Vec<T>) = match after_index {
             i if i <= b => {
@@ -789,7 +801,7 @@ impl<T: Scalar> Encoder<T> {
             log_std.len(),
         )?;
         let (n, par, b) = (batch, ws.par, self.blocks.len());
-        ws.arch = None;
+        ws.ready = false;
         let s = a.image_size();
         let (ic, l) = (a.image_channels, a.latent);
         let x_in = sized(&mut ws.x_in, ic * n * s * s);
@@ -840,7 +852,10 @@ impl<T: Scalar> Encoder<T> {
             }
         }
         ws.batch = n;
-        ws.arch = Some(a.clone());
+        if ws.arch.as_ref() != Some(a) {
+            ws.arch = Some(a.clone());
+        }
+        ws.ready = true;
         Ok(())
     }
 
@@ -883,7 +898,7 @@ impl<T: Scalar> Encoder<T> {
         out_image: Option<&mut [T]>,
         mut grads: Option<&mut Encoder<T>>,
     ) -> Result<()> {
-        fp_arch_check(&ws.arch, &self.arch, "encoder VJP")?;
+        fp_arch_check(ws.ready, &ws.arch, &self.arch, "encoder VJP")?;
         let a = &self.arch;
         let (n, par, b, l) = (ws.batch, ws.par, self.blocks.len(), a.latent);
         check_len("encoder mu gradient (batch x latent)", n * l, g_mu.len())?;
@@ -970,7 +985,7 @@ impl<T: Scalar> Encoder<T> {
         }
         let (w0, ic) = (a.widths[0], a.image_channels);
         let pin = n * s_img * s_img;
-        if let Some(g) = grads.as_deref_mut() {
+        if let Some(g) = grads {
             self.conv.backward_params(
                 &ws.x_in[..ic * pin],
                 &ws.g_xs[0][..w0 * pin],

@@ -116,10 +116,12 @@ impl TrainConfig {
                 arch.latent
             ));
         }
-        if self.prior_std.iter().any(|&s| !(s > 0.0 && s.is_finite())) || !(self.recon_var > 0.0) {
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        if !self.prior_std.iter().all(|&s| positive(s)) || !positive(self.recon_var) {
             return bad("prior std and reconstruction variance must be positive".into());
         }
-        if !(self.lr >= 0.0) || !(self.beta >= 0.0) || !(self.blur_sigma_px >= 0.0) {
+        let non_negative = |v: f64| v >= 0.0 && v.is_finite();
+        if !non_negative(self.lr) || !non_negative(self.beta) || !non_negative(self.blur_sigma_px) {
             return bad("lr, beta and blur must be non-negative".into());
         }
         Ok(())
@@ -464,7 +466,7 @@ impl Trainer {
 
     /// Continues training an existing network (fresh optimiser state).
     pub fn from_vae(vae: Vae<f32>, config: TrainConfig, par: Par) -> Result<Self> {
-        let rng = Rng::new(config.seed ^ 0x5eed_0f_7a1e);
+        let rng = Rng::new(config.seed ^ 0x005e_ed0f_7a1e);
         Self::from_parts(
             vae,
             config,

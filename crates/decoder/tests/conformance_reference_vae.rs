@@ -109,6 +109,10 @@ fn conformance_reference_vae() {
     let vae = import_reference(&dir, &arch).expect("import");
     assert_eq!(vae.encoder.num_params(), 541_552);
     assert_eq!(vae.decoder.num_params(), 1_970_147);
+    // the imported weights survive our own format unchanged
+    let bytes = vae.to_weights_bytes(&Default::default()).expect("encode");
+    let (back, _) = aif_decoder::Vae::from_weights_bytes_expecting(&bytes, &arch).expect("decode");
+    assert!(back == vae, "weights changed in a save/load round trip");
     let dec: &Decoder = &vae.decoder;
     let enc: &Encoder = &vae.encoder;
     let mut all = vec![];

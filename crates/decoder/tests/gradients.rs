@@ -133,11 +133,7 @@ fn check<M: Params>(
         let mut m0 = model.clone();
         let total: usize = m0.params().iter().map(|t| t.data.len()).sum();
         let dir = unit(rng, total);
-        let gflat: Vec<f64> = g
-            .params()
-            .iter()
-            .flat_map(|t| t.data.iter().copied().collect::<Vec<_>>())
-            .collect();
+        let gflat: Vec<f64> = g.params().iter().flat_map(|t| t.data.to_vec()).collect();
         let an = dot(&gflat, &dir);
         let f = |h: f64| {
             let mut m = model.clone();
