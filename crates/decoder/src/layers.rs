@@ -383,6 +383,14 @@ impl<T: Scalar> Conv2d<T> {
         )
     }
 
+    /// Stride-1 "same" convolutions that narrow the channels (the decoder's
+    /// last 3x3 conv, 32 -> 3) are cheaper computed on the output side: one
+    /// GEMM to `cout*k*k` rows, then shifted adds (forward), and im2col of
+    /// the narrow gradient (backward), instead of an im2col of `cin*k*k` rows.
+    fn output_side(&self) -> bool {
+        self.k > 1 && self.stride == 1 && 2 * self.pad + 1 == self.k && self.cout < self.cin
+    }
+
     fn pointwise(&self) -> bool {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }
@@ -432,6 +440,9 @@ impl<T: Scalar> Conv2d<T> {
         let g = self.geom(n, h, w);
         let ohw = g.ho * g.wo;
         let ckk = self.cin * self.k * self.k;
+        if self.output_side() {
+            return self.forward_output_side(x, n, h, w, y, cols, par);
+        }
         if self.pointwise() {
             gemm(
                 y,
@@ -493,6 +504,9 @@ impl<T: Scalar> Conv2d<T> {
         let g = self.geom(n, h, w);
         let ohw = g.ho * g.wo;
         let ckk = self.cin * self.k * self.k;
+        if self.output_side() {
+            return self.backward_input_output_side(dy, n, h, w, dx, cols, par);
+        }
         if self.pointwise() {
             gemm(
                 dx,
@@ -557,6 +571,9 @@ impl<T: Scalar> Conv2d<T> {
         let g = self.geom(n, h, w);
         let ohw = g.ho * g.wo;
         let ckk = self.cin * self.k * self.k;
+        if self.output_side() {
+            return self.backward_params_output_side(x, dy, n, h, w, grad, cols, par);
+        }
         if self.pointwise() {
             gemm(
                 &mut grad.weight,
@@ -615,6 +632,216 @@ pub struct ConvTranspose2d<T> {
     pub weight: Vec<T>,
     /// `[out]`.
     pub bias: Vec<T>,
+}
+
+/// `dst[y][x] += src[y + dy][x + dx]` where the source is inside the plane.
+fn shift_add<T: Scalar>(src: &[T], dst: &mut [T], h: usize, w: usize, dy: isize, dx: isize) {
+    let (x0, x1) = (
+        (-dx).max(0) as usize,
+        (w as isize - dx).clamp(0, w as isize) as usize,
+    );
+    if x0 >= x1 {
+        return;
+    }
+    for yy in 0..h {
+        let sy = yy as isize + dy;
+        if sy < 0 || sy >= h as isize {
+            continue;
+        }
+        let srow = &src[sy as usize * w..(sy as usize + 1) * w];
+        let drow = &mut dst[yy * w..(yy + 1) * w];
+        let sx0 = (x0 as isize + dx) as usize;
+        for (d, &v) in drow[x0..x1].iter_mut().zip(&srow[sx0..sx0 + (x1 - x0)]) {
+            *d += v;
+        }
+    }
+}
+
+impl<T: Scalar> Conv2d<T> {
+    /// Weights as `[(o*k + ky)*k + kx][i]` (or, `flip`ped, as
+    /// `[i][(o*k + a)*k + b]` with `a = k-1-ky`, `b = k-1-kx`).
+    fn permuted_weights(&self, flip: bool, out: &mut [T]) {
+        let (k, ci, co) = (self.k, self.cin, self.cout);
+        for o in 0..co {
+            for i in 0..ci {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let v = self.weight[((o * ci + i) * k + ky) * k + kx];
+                        if flip {
+                            out[i * co * k * k + (o * k + (k - 1 - ky)) * k + (k - 1 - kx)] = v;
+                        } else {
+                            out[((o * k + ky) * k + kx) * ci + i] = v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// im2col of the output gradient with the flipped-kernel geometry.
+    fn grad_geom(&self, n: usize, h: usize, w: usize) -> Geom {
+        Geom {
+            c: self.cout,
+            nt: n,
+            h,
+            w,
+            k: self.k,
+            s: 1,
+            p: self.k - 1 - self.pad,
+            ho: h,
+            wo: w,
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn forward_output_side(
+        &self,
+        x: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        y: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        let (k, hw) = (self.k, h * w);
+        let okk = self.cout * k * k;
+        let wlen = okk * self.cin;
+        let cn = chunk_samples(okk * hw, n);
+        grow(cols, wlen + okk * cn * hw);
+        let (wr, t) = cols.split_at_mut(wlen);
+        self.permuted_weights(false, wr);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let t = &mut t[..okk * nc * hw];
+            gemm(
+                t,
+                nc * hw,
+                okk,
+                nc * hw,
+                self.cin,
+                Op::n(wr, self.cin),
+                Op::n(&x[n0 * hw..], n * hw),
+                false,
+                par,
+            );
+            let (t, yp) = (&*t, SyncPtr(y.as_mut_ptr()));
+            for_each(par, self.cout, okk * nc * hw, |o| {
+                // SAFETY: task o owns samples n0..n0+nc of output channel o.
+                let dst = unsafe { yp.slice((o * n + n0) * hw, nc * hw) };
+                dst.fill(self.bias[o]);
+                for s in 0..nc {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let row = &t[((o * k + ky) * k + kx) * nc * hw + s * hw..][..hw];
+                            let (dy, dx) = (
+                                ky as isize - self.pad as isize,
+                                kx as isize - self.pad as isize,
+                            );
+                            shift_add(row, &mut dst[s * hw..(s + 1) * hw], h, w, dy, dx);
+                        }
+                    }
+                }
+            });
+            n0 += nc;
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_input_output_side(
+        &self,
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        dx: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        let (k, hw) = (self.k, h * w);
+        let okk = self.cout * k * k;
+        let wlen = okk * self.cin;
+        let cn = chunk_samples(okk * hw, n);
+        grow(cols, wlen + okk * cn * hw);
+        let (wf, c2) = cols.split_at_mut(wlen);
+        self.permuted_weights(true, wf);
+        let g = self.grad_geom(n, h, w);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let c2 = &mut c2[..okk * nc * hw];
+            im2col(dy, &g, n0, nc, c2, par);
+            gemm(
+                &mut dx[n0 * hw..],
+                n * hw,
+                self.cin,
+                nc * hw,
+                okk,
+                Op::n(wf, okk),
+                Op::n(c2, nc * hw),
+                false,
+                par,
+            );
+            n0 += nc;
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_params_output_side(
+        &self,
+        x: &[T],
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        grad: &mut Conv2d<T>,
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        let (k, hw) = (self.k, h * w);
+        let okk = self.cout * k * k;
+        let wlen = okk * self.cin;
+        let cn = chunk_samples(okk * hw, n);
+        grow(cols, wlen + okk * cn * hw);
+        let (gacc, c2) = cols.split_at_mut(wlen);
+        gacc.fill(T::ZERO);
+        let g = self.grad_geom(n, h, w);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let c2 = &mut c2[..okk * nc * hw];
+            im2col(dy, &g, n0, nc, c2, par);
+            // G[i][(o, a, b)] += sum_p x[i][p] c2[(o, a, b)][p]
+            gemm(
+                gacc,
+                okk,
+                self.cin,
+                okk,
+                nc * hw,
+                Op::n(&x[n0 * hw..], n * hw),
+                Op::t(c2, nc * hw),
+                true,
+                par,
+            );
+            n0 += nc;
+        }
+        let (ci, co) = (self.cin, self.cout);
+        for o in 0..co {
+            for i in 0..ci {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        grad.weight[((o * ci + i) * k + ky) * k + kx] +=
+                            gacc[i * okk + (o * k + (k - 1 - ky)) * k + (k - 1 - kx)];
+                    }
+                }
+            }
+        }
+        accumulate_bias_grad(&mut grad.bias, dy, n * hw);
+        Ok(())
+    }
 }
 
 impl<T: Scalar> ConvTranspose2d<T> {
