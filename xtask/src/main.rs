@@ -2,14 +2,31 @@
 //! parses arguments and prints progress; every task calls into the library
 //! crates.
 
+mod args;
+mod progress;
+mod vae;
+
 use std::process::ExitCode;
 
-/// One task: name, one-line summary.
-const TASKS: &[(&str, &str)] = &[("help", "list the tasks (this text)")];
+type Task = fn(&[String]) -> Result<(), String>;
+
+/// The tasks: name, summary, entry point.
+const TASKS: &[(&str, &str, Task)] = &[
+    (
+        "train-vae",
+        "train the VAE on renders of the scene",
+        vae::train,
+    ),
+    (
+        "eval-vae",
+        "evaluate a trained VAE (encoder, decoder placement, presence)",
+        vae::eval,
+    ),
+];
 
 fn usage() -> String {
     let mut s = String::from("usage: cargo xtask <task> [options]\n\ntasks:\n");
-    for (name, summary) in TASKS {
+    for (name, summary, _) in TASKS {
         s.push_str(&format!("  {name:<12} {summary}\n"));
     }
     s.push_str("\n`cargo xtask <task> --help` explains a task's options.\n");
@@ -18,14 +35,23 @@ fn usage() -> String {
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    match args.first().map(String::as_str) {
-        None | Some("help" | "--help" | "-h") => {
-            print!("{}", usage());
-            ExitCode::SUCCESS
-        }
-        Some(other) => {
-            eprintln!("error: unknown task '{other}'\n\n{}", usage());
-            ExitCode::from(2)
+    let Some(name) = args.first() else {
+        print!("{}", usage());
+        return ExitCode::SUCCESS;
+    };
+    if matches!(name.as_str(), "help" | "--help" | "-h") {
+        print!("{}", usage());
+        return ExitCode::SUCCESS;
+    }
+    let Some((_, _, task)) = TASKS.iter().find(|(n, _, _)| n == name) else {
+        eprintln!("error: unknown task '{name}'\n\n{}", usage());
+        return ExitCode::from(2);
+    };
+    match task(&args[1..]) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
         }
     }
 }

@@ -32,6 +32,15 @@ pub struct SamplingConfig {
     pub turned_fraction: f64,
     /// Largest |pitch| and |yaw| of a turned camera, degrees.
     pub max_turn_deg: f64,
+    /// Fraction of present spheres drawn faint: blended over the background
+    /// with opacity `alpha ~ U(0, 1)` and labelled presence `2 alpha - 1`, so
+    /// the decoder learns a sphere that strengthens as `z2` rises (what the
+    /// agent's detection needs, MODEL.md section 7).
+    pub faint_fraction: f64,
+    /// Label absent images with a random position over the presence window
+    /// (instead of (0, 0)): nothing in the image tells the position, so the
+    /// decoder learns to draw the empty background at every position.
+    pub random_absent_position: bool,
 }
 
 impl Default for SamplingConfig {
@@ -42,6 +51,8 @@ impl Default for SamplingConfig {
             distance_range: [3.8, 6.0],
             turned_fraction: 0.5,
             max_turn_deg: 30.0,
+            faint_fraction: 0.2,
+            random_absent_position: true,
         }
     }
 }
@@ -93,6 +104,8 @@ pub struct SampleInfo {
     pub centre: [f64; 3],
     /// The label.
     pub label: [f32; LABEL_LEN],
+    /// Opacity the sphere is drawn with (1: solid; 0 when absent).
+    pub opacity: f64,
 }
 
 /// Streams labelled renders of the paper's scene from a seeded generator:
@@ -133,31 +146,42 @@ impl TrainingSampler {
         } else {
             Orientation::default()
         };
-        if self.rng.random::<f64>() < c.absent_fraction {
-            let mut label = [0.0; LABEL_LEN];
+        let absent = self.rng.random::<f64>() < c.absent_fraction;
+        let [lo, hi] = c.centre_range_px;
+        let (pu, pv) = (self.rng.random_range(lo..hi), self.rng.random_range(lo..hi));
+        let [u_n, v_n] = cam.to_normalized(pu, pv);
+        let mut label = [0.0; LABEL_LEN];
+        if absent {
             label[2] = -1.0;
+            if c.random_absent_position {
+                label[0] = u_n as f32;
+                label[1] = v_n as f32;
+            }
             return SampleInfo {
                 orientation: turn,
                 centre: ABSENT_POSITION,
                 label,
+                opacity: 0.0,
             };
         }
-        let [lo, hi] = c.centre_range_px;
-        let (pu, pv) = (self.rng.random_range(lo..hi), self.rng.random_range(lo..hi));
+        let opacity = if self.rng.random::<f64>() < c.faint_fraction {
+            self.rng.random::<f64>()
+        } else {
+            1.0
+        };
         let [dlo, dhi] = c.distance_range;
         let d = self.rng.random_range(dlo..dhi);
         let ray = cam.ray(pu, pv, turn);
         let p = cam.position;
         let centre = [p[0] + d * ray[0], p[1] + d * ray[1], p[2] + d * ray[2]];
-        let [u_n, v_n] = cam.to_normalized(pu, pv);
-        let mut label = [0.0; LABEL_LEN];
         label[0] = u_n as f32;
         label[1] = v_n as f32;
-        label[2] = 1.0;
+        label[2] = (2.0 * opacity - 1.0) as f32;
         SampleInfo {
             orientation: turn,
             centre,
             label,
+            opacity,
         }
     }
 
@@ -167,6 +191,16 @@ impl TrainingSampler {
         let info = self.next_info();
         self.scene.objects[0] = Sphere::red(info.centre);
         self.scene.render(info.orientation, image)?;
+        if info.opacity < 1.0 {
+            // The background is uniform: blending the render over it is exact.
+            let n = image.len() / 3;
+            for (k, plane) in image.chunks_exact_mut(n).enumerate() {
+                let bg = self.scene.background[k];
+                for v in plane {
+                    *v = bg + info.opacity as f32 * (*v - bg);
+                }
+            }
+        }
         Ok(info)
     }
 

@@ -298,16 +298,17 @@ fn training_sampler_is_seeded_and_labelled() {
         let img = &ia[k * 3072..(k + 1) * 3072];
         let l = &la[k * 8..(k + 1) * 8];
         assert!(l[3..].iter().all(|&v| v == 0.0));
-        if l[2] < 0.0 {
+        let [u, v] = cam.to_pixel(l[0] as f64, l[1] as f64);
+        assert!((-2.0..=34.0).contains(&u) && (-2.0..=34.0).contains(&v));
+        if l[2] == -1.0 {
             absent += 1;
             assert!(
                 img.iter().all(|&v| (v - 0.8).abs() < 1e-6),
                 "absent images are empty"
             );
-            assert_eq!((l[0], l[1]), (0.0, 0.0));
+        } else if l[2] < 1.0 {
+            continue; // faint spheres: tested below
         } else {
-            let [u, v] = cam.to_pixel(l[0] as f64, l[1] as f64);
-            assert!((-2.0..=34.0).contains(&u) && (-2.0..=34.0).contains(&v));
             // A fully visible sphere's centroid is near its label.
             if (4.0..28.0).contains(&u) && (4.0..28.0).contains(&v) {
                 let [cu, cv] = {
@@ -338,4 +339,28 @@ fn training_sampler_is_seeded_and_labelled() {
         0
     )
     .is_err());
+}
+
+#[test]
+fn faint_samples_scale_the_sphere_by_their_presence_label() {
+    let cfg = SamplingConfig {
+        faint_fraction: 1.0,
+        absent_fraction: 0.0,
+        turned_fraction: 0.0,
+        ..Default::default()
+    };
+    let mut sampler = TrainingSampler::new(cfg, 3).unwrap();
+    let mut scene = Scene::paper();
+    let mut img = vec![0.0; 3072];
+    for _ in 0..20 {
+        let info = sampler.next_into(&mut img).unwrap();
+        scene.objects[0] = Sphere::red(info.centre);
+        let solid = scene.render_image(info.orientation).unwrap();
+        let alpha = (info.label[2] as f64 + 1.0) / 2.0;
+        assert!((alpha - info.opacity).abs() < 1e-6);
+        for (a, s) in img.iter().zip(&solid) {
+            let expected = 0.8 + alpha as f32 * (s - 0.8);
+            assert!((a - expected).abs() < 1e-5);
+        }
+    }
 }

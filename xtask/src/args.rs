@@ -1,0 +1,85 @@
+//! A small, strict command-line parser: `--key value` options and `--flag`s;
+//! anything unknown is an error naming it.
+
+use std::collections::BTreeMap;
+
+/// Parsed options of one task.
+pub struct Args {
+    values: BTreeMap<String, String>,
+    flags: Vec<String>,
+}
+
+/// Declared options of a task: (name, takes a value, help).
+pub type Spec = &'static [(&'static str, bool, &'static str)];
+
+impl Args {
+    /// Parses `args` against `spec`; `Err` carries the message to print.
+    pub fn parse(args: &[String], spec: Spec) -> Result<Self, String> {
+        let mut values = BTreeMap::new();
+        let mut flags = Vec::new();
+        let mut it = args.iter();
+        while let Some(a) = it.next() {
+            let name = a
+                .strip_prefix("--")
+                .ok_or_else(|| format!("unexpected argument '{a}' (options start with --)"))?;
+            let (name, inline) = match name.split_once('=') {
+                Some((n, v)) => (n, Some(v.to_string())),
+                None => (name, None),
+            };
+            let Some(&(_, takes_value, _)) = spec.iter().find(|(n, _, _)| *n == name) else {
+                return Err(format!("unknown option '--{name}'"));
+            };
+            if takes_value {
+                let v = match inline {
+                    Some(v) => v,
+                    None => it
+                        .next()
+                        .cloned()
+                        .ok_or_else(|| format!("option '--{name}' needs a value"))?,
+                };
+                values.insert(name.to_string(), v);
+            } else {
+                flags.push(name.to_string());
+            }
+        }
+        Ok(Self { values, flags })
+    }
+
+    /// Whether a flag was given.
+    pub fn flag(&self, name: &str) -> bool {
+        self.flags.iter().any(|f| f == name)
+    }
+
+    /// A string option.
+    pub fn get(&self, name: &str) -> Option<&str> {
+        self.values.get(name).map(String::as_str)
+    }
+
+    /// A parsed option with a default; the error names the option.
+    pub fn parse_or<T: std::str::FromStr>(&self, name: &str, default: T) -> Result<T, String>
+    where
+        T::Err: std::fmt::Display,
+    {
+        match self.values.get(name) {
+            None => Ok(default),
+            Some(v) => v
+                .parse()
+                .map_err(|e| format!("invalid value '{v}' for --{name}: {e}")),
+        }
+    }
+}
+
+/// The help text of a task.
+pub fn help(task: &str, summary: &str, spec: Spec) -> String {
+    let mut s = format!("cargo xtask {task}: {summary}\n\noptions:\n");
+    for (name, takes, help) in spec {
+        let n = if *takes {
+            format!("--{name} <value>")
+        } else {
+            format!("--{name}")
+        };
+        s.push_str(&format!("  {n:<28} {help}\n"));
+    }
+    s.push_str("  --help                       this text\n");
+    s
+}

@@ -1,0 +1,550 @@
+//! `train-vae` and `eval-vae`: the visual generative model on renders of the scene.
+
+use crate::args::{help, Args, Spec};
+use crate::progress::{hms, Progress};
+use aif_decoder::train::{TrainConfig, Trainer};
+use aif_decoder::{Architecture, DecoderWorkspace, EncoderWorkspace, Par, Vae};
+use aif_experiments::protocol::mix_seed;
+use aif_precision::{PixelGrid, RedRegionCentroid, SalienceLocator, REDNESS_THRESHOLD};
+use aif_scene::{SamplingConfig, TrainingSampler, LABEL_LEN};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+const IMAGE_LEN: usize = 3 * 32 * 32;
+const RENDER_CHUNK: usize = 512;
+/// Seed stream of the evaluation renders: never used for training data
+/// (training streams are `mix_seed(seed, chunk)` of the training seed).
+pub const EVAL_SEED: u64 = 0xE7A1_5EED_0000_0001;
+
+/// The architectures the project ships.
+pub fn architecture(name: &str) -> Result<Architecture, String> {
+    match name {
+        "paper" => Ok(Architecture::paper()),
+        "quarter" => Architecture::new(vec![8, 16, 32, 64, 128], 64, 8).map_err(|e| e.to_string()),
+        other => Err(format!(
+            "unknown architecture '{other}' (expected paper or quarter)"
+        )),
+    }
+}
+
+/// Renders `n` labelled images with the sampler, in parallel chunks whose
+/// seeds depend only on (seed, chunk): the same data whatever the threads.
+pub fn render_dataset(
+    n: usize,
+    seed: u64,
+    config: SamplingConfig,
+) -> Result<(Vec<f32>, Vec<f32>), String> {
+    let mut images = vec![0.0f32; n * IMAGE_LEN];
+    let mut labels = vec![0.0f32; n * LABEL_LEN];
+    images
+        .par_chunks_mut(RENDER_CHUNK * IMAGE_LEN)
+        .zip(labels.par_chunks_mut(RENDER_CHUNK * LABEL_LEN))
+        .enumerate()
+        .try_for_each(|(k, (img, lab))| -> Result<(), String> {
+            let mut sampler = TrainingSampler::new(config, mix_seed(seed, k as u64))
+                .map_err(|e| e.to_string())?;
+            for (i, chunk) in img.chunks_exact_mut(IMAGE_LEN).enumerate() {
+                let info = sampler.next_into(chunk).map_err(|e| e.to_string())?;
+                lab[i * LABEL_LEN..(i + 1) * LABEL_LEN].copy_from_slice(&info.label);
+            }
+            Ok(())
+        })?;
+    Ok((images, labels))
+}
+
+const TRAIN_SPEC: Spec = &[
+    (
+        "arch",
+        true,
+        "paper (default) or quarter (a quarter of the channel widths)",
+    ),
+    ("images", true, "training images rendered (default 240000)"),
+    ("epochs", true, "epochs over them (default 5)"),
+    ("batch", true, "images per optimiser step (default 256)"),
+    (
+        "seed",
+        true,
+        "seed of data, initialisation and noise (default 0)",
+    ),
+    (
+        "recipe",
+        true,
+        "project (default: see docs/training.md) or reference (MODEL.md section 7)",
+    ),
+    ("out", true, "weights file (default weights/vae-<arch>.bin)"),
+    (
+        "checkpoint",
+        true,
+        "checkpoint file (default target/train-vae/<arch>.ckpt)",
+    ),
+    (
+        "checkpoint-every",
+        true,
+        "optimiser steps between checkpoints (default 100)",
+    ),
+    (
+        "report",
+        true,
+        "report directory (default docs/training/<arch>)",
+    ),
+    ("resume", false, "continue from the checkpoint"),
+];
+
+/// The project's training recipe (documented in docs/training.md).
+pub fn project_recipe(latent: usize, total_steps: u64) -> TrainConfig {
+    let mut c = TrainConfig::recommended(latent);
+    c.blur_anneal_steps = (total_steps / 3).max(1);
+    c.kl_warmup_steps = (total_steps / 10).max(1);
+    c.warmup_steps = c.warmup_steps.min((total_steps / 10).max(1));
+    c.recon_var = std::env::var("AIF_RECON_VAR")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.1);
+    c
+}
+
+#[derive(Serialize)]
+struct LossRow {
+    step: u64,
+    epoch: u64,
+    loss: f64,
+    recon: f64,
+    kl: f64,
+    lr: f64,
+    beta: f64,
+    blur_px: f64,
+}
+
+fn write_csv(path: &Path, rows: &[LossRow]) -> Result<(), String> {
+    let mut s = String::from("step,epoch,loss,recon,kl,lr,beta,blur_px\n");
+    for r in rows {
+        s.push_str(&format!(
+            "{},{},{:.6},{:.6},{:.6},{:.3e},{:.4},{:.3}\n",
+            r.step, r.epoch, r.loss, r.recon, r.kl, r.lr, r.beta, r.blur_px
+        ));
+    }
+    std::fs::write(path, s).map_err(|e| format!("could not write {}: {e}", path.display()))
+}
+
+fn read_csv(path: &Path, before_step: u64) -> Vec<LossRow> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<f64> = l.split(',').filter_map(|x| x.parse().ok()).collect();
+            (f.len() == 8 && (f[0] as u64) < before_step).then(|| LossRow {
+                step: f[0] as u64,
+                epoch: f[1] as u64,
+                loss: f[2],
+                recon: f[3],
+                kl: f[4],
+                lr: f[5],
+                beta: f[6],
+                blur_px: f[7],
+            })
+        })
+        .collect()
+}
+
+/// `cargo xtask train-vae`.
+pub fn train(argv: &[String]) -> Result<(), String> {
+    const SUMMARY: &str =
+        "train the VAE on renders of the scene (progress, checkpoints, --resume, report)";
+    if argv.iter().any(|a| a == "--help") {
+        print!("{}", help("train-vae", SUMMARY, TRAIN_SPEC));
+        return Ok(());
+    }
+    let args = Args::parse(argv, TRAIN_SPEC)?;
+    let arch_name = args.get("arch").unwrap_or("paper").to_string();
+    let arch = architecture(&arch_name)?;
+    let n: usize = args.parse_or("images", 240_000)?;
+    let epochs: u64 = args.parse_or("epochs", 5)?;
+    let batch: usize = args.parse_or("batch", 256)?;
+    let seed: u64 = args.parse_or("seed", 0)?;
+    let every: u64 = args.parse_or("checkpoint-every", 100)?;
+    if n == 0 || epochs == 0 || batch == 0 {
+        return Err("--images, --epochs and --batch must be positive".into());
+    }
+    let out = PathBuf::from(
+        args.get("out")
+            .map_or(format!("weights/vae-{arch_name}.bin"), str::to_string),
+    );
+    let ckpt = PathBuf::from(
+        args.get("checkpoint")
+            .map_or(format!("target/train-vae/{arch_name}.ckpt"), str::to_string),
+    );
+    let report = PathBuf::from(
+        args.get("report")
+            .map_or(format!("docs/training/{arch_name}"), str::to_string),
+    );
+    for dir in [ckpt.parent(), out.parent(), Some(report.as_path())]
+        .into_iter()
+        .flatten()
+    {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("could not create {}: {e}", dir.display()))?;
+    }
+    let steps_per_epoch = n.div_ceil(batch) as u64;
+    let total_steps = epochs * steps_per_epoch;
+    let recipe = args.get("recipe").unwrap_or("project");
+    let mut config = match recipe {
+        "project" => project_recipe(arch.latent, total_steps),
+        "reference" => TrainConfig::reference(arch.latent),
+        other => {
+            return Err(format!(
+                "unknown recipe '{other}' (expected project or reference)"
+            ))
+        }
+    };
+    config.batch_size = batch;
+    config.seed = seed;
+    let par = Par::rayon(rayon::current_num_threads());
+    let command = format!("cargo xtask train-vae {}", argv.join(" "));
+    let mut meta = aif_decoder::weights::Metadata::new();
+    meta.insert("command".into(), command.clone());
+    meta.insert("recipe".into(), recipe.into());
+    meta.insert("training_images".into(), n.to_string());
+    let mut trainer = if args.flag("resume") {
+        let (t, _) = Trainer::load_checkpoint(&ckpt, par)
+            .map_err(|e| format!("could not resume from {}: {e}", ckpt.display()))?;
+        if t.vae.arch != arch {
+            return Err(format!(
+                "checkpoint {} holds another architecture ({})",
+                ckpt.display(),
+                t.vae.arch
+            ));
+        }
+        eprintln!("resuming at step {} of {total_steps}", t.state.step);
+        t
+    } else {
+        Trainer::new(&arch, config, par).map_err(|e| e.to_string())?
+    };
+    let t_render = std::time::Instant::now();
+    eprintln!("rendering {n} training images ...");
+    let (images, labels) = render_dataset(n, seed, SamplingConfig::default())?;
+    eprintln!("rendered in {:.1} s", t_render.elapsed().as_secs_f64());
+    let csv = report.join("losses.csv");
+    let mut rows = read_csv(&csv, trainer.state.step);
+    let mut progress = Progress::new(
+        "train-vae",
+        total_steps * batch as u64,
+        trainer.state.step * batch as u64,
+    );
+    let (mut img, mut lab) = (
+        vec![0.0f32; batch * IMAGE_LEN],
+        vec![0.0f32; batch * LABEL_LEN],
+    );
+    let mut order: Vec<usize> = Vec::new();
+    let mut order_epoch = u64::MAX;
+    let mut epoch_sum = (0.0, 0.0, 0.0, 0usize);
+    while trainer.state.step < total_steps {
+        let step = trainer.state.step;
+        let epoch = step / steps_per_epoch;
+        if epoch != order_epoch {
+            order = (0..n).collect();
+            shuffle(&mut order, mix_seed(seed ^ 0x0DE5, epoch));
+            order_epoch = epoch;
+            epoch_sum = (0.0, 0.0, 0.0, 0);
+        }
+        let within = (step % steps_per_epoch) as usize;
+        let idx = &order[within * batch..((within + 1) * batch).min(n)];
+        let k = idx.len();
+        for (j, &i) in idx.iter().enumerate() {
+            img[j * IMAGE_LEN..(j + 1) * IMAGE_LEN]
+                .copy_from_slice(&images[i * IMAGE_LEN..(i + 1) * IMAGE_LEN]);
+            lab[j * LABEL_LEN..(j + 1) * LABEL_LEN]
+                .copy_from_slice(&labels[i * LABEL_LEN..(i + 1) * LABEL_LEN]);
+        }
+        let c = trainer.config.clone();
+        let parts = trainer
+            .step(&img[..k * IMAGE_LEN], &lab[..k * LABEL_LEN])
+            .map_err(|e| format!("training step {step}: {e}"))?;
+        rows.push(LossRow {
+            step,
+            epoch: epoch + 1,
+            loss: parts.loss,
+            recon: parts.recon,
+            kl: parts.kl,
+            lr: c.lr_at(step),
+            beta: c.beta_at(step),
+            blur_px: c.blur_at(step),
+        });
+        epoch_sum = (
+            epoch_sum.0 + parts.loss,
+            epoch_sum.1 + parts.recon,
+            epoch_sum.2 + parts.kl,
+            epoch_sum.3 + 1,
+        );
+        progress.update(
+            trainer.state.step * batch as u64,
+            &format!(
+                "epoch {} loss {:.2} (recon {:.2} kl {:.2})",
+                epoch + 1,
+                parts.loss,
+                parts.recon,
+                parts.kl
+            ),
+        );
+        let epoch_end = trainer.state.step % steps_per_epoch == 0;
+        if trainer.state.step % every == 0 || epoch_end || trainer.state.step == total_steps {
+            trainer
+                .save_checkpoint(&ckpt, &meta)
+                .map_err(|e| e.to_string())?;
+            write_csv(&csv, &rows)?;
+        }
+        if epoch_end {
+            let m = epoch_sum.3.max(1) as f64;
+            eprintln!(
+                "\nepoch {} done: mean loss {:.3} recon {:.3} kl {:.3} ({} elapsed)",
+                epoch + 1,
+                epoch_sum.0 / m,
+                epoch_sum.1 / m,
+                epoch_sum.2 / m,
+                hms(progress.elapsed_s())
+            );
+        }
+    }
+    progress.finish(total_steps * batch as u64, "done");
+    let mut wmeta = trainer.metadata(&meta);
+    wmeta.insert("arch".into(), arch_name.clone());
+    trainer.vae.save(&out, &wmeta).map_err(|e| e.to_string())?;
+    eprintln!(
+        "wrote {} ({} images seen)",
+        out.display(),
+        trainer.state.images_seen
+    );
+    let eval = evaluate(&trainer.vae, 2000, EVAL_SEED)?;
+    let text = serde_json::to_string_pretty(&eval).map_err(|e| e.to_string())?;
+    std::fs::write(report.join("eval.json"), &text).map_err(|e| e.to_string())?;
+    println!("{text}");
+    Ok(())
+}
+
+fn shuffle(v: &mut [usize], seed: u64) {
+    let mut s = seed;
+    for i in (1..v.len()).rev() {
+        s = mix_seed(s, i as u64);
+        let j = (s % (i as u64 + 1)) as usize;
+        v.swap(i, j);
+    }
+}
+
+/// The figures of `eval-vae` (keys as the issue requires).
+#[derive(Debug, Clone, Serialize)]
+pub struct Evaluation {
+    /// Median encoder position error, px (present images).
+    pub median_px: f64,
+    /// 95th percentile of the same.
+    pub p95_px: f64,
+    /// Fraction of images whose sign of the encoder's z2 matches presence.
+    pub presence_accuracy: f64,
+    /// Mean squared error of decode(encode mean) against the image.
+    pub recon_mse: f64,
+    /// Median distance between (u, v) and the red centroid of decode(u, v, +1, 0...), px.
+    pub decoder_median_px: f64,
+    /// Largest of the same (infinite when a decoded image has no red).
+    pub decoder_max_px: f64,
+    /// Every value of decode(u, v, -1, 0...) within 0.05 of 0.8, over the grid.
+    pub absent_is_empty: bool,
+    /// Red mass at fixed (u, v) non-decreasing as z2 goes from -1 to 1.
+    pub presence_monotone: bool,
+    /// Largest |value - 0.8| of the absent decodes.
+    pub absent_max_deviation: f64,
+    /// Images evaluated.
+    pub images: usize,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+fn red_mass(img: &[f32]) -> f64 {
+    let n = img.len() / 3;
+    (0..n)
+        .map(|c| (img[c] - img[n + c].max(img[2 * n + c])).max(0.0) as f64)
+        .sum()
+}
+
+/// Evaluates a VAE on `n` fresh renders from `seed` and on decoder probes.
+pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, String> {
+    let err = |e: aif_decoder::Error| e.to_string();
+    let (images, labels) = render_dataset(n, seed, SamplingConfig::default())?;
+    let l = vae.arch.latent;
+    let par = Par::rayon(rayon::current_num_threads());
+    let mut ews = EncoderWorkspace::new(par);
+    let mut dws = DecoderWorkspace::new(par);
+    let (mut mu, mut ls) = (vec![0.0f32; n * l], vec![0.0f32; n * l]);
+    let mut recon = vec![0.0f32; n * IMAGE_LEN];
+    for start in (0..n).step_by(256) {
+        let k = (n - start).min(256);
+        let (m, s) = (
+            &mut mu[start * l..(start + k) * l],
+            &mut ls[start * l..(start + k) * l],
+        );
+        vae.encoder
+            .forward(
+                &images[start * IMAGE_LEN..(start + k) * IMAGE_LEN],
+                k,
+                &mut ews,
+                m,
+                s,
+            )
+            .map_err(err)?;
+        vae.decoder
+            .forward(
+                m,
+                k,
+                &mut dws,
+                &mut recon[start * IMAGE_LEN..(start + k) * IMAGE_LEN],
+            )
+            .map_err(err)?;
+    }
+    let mut errors = Vec::new();
+    let mut correct = 0;
+    for i in 0..n {
+        let (y, m) = (&labels[i * LABEL_LEN..], &mu[i * l..]);
+        if (m[2] > 0.0) == (y[2] > 0.0) {
+            correct += 1;
+        }
+        if y[2] > 0.0 {
+            errors.push(16.0 * ((m[0] - y[0]) as f64).hypot((m[1] - y[1]) as f64));
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let recon_mse = recon
+        .iter()
+        .zip(&images)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum::<f64>()
+        / recon.len() as f64;
+    // Decoder probes on a 19 x 19 grid over [-0.9, 0.9]^2.
+    let grid: Vec<[f32; 2]> = (0..19)
+        .flat_map(|i| (0..19).map(move |j| [-0.9 + 0.1 * i as f32, -0.9 + 0.1 * j as f32]))
+        .collect();
+    let decode = |z: &[f32], dws: &mut DecoderWorkspace<f32>| -> Result<Vec<f32>, String> {
+        let k = z.len() / l;
+        let mut out = vec![0.0f32; k * IMAGE_LEN];
+        vae.decoder.forward(z, k, dws, &mut out).map_err(err)?;
+        Ok(out)
+    };
+    let probe = |presence: f32| -> Vec<f32> {
+        grid.iter()
+            .flat_map(|&[u, v]| {
+                let mut z = vec![0.0f32; l];
+                z[0] = u;
+                z[1] = v;
+                z[2] = presence;
+                z
+            })
+            .collect()
+    };
+    let present = decode(&probe(1.0), &mut dws)?;
+    let locator = RedRegionCentroid::new(PixelGrid::paper(), REDNESS_THRESHOLD);
+    let mut dec_err: Vec<f64> = grid
+        .iter()
+        .enumerate()
+        .map(|(k, &[u, v])| {
+            let img: Vec<f64> = present[k * IMAGE_LEN..(k + 1) * IMAGE_LEN]
+                .iter()
+                .map(|&x| x as f64)
+                .collect();
+            locator.locate(&img).map_or(f64::INFINITY, |[cu, cv]| {
+                16.0 * (cu - u as f64).hypot(cv - v as f64)
+            })
+        })
+        .collect();
+    dec_err.sort_by(f64::total_cmp);
+    let absent = decode(&probe(-1.0), &mut dws)?;
+    let absent_max_deviation = absent
+        .iter()
+        .map(|&x| (x - 0.8).abs() as f64)
+        .fold(0.0, f64::max);
+    let mut monotone = true;
+    for &[u, v] in grid.iter().step_by(4) {
+        let z: Vec<f32> = (0..=20)
+            .flat_map(|s| {
+                let mut z = vec![0.0f32; l];
+                z[0] = u;
+                z[1] = v;
+                z[2] = -1.0 + 0.1 * s as f32;
+                z
+            })
+            .collect();
+        let imgs = decode(&z, &mut dws)?;
+        let masses: Vec<f64> = imgs.chunks_exact(IMAGE_LEN).map(red_mass).collect();
+        monotone &= masses.windows(2).all(|w| w[1] >= w[0] - 1e-3);
+    }
+    Ok(Evaluation {
+        median_px: percentile(&errors, 0.5),
+        p95_px: percentile(&errors, 0.95),
+        presence_accuracy: correct as f64 / n as f64,
+        recon_mse,
+        decoder_median_px: percentile(&dec_err, 0.5),
+        decoder_max_px: dec_err.last().copied().unwrap_or(f64::NAN),
+        absent_is_empty: absent_max_deviation <= 0.05,
+        presence_monotone: monotone,
+        absent_max_deviation,
+        images: n,
+    })
+}
+
+const EVAL_SPEC: Spec = &[
+    (
+        "weights",
+        true,
+        "weights file (default weights/vae-paper.bin)",
+    ),
+    ("images", true, "fresh renders to evaluate (default 2000)"),
+    ("json", false, "print one JSON object"),
+];
+
+/// `cargo xtask eval-vae`.
+pub fn eval(argv: &[String]) -> Result<(), String> {
+    const SUMMARY: &str =
+        "evaluate a VAE: encoder accuracy, presence, reconstruction, decoder placement";
+    if argv.iter().any(|a| a == "--help") {
+        print!("{}", help("eval-vae", SUMMARY, EVAL_SPEC));
+        return Ok(());
+    }
+    let args = Args::parse(argv, EVAL_SPEC)?;
+    let path = PathBuf::from(args.get("weights").unwrap_or("weights/vae-paper.bin"));
+    let n: usize = args.parse_or("images", 2000)?;
+    if n == 0 {
+        return Err("--images must be positive".into());
+    }
+    let (vae, meta) =
+        Vae::load(&path).map_err(|e| format!("could not load {}: {e}", path.display()))?;
+    let e = evaluate(&vae, n, EVAL_SEED)?;
+    if args.flag("json") {
+        println!("{}", serde_json::to_string(&e).map_err(|e| e.to_string())?);
+    } else {
+        println!("weights {} ({})", path.display(), vae.arch);
+        if let Some(c) = meta.get("command") {
+            println!("made by: {c}");
+        }
+        println!(
+            "encoder (z0, z1) error: median {:.3} px, p95 {:.3} px",
+            e.median_px, e.p95_px
+        );
+        println!("presence accuracy: {:.4}", e.presence_accuracy);
+        println!("reconstruction MSE: {:.5}", e.recon_mse);
+        println!(
+            "decoder placement: median {:.3} px, max {:.3} px",
+            e.decoder_median_px, e.decoder_max_px
+        );
+        println!(
+            "absent is empty: {} (max deviation {:.4})",
+            e.absent_is_empty, e.absent_max_deviation
+        );
+        println!("presence monotone: {}", e.presence_monotone);
+    }
+    Ok(())
+}
