@@ -97,6 +97,15 @@ impl BenchReport {
     }
 }
 
+/// PyTorch 2 (2 threads) on the project machine, paper-size decoder:
+/// forward-plus-VJP ms per sample at batch 256 and at batch 1, and training
+/// images/s at batch 256 (figures from the decoder issue).
+pub const PYTORCH_REFERENCE: (f64, f64, f64) = (4.09, 14.6, 119.0);
+
+/// Targets of the decoder issue: batch-256 forward + VJP at >= 60% of the
+/// GEMM figure, batch-1 forward + VJP <= 2.5 ms, training >= 200 images/s.
+pub const TARGETS: (f64, f64, f64) = (0.60, 2.5, 200.0);
+
 impl fmt::Display for BenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let g = self.gemm_gflops;
@@ -130,7 +139,29 @@ impl fmt::Display for BenchReport {
             "  training at batch {}: {:.1} images/s",
             self.batch, self.train_images_per_s
         )?;
-        write!(f, "  faer f32 GEMM reference:       {:.1} GFLOP/s", g)
+        writeln!(f, "  faer f32 GEMM reference:       {:.1} GFLOP/s", g)?;
+        let (pt_bn, pt_b1, pt_train) = PYTORCH_REFERENCE;
+        writeln!(
+            f,
+            "  vs PyTorch (2 threads): batch {} x{:.2}, batch 1 x{:.2}, training x{:.2} (higher = faster)",
+            self.batch,
+            pt_bn / self.bn_total_ms(),
+            pt_b1 / self.b1_total_ms(),
+            self.train_images_per_s / pt_train
+        )?;
+        let (t_frac, t_b1, t_train) = TARGETS;
+        let mark = |ok: bool| if ok { "met" } else { "not met" };
+        write!(
+            f,
+            "  targets: batch {} >= {:.0}% of GEMM ({}), batch 1 <= {} ms ({}), training >= {} img/s ({})",
+            self.batch,
+            100.0 * t_frac,
+            mark(self.bn_gflops() >= t_frac * g),
+            t_b1,
+            mark(self.b1_total_ms() <= t_b1),
+            t_train,
+            mark(self.train_images_per_s >= t_train)
+        )
     }
 }
 
