@@ -60,6 +60,53 @@ pub struct SenseFrame<'a> {
 const PROPRIOCEPTION: usize = 1;
 const VISION: usize = 2;
 
+/// The focus entries of the layout, as the precision layer reads them.
+const FOCUS: FocusIndices = FocusIndices {
+    amplitude: L::FOCUS_AMPLITUDE,
+    u: L::FOCUS_U,
+    v: L::FOCUS_V,
+};
+
+/// The paper's generative model (MODEL.md sections 2-5) for `config`: cue
+/// and proprioceptive identity channels with uniform precisions, the visual
+/// channel through `decoder` with the convention's visual precision, and the
+/// intention dynamics. [`Agent`] steps it; tests differentiate it.
+pub fn generative_model(
+    config: &AgentConfig,
+    decoder: Box<dyn LatentDecoder>,
+) -> Result<GenerativeModel> {
+    config.validate()?;
+    let visual = &config.visual;
+    let mut model = GenerativeModel::new(2, L::DIM)?;
+    let [w_cue, w_prop, w_vis] = config.channel_weights;
+    model.add_channel(ChannelTerm {
+        name: "cue".into(),
+        channel: Box::new(IdentityChannel::new(L::DIM, L::CUE.collect())?),
+        precision: Box::new(FlooredSum::uniform(3, config.cue_precision)?),
+        weight: w_cue,
+    })?;
+    model.add_channel(ChannelTerm {
+        name: "proprioception".into(),
+        channel: Box::new(IdentityChannel::new(L::DIM, L::CAMERA.collect())?),
+        precision: Box::new(FlooredSum::uniform(2, config.proprioceptive_precision)?),
+        weight: w_prop,
+    })?;
+    model.add_channel(ChannelTerm {
+        name: "vision".into(),
+        channel: Box::new(
+            DecoderChannel::new(decoder, L::DIM, L::LATENT).map_err(AgentError::Network)?,
+        ),
+        precision: Box::new(visual.build(config.convention, PixelGrid::paper(), FOCUS)?),
+        weight: w_vis,
+    })?;
+    model.add_dynamics(DynamicsTerm {
+        name: "intentions".into(),
+        order: 0,
+        dynamics: Box::new(config.intentions.build()?),
+    })?;
+    Ok(model)
+}
+
 /// A batch of independent agents stepped together: one batched decoder call
 /// per step for all of them.
 pub struct Agent {
@@ -110,42 +157,11 @@ impl Agent {
         let image_len = decoder.image_len();
         let convention = config.convention;
         let grid = PixelGrid::paper();
-        let focus = FocusIndices {
-            amplitude: L::FOCUS_AMPLITUDE,
-            u: L::FOCUS_U,
-            v: L::FOCUS_V,
-        };
         let visual: &VisualPrecisionConfig = &config.visual;
-        let mut model = GenerativeModel::new(2, L::DIM)?;
-        let [w_cue, w_prop, w_vis] = config.channel_weights;
-        model.add_channel(ChannelTerm {
-            name: "cue".into(),
-            channel: Box::new(IdentityChannel::new(L::DIM, L::CUE.collect())?),
-            precision: Box::new(FlooredSum::uniform(3, config.cue_precision)?),
-            weight: w_cue,
-        })?;
-        model.add_channel(ChannelTerm {
-            name: "proprioception".into(),
-            channel: Box::new(IdentityChannel::new(L::DIM, L::CAMERA.collect())?),
-            precision: Box::new(FlooredSum::uniform(2, config.proprioceptive_precision)?),
-            weight: w_prop,
-        })?;
-        model.add_channel(ChannelTerm {
-            name: "vision".into(),
-            channel: Box::new(
-                DecoderChannel::new(decoder, L::DIM, L::LATENT).map_err(AgentError::Network)?,
-            ),
-            precision: Box::new(visual.build(convention, grid.clone(), focus)?),
-            weight: w_vis,
-        })?;
-        model.add_dynamics(DynamicsTerm {
-            name: "intentions".into(),
-            order: 0,
-            dynamics: Box::new(config.intentions.build()?),
-        })?;
+        let model = generative_model(&config, decoder)?;
         let rules = L::update_rules(convention, config.dt);
         Ok(Self {
-            gate: visual.build(convention, grid.clone(), focus)?,
+            gate: visual.build(convention, grid.clone(), FOCUS)?,
             salience: visual.salience(convention, grid)?,
             pinhole: config.intentions.attend_red.camera,
             rules,

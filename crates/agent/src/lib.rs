@@ -31,7 +31,7 @@ mod error;
 mod networks;
 mod standin;
 
-pub use agent::{ActionMode, Agent, SenseFrame};
+pub use agent::{generative_model, ActionMode, Agent, SenseFrame};
 pub use config::{ActionConfig, AgentConfig};
 pub use error::{AgentError, Result};
 pub use networks::{DecoderChannel, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder};

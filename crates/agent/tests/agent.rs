@@ -1,0 +1,244 @@
+//! The composed agent: exact gradients through the whole model, batching,
+//! configuration and input errors (with the analytic stand-in decoder).
+
+use aif_agent::*;
+use aif_filtering::{shift, Beliefs, Convention};
+use aif_intentions::BeliefLayout as L;
+use proptest::prelude::*;
+
+fn exact_config() -> AgentConfig {
+    AgentConfig {
+        convention: Convention::Exact,
+        ..AgentConfig::default()
+    }
+}
+
+/// A grey image with a soft red blob at normalized (u, v) of strength s.
+fn blob_image(u: f64, v: f64, s: f64) -> Vec<f32> {
+    let mut d = SoftSphereDecoder::new(0.15, 4.0);
+    let mut out = vec![0.0f32; 3072];
+    let mut z = [0.0f32; 8];
+    z[0] = u as f32;
+    z[1] = v as f32;
+    z[2] = s as f32;
+    d.decode(&z, 1, &mut out).unwrap();
+    out
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// The whole paper model under the exact convention: belief update minus
+    /// the shift equals -dF/dmu~ by central differences (intention targets
+    /// frozen). 64 cases (each differentiates 32 entries through 1024-pixel
+    /// channels). The decoder channel talks f32 to the network, so the
+    /// analytic VJP carries f32 rounding (~1e-7 relative per term, ~1e-4 of
+    /// the result after 3072-term sums) and F is computed from f32 pixels.
+    /// With h = 1e-3 a pixel moves by ~5e-3, far above its f32 resolution
+    /// (6e-8), so the difference quotient's rounding error is ~1e-5 relative;
+    /// its truncation error h^2/6 F''' is ~2e-4 relative for the stand-in's
+    /// 0.2-wide blob. Tolerance: 1e-3 relative plus 1e-3 absolute.
+    #[test]
+    fn exact_agent_update_is_minus_free_energy_gradient(
+        z in prop::collection::vec(-0.8f64..0.8, 3), a in 0.1f64..1.0,
+        f in prop::collection::vec(-0.8f64..0.8, 2), tu in -0.7f64..0.7, tv in -0.7f64..0.7,
+        cam in prop::collection::vec(-10.0f64..10.0, 4), cue in prop::collection::vec(-1.0f64..1.0, 3),
+        vel in prop::collection::vec(-0.2f64..0.2, 16),
+    ) {
+        let config = exact_config();
+        let mut model = generative_model(&config, Box::new(SoftSphereDecoder::new(0.2, 4.0))).unwrap();
+        let mut mu = vec![0.0; 16];
+        mu[L::CUE].copy_from_slice(&cue);
+        mu[3] = cam[0];
+        mu[4] = cam[1];
+        mu[5] = z[0];
+        mu[6] = z[1];
+        mu[7] = z[2];
+        mu[13] = a;
+        mu[14] = f[0];
+        mu[15] = f[1];
+        let beliefs = Beliefs::single(&[&mu, &vel]).unwrap();
+        let image: Vec<f64> = blob_image(tu, tv, 2.0).iter().map(|&v| v as f64).collect();
+        let senses: [&[f64]; 3] = [&[0.3, -0.2, 1.0], &[cam[2], cam[3]], &image];
+        let rules = L::update_rules(Convention::Exact, 0.4);
+        model.begin_step(&beliefs).unwrap();
+        let mut update = beliefs.clone();
+        model.belief_update(&beliefs, &senses, &rules, &mut update).unwrap();
+        let mut shifted = vec![0.0; 32];
+        shift(beliefs.sample(0), 2, &mut shifted);
+        let h = 1e-3;
+        for i in 0..32 {
+            let mut p = beliefs.clone();
+            p.sample_mut(0)[i] += h;
+            let mut m = beliefs.clone();
+            m.sample_mut(0)[i] -= h;
+            let g = -(model.free_energy(&p, &senses).unwrap()[0] - model.free_energy(&m, &senses).unwrap()[0]) / (2.0 * h);
+            let got = update.sample(0)[i] - shifted[i];
+            prop_assert!((got - g).abs() <= 1e-3 + 1e-3 * g.abs(), "entry {}: update {} vs -dF/dmu {}", i, got, g);
+        }
+    }
+}
+
+fn frames<'a>(images: &'a [Vec<f32>], cue: [f64; 3]) -> Vec<SenseFrame<'a>> {
+    images
+        .iter()
+        .map(|image| SenseFrame {
+            image,
+            camera_deg: [0.0, 0.0],
+            cue,
+        })
+        .collect()
+}
+
+fn standin_agent(config: AgentConfig) -> Agent {
+    Agent::new(
+        config,
+        Box::new(SoftSphereDecoder::new(0.2, 4.0)),
+        Box::new(CentroidEncoder),
+    )
+    .unwrap()
+}
+
+/// Agents stepped in one batch follow exactly the trajectories they follow alone.
+#[test]
+fn batch_equals_single_agents() {
+    let images: Vec<Vec<f32>> = [(0.3, -0.2), (-0.5, 0.1), (0.0, 0.6)]
+        .iter()
+        .map(|&(u, v)| blob_image(u, v, 2.0))
+        .collect();
+    let modes = [ActionMode::None, ActionMode::BottomUp, ActionMode::TopDown];
+    let mut batch = standin_agent(AgentConfig::default());
+    batch.init(&frames(&images, [0.1, 0.1, 1.0])).unwrap();
+    for _ in 0..20 {
+        batch
+            .step(&frames(&images, [0.1, 0.1, 1.0]), &modes)
+            .unwrap();
+    }
+    for (k, image) in images.iter().enumerate() {
+        let mut single = standin_agent(AgentConfig::default());
+        let one = std::slice::from_ref(image);
+        single.init(&frames(one, [0.1, 0.1, 1.0])).unwrap();
+        for _ in 0..20 {
+            single
+                .step(&frames(one, [0.1, 0.1, 1.0]), &modes[k..k + 1])
+                .unwrap();
+        }
+        assert_eq!(
+            single.beliefs().sample(0),
+            batch.beliefs().sample(k),
+            "agent {k}"
+        );
+        assert_eq!(single.actions()[0], batch.actions()[k]);
+    }
+}
+
+/// Initialisation follows MODEL.md section 2 and A is clipped after a step.
+#[test]
+fn init_sets_the_layout_and_amplitude_is_clipped() {
+    let images = vec![blob_image(0.25, -0.5, 3.0)];
+    let mut agent = standin_agent(AgentConfig::default());
+    agent.init(&frames(&images, [0.2, 0.3, 1.0])).unwrap();
+    let v = agent.view(0);
+    assert_eq!(v.cue_position(), [0.2, 0.3]);
+    assert_eq!(v.focus_amplitude(), 2.0, "A = pi_vis = 2 at init");
+    assert!((v.target_position()[0] - 0.25).abs() < 0.05 && v.presence() == 1.0);
+    assert!(agent.beliefs().order(0, 1).iter().all(|&x| x == 0.0));
+    agent
+        .step(&frames(&images, [0.2, 0.3, 1.0]), &[ActionMode::None])
+        .unwrap();
+    assert_eq!(agent.view(0).focus_amplitude(), 1.0, "clipped to [0.1, 1]");
+}
+
+/// Top-down action turns the camera toward a believed target to the right.
+#[test]
+fn top_down_action_turns_toward_the_target() {
+    let images = vec![blob_image(0.6, 0.0, 3.0)];
+    let mut agent = standin_agent(AgentConfig::default());
+    agent.init(&frames(&images, [0.0; 3])).unwrap();
+    let mut a = [0.0; 2];
+    for _ in 0..30 {
+        a = agent
+            .step(&frames(&images, [0.0; 3]), &[ActionMode::TopDown])
+            .unwrap()[0];
+    }
+    assert!(
+        a[1] < -0.05,
+        "yaw velocity should be negative (turn right): {a:?}"
+    );
+    let limit = agent.config().action.limit;
+    assert!(a.iter().all(|v| v.abs() <= limit));
+}
+
+/// Bottom-up action (both conventions) turns toward red off the centre.
+#[test]
+fn bottom_up_action_turns_toward_red() {
+    for convention in [Convention::Reference, Convention::Exact] {
+        let images = vec![blob_image(0.5, 0.0, 3.0)];
+        let mut agent = standin_agent(AgentConfig {
+            convention,
+            ..AgentConfig::default()
+        });
+        let mut empty = standin_agent(AgentConfig {
+            convention,
+            ..AgentConfig::default()
+        });
+        // The belief says "nothing there": the red is an error to look at.
+        let grey = vec![blob_image(0.0, 0.0, -20.0)];
+        agent.init(&frames(&grey, [0.0; 3])).unwrap();
+        empty.init(&frames(&grey, [0.0; 3])).unwrap();
+        let a = agent
+            .step(&frames(&images, [0.0; 3]), &[ActionMode::BottomUp])
+            .unwrap()[0];
+        println!("{convention}: bottom-up a = {a:?}");
+        assert!(a[1] < 0.0, "{convention}: turn right toward the red: {a:?}");
+        let b = empty
+            .step(&frames(&grey, [0.0; 3]), &[ActionMode::BottomUp])
+            .unwrap()[0];
+        assert!(b[1].abs() < 1e-9, "{convention}: nothing to look at: {b:?}");
+    }
+}
+
+#[test]
+fn configuration_round_trips_and_names_bad_keys() {
+    let config = AgentConfig::default();
+    let text = config.to_toml().unwrap();
+    assert_eq!(AgentConfig::from_toml(&text).unwrap(), config);
+    let err = AgentConfig::from_toml("dt = 0.4\nbogus = 1")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("bogus"), "{err}");
+    let err = AgentConfig::from_toml("[visual]\nrbf_width = -2.0")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("rbf_width"), "{err}");
+    let err = AgentConfig::from_toml("[action]\nlimit = 0.0")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("action.limit"), "{err}");
+    assert!(AgentConfig::from_toml("convention = \"sideways\"").is_err());
+}
+
+#[test]
+fn bad_input_is_an_error() {
+    let images = vec![blob_image(0.0, 0.0, -3.0); 2];
+    let mut agent = standin_agent(AgentConfig::default());
+    assert!(agent.init(&[]).is_err());
+    agent.init(&frames(&images, [0.0; 3])).unwrap();
+    assert!(
+        agent
+            .step(&frames(&images[..1], [0.0; 3]), &[ActionMode::None])
+            .is_err(),
+        "one frame for two agents"
+    );
+    let mut nan = images.clone();
+    nan[1][7] = f32::NAN;
+    let err = agent
+        .step(&frames(&nan, [0.0; 3]), &[ActionMode::None; 2])
+        .unwrap_err();
+    assert!(err.to_string().contains("agent 1"), "{err}");
+    let short = vec![vec![0.8f32; 100]];
+    assert!(agent
+        .step(&frames(&short, [0.0; 3]), &[ActionMode::None])
+        .is_err());
+    assert!("sideways".parse::<ActionMode>().is_err());
+}
