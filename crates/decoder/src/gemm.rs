@@ -4,6 +4,9 @@ use crate::Scalar;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+/// Products with fewer multiply-accumulates run sequentially whatever `par` says.
+const PAR_MIN_MACS: usize = 1 << 20;
+
 /// Column count up to which [`gemm`] computes through a column-major scratch.
 const SKINNY_N: usize = 16;
 
@@ -60,6 +63,12 @@ pub(crate) fn gemm<T: Scalar>(
     if m == 0 || n == 0 {
         return;
     }
+    // Small products do not pay for waking other threads.
+    let par = if m * n * k < PAR_MIN_MACS {
+        Par::Seq
+    } else {
+        par
+    };
     if k == 0 {
         if !accumulate {
             for i in 0..m {
