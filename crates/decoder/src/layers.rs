@@ -1136,43 +1136,52 @@ impl<T: Scalar> LayerNorm<T> {
             let len = pb.min(p - p0);
             // SAFETY: block b owns columns [p0, p0 + len) of every row.
             let rs = unsafe { rp.slice(p0, len) };
-            let mut mean = [T::ZERO; MAX_BLOCK];
-            let mean = &mut mean[..len];
-            for ci in 0..c {
-                for (m, &v) in mean.iter_mut().zip(&x[ci * p + p0..ci * p + p0 + len]) {
-                    *m += v;
+            // Stage the block's rows in a contiguous buffer: the rows of the
+            // CNHW buffer are a power-of-two stride apart and would thrash
+            // the caches across the passes below.
+            T::with_scratch(c * len, |buf| {
+                for ci in 0..c {
+                    buf[ci * len..(ci + 1) * len]
+                        .copy_from_slice(&x[ci * p + p0..ci * p + p0 + len]);
                 }
-            }
-            for m in mean.iter_mut() {
-                *m *= inv_c;
-            }
-            rs.fill(T::ZERO);
-            for ci in 0..c {
-                let xh = unsafe { xp.slice(ci * p + p0, len) };
-                for (((d, &v), &m), s) in xh
-                    .iter_mut()
-                    .zip(&x[ci * p + p0..ci * p + p0 + len])
-                    .zip(mean.iter())
-                    .zip(rs.iter_mut())
-                {
-                    let dv = v - m;
-                    *d = dv;
-                    *s += dv * dv;
+                let mut mean = [T::ZERO; MAX_BLOCK];
+                let mean = &mut mean[..len];
+                for row in buf.chunks_exact(len) {
+                    for (m, &v) in mean.iter_mut().zip(row) {
+                        *m += v;
+                    }
                 }
-            }
-            for s in rs.iter_mut() {
-                *s = T::ONE / (*s * inv_c + eps).sqrt_s();
-            }
-            for ci in 0..c {
-                let (g, bt) = (self.gamma[ci], self.beta[ci]);
-                let xh = unsafe { xp.slice(ci * p + p0, len) };
-                let yy = unsafe { yp.slice(ci * p + p0, len) };
-                for ((d, o), &r) in xh.iter_mut().zip(yy.iter_mut()).zip(rs.iter()) {
-                    *d *= r;
-                    let v = *d * g + bt;
-                    *o = if relu { v.max_s(T::ZERO) } else { v };
+                for m in mean.iter_mut() {
+                    *m *= inv_c;
                 }
-            }
+                rs.fill(T::ZERO);
+                for row in buf.chunks_exact(len) {
+                    for ((s, &v), &m) in rs.iter_mut().zip(row).zip(mean.iter()) {
+                        let dv = v - m;
+                        *s += dv * dv;
+                    }
+                }
+                for s in rs.iter_mut() {
+                    *s = T::ONE / (*s * inv_c + eps).sqrt_s();
+                }
+                for (ci, row) in buf.chunks_exact(len).enumerate() {
+                    let (g, bt) = (self.gamma[ci], self.beta[ci]);
+                    let xh = unsafe { xp.slice(ci * p + p0, len) };
+                    let yy = unsafe { yp.slice(ci * p + p0, len) };
+                    for ((((d, o), &v), &m), &r) in xh
+                        .iter_mut()
+                        .zip(yy.iter_mut())
+                        .zip(row)
+                        .zip(mean.iter())
+                        .zip(rs.iter())
+                    {
+                        let xv = (v - m) * r;
+                        *d = xv;
+                        let val = xv * g + bt;
+                        *o = if relu { val.max_s(T::ZERO) } else { val };
+                    }
+                }
+            });
         });
         Ok(())
     }
@@ -1259,62 +1268,70 @@ impl<T: Scalar> LayerNorm<T> {
             let len = pb.min(p - p0);
             let mut s1 = [T::ZERO; MAX_BLOCK];
             let mut s2 = [T::ZERO; MAX_BLOCK];
-            let mut gm = [T::ZERO; MAX_BLOCK];
-            let (s1, s2, gm) = (&mut s1[..len], &mut s2[..len], &mut gm[..len]);
-            // the masked upstream of row ci, times gamma
-            let load = |ci: usize, gm: &mut [T]| {
-                let g = self.gamma[ci];
-                let d = &dy[ci * p + p0..ci * p + p0 + len];
-                match relu_out {
-                    Some(r) => {
-                        let rr = &r[ci * p + p0..ci * p + p0 + len];
-                        for ((o, &dv), &rv) in gm.iter_mut().zip(d).zip(rr) {
-                            *o = if rv > T::ZERO { dv * g } else { T::ZERO };
+            let (s1, s2) = (&mut s1[..len], &mut s2[..len]);
+            // Stage gamma * masked upstream and xhat of the block contiguously
+            // (see forward_fused), reading every global row once.
+            T::with_scratch(2 * c * len, |buf| {
+                let (gbuf, xbuf) = buf.split_at_mut(c * len);
+                for ci in 0..c {
+                    let g = self.gamma[ci];
+                    let d = &dy[ci * p + p0..ci * p + p0 + len];
+                    let grow_ = &mut gbuf[ci * len..(ci + 1) * len];
+                    match relu_out {
+                        Some(r) => {
+                            let rr = &r[ci * p + p0..ci * p + p0 + len];
+                            for ((o, &dv), &rv) in grow_.iter_mut().zip(d).zip(rr) {
+                                *o = if rv > T::ZERO { dv * g } else { T::ZERO };
+                            }
+                        }
+                        None => {
+                            for (o, &dv) in grow_.iter_mut().zip(d) {
+                                *o = dv * g;
+                            }
                         }
                     }
-                    None => {
-                        for (o, &dv) in gm.iter_mut().zip(d) {
-                            *o = dv * g;
+                    let xrow = &mut xbuf[ci * len..(ci + 1) * len];
+                    xrow.copy_from_slice(&xhat[ci * p + p0..ci * p + p0 + len]);
+                    for (((a, bb), &xv), &gv) in s1
+                        .iter_mut()
+                        .zip(s2.iter_mut())
+                        .zip(xrow.iter())
+                        .zip(grow_.iter())
+                    {
+                        *a += gv;
+                        *bb += gv * xv;
+                    }
+                }
+                for (a, bb) in s1.iter_mut().zip(s2.iter_mut()) {
+                    *a *= inv_c;
+                    *bb *= inv_c;
+                }
+                let rs = &rstd[p0..p0 + len];
+                for ci in 0..c {
+                    let (grow_, xrow) = (
+                        &gbuf[ci * len..(ci + 1) * len],
+                        &xbuf[ci * len..(ci + 1) * len],
+                    );
+                    // SAFETY: block b owns columns [p0, p0 + len) of every row.
+                    let o = unsafe { dxp.slice(ci * p + p0, len) };
+                    let it = o
+                        .iter_mut()
+                        .zip(xrow)
+                        .zip(rs)
+                        .zip(s1.iter())
+                        .zip(s2.iter())
+                        .zip(grow_);
+                    if accumulate {
+                        for (((((ov, &xv), &r), &a), &bb), &gv) in it {
+                            *ov += r * (gv - a - xv * bb);
+                        }
+                    } else {
+                        for (((((ov, &xv), &r), &a), &bb), &gv) in it {
+                            *ov = r * (gv - a - xv * bb);
                         }
                     }
                 }
-            };
-            for ci in 0..c {
-                load(ci, gm);
-                let xh = &xhat[ci * p + p0..ci * p + p0 + len];
-                for (((a, bb), &xv), &gv) in s1.iter_mut().zip(s2.iter_mut()).zip(xh).zip(gm.iter())
-                {
-                    *a += gv;
-                    *bb += gv * xv;
-                }
-            }
-            for (a, bb) in s1.iter_mut().zip(s2.iter_mut()) {
-                *a *= inv_c;
-                *bb *= inv_c;
-            }
-            let rs = &rstd[p0..p0 + len];
-            for ci in 0..c {
-                load(ci, gm);
-                let xh = &xhat[ci * p + p0..ci * p + p0 + len];
-                // SAFETY: block b owns columns [p0, p0 + len) of every row.
-                let o = unsafe { dxp.slice(ci * p + p0, len) };
-                let it = o
-                    .iter_mut()
-                    .zip(xh)
-                    .zip(rs)
-                    .zip(s1.iter())
-                    .zip(s2.iter())
-                    .zip(gm.iter());
-                if accumulate {
-                    for (((((ov, &xv), &r), &a), &bb), &gv) in it {
-                        *ov += r * (gv - a - xv * bb);
-                    }
-                } else {
-                    for (((((ov, &xv), &r), &a), &bb), &gv) in it {
-                        *ov = r * (gv - a - xv * bb);
-                    }
-                }
-            }
+            });
         });
         Ok(())
     }
