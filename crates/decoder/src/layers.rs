@@ -155,6 +155,69 @@ pub(crate) fn col2im_add<T: Scalar>(
     });
 }
 
+/// [`im2col`] specialised to the 4x4 / stride 2 / pad 1 geometry on a
+/// `2H x 2W` image: each source row is split once into its even and odd
+/// columns, and the four `kx` rows of one `(c, ky)` are then contiguous
+/// copies (instead of four strided gathers).
+pub(crate) fn im2col_k4s2p1<T: Scalar>(
+    x: &[T],
+    g: &Geom,
+    n0: usize,
+    nc: usize,
+    cols: &mut [T],
+    par: Par,
+) {
+    let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
+    let (wo, row_len) = (g.wo, nc * ohw);
+    let cp = SyncPtr(cols.as_mut_ptr());
+    for_each(par, g.c * 4, g.c * 16 * row_len, |t| {
+        let (ci, ky) = (t / 4, t % 4);
+        // SAFETY: task t owns rows 4t..4t+4 of `cols`.
+        let rows = unsafe { cp.slice(4 * t * row_len, 4 * row_len) };
+        let (r01, r23) = rows.split_at_mut(2 * row_len);
+        let (r0, r1) = r01.split_at_mut(row_len);
+        let (r2, r3) = r23.split_at_mut(row_len);
+        let mut even = [T::ZERO; MAX_ROW];
+        let mut odd = [T::ZERO; MAX_ROW];
+        for n in 0..nc {
+            let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
+            for oy in 0..g.ho {
+                let off = n * ohw + oy * wo;
+                let (d0, d1, d2, d3) = (
+                    &mut r0[off..off + wo],
+                    &mut r1[off..off + wo],
+                    &mut r2[off..off + wo],
+                    &mut r3[off..off + wo],
+                );
+                let iy = (2 * oy + ky) as isize - 1;
+                if iy < 0 || iy >= g.h as isize {
+                    d0.fill(T::ZERO);
+                    d1.fill(T::ZERO);
+                    d2.fill(T::ZERO);
+                    d3.fill(T::ZERO);
+                    continue;
+                }
+                let srow = &src[iy as usize * g.w..][..g.w];
+                for ((e, o), pair) in even[..wo]
+                    .iter_mut()
+                    .zip(odd[..wo].iter_mut())
+                    .zip(srow.chunks_exact(2))
+                {
+                    *e = pair[0];
+                    *o = pair[1];
+                }
+                // column 2*ox - 1 + kx
+                d0[0] = T::ZERO;
+                d0[1..].copy_from_slice(&odd[..wo - 1]);
+                d1.copy_from_slice(&even[..wo]);
+                d2.copy_from_slice(&odd[..wo]);
+                d3[..wo - 1].copy_from_slice(&even[1..wo]);
+                d3[wo - 1] = T::ZERO;
+            }
+        }
+    });
+}
+
 /// Longest input row of the specialised transposed-conv col2im.
 const MAX_ROW: usize = 256;
 
@@ -981,7 +1044,17 @@ impl<T: Scalar> ConvTranspose2d<T> {
         while n0 < n {
             let nc = cn.min(n - n0);
             let cols = &mut cols[..okk * nc * hw];
-            im2col(dy, &g, n0, nc, cols, par);
+            if g.k == 4
+                && g.s == 2
+                && g.p == 1
+                && g.wo <= MAX_ROW
+                && g.w == 2 * g.wo
+                && g.h == 2 * g.ho
+            {
+                im2col_k4s2p1(dy, &g, n0, nc, cols, par);
+            } else {
+                im2col(dy, &g, n0, nc, cols, par);
+            }
             gemm(
                 &mut dx[n0 * hw..],
                 n * hw,
@@ -1038,7 +1111,17 @@ impl<T: Scalar> ConvTranspose2d<T> {
         while n0 < n {
             let nc = cn.min(n - n0);
             let cols = &mut cols[..okk * nc * hw];
-            im2col(dy, &g, n0, nc, cols, par);
+            if g.k == 4
+                && g.s == 2
+                && g.p == 1
+                && g.wo <= MAX_ROW
+                && g.w == 2 * g.wo
+                && g.h == 2 * g.ho
+            {
+                im2col_k4s2p1(dy, &g, n0, nc, cols, par);
+            } else {
+                im2col(dy, &g, n0, nc, cols, par);
+            }
             gemm(
                 &mut grad.weight,
                 okk,
