@@ -115,8 +115,10 @@ pub(crate) fn gemm<T: Scalar>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    /// Regression test for the faer 0.24.4 row-major strided destination bug
+    /// (this shape wrote out of bounds through `from_row_major_slice_with_stride_mut`).
     #[test]
-    fn gemm_shapes_repro() {
+    fn row_major_destination() {
         let (m, n, k) = (32usize, 256usize, 64usize);
         let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 - 3.0).collect();
         let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 - 2.0).collect();
