@@ -25,8 +25,11 @@ use crate::{Result, Scalar};
 use faer::Par;
 
 /// Upper bound (elements) of an im2col buffer; larger batches are processed
-/// in chunks of samples, each chunk still one GEMM.
-const COLS_CAP: usize = 1 << 21;
+/// in chunks of samples, each chunk still one GEMM. 2^18 values (1 MiB in
+/// f32) keep a chunk's columns in the L2 cache between the GEMM and the
+/// gather/scatter that produces or consumes them (measured: 2^21 was up to
+/// 2x slower on the transposed-conv VJP).
+const COLS_CAP: usize = 1 << 18;
 
 pub(crate) fn grow<T: Scalar>(v: &mut Vec<T>, len: usize) {
     if v.len() < len {
