@@ -1485,12 +1485,15 @@ pub fn upsample2_nearest<T: Scalar>(
         for yy in 0..2 * h {
             let srow = &src[(yy / 2) * w..(yy / 2 + 1) * w];
             let drow = &mut dst[yy * w2..(yy + 1) * w2];
-            for (xx, d) in drow.iter_mut().enumerate() {
-                let v = srow[xx / 2];
-                if accumulate {
-                    *d += v;
-                } else {
-                    *d = v;
+            if accumulate {
+                for (pair, &v) in drow.chunks_exact_mut(2).zip(srow) {
+                    pair[0] += v;
+                    pair[1] += v;
+                }
+            } else {
+                for (pair, &v) in drow.chunks_exact_mut(2).zip(srow) {
+                    pair[0] = v;
+                    pair[1] = v;
                 }
             }
         }
@@ -1513,9 +1516,15 @@ pub fn upsample2_nearest_backward<T: Scalar>(
         let src = &dy[i * 4 * h * w..(i + 1) * 4 * h * w];
         let dst = &mut dx[i * h * w..(i + 1) * h * w];
         for yy in 0..h {
-            for xx in 0..w {
-                let a = 2 * yy * w2 + 2 * xx;
-                dst[yy * w + xx] = src[a] + src[a + 1] + src[a + w2] + src[a + w2 + 1];
+            let top = &src[2 * yy * w2..(2 * yy + 1) * w2];
+            let bottom = &src[(2 * yy + 1) * w2..(2 * yy + 2) * w2];
+            let drow = &mut dst[yy * w..(yy + 1) * w];
+            for ((d, t), b) in drow
+                .iter_mut()
+                .zip(top.chunks_exact(2))
+                .zip(bottom.chunks_exact(2))
+            {
+                *d = t[0] + t[1] + b[0] + b[1];
             }
         }
     }
