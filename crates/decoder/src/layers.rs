@@ -72,6 +72,9 @@ fn valid_range(wo: usize, w: usize, s: usize, kx: usize, p: usize) -> (usize, us
 
 /// `cols[(c*k + ky)*k + kx][n*ho*wo + oy*wo + ox] = x[c][n0+n][oy*s-p+ky][ox*s-p+kx]` (0 outside).
 pub(crate) fn im2col<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T], par: Par) {
+    if g.s == 2 && g.w == 2 * g.wo && g.wo <= MAX_ROW && g.p < g.k {
+        return im2col_s2(x, g, n0, nc, cols, par);
+    }
     let ohw = g.ho * g.wo;
     let row_len = nc * ohw;
     let rows = g.c * g.k * g.k;
@@ -158,49 +161,33 @@ pub(crate) fn col2im_add<T: Scalar>(
     });
 }
 
-/// [`im2col`] specialised to the 4x4 / stride 2 / pad 1 geometry on a
-/// `2H x 2W` image: each source row is split once into its even and odd
-/// columns, and the four `kx` rows of one `(c, ky)` are then contiguous
-/// copies (instead of four strided gathers).
-pub(crate) fn im2col_k4s2p1<T: Scalar>(
-    x: &[T],
-    g: &Geom,
-    n0: usize,
-    nc: usize,
-    cols: &mut [T],
-    par: Par,
-) {
-    let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
+/// [`im2col`] specialised to stride 2 on an image of even width `2 * wo`:
+/// each source row is split once into its even and odd columns, and the `k`
+/// rows `kx = 0..k` of one `(c, ky)` are then shifted contiguous copies
+/// (column `2 ox + kx - p` is entry `ox + (kx - p) div 2` of the even or
+/// odd half) instead of `k` strided gathers.
+fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T], par: Par) {
+    let (hw, ohw, k) = (g.h * g.w, g.ho * g.wo, g.k);
     let (wo, row_len) = (g.wo, nc * ohw);
     let cp = SyncPtr(cols.as_mut_ptr());
-    for_each(par, g.c * 4, g.c * 16 * row_len, |t| {
-        let (ci, ky) = (t / 4, t % 4);
-        // SAFETY: task t owns rows 4t..4t+4 of `cols`.
-        let rows = unsafe { cp.slice(4 * t * row_len, 4 * row_len) };
-        let (r01, r23) = rows.split_at_mut(2 * row_len);
-        let (r0, r1) = r01.split_at_mut(row_len);
-        let (r2, r3) = r23.split_at_mut(row_len);
-        let mut even = [T::ZERO; MAX_ROW];
-        let mut odd = [T::ZERO; MAX_ROW];
+    for_each(par, g.c * k, g.c * k * k * row_len, |t| {
+        let (ci, ky) = (t / k, t % k);
+        // SAFETY: task t owns rows t*k .. t*k + k of `cols`.
+        let rows = unsafe { cp.slice(t * k * row_len, k * row_len) };
+        let mut halves = [[T::ZERO; MAX_ROW]; 2];
         for n in 0..nc {
             let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
             for oy in 0..g.ho {
                 let off = n * ohw + oy * wo;
-                let (d0, d1, d2, d3) = (
-                    &mut r0[off..off + wo],
-                    &mut r1[off..off + wo],
-                    &mut r2[off..off + wo],
-                    &mut r3[off..off + wo],
-                );
-                let iy = (2 * oy + ky) as isize - 1;
+                let iy = (2 * oy + ky) as isize - g.p as isize;
                 if iy < 0 || iy >= g.h as isize {
-                    d0.fill(T::ZERO);
-                    d1.fill(T::ZERO);
-                    d2.fill(T::ZERO);
-                    d3.fill(T::ZERO);
+                    for kx in 0..k {
+                        rows[kx * row_len + off..kx * row_len + off + wo].fill(T::ZERO);
+                    }
                     continue;
                 }
                 let srow = &src[iy as usize * g.w..][..g.w];
+                let [even, odd] = &mut halves;
                 for ((e, o), pair) in even[..wo]
                     .iter_mut()
                     .zip(odd[..wo].iter_mut())
@@ -209,13 +196,19 @@ pub(crate) fn im2col_k4s2p1<T: Scalar>(
                     *e = pair[0];
                     *o = pair[1];
                 }
-                // column 2*ox - 1 + kx
-                d0[0] = T::ZERO;
-                d0[1..].copy_from_slice(&odd[..wo - 1]);
-                d1.copy_from_slice(&even[..wo]);
-                d2.copy_from_slice(&odd[..wo]);
-                d3[..wo - 1].copy_from_slice(&even[1..wo]);
-                d3[wo - 1] = T::ZERO;
+                for kx in 0..k {
+                    let d = kx as isize - g.p as isize;
+                    let half = &halves[d.rem_euclid(2) as usize][..wo];
+                    let sh = d.div_euclid(2);
+                    let dst = &mut rows[kx * row_len + off..kx * row_len + off + wo];
+                    // dst[ox] = half[ox + sh] where 0 <= ox + sh < wo
+                    let lo = (-sh).clamp(0, wo as isize) as usize;
+                    let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
+                    dst[..lo].fill(T::ZERO);
+                    dst[hi..].fill(T::ZERO);
+                    let s0 = (lo as isize + sh) as usize;
+                    dst[lo..hi].copy_from_slice(&half[s0..s0 + (hi - lo)]);
+                }
             }
         }
     });
@@ -1047,17 +1040,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
         while n0 < n {
             let nc = cn.min(n - n0);
             let cols = &mut cols[..okk * nc * hw];
-            if g.k == 4
-                && g.s == 2
-                && g.p == 1
-                && g.wo <= MAX_ROW
-                && g.w == 2 * g.wo
-                && g.h == 2 * g.ho
-            {
-                im2col_k4s2p1(dy, &g, n0, nc, cols, par);
-            } else {
-                im2col(dy, &g, n0, nc, cols, par);
-            }
+            im2col(dy, &g, n0, nc, cols, par);
             gemm(
                 &mut dx[n0 * hw..],
                 n * hw,
@@ -1114,17 +1097,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
         while n0 < n {
             let nc = cn.min(n - n0);
             let cols = &mut cols[..okk * nc * hw];
-            if g.k == 4
-                && g.s == 2
-                && g.p == 1
-                && g.wo <= MAX_ROW
-                && g.w == 2 * g.wo
-                && g.h == 2 * g.ho
-            {
-                im2col_k4s2p1(dy, &g, n0, nc, cols, par);
-            } else {
-                im2col(dy, &g, n0, nc, cols, par);
-            }
+            im2col(dy, &g, n0, nc, cols, par);
             gemm(
                 &mut grad.weight,
                 okk,
