@@ -4,6 +4,7 @@
 
 mod args;
 mod progress;
+mod reproduce;
 mod vae;
 
 use std::process::ExitCode;
@@ -12,6 +13,11 @@ type Task = fn(&[String]) -> Result<(), String>;
 
 /// The tasks: name, summary, entry point.
 const TASKS: &[(&str, &str, Task)] = &[
+    (
+        "reproduce",
+        "run every experiment of the paper and write the report",
+        reproduce::reproduce,
+    ),
     (
         "train-vae",
         "train the VAE on renders of the scene",

@@ -10,8 +10,13 @@
 //! pass a progress callback), the inside of the networks.
 
 mod error;
+pub mod experiment;
+pub mod figures;
+pub mod precision_demo;
 pub mod protocol;
+pub mod report;
 pub mod runner;
+pub mod stats;
 
 pub use error::{ExperimentError, Result};
 pub use protocol::{Condition, CueKind, PositionRange, Task, Timeline, TrialSpec, Validity};

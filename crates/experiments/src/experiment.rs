@@ -1,0 +1,508 @@
+//! The paper's experiment set: plan, run (in lockstep chunks), analyse.
+
+use crate::error::{ExperimentError, Result};
+use crate::protocol::{
+    posner_trials, reach_trials, Condition, CueKind, PositionRange, Task, Timeline, TrialSpec,
+    Validity,
+};
+use crate::runner::{run_trials, Recorder, StepRecord, TrialOutcome};
+use crate::stats::{mean, mean_difference, mean_spearman, paired_difference, slope_difference};
+use aif_agent::{ActionMode, Agent, AgentConfig};
+use aif_intentions::BeliefLayout as L;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// What to run (defaults: the paper's trial counts, seed 0).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentConfig {
+    /// Posner trials per condition and CTOA (200).
+    pub trials_per_condition: usize,
+    /// CTOAs of the sweep (0, 100, ..., 600); 100 is the main Posner task.
+    pub ctoas: Vec<usize>,
+    /// Reach trials per action mode (500).
+    pub reach_trials: usize,
+    /// Seed of every random draw of the run.
+    pub seed: u64,
+    /// Trials stepped together in one lockstep batch.
+    pub batch_size: usize,
+    /// Phase durations.
+    pub timeline: Timeline,
+    /// Where cues and targets are drawn.
+    pub positions: PositionRange,
+    /// The agent.
+    pub agent: AgentConfig,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        Self {
+            trials_per_condition: 200,
+            ctoas: (0..=6).map(|k| 100 * k).collect(),
+            reach_trials: 500,
+            seed: 0,
+            batch_size: 1024,
+            timeline: Timeline::default(),
+            positions: PositionRange::default(),
+            agent: AgentConfig::default(),
+        }
+    }
+}
+
+/// The CTOA of the main Posner task and of the covert-shift traces.
+pub const MAIN_CTOA: usize = 100;
+
+impl ExperimentConfig {
+    /// Checks every value, naming the key of the first bad one.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |key: &str, reason: String| {
+            Err(ExperimentError::Invalid {
+                key: key.into(),
+                reason,
+            })
+        };
+        if self.trials_per_condition == 0 {
+            return bad("trials_per_condition", "must be at least 1".into());
+        }
+        if !self.ctoas.contains(&MAIN_CTOA) {
+            return bad("ctoas", format!("must include the main CTOA {MAIN_CTOA}"));
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        let p = &self.positions;
+        if !(p.x.is_finite() && p.x > 0.5)
+            || p.y[0] > p.y[1]
+            || p.z[0] > p.z[1]
+            || !p.y.iter().chain(&p.z).all(|v| v.is_finite())
+        {
+            return bad(
+                "positions",
+                format!("{p:?} (need x > 0.5 and ordered finite ranges)"),
+            );
+        }
+        self.timeline.validate()?;
+        self.agent
+            .validate()
+            .map_err(|e| ExperimentError::Invalid {
+                key: "agent".into(),
+                reason: e.to_string(),
+            })?;
+        Ok(())
+    }
+
+    /// Every trial of the run: the Posner sweep (each condition at each
+    /// CTOA), then the reach task (bottom-up, top-down).
+    pub fn plan(&self) -> Vec<TrialSpec> {
+        let mut specs = Vec::new();
+        for &ctoa in &self.ctoas {
+            for c in Condition::ALL {
+                let first = specs.len();
+                specs.extend(posner_trials(
+                    c,
+                    ctoa,
+                    self.trials_per_condition,
+                    self.seed,
+                    &self.positions,
+                    first,
+                ));
+            }
+        }
+        for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
+            let first = specs.len();
+            specs.extend(reach_trials(
+                mode,
+                self.reach_trials,
+                self.seed,
+                &self.positions,
+                first,
+            ));
+        }
+        specs
+    }
+}
+
+/// Per-step covert-shift measurements of the main-CTOA valid trials.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ShiftTrace {
+    /// Trial id.
+    pub trial: usize,
+    /// Cue type.
+    pub cue: Option<CueKind>,
+    /// True target distance from the image centre, px.
+    pub target_px: f64,
+    /// Per step: focus-centre distance from the image centre, px.
+    pub focus_px: Vec<f64>,
+    /// Per step: position-belief (z0, z1) distance from the image centre, px.
+    pub belief_px: Vec<f64>,
+}
+
+/// Records the covert-shift traces of the main-CTOA valid Posner trials.
+#[derive(Debug, Default)]
+pub struct ShiftRecorder {
+    /// Traces by trial id.
+    pub traces: BTreeMap<usize, ShiftTrace>,
+}
+
+impl Recorder for ShiftRecorder {
+    fn wants(&self, spec: &TrialSpec) -> bool {
+        matches!(spec.task, Task::Posner { condition, ctoa } if ctoa == MAIN_CTOA && condition.validity == Validity::Valid)
+    }
+    fn record(&mut self, r: &StepRecord<'_>) {
+        let Task::Posner { condition, .. } = r.spec.task else {
+            return;
+        };
+        let t = self.traces.entry(r.spec.id).or_insert_with(|| ShiftTrace {
+            trial: r.spec.id,
+            cue: Some(condition.cue),
+            target_px: crate::protocol::distance_px(
+                &aif_scene::Camera::default(),
+                r.spec.target_position,
+            )
+            .unwrap_or(f64::NAN),
+            ..Default::default()
+        });
+        let b = r.belief;
+        t.focus_px.push(16.0 * b[L::FOCUS_U].hypot(b[L::FOCUS_V]));
+        t.belief_px.push(16.0 * b[L::Z_U].hypot(b[L::Z_V]));
+    }
+}
+
+/// Runs the plan in lockstep chunks of `batch_size` trials on agents from
+/// `make_agent`; `progress(finished, total)`.
+pub fn run(
+    config: &ExperimentConfig,
+    specs: &[TrialSpec],
+    make_agent: &mut dyn FnMut() -> Result<Agent>,
+    progress: &mut dyn FnMut(usize, usize),
+    recorder: &mut ShiftRecorder,
+) -> Result<Vec<TrialOutcome>> {
+    let mut outcomes = Vec::with_capacity(specs.len());
+    let total = specs.len();
+    for chunk in specs.chunks(config.batch_size) {
+        let mut agent = make_agent()?;
+        let done = outcomes.len();
+        let out = run_trials(
+            &mut agent,
+            chunk,
+            &config.timeline,
+            config.agent.action.noise_variance,
+            &mut |f, _| progress(done + f, total),
+            Some(recorder),
+        )?;
+        outcomes.extend(out);
+    }
+    Ok(outcomes)
+}
+
+/// One finding of the paper with the statistic that decides it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Finding {
+    /// Key in `summary.json`.
+    pub key: String,
+    /// The paper's claim.
+    pub claim: String,
+    /// Held at 95%?
+    pub held: bool,
+    /// The deciding statistics, described.
+    pub evidence: String,
+}
+
+/// Mean RT and miss rate of one cell (condition x CTOA).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct Cell {
+    /// Mean RT over detected trials (steps).
+    pub mean_rt: f64,
+    /// Fraction of trials without detection.
+    pub miss_rate: f64,
+    /// Trials.
+    pub trials: usize,
+}
+
+/// Everything the report needs.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Analysis {
+    /// Cells by CTOA then condition key.
+    pub cells: BTreeMap<usize, BTreeMap<String, Cell>>,
+    /// Mean reach time bottom-up (trials < 16 px) and top-down (reached within 500).
+    pub reach_time: BTreeMap<String, f64>,
+    /// Reach success fractions.
+    pub reach_rate: BTreeMap<String, f64>,
+    /// The six findings.
+    pub findings: Vec<Finding>,
+}
+
+fn rts(outcomes: &[TrialOutcome], c: Condition, ctoa: usize) -> (Vec<f64>, Vec<f64>, usize) {
+    let mut rt = Vec::new();
+    let mut dist = Vec::new();
+    let mut n = 0;
+    for o in outcomes {
+        if let Task::Posner { condition, ctoa: k } = o.spec.task {
+            if condition == c && k == ctoa {
+                n += 1;
+                if let Some(r) = o.reaction_time {
+                    rt.push(r as f64);
+                    dist.push(o.target_distance_px);
+                }
+            }
+        }
+    }
+    (rt, dist, n)
+}
+
+/// First step at which `x` reaches `level` (`None`: never).
+fn crossing(x: &[f64], from: usize, level: f64) -> Option<usize> {
+    x.iter()
+        .enumerate()
+        .skip(from)
+        .find(|(_, v)| **v >= level)
+        .map(|(t, _)| t)
+}
+
+/// Decides the six findings of MODEL.md section 8 from the outcomes.
+pub fn analyse(
+    config: &ExperimentConfig,
+    outcomes: &[TrialOutcome],
+    traces: &ShiftRecorder,
+) -> Analysis {
+    let seed = config.seed ^ 0xB007;
+    let mut cells = BTreeMap::new();
+    for &ctoa in &config.ctoas {
+        let mut row = BTreeMap::new();
+        for c in Condition::ALL {
+            let (rt, _, n) = rts(outcomes, c, ctoa);
+            row.insert(
+                c.key(),
+                Cell {
+                    mean_rt: mean(&rt),
+                    miss_rate: if n == 0 {
+                        f64::NAN
+                    } else {
+                        1.0 - rt.len() as f64 / n as f64
+                    },
+                    trials: n,
+                },
+            );
+        }
+        cells.insert(ctoa, row);
+    }
+    let cond = |cue, validity| Condition { cue, validity };
+    let (ev, ei, xv, xi) = (
+        cond(CueKind::Endogenous, Validity::Valid),
+        cond(CueKind::Endogenous, Validity::Invalid),
+        cond(CueKind::Exogenous, Validity::Valid),
+        cond(CueKind::Exogenous, Validity::Invalid),
+    );
+    let main = |c| rts(outcomes, c, MAIN_CTOA);
+    let mut findings = Vec::new();
+    // 1. Valid faster than invalid, both cue types (CTOA 100).
+    let d_endo = mean_difference(&main(ei).0, &main(ev).0, seed + 1);
+    let d_exo = mean_difference(&main(xi).0, &main(xv).0, seed + 2);
+    findings.push(Finding {
+        key: "valid_faster_than_invalid".into(),
+        claim: "valid cues give faster reactions than invalid ones, for both cue types".into(),
+        held: d_endo.positive() && d_exo.positive(),
+        evidence: format!(
+            "CTOA {MAIN_CTOA}, mean RT invalid - valid (bootstrap 95% CI): endogenous {}, exogenous {}",
+            d_endo.describe(2),
+            d_exo.describe(2)
+        ),
+    });
+    // 2. Exogenous faster than endogenous, for valid and invalid.
+    let d_valid = mean_difference(&main(ev).0, &main(xv).0, seed + 3);
+    let d_invalid = mean_difference(&main(ei).0, &main(xi).0, seed + 4);
+    findings.push(Finding {
+        key: "exogenous_faster_than_endogenous".into(),
+        claim: "exogenous cues give faster reactions than endogenous ones".into(),
+        held: d_valid.positive() && d_invalid.positive(),
+        evidence: format!(
+            "CTOA {MAIN_CTOA}, mean RT endogenous - exogenous: valid {}, invalid {}",
+            d_valid.describe(2),
+            d_invalid.describe(2)
+        ),
+    });
+    // 3. RT grows with eccentricity: mean of the four Spearman correlations.
+    let groups: Vec<(Vec<f64>, Vec<f64>)> = Condition::ALL
+        .iter()
+        .map(|&c| {
+            let (rt, dist, _) = main(c);
+            (dist, rt)
+        })
+        .collect();
+    let rho = mean_spearman(&groups, seed + 5);
+    findings.push(Finding {
+        key: "rt_grows_with_eccentricity".into(),
+        claim: "reaction time grows with the target's distance from the image centre".into(),
+        held: rho.positive(),
+        evidence: format!(
+            "CTOA {MAIN_CTOA}, mean over the four conditions of Spearman rho(distance, RT): {}",
+            rho.describe(3)
+        ),
+    });
+    // 4. IOR-like crossover: valid faster at CTOA 100, invalid faster at the longest CTOA.
+    let longest = config.ctoas.iter().copied().max().unwrap_or(MAIN_CTOA);
+    let late = |valid, invalid, s| {
+        mean_difference(
+            &rts(outcomes, valid, longest).0,
+            &rts(outcomes, invalid, longest).0,
+            s,
+        )
+    };
+    let late_endo = late(ev, ei, seed + 6);
+    let late_exo = late(xv, xi, seed + 7);
+    let first_flip = |v: Condition, i: Condition| -> Option<usize> {
+        config
+            .ctoas
+            .iter()
+            .copied()
+            .filter(|&k| k > MAIN_CTOA)
+            .find(|&k| {
+                let (a, b) = (mean(&rts(outcomes, v, k).0), mean(&rts(outcomes, i, k).0));
+                a > b
+            })
+    };
+    let show = |k: Option<usize>| k.map_or("none".to_string(), |k| k.to_string());
+    findings.push(Finding {
+        key: "ior_crossover".into(),
+        claim: "at long CTOA invalid cues become faster than valid ones (inhibition-of-return-like)".into(),
+        held: d_endo.positive() && d_exo.positive() && late_endo.positive() && late_exo.positive(),
+        evidence: format!(
+            "valid faster at CTOA {MAIN_CTOA} (finding 1) and, at CTOA {longest}, mean RT valid - invalid: endogenous {}, exogenous {}; first CTOA with invalid faster: endogenous {}, exogenous {}",
+            late_endo.describe(2),
+            late_exo.describe(2),
+            show(first_flip(ev, ei)),
+            show(first_flip(xv, xi))
+        ),
+    });
+    // 5. Focus leads the position belief: paired difference of the steps
+    // (from cue onset) at which each first reaches half the target distance.
+    let onset = config.timeline.init_steps;
+    let mut lead = BTreeMap::new();
+    for cue in [CueKind::Endogenous, CueKind::Exogenous] {
+        let (mut f, mut b) = (Vec::new(), Vec::new());
+        for t in traces.traces.values().filter(|t| t.cue == Some(cue)) {
+            let half = 0.5 * t.target_px;
+            let never = t.focus_px.len().max(t.belief_px.len()) as f64;
+            let tf = crossing(&t.focus_px, onset, half).map_or(never, |s| s as f64);
+            let tb = crossing(&t.belief_px, onset, half).map_or(never, |s| s as f64);
+            f.push(tf);
+            b.push(tb);
+        }
+        lead.insert(cue, paired_difference(&b, &f, seed + 8 + cue as u64));
+    }
+    let le = lead[&CueKind::Endogenous];
+    let lx = lead[&CueKind::Exogenous];
+    findings.push(Finding {
+        key: "focus_leads_belief".into(),
+        claim: "the covert focus moves to the cue well before the position belief".into(),
+        held: le.positive() && lx.positive(),
+        evidence: format!(
+            "valid CTOA-{MAIN_CTOA} trials, steps after cue onset to half the target distance, belief - focus (paired): endogenous {}, exogenous {}",
+            le.describe(1),
+            lx.describe(1)
+        ),
+    });
+    // 6. Bottom-up reaching faster and rising less with distance.
+    let reach = |mode: ActionMode, max_dist: f64, max_time: usize| -> (Vec<f64>, Vec<f64>, usize) {
+        let (mut t, mut d, mut n) = (Vec::new(), Vec::new(), 0);
+        for o in outcomes {
+            if o.spec.task == (Task::Reach { mode }) {
+                n += 1;
+                if let Some(r) = o
+                    .reach_time
+                    .filter(|&r| r <= max_time && o.target_distance_px < max_dist)
+                {
+                    t.push(r as f64);
+                    d.push(o.target_distance_px);
+                }
+            }
+        }
+        (t, d, n)
+    };
+    let max = config.timeline.max_target_steps;
+    let (bu_t, bu_d, bu_n) = reach(ActionMode::BottomUp, 16.0, max);
+    let (td_t, td_d, td_n) = reach(ActionMode::TopDown, f64::INFINITY, 500.min(max));
+    let faster = mean_difference(&td_t, &bu_t, seed + 20);
+    let flatter = slope_difference((&td_d, &td_t), (&bu_d, &bu_t), seed + 21);
+    findings.push(Finding {
+        key: "bottom_up_reach_faster".into(),
+        claim: "bottom-up reaching is faster than top-down and rises less with distance".into(),
+        held: faster.positive() && flatter.positive(),
+        evidence: format!(
+            "mean reach time top-down - bottom-up {}; slope (steps/px) top-down - bottom-up {}",
+            faster.describe(2),
+            flatter.describe(3)
+        ),
+    });
+    let mut reach_time = BTreeMap::new();
+    reach_time.insert("bottom_up".to_string(), mean(&bu_t));
+    reach_time.insert("top_down".to_string(), mean(&td_t));
+    let mut reach_rate = BTreeMap::new();
+    let all = |mode| {
+        outcomes
+            .iter()
+            .filter(|o| o.spec.task == Task::Reach { mode })
+            .filter(|o| o.reach_time.is_some())
+            .count()
+    };
+    reach_rate.insert(
+        "bottom_up".to_string(),
+        all(ActionMode::BottomUp) as f64 / bu_n.max(1) as f64,
+    );
+    reach_rate.insert(
+        "top_down".to_string(),
+        all(ActionMode::TopDown) as f64 / td_n.max(1) as f64,
+    );
+    Analysis {
+        cells,
+        reach_time,
+        reach_rate,
+        findings,
+    }
+}
+
+/// The paper's CTOA-100 means (MODEL.md section 8).
+pub fn paper_mean_rt(c: Condition) -> f64 {
+    match (c.cue, c.validity) {
+        (CueKind::Endogenous, Validity::Valid) => 123.22,
+        (CueKind::Endogenous, Validity::Invalid) => 142.27,
+        (CueKind::Exogenous, Validity::Valid) => 93.31,
+        (CueKind::Exogenous, Validity::Invalid) => 125.33,
+    }
+}
+
+/// `summary.json` of a run.
+pub fn summary_json(config: &ExperimentConfig, analysis: &Analysis) -> serde_json::Value {
+    let cells = |f: &dyn Fn(&Cell) -> f64| -> serde_json::Value {
+        let mut m = serde_json::Map::new();
+        for (ctoa, row) in &analysis.cells {
+            let mut r = serde_json::Map::new();
+            for (k, c) in row {
+                r.insert(k.clone(), json_number(f(c)));
+            }
+            m.insert(ctoa.to_string(), serde_json::Value::Object(r));
+        }
+        serde_json::Value::Object(m)
+    };
+    let mut findings = serde_json::Map::new();
+    for f in &analysis.findings {
+        findings.insert(f.key.clone(), serde_json::Value::Bool(f.held));
+    }
+    serde_json::json!({
+        "convention": config.agent.convention.to_string(),
+        "trials": config.trials_per_condition,
+        "reach_trials": config.reach_trials,
+        "seed": config.seed,
+        "mean_rt": cells(&|c| c.mean_rt),
+        "miss_rate": cells(&|c| c.miss_rate),
+        "reach_time": {
+            "bottom_up": json_number(analysis.reach_time["bottom_up"]),
+            "top_down": json_number(analysis.reach_time["top_down"]),
+        },
+        "findings": findings,
+    })
+}
+
+fn json_number(v: f64) -> serde_json::Value {
+    serde_json::Number::from_f64(v).map_or(serde_json::Value::Null, serde_json::Value::Number)
+}

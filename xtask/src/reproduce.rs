@@ -1,0 +1,168 @@
+//! `cargo xtask reproduce`: every experiment of the paper in one command.
+
+use crate::args::{help, Args, Spec};
+use crate::progress::Progress;
+use aif_agent::{Agent, NeuralDecoder, NeuralEncoder};
+use aif_decoder::{Par, Vae};
+use aif_experiments::experiment::{analyse, run, Analysis, ExperimentConfig, ShiftRecorder};
+use aif_experiments::precision_demo::precision_figure;
+use aif_experiments::report::{report_markdown, write_outputs, write_precision_figure};
+use aif_filtering::Convention;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+const SPEC: Spec = &[
+    ("trials", true, "Posner trials per condition and CTOA (default 200; reach trials are 2.5x this, 500)"),
+    ("seed", true, "seed of every random draw (default 0)"),
+    ("out", true, "output directory (default results/)"),
+    ("convention", true, "exact or reference (default: the config's, reference)"),
+    ("config", true, "experiment config TOML (see `cargo xtask config --print-default`)"),
+    ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-quarter.bin with --fast)"),
+    ("fast", false, "use the quarter-width VAE (fast mode)"),
+    ("other-trials", true, "trials per condition for the other convention's table (default: --trials with --fast, else 50; 0 skips it)"),
+];
+
+fn load_vae(path: &Path) -> Result<Vae<f32>, String> {
+    let (vae, _) = Vae::load(path)
+        .map_err(|e| format!("could not load the VAE weights {}: {e}", path.display()))?;
+    if vae.arch.latent != 8 || vae.arch.image_len() != 3072 {
+        return Err(format!(
+            "the weights {} are of another architecture ({}); the agent needs latent 8 and 3 x 32 x 32 images",
+            path.display(),
+            vae.arch
+        ));
+    }
+    Ok(vae)
+}
+
+fn run_one(
+    config: &ExperimentConfig,
+    vae: &Vae<f32>,
+    label: &str,
+) -> Result<(Vec<aif_experiments::TrialOutcome>, ShiftRecorder, Analysis), String> {
+    let specs = config.plan();
+    let par = Par::rayon(rayon::current_num_threads());
+    let mut make_agent = || -> aif_experiments::Result<Agent> {
+        Ok(Agent::new(
+            config.agent.clone(),
+            Box::new(NeuralDecoder::new(vae.decoder.clone(), par)),
+            Box::new(NeuralEncoder::new(vae.encoder.clone(), par)),
+        )?)
+    };
+    let mut bar = Progress::new(label, specs.len() as u64, 0);
+    let mut recorder = ShiftRecorder::default();
+    let outcomes = run(
+        config,
+        &specs,
+        &mut make_agent,
+        &mut |done, _| bar.update(done as u64, "trials"),
+        &mut recorder,
+    )
+    .map_err(|e| e.to_string())?;
+    bar.finish(specs.len() as u64, "trials");
+    let analysis = analyse(config, &outcomes, &recorder);
+    Ok((outcomes, recorder, analysis))
+}
+
+/// `cargo xtask reproduce`.
+pub fn reproduce(argv: &[String]) -> Result<(), String> {
+    const SUMMARY: &str = "run the Posner task, the CTOA sweep, the covert-shift traces, the reach task and the precision figure; write CSVs, summary.json, figures and report.md";
+    if argv.iter().any(|a| a == "--help") {
+        print!("{}", help("reproduce", SUMMARY, SPEC));
+        return Ok(());
+    }
+    let started = Instant::now();
+    let args = Args::parse(argv, SPEC)?;
+    let mut config = match args.get("config") {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| format!("could not read the config {p}: {e}"))?;
+            toml::from_str::<ExperimentConfig>(&text)
+                .map_err(|e| format!("could not parse the config {p}: {e}"))?
+        }
+        None => ExperimentConfig::default(),
+    };
+    if let Some(t) = args.get("trials") {
+        let n: i64 = t
+            .parse()
+            .map_err(|e| format!("invalid value '{t}' for --trials: {e}"))?;
+        if n <= 0 {
+            return Err(format!("--trials must be a positive count, got {n}"));
+        }
+        config.trials_per_condition = n as usize;
+        config.reach_trials = (n as usize * 5).div_ceil(2);
+    }
+    config.seed = args.parse_or("seed", config.seed)?;
+    if let Some(c) = args.get("convention") {
+        config.agent.convention = c.parse::<Convention>().map_err(|e| e.to_string())?;
+    }
+    config.validate().map_err(|e| e.to_string())?;
+    let fast = args.flag("fast");
+    let weights = PathBuf::from(args.get("weights").unwrap_or(if fast {
+        "weights/vae-quarter.bin"
+    } else {
+        "weights/vae-paper.bin"
+    }));
+    let out = PathBuf::from(args.get("out").unwrap_or("results"));
+    std::fs::create_dir_all(&out)
+        .map_err(|e| format!("could not create {}: {e}", out.display()))?;
+    let vae = load_vae(&weights)?;
+    eprintln!(
+        "weights {} ({}), convention {}, {} trials per condition",
+        weights.display(),
+        vae.arch,
+        config.agent.convention,
+        config.trials_per_condition
+    );
+    let (outcomes, traces, analysis) = run_one(&config, &vae, "reproduce")?;
+    write_outputs(&config, &outcomes, &traces, &analysis, &out).map_err(|e| e.to_string())?;
+    let fig = precision_figure(&config.agent).map_err(|e| e.to_string())?;
+    write_precision_figure(&fig.precision, fig.focus, fig.error, fig.mu_dot_u, &out)
+        .map_err(|e| e.to_string())?;
+    // The other convention.
+    let other_n: usize = args.parse_or(
+        "other-trials",
+        if fast {
+            config.trials_per_condition
+        } else {
+            50
+        },
+    )?;
+    let mut other = None;
+    if other_n > 0 {
+        let mut oc = config.clone();
+        oc.agent.convention = match config.agent.convention {
+            Convention::Exact => Convention::Reference,
+            Convention::Reference => Convention::Exact,
+        };
+        oc.trials_per_condition = other_n;
+        oc.reach_trials = (other_n * 5).div_ceil(2);
+        let (o_out, o_tr, o_an) = run_one(&oc, &vae, "other convention")?;
+        let dir = out.join(format!("other-{}", oc.agent.convention));
+        write_outputs(&oc, &o_out, &o_tr, &o_an, &dir).map_err(|e| e.to_string())?;
+        other = Some((oc, o_an));
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let header = format!(
+        "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min. Precision figure: mu_dot_u = {:.3} (paper: -0.839).",
+        argv.join(" "),
+        weights.display(),
+        vae.arch,
+        wall / 60.0,
+        fig.mu_dot_u
+    );
+    let md = report_markdown(
+        &config,
+        &analysis,
+        other.as_ref().map(|(c, a)| (c, a)),
+        &header,
+    );
+    std::fs::write(out.join("report.md"), &md).map_err(|e| e.to_string())?;
+    let config_toml = toml::to_string_pretty(&config).map_err(|e| e.to_string())?;
+    std::fs::write(out.join("config.toml"), config_toml).map_err(|e| e.to_string())?;
+    for f in &analysis.findings {
+        println!("{:<36} {}", f.key, if f.held { "held" } else { "NOT held" });
+    }
+    println!("wrote {} (wall time {:.1} min)", out.display(), wall / 60.0);
+    Ok(())
+}
