@@ -124,6 +124,9 @@ pub(crate) fn col2im_add<T: Scalar>(
     x: &mut [T],
     par: Par,
 ) {
+    if g.s == 2 && g.w == 2 * g.wo && g.wo <= MAX_ROW && g.p < g.k {
+        return col2im_add_s2(cols, g, n0, nc, x, par);
+    }
     let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
     let row_len = nc * ohw;
     let xp = SyncPtr(x.as_mut_ptr());
@@ -208,6 +211,56 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
                     dst[hi..].fill(T::ZERO);
                     let s0 = (lo as isize + sh) as usize;
                     dst[lo..hi].copy_from_slice(&half[s0..s0 + (hi - lo)]);
+                }
+            }
+        }
+    });
+}
+
+/// [`col2im_add`] for stride 2 on even widths: the `k` rows of one
+/// `(c, ky)` that land on the same image row are summed into its even and
+/// odd halves, which are then added interleaved (see [`im2col_s2`]).
+fn col2im_add_s2<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut [T], par: Par) {
+    let (hw, ohw, k) = (g.h * g.w, g.ho * g.wo, g.k);
+    let (wo, row_len) = (g.wo, nc * ohw);
+    let xp = SyncPtr(x.as_mut_ptr());
+    for_each(par, g.c, g.c * k * k * row_len, |ci| {
+        // SAFETY: task ci owns samples n0..n0+nc of channel ci.
+        let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
+        let mut halves = [[T::ZERO; MAX_ROW]; 2];
+        for ky in 0..k {
+            let rows = &cols[(ci * k + ky) * k * row_len..(ci * k + ky + 1) * k * row_len];
+            for n in 0..nc {
+                for oy in 0..g.ho {
+                    let iy = (2 * oy + ky) as isize - g.p as isize;
+                    if iy < 0 || iy >= g.h as isize {
+                        continue;
+                    }
+                    for h in halves.iter_mut() {
+                        h[..wo].fill(T::ZERO);
+                    }
+                    let off = n * ohw + oy * wo;
+                    for kx in 0..k {
+                        let d = kx as isize - g.p as isize;
+                        let sh = d.div_euclid(2);
+                        let half = &mut halves[d.rem_euclid(2) as usize][..wo];
+                        let src = &rows[kx * row_len + off..kx * row_len + off + wo];
+                        // half[ox + sh] += src[ox] where 0 <= ox + sh < wo
+                        let lo = (-sh).clamp(0, wo as isize) as usize;
+                        let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
+                        let s0 = (lo as isize + sh) as usize;
+                        for (hv, &v) in half[s0..s0 + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
+                            *hv += v;
+                        }
+                    }
+                    let xrow = &mut dst_all[n * hw + iy as usize * g.w..][..g.w];
+                    let [even, odd] = &halves;
+                    for ((pair, &e), &o) in
+                        xrow.chunks_exact_mut(2).zip(&even[..wo]).zip(&odd[..wo])
+                    {
+                        pair[0] += e;
+                        pair[1] += o;
+                    }
                 }
             }
         }
