@@ -15,7 +15,7 @@
 //! * the **weights file format** ([`weights`], documented in
 //!   `docs/weights-format.md`) and an **importer** for PyTorch exports
 //!   ([`import`]);
-//! * a **benchmark** ([`bench`]).
+//! * a **benchmark** ([`mod@bench`]).
 //!
 //! It knows nothing of active inference, beliefs, precisions or the scene:
 //! it maps latents to images and back, and gives the vector-Jacobian
