@@ -37,6 +37,21 @@ pub(crate) fn grow<T: Scalar>(v: &mut Vec<T>, len: usize) {
     }
 }
 
+/// `dst.copy_from_slice(src)`, with the short lengths of small images
+/// (1, 2, 4, 8, 16) copied inline instead of through a `memmove` call.
+#[inline(always)]
+fn copy_row<T: Copy>(dst: &mut [T], src: &[T]) {
+    match dst.len() {
+        0 => {}
+        1 => dst[0] = src[0],
+        2 => dst[..2].copy_from_slice(&src[..2]),
+        4 => dst[..4].copy_from_slice(&src[..4]),
+        8 => dst[..8].copy_from_slice(&src[..8]),
+        16 => dst[..16].copy_from_slice(&src[..16]),
+        _ => dst.copy_from_slice(src),
+    }
+}
+
 /// Number of samples per chunk so that `rows_per_sample` elements per sample fit the cap.
 fn chunk_samples(per_sample: usize, n: usize) -> usize {
     (COLS_CAP / per_sample.max(1)).clamp(1, n.max(1))
@@ -104,7 +119,7 @@ fn im2col_row<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, r: usize, dst:
             d[hi..].fill(T::ZERO);
             if g.s == 1 {
                 let off = lo + kx - g.p;
-                d[lo..hi].copy_from_slice(&srow[off..off + (hi - lo)]);
+                copy_row(&mut d[lo..hi], &srow[off..off + (hi - lo)]);
             } else {
                 for (ox, dv) in d.iter_mut().enumerate().take(hi).skip(lo) {
                     *dv = srow[ox * g.s + kx - g.p];
@@ -177,43 +192,48 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
         let (ci, ky) = (t / k, t % k);
         // SAFETY: task t owns rows t*k .. t*k + k of `cols`.
         let rows = unsafe { cp.slice(t * k * row_len, k * row_len) };
-        let mut halves = [[T::ZERO; MAX_ROW]; 2];
-        for n in 0..nc {
-            let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
-            for oy in 0..g.ho {
-                let off = n * ohw + oy * wo;
-                let iy = (2 * oy + ky) as isize - g.p as isize;
-                if iy < 0 || iy >= g.h as isize {
-                    for kx in 0..k {
-                        rows[kx * row_len + off..kx * row_len + off + wo].fill(T::ZERO);
+        // (thread-local scratch: a zeroed stack array per task cost a
+        // memset per channel at batch 1)
+        T::with_scratch(2 * MAX_ROW, |hbuf| {
+            let (h0, h1) = hbuf.split_at_mut(MAX_ROW);
+            let mut halves = [h0, h1];
+            for n in 0..nc {
+                let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
+                for oy in 0..g.ho {
+                    let off = n * ohw + oy * wo;
+                    let iy = (2 * oy + ky) as isize - g.p as isize;
+                    if iy < 0 || iy >= g.h as isize {
+                        for kx in 0..k {
+                            rows[kx * row_len + off..kx * row_len + off + wo].fill(T::ZERO);
+                        }
+                        continue;
                     }
-                    continue;
-                }
-                let srow = &src[iy as usize * g.w..][..g.w];
-                let [even, odd] = &mut halves;
-                for ((e, o), pair) in even[..wo]
-                    .iter_mut()
-                    .zip(odd[..wo].iter_mut())
-                    .zip(srow.chunks_exact(2))
-                {
-                    *e = pair[0];
-                    *o = pair[1];
-                }
-                for kx in 0..k {
-                    let d = kx as isize - g.p as isize;
-                    let half = &halves[d.rem_euclid(2) as usize][..wo];
-                    let sh = d.div_euclid(2);
-                    let dst = &mut rows[kx * row_len + off..kx * row_len + off + wo];
-                    // dst[ox] = half[ox + sh] where 0 <= ox + sh < wo
-                    let lo = (-sh).clamp(0, wo as isize) as usize;
-                    let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
-                    dst[..lo].fill(T::ZERO);
-                    dst[hi..].fill(T::ZERO);
-                    let s0 = (lo as isize + sh) as usize;
-                    dst[lo..hi].copy_from_slice(&half[s0..s0 + (hi - lo)]);
+                    let srow = &src[iy as usize * g.w..][..g.w];
+                    let [even, odd] = &mut halves;
+                    for ((e, o), pair) in even[..wo]
+                        .iter_mut()
+                        .zip(odd[..wo].iter_mut())
+                        .zip(srow.chunks_exact(2))
+                    {
+                        *e = pair[0];
+                        *o = pair[1];
+                    }
+                    for kx in 0..k {
+                        let d = kx as isize - g.p as isize;
+                        let half = &halves[d.rem_euclid(2) as usize][..wo];
+                        let sh = d.div_euclid(2);
+                        let dst = &mut rows[kx * row_len + off..kx * row_len + off + wo];
+                        // dst[ox] = half[ox + sh] where 0 <= ox + sh < wo
+                        let lo = (-sh).clamp(0, wo as isize) as usize;
+                        let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
+                        dst[..lo].fill(T::ZERO);
+                        dst[hi..].fill(T::ZERO);
+                        let s0 = (lo as isize + sh) as usize;
+                        copy_row(&mut dst[lo..hi], &half[s0..s0 + (hi - lo)]);
+                    }
                 }
             }
-        }
+        });
     });
 }
 
@@ -227,43 +247,48 @@ fn col2im_add_s2<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut 
     for_each(par, g.c, g.c * k * k * row_len, |ci| {
         // SAFETY: task ci owns samples n0..n0+nc of channel ci.
         let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
-        let mut halves = [[T::ZERO; MAX_ROW]; 2];
-        for ky in 0..k {
-            let rows = &cols[(ci * k + ky) * k * row_len..(ci * k + ky + 1) * k * row_len];
-            for n in 0..nc {
-                for oy in 0..g.ho {
-                    let iy = (2 * oy + ky) as isize - g.p as isize;
-                    if iy < 0 || iy >= g.h as isize {
-                        continue;
-                    }
-                    for h in halves.iter_mut() {
-                        h[..wo].fill(T::ZERO);
-                    }
-                    let off = n * ohw + oy * wo;
-                    for kx in 0..k {
-                        let d = kx as isize - g.p as isize;
-                        let sh = d.div_euclid(2);
-                        let half = &mut halves[d.rem_euclid(2) as usize][..wo];
-                        let src = &rows[kx * row_len + off..kx * row_len + off + wo];
-                        // half[ox + sh] += src[ox] where 0 <= ox + sh < wo
-                        let lo = (-sh).clamp(0, wo as isize) as usize;
-                        let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
-                        let s0 = (lo as isize + sh) as usize;
-                        for (hv, &v) in half[s0..s0 + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
-                            *hv += v;
+        // (thread-local scratch: a zeroed stack array per task cost a
+        // memset per channel at batch 1)
+        T::with_scratch(2 * MAX_ROW, |hbuf| {
+            let (h0, h1) = hbuf.split_at_mut(MAX_ROW);
+            let mut halves = [h0, h1];
+            for ky in 0..k {
+                let rows = &cols[(ci * k + ky) * k * row_len..(ci * k + ky + 1) * k * row_len];
+                for n in 0..nc {
+                    for oy in 0..g.ho {
+                        let iy = (2 * oy + ky) as isize - g.p as isize;
+                        if iy < 0 || iy >= g.h as isize {
+                            continue;
                         }
-                    }
-                    let xrow = &mut dst_all[n * hw + iy as usize * g.w..][..g.w];
-                    let [even, odd] = &halves;
-                    for ((pair, &e), &o) in
-                        xrow.chunks_exact_mut(2).zip(&even[..wo]).zip(&odd[..wo])
-                    {
-                        pair[0] += e;
-                        pair[1] += o;
+                        for h in halves.iter_mut() {
+                            h[..wo].fill(T::ZERO);
+                        }
+                        let off = n * ohw + oy * wo;
+                        for kx in 0..k {
+                            let d = kx as isize - g.p as isize;
+                            let sh = d.div_euclid(2);
+                            let half = &mut halves[d.rem_euclid(2) as usize][..wo];
+                            let src = &rows[kx * row_len + off..kx * row_len + off + wo];
+                            // half[ox + sh] += src[ox] where 0 <= ox + sh < wo
+                            let lo = (-sh).clamp(0, wo as isize) as usize;
+                            let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
+                            let s0 = (lo as isize + sh) as usize;
+                            for (hv, &v) in half[s0..s0 + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
+                                *hv += v;
+                            }
+                        }
+                        let xrow = &mut dst_all[n * hw + iy as usize * g.w..][..g.w];
+                        let [even, odd] = &halves;
+                        for ((pair, &e), &o) in
+                            xrow.chunks_exact_mut(2).zip(&even[..wo]).zip(&odd[..wo])
+                        {
+                            pair[0] += e;
+                            pair[1] += o;
+                        }
                     }
                 }
             }
-        }
+        });
     });
 }
 
@@ -297,44 +322,49 @@ fn col2im_k4s2p1<T: Scalar>(
         // SAFETY: task o owns samples n0..n0+nc of output channel o.
         let dst = unsafe { yp.slice((o * nt + n0) * ohw, nc * ohw) };
         let bv = bias[o];
-        let mut acc = [[T::ZERO; MAX_ROW]; 2];
-        for s in 0..nc {
-            for yy in 0..2 * h {
-                let (a, m) = (yy % 2, yy / 2);
-                for (b, accb) in acc.iter_mut().enumerate() {
-                    let accb = &mut accb[..w];
-                    accb.fill(bv);
-                    for &(ky, dy) in &TAPS[a] {
-                        let iy = m as isize + dy;
-                        if iy < 0 || iy >= h as isize {
-                            continue;
-                        }
-                        for &(kx, dx) in &TAPS[b] {
-                            let row = &cols
-                                [((o * 4 + ky) * 4 + kx) * row_len + s * hw + iy as usize * w..]
-                                [..w];
-                            // accb[n] += row[n + dx] for 0 <= n + dx < w
-                            match dx {
-                                0 => accb.iter_mut().zip(row).for_each(|(q, &v)| *q += v),
-                                1 => accb[..w - 1]
-                                    .iter_mut()
-                                    .zip(&row[1..])
-                                    .for_each(|(q, &v)| *q += v),
-                                _ => accb[1..]
-                                    .iter_mut()
-                                    .zip(&row[..w - 1])
-                                    .for_each(|(q, &v)| *q += v),
+        // (thread-local scratch: a zeroed stack array per task cost a
+        // memset per channel at batch 1)
+        T::with_scratch(2 * MAX_ROW, |hbuf| {
+            let (h0, h1) = hbuf.split_at_mut(MAX_ROW);
+            let mut acc = [h0, h1];
+            for s in 0..nc {
+                for yy in 0..2 * h {
+                    let (a, m) = (yy % 2, yy / 2);
+                    for (b, accb) in acc.iter_mut().enumerate() {
+                        let accb = &mut accb[..w];
+                        accb.fill(bv);
+                        for &(ky, dy) in &TAPS[a] {
+                            let iy = m as isize + dy;
+                            if iy < 0 || iy >= h as isize {
+                                continue;
+                            }
+                            for &(kx, dx) in &TAPS[b] {
+                                let row = &cols[((o * 4 + ky) * 4 + kx) * row_len
+                                    + s * hw
+                                    + iy as usize * w..][..w];
+                                // accb[n] += row[n + dx] for 0 <= n + dx < w
+                                match dx {
+                                    0 => accb.iter_mut().zip(row).for_each(|(q, &v)| *q += v),
+                                    1 => accb[..w - 1]
+                                        .iter_mut()
+                                        .zip(&row[1..])
+                                        .for_each(|(q, &v)| *q += v),
+                                    _ => accb[1..]
+                                        .iter_mut()
+                                        .zip(&row[..w - 1])
+                                        .for_each(|(q, &v)| *q += v),
+                                }
                             }
                         }
                     }
-                }
-                let out = &mut dst[s * ohw + yy * 2 * w..][..2 * w];
-                for (nn, pair) in out.chunks_exact_mut(2).enumerate() {
-                    pair[0] = acc[0][nn];
-                    pair[1] = acc[1][nn];
+                    let out = &mut dst[s * ohw + yy * 2 * w..][..2 * w];
+                    for (nn, pair) in out.chunks_exact_mut(2).enumerate() {
+                        pair[0] = acc[0][nn];
+                        pair[1] = acc[1][nn];
+                    }
                 }
             }
-        }
+        });
     });
 }
 
@@ -1253,8 +1283,10 @@ impl<T: Scalar> LayerNorm<T> {
             // the caches across the passes below.
             T::with_scratch(c * len, |buf| {
                 for ci in 0..c {
-                    buf[ci * len..(ci + 1) * len]
-                        .copy_from_slice(&x[ci * p + p0..ci * p + p0 + len]);
+                    copy_row(
+                        &mut buf[ci * len..(ci + 1) * len],
+                        &x[ci * p + p0..ci * p + p0 + len],
+                    );
                 }
                 let mut mean = [T::ZERO; MAX_BLOCK];
                 let mean = &mut mean[..len];
@@ -1403,7 +1435,7 @@ impl<T: Scalar> LayerNorm<T> {
                         }
                     }
                     let xrow = &mut xbuf[ci * len..(ci + 1) * len];
-                    xrow.copy_from_slice(&xhat[ci * p + p0..ci * p + p0 + len]);
+                    copy_row(xrow, &xhat[ci * p + p0..ci * p + p0 + len]);
                     for (((a, bb), &xv), &gv) in s1
                         .iter_mut()
                         .zip(s2.iter_mut())
