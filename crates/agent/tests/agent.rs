@@ -26,7 +26,7 @@ fn blob_image(u: f64, v: f64, s: f64) -> Vec<f32> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(aif_testkit::proptest_config(64))]
 
     /// The whole paper model under the exact convention: belief update minus
     /// the shift equals -dF/dmu~ by central differences (intention targets

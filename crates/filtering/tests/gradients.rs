@@ -329,8 +329,10 @@ fn refs(v: &[Vec<f64>]) -> Vec<&[f64]> {
 const H: f64 = 1e-5;
 const TOL: f64 = 1e-6;
 
+use aif_testkit::record_error;
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(aif_testkit::proptest_config(256))]
 
     #[test]
     fn exact_belief_update_is_minus_free_energy_gradient(
@@ -344,7 +346,6 @@ proptest! {
         model.begin_step(&beliefs).unwrap();
         let mut update = beliefs.clone();
         model.belief_update(&beliefs, &senses, &rules, &mut update).unwrap();
-        let mut worst: f64 = 0.0;
         for b in 0..batch {
             let mut shifted = vec![0.0; orders * dim];
             shift(beliefs.sample(b), orders, &mut shifted);
@@ -358,11 +359,10 @@ proptest! {
                 let minus_grad = -(fp - fm) / (2.0 * H);
                 let analytic = update.sample(b)[i] - shifted[i];
                 let err = (analytic - minus_grad).abs() / minus_grad.abs().max(1.0);
-                worst = worst.max(err);
+                record_error("filtering -dF/dmu", err);
                 prop_assert!(err < TOL, "sample {b} entry {i}: update {analytic} vs -dF/dmu {minus_grad}");
             }
         }
-        println!("belief gradient: worst relative error {worst:.2e}");
     }
 
     #[test]
@@ -398,6 +398,7 @@ proptest! {
                 };
                 let minus_grad = -(f_at(H) - f_at(-H)) / (2.0 * H);
                 let err = (a_dot[b * action_dim + j] - minus_grad).abs() / minus_grad.abs().max(1.0);
+                record_error("filtering -dF/da", err);
                 prop_assert!(err < TOL, "sample {b} action {j}: {} vs {minus_grad}", a_dot[b * action_dim + j]);
             }
         }

@@ -121,6 +121,8 @@ fn paper_model() -> GenerativeModel {
     model
 }
 
+use aif_testkit::record_error;
+
 fn belief_strategy() -> impl Strategy<Value = Vec<f64>> {
     (
         prop::collection::vec(-1.0f64..1.0, 3),
@@ -144,7 +146,7 @@ fn belief_strategy() -> impl Strategy<Value = Vec<f64>> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(aif_testkit::proptest_config(256))]
 
     /// With the intention targets frozen at the step's start (MODEL.md
     /// section 5), the exact belief update is -dF/dmu~ (minus the shift).
@@ -177,6 +179,7 @@ proptest! {
                 m.sample_mut(b)[i] -= h;
                 let g = -(model.free_energy(&p, &senses).unwrap()[b] - model.free_energy(&m, &senses).unwrap()[b]) / (2.0 * h);
                 let a = update.sample(b)[i] - shifted[i];
+                record_error("intentions -dF/dmu", (a - g).abs() / g.abs().max(1.0));
                 prop_assert!((a - g).abs() <= 1e-5 * g.abs().max(1.0), "sample {b} entry {i}: {a} vs {g}");
             }
         }

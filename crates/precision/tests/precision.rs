@@ -60,6 +60,8 @@ fn eval(p: &FlooredSum, mu: &[f64], s: &[f64]) -> Vec<f64> {
 const H: f64 = 1e-6;
 const TOL: f64 = 1e-5;
 
+use aif_testkit::record_error;
+
 /// Per-cell central differences of the precision along `dir`, and the
 /// smoothness mask.
 fn fd_cells(
@@ -90,7 +92,7 @@ fn fd_cells(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(aif_testkit::proptest_config(256))]
 
     /// d Pi / d mu of the foveal + salience precision (both conventions)
     /// against finite differences; the reference centre derivative is exactly
@@ -118,6 +120,7 @@ proptest! {
                 let mut grad = [0.0; 3];
                 p.precision_vjp_belief(&mu, &s, &w, 1, &mut grad).unwrap();
                 let got = if name == "reference" && j > 0 { grad[j] * -(a * a) } else { grad[j] };
+                record_error("precision dPi/dmu", (got - expected).abs() / expected.abs().max(1.0));
                 prop_assert!((got - expected).abs() <= TOL * expected.abs().max(1.0),
                     "{name} entry {j}: analytic {got} vs fd {expected}");
             }
@@ -165,6 +168,7 @@ proptest! {
         let mut grad = vec![0.0; 3072];
         p.precision_vjp_sense(&mu, &s, &w, &mut grad).unwrap();
         let got: f64 = grad.iter().zip(&ds).map(|(g, d)| g * d).sum();
+        record_error("precision dPi/ds", (got - expected).abs() / expected.abs().max(1.0));
         prop_assert!((got - expected).abs() <= TOL * expected.abs().max(1.0), "analytic {got} vs fd {expected}");
     }
 }

@@ -43,7 +43,7 @@ fn centroid_px(image: &[f32], cam: &Camera) -> [f64; 2] {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(aif_testkit::proptest_config(256))]
 
     /// Whole view, orientations within +-40 deg, fully visible spheres: the
     /// red centroid of the render is the centre of the sphere's image (the
