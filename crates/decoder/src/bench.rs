@@ -69,6 +69,9 @@ pub struct BenchReport {
     pub bn_forward_ms: f64,
     /// Large batch: input VJP, ms per sample.
     pub bn_vjp_ms: f64,
+    /// Large batch on one thread (`Par::Seq`): forward + VJP, ms per sample
+    /// (shows how much the second thread adds, and is robust to a busy machine).
+    pub bn_seq_total_ms: f64,
     /// Training images per second at the large batch.
     pub train_images_per_s: f64,
     /// faer f32 GEMM GFLOP/s (n x n x n).
@@ -133,6 +136,13 @@ impl fmt::Display for BenchReport {
             self.bn_total_ms(),
             self.bn_gflops(),
             100.0 * self.bn_gflops() / g
+        )?;
+        writeln!(
+            f,
+            "  batch {} on one thread: {:.3} ms/sample  ({:.1} GFLOP/s)",
+            self.batch,
+            self.bn_seq_total_ms,
+            self.gflops(self.bn_seq_total_ms)
         )?;
         writeln!(
             f,
@@ -235,6 +245,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let vae = Vae::<f32>::random(a, &mut Rng::new(0))?;
     let (f1, v1) = time_decoder(&vae, 1, cfg.par_small, cfg.min_seconds, 5)?;
     let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, 0.0, cfg.reps)?;
+    let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, 0.0, cfg.reps.min(2))?;
     // training
     let mut tc = TrainConfig::reference(a.latent);
     tc.batch_size = cfg.batch;
@@ -259,6 +270,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         b1_vjp_ms: v1 * 1e3,
         bn_forward_ms: fnn * 1e3 / bn,
         bn_vjp_ms: vn * 1e3 / bn,
+        bn_seq_total_ms: (fs + vs) * 1e3 / bn,
         train_images_per_s: bn / tt,
         gemm_gflops: gemm,
     })
