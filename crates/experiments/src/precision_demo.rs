@@ -38,6 +38,8 @@ pub struct PrecisionFigure {
     /// Update of `u_f` caused by the error (the belief update with the error
     /// minus the one without).
     pub mu_dot_u: f64,
+    /// The whole update of `u_f` with the error present.
+    pub mu_dot_u_total: f64,
     /// Focus centre.
     pub focus: (f64, f64),
     /// Error centre.
@@ -99,10 +101,12 @@ pub fn precision_figure(config: &AgentConfig) -> Result<PrecisionFigure> {
     model
         .belief_update(&beliefs, &[&vec![0.8; 3072]], &rules, &mut without)
         .map_err(aif_agent::AgentError::from)?;
-    let mu_dot_u = with.order(0, 0)[L::FOCUS_U] - without.order(0, 0)[L::FOCUS_U];
+    let mu_dot_u_total = with.order(0, 0)[L::FOCUS_U];
+    let mu_dot_u = mu_dot_u_total - without.order(0, 0)[L::FOCUS_U];
     Ok(PrecisionFigure {
         precision: map,
         mu_dot_u,
+        mu_dot_u_total,
         focus,
         error,
     })

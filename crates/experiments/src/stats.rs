@@ -151,6 +151,17 @@ pub fn spearman(x: &[f64], y: &[f64]) -> f64 {
     pearson(&ranks(x), &ranks(y))
 }
 
+/// One bootstrap resample of the pairs `(x_i, y_i)`.
+fn resample_pairs(rng: &mut ChaCha8Rng, x: &[f64], y: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let n = x.len();
+    (0..n)
+        .map(|_| {
+            let k = rng.random_range(0..n.max(1));
+            (x[k], y[k])
+        })
+        .unzip()
+}
+
 /// Mean of the Spearman correlations of several groups of (x, y) pairs, with
 /// a bootstrap 95% CI that resamples pairs within each group.
 pub fn mean_spearman(groups: &[(Vec<f64>, Vec<f64>)], seed: u64) -> Interval {
@@ -166,13 +177,7 @@ pub fn mean_spearman(groups: &[(Vec<f64>, Vec<f64>)], seed: u64) -> Interval {
             let rs: Vec<f64> = groups
                 .iter()
                 .map(|(x, y)| {
-                    let n = x.len();
-                    let (mut bx, mut by) = (Vec::with_capacity(n), Vec::with_capacity(n));
-                    for _ in 0..n {
-                        let k = rng.random_range(0..n.max(1));
-                        bx.push(x[k]);
-                        by.push(y[k]);
-                    }
+                    let (bx, by) = resample_pairs(&mut rng, x, y);
                     spearman(&bx, &by)
                 })
                 .collect();
@@ -199,13 +204,7 @@ pub fn slope_difference(a: (&[f64], &[f64]), b: (&[f64], &[f64]), seed: u64) -> 
     let estimate = slope(a.0, a.1) - slope(b.0, b.1);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut draw = |x: &[f64], y: &[f64]| -> f64 {
-        let n = x.len();
-        let (mut bx, mut by) = (Vec::with_capacity(n), Vec::with_capacity(n));
-        for _ in 0..n {
-            let k = rng.random_range(0..n.max(1));
-            bx.push(x[k]);
-            by.push(y[k]);
-        }
+        let (bx, by) = resample_pairs(&mut rng, x, y);
         slope(&bx, &by)
     };
     let boots = (0..BOOTSTRAP_RESAMPLES)

@@ -2,7 +2,6 @@
 //! reference departures and the paper's precision figure.
 
 use aif_filtering::*;
-use aif_intentions::BeliefLayout as L;
 use aif_precision::*;
 use proptest::prelude::*;
 
@@ -275,93 +274,6 @@ fn red_centroid_is_sub_pixel_accurate() {
     }
     let r = locator.locate(&img).unwrap();
     assert!(r[0] > 0.4 && r[1] > 0.4, "{r:?}");
-}
-
-/// A stand-in decoder that predicts the empty grey scene whatever the belief.
-struct GreyScene;
-impl SensoryChannel for GreyScene {
-    fn belief_dim(&self) -> usize {
-        L::DIM
-    }
-    fn cells(&self) -> usize {
-        1024
-    }
-    fn replicas(&self) -> usize {
-        3
-    }
-    fn predict(&mut self, _: &[f64], batch: usize, out: &mut [f64]) -> ComponentResult {
-        out[..batch * 3072].iter_mut().for_each(|v| *v = 0.8);
-        Ok(())
-    }
-    fn vjp(&mut self, _: &[f64], _: &[f64], _: usize, out: &mut [f64]) -> ComponentResult {
-        out.iter_mut().for_each(|v| *v = 0.0);
-        Ok(())
-    }
-}
-
-/// The paper's precision figure: focus at (-0.25, 0), a prediction error at
-/// (-0.75, 0). The reference update moves u_f toward the error (negative),
-/// the exact one away from it.
-#[test]
-fn precision_figure_reference_pulls_exact_pushes() {
-    let grid = PixelGrid::paper();
-    let mut sense = vec![0.8; 3072];
-    for c in 0..1024 {
-        let (x, y) = grid.coords(c);
-        let blob = (-((x + 0.75).powi(2) + y * y) / (2.0 * 0.1f64.powi(2))).exp();
-        for plane in 0..3 {
-            sense[plane * 1024 + c] -= 0.5 * blob; // a dark (not red) error blob
-        }
-    }
-    let focus = FocusIndices {
-        amplitude: L::FOCUS_AMPLITUDE,
-        u: L::FOCUS_U,
-        v: L::FOCUS_V,
-    };
-    let mut mu = vec![0.0; L::DIM];
-    mu[L::FOCUS_AMPLITUDE] = 1.0;
-    mu[L::FOCUS_U] = -0.25;
-    let beliefs = Beliefs::single(&[&mu, &[0.0; L::DIM]]).unwrap();
-    let mut results = Vec::new();
-    for convention in [Convention::Reference, Convention::Exact] {
-        let mut model = GenerativeModel::new(2, L::DIM).unwrap();
-        model
-            .add_channel(ChannelTerm {
-                name: "vision".into(),
-                channel: Box::new(GreyScene),
-                precision: Box::new(
-                    VisualPrecisionConfig::default()
-                        .build(convention, grid.clone(), focus)
-                        .unwrap(),
-                ),
-                weight: 1.0,
-            })
-            .unwrap();
-        let rules = L::update_rules(convention, 0.4);
-        let mut update = beliefs.clone();
-        model
-            .belief_update(&beliefs, &[&sense], &rules, &mut update)
-            .unwrap();
-        let total = update.order(0, 0)[L::FOCUS_U];
-        // The part caused by the error alone: same update with no error.
-        let mut none = beliefs.clone();
-        model
-            .belief_update(&beliefs, &[&vec![0.8; 3072]], &rules, &mut none)
-            .unwrap();
-        let from_error = total - none.order(0, 0)[L::FOCUS_U];
-        println!("precision figure ({convention}): mu_dot_u = {total:.4} (error part {from_error:.4}; paper: -0.839)");
-        results.push((total, from_error));
-    }
-    assert!(
-        results[0].0 < 0.0 && results[0].1 < 0.0,
-        "reference pulls toward the error: {:?}",
-        results[0]
-    );
-    assert!(
-        results[1].0 > 0.0 && results[1].1 > 0.0,
-        "exact pushes away from the error: {:?}",
-        results[1]
-    );
 }
 
 #[test]
