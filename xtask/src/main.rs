@@ -3,6 +3,7 @@
 //! crates.
 
 mod args;
+mod bench;
 mod progress;
 mod reproduce;
 mod vae;
@@ -13,6 +14,11 @@ type Task = fn(&[String]) -> Result<(), String>;
 
 /// The tasks: name, summary, entry point.
 const TASKS: &[(&str, &str, Task)] = &[
+    (
+        "bench",
+        "bench decoder: decoder speed against the machine's GEMM throughput",
+        bench::bench,
+    ),
     (
         "reproduce",
         "run every experiment of the paper and write the report",
