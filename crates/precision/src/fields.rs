@@ -225,12 +225,27 @@ impl PrecisionField for FovealField {
 
 /// The salience precision `rho(x; amplitude, r(s))` centred on the salient
 /// feature found by a locator; absent (zero) when the locator finds nothing.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct SalienceField<L> {
     grid: PixelGrid,
     rbf: LogRbf,
     amplitude: f64,
     locator: L,
+    /// Values for the last centre (a fixed centre, or a red centroid that
+    /// moves only when the image changes, is evaluated once).
+    cache: std::sync::Mutex<Option<([f64; 2], Vec<f64>)>>,
+}
+
+impl<L: Clone> Clone for SalienceField<L> {
+    fn clone(&self) -> Self {
+        Self {
+            grid: self.grid.clone(),
+            rbf: self.rbf,
+            amplitude: self.amplitude,
+            locator: self.locator.clone(),
+            cache: std::sync::Mutex::new(None),
+        }
+    }
 }
 
 impl<L: SalienceLocator> SalienceField<L> {
@@ -241,6 +256,7 @@ impl<L: SalienceLocator> SalienceField<L> {
             rbf,
             amplitude,
             locator,
+            cache: std::sync::Mutex::new(None),
         }
     }
 
@@ -286,11 +302,25 @@ impl<L: SalienceLocator> SalienceField<L> {
 
 impl<L: SalienceLocator> PrecisionField for SalienceField<L> {
     fn add_values(&self, _mu: &[f64], sense: &[f64], out: &mut [f64]) -> Result<()> {
-        if let Some([cu, cv]) = self.locator.locate(sense) {
-            for (c, o) in out.iter_mut().enumerate() {
-                let (x, y) = self.grid.coords(c);
-                *o += self.rbf.value(self.amplitude, x - cu, y - cv);
+        let Some(centre) = self.locator.locate(sense) else {
+            return Ok(());
+        };
+        let mut cache = self.cache.lock().ok();
+        if let Some(Some((c, values))) = cache.as_deref() {
+            if *c == centre && values.len() == out.len() {
+                out.iter_mut().zip(values).for_each(|(o, v)| *o += v);
+                return Ok(());
             }
+        }
+        let values: Vec<f64> = (0..out.len())
+            .map(|c| {
+                let (x, y) = self.grid.coords(c);
+                self.rbf.value(self.amplitude, x - centre[0], y - centre[1])
+            })
+            .collect();
+        out.iter_mut().zip(&values).for_each(|(o, v)| *o += v);
+        if let Some(slot) = cache.as_deref_mut() {
+            *slot = Some((centre, values));
         }
         Ok(())
     }

@@ -4,6 +4,18 @@
 use crate::error::{check_len, PrecisionError, Result};
 use crate::fields::PrecisionField;
 use aif_filtering::{ComponentResult, Precision};
+use std::sync::Mutex;
+
+/// The raw sum at the last (belief, sense) it was evaluated for: the belief
+/// update evaluates the precision and then its derivatives at the same point,
+/// and the bottom-up action gates at it again.
+#[derive(Default)]
+struct RawCache {
+    mu: Vec<f64>,
+    sense: Vec<f64>,
+    raw: Vec<f64>,
+    valid: bool,
+}
 
 /// Default floor of a precision: 1% of the foveal precision at the focus
 /// centre for `A = 1`. Cells whose summed field is below it get exactly this
@@ -20,6 +32,7 @@ pub struct FlooredSum {
     scale: f64,
     floor: f64,
     fields: Vec<Box<dyn PrecisionField>>,
+    cache: Mutex<RawCache>,
 }
 
 impl std::fmt::Debug for FlooredSum {
@@ -53,6 +66,7 @@ impl FlooredSum {
             scale,
             floor,
             fields: Vec::new(),
+            cache: Mutex::new(RawCache::default()),
         })
     }
 
@@ -79,6 +93,9 @@ impl FlooredSum {
     /// Adds a field.
     pub fn push(&mut self, field: Box<dyn PrecisionField>) {
         self.fields.push(field);
+        if let Ok(mut c) = self.cache.lock() {
+            c.valid = false;
+        }
     }
 
     /// The floor.
@@ -96,14 +113,30 @@ impl FlooredSum {
         &self.fields
     }
 
-    /// Unfloored `scale * sum` into `out`.
+    /// Unfloored `scale * sum` into `out` (from the cache when the belief
+    /// and sense are those of the last evaluation: same values, exactly).
     fn raw(&self, mu: &[f64], sense: &[f64], out: &mut [f64]) -> Result<()> {
         check_len("precision output", self.cells, out.len())?;
+        if let Ok(c) = self.cache.lock() {
+            if c.valid && c.mu == mu && c.sense == sense {
+                out.copy_from_slice(&c.raw);
+                return Ok(());
+            }
+        }
         out.iter_mut().for_each(|v| *v = 0.0);
         for f in &self.fields {
             f.add_values(mu, sense, out)?;
         }
         out.iter_mut().for_each(|v| *v *= self.scale);
+        if let Ok(mut c) = self.cache.lock() {
+            c.mu.clear();
+            c.mu.extend_from_slice(mu);
+            c.sense.clear();
+            c.sense.extend_from_slice(sense);
+            c.raw.clear();
+            c.raw.extend_from_slice(out);
+            c.valid = true;
+        }
         Ok(())
     }
 
