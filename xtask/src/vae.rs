@@ -353,6 +353,10 @@ pub struct Evaluation {
     pub presence_monotone: bool,
     /// Largest |value - 0.8| of the absent decodes.
     pub absent_max_deviation: f64,
+    /// Median over the grid of each absent decode's largest deviation.
+    pub absent_median_deviation: f64,
+    /// Grid point (u, v) of the largest absent deviation.
+    pub absent_worst_at: [f64; 2],
     /// Images evaluated.
     pub images: usize,
 }
@@ -463,10 +467,25 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
         .collect();
     dec_err.sort_by(f64::total_cmp);
     let absent = decode(&probe(-1.0), &mut dws)?;
-    let absent_max_deviation = absent
+    let absent_dev: Vec<f64> = absent
+        .chunks_exact(IMAGE_LEN)
+        .map(|img| {
+            img.iter()
+                .map(|&x| (x - 0.8).abs() as f64)
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    let absent_max_deviation = absent_dev.iter().copied().fold(0.0, f64::max);
+    let absent_median_deviation = {
+        let mut d = absent_dev.clone();
+        d.sort_by(f64::total_cmp);
+        percentile(&d, 0.5)
+    };
+    let worst = absent_dev
         .iter()
-        .map(|&x| (x - 0.8).abs() as f64)
-        .fold(0.0, f64::max);
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map_or([0.0, 0.0], |(k, _)| [grid[k][0] as f64, grid[k][1] as f64]);
     let mut monotone = true;
     for &[u, v] in grid.iter().step_by(4) {
         let z: Vec<f32> = (0..=20)
@@ -492,6 +511,8 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
         absent_is_empty: absent_max_deviation <= 0.05,
         presence_monotone: monotone,
         absent_max_deviation,
+        absent_median_deviation,
+        absent_worst_at: worst,
         images: n,
     })
 }
@@ -541,8 +562,12 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
             e.decoder_median_px, e.decoder_max_px
         );
         println!(
-            "absent is empty: {} (max deviation {:.4})",
-            e.absent_is_empty, e.absent_max_deviation
+            "absent is empty: {} (max deviation {:.4} at ({:.1}, {:.1}); median over the grid {:.4})",
+            e.absent_is_empty,
+            e.absent_max_deviation,
+            e.absent_worst_at[0],
+            e.absent_worst_at[1],
+            e.absent_median_deviation
         );
         println!("presence monotone: {}", e.presence_monotone);
     }
