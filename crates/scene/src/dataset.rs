@@ -33,10 +33,15 @@ pub struct SamplingConfig {
     /// Largest |pitch| and |yaw| of a turned camera, degrees.
     pub max_turn_deg: f64,
     /// Fraction of present spheres drawn faint: blended over the background
-    /// with opacity `alpha ~ U(0, 1)` and labelled presence `2 alpha - 1`, so
-    /// the decoder learns a sphere that strengthens as `z2` rises (what the
-    /// agent's detection needs, MODEL.md section 7).
+    /// with opacity `alpha ~ U(0, 1)` and labelled presence
+    /// `faint_floor + (1 - faint_floor) alpha`, so the decoder learns a
+    /// sphere that strengthens as `z2` rises (what the agent's detection
+    /// needs, MODEL.md section 7).
     pub faint_fraction: f64,
+    /// Presence label of the faintest sphere (-0.6): the gap to the absent
+    /// label -1 (8 posterior standard deviations) keeps the decoder's picture
+    /// at `z2 = -1` exactly the empty background.
+    pub faint_floor: f64,
     /// Label absent images with a random position over the presence window
     /// (instead of (0, 0)): nothing in the image tells the position, so the
     /// decoder learns to draw the empty background at every position.
@@ -52,6 +57,7 @@ impl Default for SamplingConfig {
             turned_fraction: 0.5,
             max_turn_deg: 30.0,
             faint_fraction: 0.2,
+            faint_floor: -0.6,
             random_absent_position: true,
         }
     }
@@ -83,6 +89,12 @@ impl SamplingConfig {
             return bad(
                 "distance_range",
                 format!("{lo} .. {hi} (need 1 < lo < hi: outside the sphere)"),
+            );
+        }
+        if !(self.faint_floor.is_finite() && (-1.0..1.0).contains(&self.faint_floor)) {
+            return bad(
+                "faint_floor",
+                format!("{} (need -1 <= floor < 1)", self.faint_floor),
             );
         }
         if !(self.max_turn_deg.is_finite() && (0.0..=80.0).contains(&self.max_turn_deg)) {
@@ -176,7 +188,7 @@ impl TrainingSampler {
         let centre = [p[0] + d * ray[0], p[1] + d * ray[1], p[2] + d * ray[2]];
         label[0] = u_n as f32;
         label[1] = v_n as f32;
-        label[2] = (2.0 * opacity - 1.0) as f32;
+        label[2] = (c.faint_floor + (1.0 - c.faint_floor) * opacity) as f32;
         SampleInfo {
             orientation: turn,
             centre,

@@ -356,8 +356,15 @@ fn faint_samples_scale_the_sphere_by_their_presence_label() {
         let info = sampler.next_into(&mut img).unwrap();
         scene.objects[0] = Sphere::red(info.centre);
         let solid = scene.render_image(info.orientation).unwrap();
-        let alpha = (info.label[2] as f64 + 1.0) / 2.0;
-        assert!((alpha - info.opacity).abs() < 1e-6);
+        let floor = cfg.faint_floor;
+        let alpha = (info.label[2] as f64 - floor) / (1.0 - floor);
+        assert!(
+            (alpha - info.opacity).abs() < 1e-6,
+            "label {} opacity {}",
+            info.label[2],
+            info.opacity
+        );
+        assert!(info.label[2] as f64 >= floor - 1e-6);
         for (a, s) in img.iter().zip(&solid) {
             let expected = 0.8 + alpha as f32 * (s - 0.8);
             assert!((a - expected).abs() < 1e-5);
