@@ -8,6 +8,20 @@
 //!
 //! It must not know about: the command line or progress display (callers
 //! pass a progress callback), the inside of the networks.
+//!
+//! # Example: the paper's plan, and one statistic
+//!
+//! ```
+//! use aif_experiments::experiment::ExperimentConfig;
+//! use aif_experiments::stats::mean_difference;
+//!
+//! let plan = ExperimentConfig::default().plan();
+//! // 7 CTOAs x 4 conditions x 200 Posner trials + 2 x 500 reach trials.
+//! assert_eq!(plan.len(), 7 * 4 * 200 + 2 * 500);
+//! let slow = [130.0, 140.0, 150.0, 145.0];
+//! let fast = [90.0, 100.0, 95.0, 105.0];
+//! assert!(mean_difference(&slow, &fast, 0).positive());
+//! ```
 
 mod error;
 pub mod experiment;
