@@ -97,10 +97,7 @@ pub fn project_recipe(latent: usize, total_steps: u64) -> TrainConfig {
     c.blur_anneal_steps = (total_steps / 3).max(1);
     c.kl_warmup_steps = (total_steps / 10).max(1);
     c.warmup_steps = c.warmup_steps.min((total_steps / 10).max(1));
-    c.recon_var = std::env::var("AIF_RECON_VAR")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(0.1);
+    c.recon_var = 0.1;
     c
 }
 

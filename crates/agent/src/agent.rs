@@ -215,7 +215,6 @@ impl Agent {
         self.cue.clear();
         self.proprioception.clear();
         self.image.clear();
-        self.images_f32.clear();
         for (b, f) in frames.iter().enumerate() {
             if f.image.len() != self.image_len {
                 return Err(AgentError::DimensionMismatch {
@@ -234,7 +233,6 @@ impl Agent {
             self.cue.extend_from_slice(&f.cue);
             self.proprioception.extend_from_slice(&f.camera_deg);
             self.image.extend(f.image.iter().map(|&v| v as f64));
-            self.images_f32.extend_from_slice(f.image);
         }
         debug_assert_eq!(self.cue.len(), 3 * n);
         Ok(())
@@ -253,6 +251,10 @@ impl Agent {
             });
         }
         self.load_senses(frames)?;
+        self.images_f32.clear();
+        for f in frames {
+            self.images_f32.extend_from_slice(f.image);
+        }
         self.latent.resize(n * L::LATENT_DIM, 0.0);
         self.encoder
             .encode_mean(&self.images_f32, n, &mut self.latent)

@@ -207,7 +207,10 @@ pub fn run_trials(
                         belief: agent.beliefs().order(b, 0),
                         velocity: agent.beliefs().order(b, 1),
                         action: actions[b],
-                        camera: frames[b].camera_deg_orientation(),
+                        camera: Orientation {
+                            pitch_deg: frames[b].camera_deg[0],
+                            yaw_deg: frames[b].camera_deg[1],
+                        },
                         image: frames[b].image,
                         cue: frames[b].cue,
                     });
@@ -269,17 +272,4 @@ pub fn run_trials(
             })
         })
         .collect()
-}
-
-trait FrameOrientation {
-    fn camera_deg_orientation(&self) -> Orientation;
-}
-
-impl FrameOrientation for SenseFrame<'_> {
-    fn camera_deg_orientation(&self) -> Orientation {
-        Orientation {
-            pitch_deg: self.camera_deg[0],
-            yaw_deg: self.camera_deg[1],
-        }
-    }
 }
