@@ -48,6 +48,7 @@ fn copy_row<T: Copy>(dst: &mut [T], src: &[T]) {
         4 => dst[..4].copy_from_slice(&src[..4]),
         8 => dst[..8].copy_from_slice(&src[..8]),
         16 => dst[..16].copy_from_slice(&src[..16]),
+        32 => dst[..32].copy_from_slice(&src[..32]),
         _ => dst.copy_from_slice(src),
     }
 }
@@ -87,7 +88,7 @@ fn valid_range(wo: usize, w: usize, s: usize, kx: usize, p: usize) -> (usize, us
 
 /// `cols[(c*k + ky)*k + kx][n*ho*wo + oy*wo + ox] = x[c][n0+n][oy*s-p+ky][ox*s-p+kx]` (0 outside).
 pub(crate) fn im2col<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T], par: Par) {
-    if g.s == 2 && g.w == 2 * g.wo && g.wo <= MAX_ROW && g.p < g.k {
+    if s2_fast(g) {
         return im2col_s2(x, g, n0, nc, cols, par);
     }
     let ohw = g.ho * g.wo;
@@ -139,7 +140,7 @@ pub(crate) fn col2im_add<T: Scalar>(
     x: &mut [T],
     par: Par,
 ) {
-    if g.s == 2 && g.w == 2 * g.wo && g.wo <= MAX_ROW && g.p < g.k {
+    if s2_fast(g) {
         return col2im_add_s2(cols, g, n0, nc, x, par);
     }
     let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
@@ -179,24 +180,48 @@ pub(crate) fn col2im_add<T: Scalar>(
     });
 }
 
+/// Zero padding on each side of the even/odd half-rows of the stride-2
+/// im2col/col2im: with it every shifted copy is a full-length copy.
+const S2_PAD: usize = 2;
+
+/// Whether the stride-2 specialisations apply to `g`.
+fn s2_fast(g: &Geom) -> bool {
+    g.s == 2
+        && g.w == 2 * g.wo
+        && g.wo <= MAX_ROW
+        && g.p < g.k
+        && g.p <= 2 * S2_PAD
+        && g.k - 1 - g.p <= 2 * S2_PAD + 1
+}
+
+/// Offset into a padded half-row (and which half) of kernel column `kx`.
+#[inline(always)]
+fn s2_tap(kx: usize, p: usize) -> (usize, usize) {
+    let d = kx as isize - p as isize;
+    (
+        d.rem_euclid(2) as usize,
+        (S2_PAD as isize + d.div_euclid(2)) as usize,
+    )
+}
+
 /// [`im2col`] specialised to stride 2 on an image of even width `2 * wo`:
-/// each source row is split once into its even and odd columns, and the `k`
-/// rows `kx = 0..k` of one `(c, ky)` are then shifted contiguous copies
+/// each source row is split once into its even and odd columns (stored
+/// with `S2_PAD` zeros on both sides), and the `k` rows `kx = 0..k` of one
+/// `(c, ky)` are then full-length contiguous copies from the halves
 /// (column `2 ox + kx - p` is entry `ox + (kx - p) div 2` of the even or
 /// odd half) instead of `k` strided gathers.
 fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T], par: Par) {
     let (hw, ohw, k) = (g.h * g.w, g.ho * g.wo, g.k);
     let (wo, row_len) = (g.wo, nc * ohw);
+    let hl = wo + 2 * S2_PAD;
     let cp = SyncPtr(cols.as_mut_ptr());
     for_each(par, g.c * k, g.c * k * k * row_len, |t| {
         let (ci, ky) = (t / k, t % k);
         // SAFETY: task t owns rows t*k .. t*k + k of `cols`.
         let rows = unsafe { cp.slice(t * k * row_len, k * row_len) };
-        // (thread-local scratch: a zeroed stack array per task cost a
-        // memset per channel at batch 1)
-        T::with_scratch(2 * MAX_ROW, |hbuf| {
-            let (h0, h1) = hbuf.split_at_mut(MAX_ROW);
-            let mut halves = [h0, h1];
+        T::with_scratch(2 * hl, |hbuf| {
+            hbuf.fill(T::ZERO);
+            let (even, odd) = hbuf.split_at_mut(hl);
             for n in 0..nc {
                 let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
                 for oy in 0..g.ho {
@@ -204,32 +229,23 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
                     let iy = (2 * oy + ky) as isize - g.p as isize;
                     if iy < 0 || iy >= g.h as isize {
                         for kx in 0..k {
-                            rows[kx * row_len + off..kx * row_len + off + wo].fill(T::ZERO);
+                            rows[kx * row_len + off..][..wo].fill(T::ZERO);
                         }
                         continue;
                     }
                     let srow = &src[iy as usize * g.w..][..g.w];
-                    let [even, odd] = &mut halves;
-                    for ((e, o), pair) in even[..wo]
+                    for ((e, o), pair) in even[S2_PAD..S2_PAD + wo]
                         .iter_mut()
-                        .zip(odd[..wo].iter_mut())
+                        .zip(odd[S2_PAD..S2_PAD + wo].iter_mut())
                         .zip(srow.chunks_exact(2))
                     {
                         *e = pair[0];
                         *o = pair[1];
                     }
                     for kx in 0..k {
-                        let d = kx as isize - g.p as isize;
-                        let half = &halves[d.rem_euclid(2) as usize][..wo];
-                        let sh = d.div_euclid(2);
-                        let dst = &mut rows[kx * row_len + off..kx * row_len + off + wo];
-                        // dst[ox] = half[ox + sh] where 0 <= ox + sh < wo
-                        let lo = (-sh).clamp(0, wo as isize) as usize;
-                        let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
-                        dst[..lo].fill(T::ZERO);
-                        dst[hi..].fill(T::ZERO);
-                        let s0 = (lo as isize + sh) as usize;
-                        copy_row(&mut dst[lo..hi], &half[s0..s0 + (hi - lo)]);
+                        let (par_, s0) = s2_tap(kx, g.p);
+                        let half = if par_ == 0 { &*even } else { &*odd };
+                        copy_row(&mut rows[kx * row_len + off..][..wo], &half[s0..s0 + wo]);
                     }
                 }
             }
@@ -238,20 +254,18 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
 }
 
 /// [`col2im_add`] for stride 2 on even widths: the `k` rows of one
-/// `(c, ky)` that land on the same image row are summed into its even and
-/// odd halves, which are then added interleaved (see [`im2col_s2`]).
+/// `(c, ky)` that land on the same image row are summed into its padded
+/// even and odd halves, which are then added interleaved (see [`im2col_s2`]).
 fn col2im_add_s2<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut [T], par: Par) {
     let (hw, ohw, k) = (g.h * g.w, g.ho * g.wo, g.k);
     let (wo, row_len) = (g.wo, nc * ohw);
+    let hl = wo + 2 * S2_PAD;
     let xp = SyncPtr(x.as_mut_ptr());
     for_each(par, g.c, g.c * k * k * row_len, |ci| {
         // SAFETY: task ci owns samples n0..n0+nc of channel ci.
         let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
-        // (thread-local scratch: a zeroed stack array per task cost a
-        // memset per channel at batch 1)
-        T::with_scratch(2 * MAX_ROW, |hbuf| {
-            let (h0, h1) = hbuf.split_at_mut(MAX_ROW);
-            let mut halves = [h0, h1];
+        T::with_scratch(2 * hl, |hbuf| {
+            let (even, odd) = hbuf.split_at_mut(hl);
             for ky in 0..k {
                 let rows = &cols[(ci * k + ky) * k * row_len..(ci * k + ky + 1) * k * row_len];
                 for n in 0..nc {
@@ -260,27 +274,22 @@ fn col2im_add_s2<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut 
                         if iy < 0 || iy >= g.h as isize {
                             continue;
                         }
-                        for h in halves.iter_mut() {
-                            h[..wo].fill(T::ZERO);
-                        }
+                        even.fill(T::ZERO);
+                        odd.fill(T::ZERO);
                         let off = n * ohw + oy * wo;
                         for kx in 0..k {
-                            let d = kx as isize - g.p as isize;
-                            let sh = d.div_euclid(2);
-                            let half = &mut halves[d.rem_euclid(2) as usize][..wo];
-                            let src = &rows[kx * row_len + off..kx * row_len + off + wo];
-                            // half[ox + sh] += src[ox] where 0 <= ox + sh < wo
-                            let lo = (-sh).clamp(0, wo as isize) as usize;
-                            let hi = (wo as isize - sh).clamp(lo as isize, wo as isize) as usize;
-                            let s0 = (lo as isize + sh) as usize;
-                            for (hv, &v) in half[s0..s0 + (hi - lo)].iter_mut().zip(&src[lo..hi]) {
+                            let (par_, s0) = s2_tap(kx, g.p);
+                            let half = if par_ == 0 { &mut *even } else { &mut *odd };
+                            let src = &rows[kx * row_len + off..][..wo];
+                            for (hv, &v) in half[s0..s0 + wo].iter_mut().zip(src) {
                                 *hv += v;
                             }
                         }
                         let xrow = &mut dst_all[n * hw + iy as usize * g.w..][..g.w];
-                        let [even, odd] = &halves;
-                        for ((pair, &e), &o) in
-                            xrow.chunks_exact_mut(2).zip(&even[..wo]).zip(&odd[..wo])
+                        for ((pair, &e), &o) in xrow
+                            .chunks_exact_mut(2)
+                            .zip(&even[S2_PAD..S2_PAD + wo])
+                            .zip(&odd[S2_PAD..S2_PAD + wo])
                         {
                             pair[0] += e;
                             pair[1] += o;
