@@ -38,6 +38,10 @@
 //! precision.precision_vjp_belief(&mu, &image, &vec![1.0; 1024], 1, &mut grad).unwrap();
 //! assert!(grad[1] > 0.0);
 //! ```
+//!
+//! See `examples/precision_map.rs` for the precision map and the error and
+//! trace terms of the focus update, drawn as a PNG heat map
+//! (`cargo run --release -p aif-precision --example precision_map`).
 
 mod error;
 mod fields;
