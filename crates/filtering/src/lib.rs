@@ -62,6 +62,10 @@
 //! # Ok(())
 //! # }
 //! ```
+//!
+//! See `examples/track_1d.rs` for a complete tracker: a belief in four
+//! generalized orders following a noisy sinusoidal target, with its own
+//! dynamics (`cargo run --release -p aif-filtering --example track_1d`).
 
 mod convention;
 mod error;
