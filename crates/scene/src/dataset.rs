@@ -42,6 +42,13 @@ pub struct SamplingConfig {
     /// label -1 (8 posterior standard deviations) keeps the decoder's picture
     /// at `z2 = -1` exactly the empty background.
     pub faint_floor: f64,
+    /// Blur of the faintest sphere, px: a faint sphere of opacity `alpha`
+    /// is blurred with a Gaussian of standard deviation
+    /// `faint_blur_px (1 - alpha)` (mass preserved), so a weak presence
+    /// belief predicts a faint, diffuse blob whose gradient reaches targets
+    /// some pixels away, and sharpens into the sphere as `z2` rises
+    /// (docs/training-data.md). 0 disables the blur.
+    pub faint_blur_px: f64,
     /// Label absent images with a random position over the presence window
     /// (instead of (0, 0)): nothing in the image tells the position, so the
     /// decoder learns to draw the empty background at every position.
@@ -57,7 +64,8 @@ impl Default for SamplingConfig {
             turned_fraction: 0.5,
             max_turn_deg: 30.0,
             faint_fraction: 0.2,
-            faint_floor: -0.6,
+            faint_floor: -1.0,
+            faint_blur_px: 4.0,
             random_absent_position: true,
         }
     }
@@ -97,6 +105,12 @@ impl SamplingConfig {
                 format!("{} (need -1 <= floor < 1)", self.faint_floor),
             );
         }
+        if !(self.faint_blur_px.is_finite() && (0.0..=16.0).contains(&self.faint_blur_px)) {
+            return bad(
+                "faint_blur_px",
+                format!("{} (need 0 ..= 16)", self.faint_blur_px),
+            );
+        }
         if !(self.max_turn_deg.is_finite() && (0.0..=80.0).contains(&self.max_turn_deg)) {
             return bad(
                 "max_turn_deg",
@@ -118,6 +132,48 @@ pub struct SampleInfo {
     pub label: [f32; LABEL_LEN],
     /// Opacity the sphere is drawn with (1: solid; 0 when absent).
     pub opacity: f64,
+}
+
+/// Separable Gaussian blur (standard deviation `sigma` px, kernel radius
+/// `ceil(3 sigma)`, zero outside the image) of one `w x h` plane, in place.
+/// Applied to the sphere's excess over the background, so the blur keeps
+/// the red mass that stays in view.
+pub fn blur_plane(plane: &mut [f32], w: usize, h: usize, sigma: f64) {
+    if sigma < 0.25 || plane.len() != w * h {
+        return;
+    }
+    let r = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+        .map(|v| v as f32)
+        .collect();
+    let total: f32 = kernel.iter().sum();
+    let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
+    let mut tmp = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (j, kv) in kernel.iter().enumerate() {
+                let xs = x as isize + j as isize - r;
+                if (0..w as isize).contains(&xs) {
+                    acc += kv * plane[y * w + xs as usize];
+                }
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (j, kv) in kernel.iter().enumerate() {
+                let ys = y as isize + j as isize - r;
+                if (0..h as isize).contains(&ys) {
+                    acc += kv * tmp[ys as usize * w + x];
+                }
+            }
+            plane[y * w + x] = acc;
+        }
+    }
 }
 
 /// Streams labelled renders of the paper's scene from a seeded generator:
@@ -205,11 +261,17 @@ impl TrainingSampler {
         self.scene.render(info.orientation, image)?;
         if info.opacity < 1.0 {
             // The background is uniform: blending the render over it is exact.
+            let sigma = self.config.faint_blur_px * (1.0 - info.opacity);
+            let (w, h) = (self.scene.camera.width, self.scene.camera.height);
             let n = image.len() / 3;
             for (k, plane) in image.chunks_exact_mut(n).enumerate() {
                 let bg = self.scene.background[k];
-                for v in plane {
-                    *v = bg + info.opacity as f32 * (*v - bg);
+                for v in plane.iter_mut() {
+                    *v = info.opacity as f32 * (*v - bg);
+                }
+                blur_plane(plane, w, h, sigma);
+                for v in plane.iter_mut() {
+                    *v += bg;
                 }
             }
         }

@@ -347,6 +347,7 @@ fn faint_samples_scale_the_sphere_by_their_presence_label() {
         faint_fraction: 1.0,
         absent_fraction: 0.0,
         turned_fraction: 0.0,
+        faint_blur_px: 0.0,
         ..Default::default()
     };
     let mut sampler = TrainingSampler::new(cfg, 3).unwrap();
@@ -370,4 +371,44 @@ fn faint_samples_scale_the_sphere_by_their_presence_label() {
             assert!((a - expected).abs() < 1e-5);
         }
     }
+}
+
+#[test]
+fn faint_samples_are_blurred_more_the_fainter_they_are() {
+    // Default blur: sigma = faint_blur_px (1 - alpha). Mass in view is kept
+    // (up to what the blur carries out of the image), and the peak falls
+    // faster than alpha as the blob spreads.
+    let cfg = SamplingConfig {
+        faint_fraction: 1.0,
+        absent_fraction: 0.0,
+        turned_fraction: 0.0,
+        centre_range_px: [12.0, 20.0],
+        ..Default::default()
+    };
+    let mut sampler = TrainingSampler::new(cfg, 5).unwrap();
+    let mut scene = Scene::paper();
+    let mut img = vec![0.0; 3072];
+    let mut checked = 0;
+    for _ in 0..40 {
+        let info = sampler.next_into(&mut img).unwrap();
+        let alpha = info.opacity;
+        assert!(((info.label[2] as f64) - (-1.0 + 2.0 * alpha)).abs() < 1e-6);
+        scene.objects[0] = Sphere::red(info.centre);
+        let solid = scene.render_image(info.orientation).unwrap();
+        let excess = |v: &[f32]| v[..1024].iter().map(|r| (r - 0.8) as f64).sum::<f64>();
+        let (m_img, m_solid) = (excess(&img), excess(&solid));
+        let sigma = cfg.faint_blur_px * (1.0 - alpha);
+        if sigma < 1.5 {
+            continue; // the blur's edge loss is not negligible only for wide blobs
+        }
+        checked += 1;
+        assert!(
+            (m_img - alpha * m_solid).abs() <= 0.05 * alpha * m_solid + 1e-3,
+            "mass {m_img} vs {}",
+            alpha * m_solid
+        );
+        let peak = |v: &[f32]| v[..1024].iter().map(|r| r - 0.8).fold(0.0f32, f32::max) as f64;
+        assert!(peak(&img) < alpha * peak(&solid) + 1e-6);
+    }
+    assert!(checked > 5, "too few wide blobs drawn: {checked}");
 }
