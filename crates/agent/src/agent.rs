@@ -159,7 +159,13 @@ impl Agent {
         let grid = PixelGrid::paper();
         let visual: &VisualPrecisionConfig = &config.visual;
         let model = generative_model(&config, decoder)?;
-        let rules = L::update_rules(convention, config.dt);
+        let mut rules = L::update_rules(convention, config.dt);
+        let limit = config.free_latent_limit;
+        if limit.is_finite() {
+            for j in L::LATENT.start + 3..L::LATENT.end {
+                rules = rules.with_bound(j, -limit, limit);
+            }
+        }
         Ok(Self {
             gate: visual.build(convention, grid.clone(), FOCUS)?,
             salience: visual.salience(convention, grid)?,
@@ -208,6 +214,21 @@ impl Agent {
     /// The model (channels, dynamics, last evaluation).
     pub fn model(&self) -> &GenerativeModel {
         &self.model
+    }
+    /// The visual prediction `g(mu)` of agent `b` (3 x 32 x 32, channel-first)
+    /// used by the last step; `None` before the first step or for `b` out of range.
+    pub fn prediction(&self, b: usize) -> Option<&[f64]> {
+        let state = self.model.channel_state(VISION)?;
+        state
+            .prediction
+            .get(b * self.image_len..(b + 1) * self.image_len)
+    }
+    /// The visual precision `Pi_vis` of agent `b` (32 x 32, row-major) used by
+    /// the last step; `None` before the first step or for `b` out of range.
+    pub fn visual_precision(&self, b: usize) -> Option<&[f64]> {
+        let state = self.model.channel_state(VISION)?;
+        let cells = self.image_len / 3;
+        state.precision.get(b * cells..(b + 1) * cells)
     }
 
     fn load_senses(&mut self, frames: &[SenseFrame<'_>]) -> Result<()> {
@@ -266,6 +287,10 @@ impl Agent {
             mu[L::CAMERA].copy_from_slice(&self.proprioception[2 * b..2 * b + 2]);
             for (k, j) in L::LATENT.enumerate() {
                 mu[j] = self.latent[b * L::LATENT_DIM + k] as f64;
+                if k >= 3 {
+                    let limit = self.config.free_latent_limit;
+                    mu[j] = mu[j].clamp(-limit, limit);
+                }
             }
             mu[L::FOCUS_AMPLITUDE] = self.config.initial_amplitude;
         }

@@ -51,6 +51,14 @@ pub struct AgentConfig {
     pub intentions: IntentionConfig,
     /// Overt attention (MODEL.md section 6).
     pub action: ActionConfig,
+    /// Bound on the free latents `z3..z7`: after every step (and at
+    /// initialisation) they are clipped to `[-limit, limit]`; `None` leaves
+    /// them free (the reference). Our VAE trains them under a prior of
+    /// standard deviation 0.1, so beyond about 0.3 the decoder extrapolates;
+    /// left free, the agent can explain a vanished sphere by pushing them
+    /// there instead of lowering the presence belief `z2`
+    /// (docs/results/README.md).
+    pub free_latent_limit: f64,
 }
 
 impl Default for AgentConfig {
@@ -66,6 +74,7 @@ impl Default for AgentConfig {
             visual: VisualPrecisionConfig::default(),
             intentions: IntentionConfig::default(),
             action: ActionConfig::default(),
+            free_latent_limit: f64::INFINITY,
         }
     }
 }
@@ -116,6 +125,13 @@ impl AgentConfig {
             });
         }
         positive("action.limit", self.action.limit)?;
+        let l = self.free_latent_limit;
+        if l.is_nan() || l < 0.0 {
+            return Err(AgentError::Config {
+                key: "free_latent_limit".into(),
+                reason: format!("must be >= 0 (inf: unbounded), got {l}"),
+            });
+        }
         if !(self.action.noise_variance.is_finite() && self.action.noise_variance >= 0.0) {
             return Err(AgentError::Config {
                 key: "action.noise_variance".into(),
