@@ -4,8 +4,10 @@
 
 mod args;
 mod bench;
+mod config;
 mod progress;
 mod reproduce;
+mod trial;
 mod vae;
 
 use std::process::ExitCode;
@@ -23,6 +25,16 @@ const TASKS: &[(&str, &str, Task)] = &[
         "reproduce",
         "run every experiment of the paper and write the report",
         reproduce::reproduce,
+    ),
+    (
+        "trial",
+        "run one trial and look at it (GIF, PNG frames, trajectory CSV/JSON)",
+        trial::trial,
+    ),
+    (
+        "config",
+        "print the default experiment config or check one",
+        config::config,
     ),
     (
         "train-vae",

@@ -1,6 +1,6 @@
 //! A progress bar with rate and ETA on stderr.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::time::Instant;
 
 /// Progress of a counted job.
@@ -10,6 +10,9 @@ pub struct Progress {
     start: Instant,
     last_draw: Option<Instant>,
     start_count: u64,
+    /// On a terminal the bar redraws in place 4 times a second; in a log
+    /// file it writes one line every 30 s.
+    interactive: bool,
 }
 
 impl Progress {
@@ -21,6 +24,7 @@ impl Progress {
             start: Instant::now(),
             last_draw: None,
             start_count,
+            interactive: std::io::stderr().is_terminal(),
         }
     }
 
@@ -29,7 +33,7 @@ impl Progress {
         let now = Instant::now();
         if self
             .last_draw
-            .is_some_and(|t| now.duration_since(t).as_secs_f64() < 0.25)
+            .is_some_and(|t| now.duration_since(t).as_secs_f64() < self.min_interval_s())
             && done < self.total
         {
             return;
@@ -46,9 +50,14 @@ impl Progress {
             f64::NAN
         };
         let mut err = std::io::stderr().lock();
+        let (start, end) = if self.interactive {
+            ("\r", "   ")
+        } else {
+            ("", "\n")
+        };
         let _ = write!(
             err,
-            "\r{} [{}{}] {:5.1}% {}/{} {:.1}/s ETA {} {}   ",
+            "{start}{} [{}{}] {:5.1}% {}/{} {:.1}/s ETA {} {}{end}",
             self.label,
             "#".repeat(filled),
             " ".repeat(width - filled),
@@ -62,11 +71,21 @@ impl Progress {
         let _ = err.flush();
     }
 
+    fn min_interval_s(&self) -> f64 {
+        if self.interactive {
+            0.25
+        } else {
+            30.0
+        }
+    }
+
     /// Ends the bar's line.
     pub fn finish(&mut self, done: u64, note: &str) {
         self.last_draw = None;
         self.update(done, note);
-        eprintln!();
+        if self.interactive {
+            eprintln!();
+        }
     }
 
     /// Seconds since the bar started.

@@ -22,7 +22,8 @@ const SPEC: Spec = &[
     ("other-trials", true, "trials per condition for the other convention's table (default: --trials with --fast, else 50; 0 skips it)"),
 ];
 
-fn load_vae(path: &Path) -> Result<Vae<f32>, String> {
+/// Loads VAE weights and checks the agent can use them.
+pub fn load_vae(path: &Path) -> Result<Vae<f32>, String> {
     let (vae, _) = Vae::load(path)
         .map_err(|e| format!("could not load the VAE weights {}: {e}", path.display()))?;
     if vae.arch.latent != 8 || vae.arch.image_len() != 3072 {
@@ -64,6 +65,15 @@ fn run_one(
     Ok((outcomes, recorder, analysis))
 }
 
+/// `--weights`, or the default weights of the mode (`--fast`: quarter width).
+pub fn weights_path(args: &Args) -> PathBuf {
+    PathBuf::from(args.get("weights").unwrap_or(if args.flag("fast") {
+        "weights/vae-quarter.bin"
+    } else {
+        "weights/vae-paper.bin"
+    }))
+}
+
 /// `cargo xtask reproduce`.
 pub fn reproduce(argv: &[String]) -> Result<(), String> {
     const SUMMARY: &str = "run the Posner task, the CTOA sweep, the covert-shift traces, the reach task and the precision figure; write CSVs, summary.json, figures and report.md";
@@ -74,12 +84,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     let started = Instant::now();
     let args = Args::parse(argv, SPEC)?;
     let mut config = match args.get("config") {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .map_err(|e| format!("could not read the config {p}: {e}"))?;
-            toml::from_str::<ExperimentConfig>(&text)
-                .map_err(|e| format!("could not parse the config {p}: {e}"))?
-        }
+        Some(p) => crate::config::load(Path::new(p))?,
         None => ExperimentConfig::default(),
     };
     if let Some(t) = args.get("trials") {
@@ -98,11 +103,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     }
     config.validate().map_err(|e| e.to_string())?;
     let fast = args.flag("fast");
-    let weights = PathBuf::from(args.get("weights").unwrap_or(if fast {
-        "weights/vae-quarter.bin"
-    } else {
-        "weights/vae-paper.bin"
-    }));
+    let weights = weights_path(&args);
     let out = PathBuf::from(args.get("out").unwrap_or("results"));
     std::fs::create_dir_all(&out)
         .map_err(|e| format!("could not create {}: {e}", out.display()))?;
@@ -158,7 +159,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         &header,
     );
     std::fs::write(out.join("report.md"), &md).map_err(|e| e.to_string())?;
-    let config_toml = toml::to_string_pretty(&config).map_err(|e| e.to_string())?;
+    let config_toml = crate::config::to_toml(&config)?;
     std::fs::write(out.join("config.toml"), config_toml).map_err(|e| e.to_string())?;
     for f in &analysis.findings {
         println!("{:<36} {}", f.key, if f.held { "held" } else { "NOT held" });

@@ -26,6 +26,14 @@ pub enum ExperimentError {
         #[source]
         source: std::io::Error,
     },
+    /// Encoding or drawing an output failed.
+    #[error("could not write {path}: {reason}")]
+    Output {
+        /// The file.
+        path: String,
+        /// The cause.
+        reason: String,
+    },
 }
 
 /// Crate-level result alias.

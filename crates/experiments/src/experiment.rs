@@ -146,7 +146,7 @@ pub struct ShiftRecorder {
 
 impl Recorder for ShiftRecorder {
     fn wants(&self, spec: &TrialSpec) -> bool {
-        matches!(spec.task, Task::Posner { condition, ctoa } if ctoa == MAIN_CTOA && condition.validity == Validity::Valid)
+        matches!(spec.task, Task::Posner { condition, ctoa, .. } if ctoa == MAIN_CTOA && condition.validity == Validity::Valid)
     }
     fn record(&mut self, r: &StepRecord<'_>) {
         let Task::Posner { condition, .. } = r.spec.task else {
@@ -237,7 +237,10 @@ fn rts(outcomes: &[TrialOutcome], c: Condition, ctoa: usize) -> (Vec<f64>, Vec<f
     let mut dist = Vec::new();
     let mut n = 0;
     for o in outcomes {
-        if let Task::Posner { condition, ctoa: k } = o.spec.task {
+        if let Task::Posner {
+            condition, ctoa: k, ..
+        } = o.spec.task
+        {
             if condition == c && k == ctoa {
                 n += 1;
                 if let Some(r) = o.reaction_time {

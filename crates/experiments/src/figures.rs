@@ -10,6 +10,11 @@ use std::sync::Once;
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
 
+/// Registers the bundled font (once) so text can be drawn.
+pub(crate) fn ensure_font() {
+    register_font();
+}
+
 fn register_font() {
     REGISTER.call_once(|| {
         // The font is compiled in: registration cannot fail on a missing file;

@@ -31,6 +31,7 @@ pub mod protocol;
 pub mod report;
 pub mod runner;
 pub mod stats;
+pub mod viewer;
 
 pub use error::{ExperimentError, Result};
 pub use protocol::{Condition, CueKind, PositionRange, Task, Timeline, TrialSpec, Validity};

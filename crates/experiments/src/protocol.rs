@@ -91,18 +91,33 @@ impl std::str::FromStr for Condition {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Task {
-    /// Covert attention: cue, CTOA, target; action off.
+    /// Cueing: cue, CTOA, target. The paper's task has the action off
+    /// (covert attention only); `action` other than `None` lets the camera
+    /// move as well (an overt variant, used by the trial viewer).
     Posner {
         /// Condition.
         condition: Condition,
         /// Cue-target onset asynchrony in steps (after the cue is removed).
         ctoa: usize,
+        /// Action mode during the trial (`None` in the paper).
+        #[serde(default)]
+        action: ActionMode,
     },
     /// Overt attention: target, action on.
     Reach {
         /// Which action drives the camera.
         mode: ActionMode,
     },
+}
+
+impl Task {
+    /// The action mode the camera follows in this task.
+    pub fn action(&self) -> ActionMode {
+        match *self {
+            Task::Posner { action, .. } => action,
+            Task::Reach { mode } => mode,
+        }
+    }
 }
 
 /// Durations of the trial phases, in steps (MODEL.md section 8).
@@ -237,7 +252,11 @@ pub fn posner_trials(
             };
             TrialSpec {
                 id: first_id + i,
-                task: Task::Posner { condition, ctoa },
+                task: Task::Posner {
+                    condition,
+                    ctoa,
+                    action: ActionMode::None,
+                },
                 cue_position: cue,
                 target_position: target,
                 seed: mix_seed(seed ^ 0x5EED, (first_id + i) as u64),

@@ -22,7 +22,9 @@ fn write(path: &Path, text: &str) -> Result<()> {
 
 fn task_name(t: &Task) -> (String, String) {
     match t {
-        Task::Posner { condition, ctoa } => (condition.name().to_string(), ctoa.to_string()),
+        Task::Posner {
+            condition, ctoa, ..
+        } => (condition.name().to_string(), ctoa.to_string()),
         Task::Reach { mode } => (
             match mode {
                 ActionMode::BottomUp => "reach-bottom-up",
@@ -64,6 +66,7 @@ fn posner_points(outcomes: &[TrialOutcome], c: Condition, max_px: f64) -> (Vec<f
                 == Task::Posner {
                     condition: c,
                     ctoa: MAIN_CTOA,
+                    action: ActionMode::None,
                 }
         })
         .filter_map(|o| o.reaction_time.map(|r| (o.target_distance_px, r as f64)))
@@ -165,6 +168,7 @@ pub fn write_figures(
                             == Task::Posner {
                                 condition: *c,
                                 ctoa,
+                                action: ActionMode::None,
                             }
                     })
                     .filter_map(|o| o.reaction_time.map(|r| r as f64))

@@ -68,6 +68,13 @@ pub struct StepRecord<'a> {
     pub image: &'a [f32],
     /// The cue sense of the step.
     pub cue: [f64; 3],
+    /// The visual prediction `g(mu)` the step used (3 x 32 x 32).
+    pub prediction: Option<&'a [f64]>,
+    /// The visual precision the step used (32 x 32).
+    pub precision: Option<&'a [f64]>,
+    /// Free energy at the beliefs and senses of the step (before its update),
+    /// when the recorder asked for it.
+    pub free_energy: Option<f64>,
 }
 
 /// Receives per-step records of selected trials (traces, trajectories, videos).
@@ -76,6 +83,11 @@ pub trait Recorder {
     fn wants(&self, spec: &TrialSpec) -> bool;
     /// One step.
     fn record(&mut self, record: &StepRecord<'_>);
+    /// Whether records should carry the free energy (costs one more
+    /// evaluation of the generative model per step).
+    fn wants_free_energy(&self) -> bool {
+        false
+    }
 }
 
 fn phase_at(timeline: &Timeline, task: &Task, t: usize) -> Phase {
@@ -150,10 +162,7 @@ pub fn run_trials(
                 index,
                 world: SimulatedWorld::new(Scene::paper(), noise_variance, spec.seed)?,
                 phase: None,
-                mode: match spec.task {
-                    Task::Reach { mode } => mode,
-                    Task::Posner { .. } => ActionMode::None,
-                },
+                mode: spec.task.action(),
             })
         })
         .collect::<Result<_>>()?;
@@ -194,6 +203,12 @@ pub fn run_trials(
         if t == 0 {
             agent.init(&frames)?;
         }
+        let free_energy = match recorder.as_deref() {
+            Some(rec) if rec.wants_free_energy() && active.iter().any(|a| wanted[a.index]) => {
+                Some(agent.free_energy(&frames)?)
+            }
+            _ => None,
+        };
         modes.clear();
         modes.extend(active.iter().map(|a| a.mode));
         let actions: Vec<[f64; 2]> = agent.step(&frames, &modes)?.to_vec();
@@ -213,6 +228,9 @@ pub fn run_trials(
                         },
                         image: frames[b].image,
                         cue: frames[b].cue,
+                        prediction: agent.prediction(b),
+                        precision: agent.visual_precision(b),
+                        free_energy: free_energy.as_ref().map(|f| f[b]),
                     });
                 }
             }
