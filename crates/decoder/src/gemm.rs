@@ -112,6 +112,51 @@ pub(crate) fn gemm<T: Scalar>(
     matmul(d, beta, a, b, T::ONE, par);
 }
 
+/// [`gemm`] into a destination given by a raw pointer, for
+/// the per-chunk work of [`crate::layers`] where threads write disjoint
+/// column ranges of one row-major matrix (which no `&mut [T]` can express
+/// without overlapping slices).
+///
+/// # Safety
+/// `dst` must be valid for reads and writes of the `m x n` matrix with row
+/// stride `dst_rs` (elements `i * dst_rs + j`), and no other live reference
+/// or thread may access those elements during the call.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn gemm_raw<T: Scalar>(
+    dst: *mut T,
+    dst_rs: usize,
+    m: usize,
+    n: usize,
+    k: usize,
+    lhs: Op<'_, T>,
+    rhs: Op<'_, T>,
+    accumulate: bool,
+    par: Par,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let par = if m * n * k < PAR_MIN_MACS {
+        Par::Seq
+    } else {
+        par
+    };
+    // SAFETY: guaranteed by the caller (valid, exclusively owned elements).
+    let mut d = unsafe { MatMut::from_raw_parts_mut(dst, m, n, dst_rs as isize, 1) };
+    if k == 0 {
+        if !accumulate {
+            d.fill(T::ZERO);
+        }
+        return;
+    }
+    let beta = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
+    matmul(d, beta, view(lhs, m, k), view(rhs, k, n), T::ONE, par);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -19,8 +19,8 @@
 //! not allocate.
 
 use crate::error::check_len;
-use crate::gemm::{gemm, Op};
-use crate::par::{for_each, SyncPtr};
+use crate::gemm::{gemm, gemm_raw, Op};
+use crate::par::{for_each, for_sample_chunks, SyncPtr};
 use crate::{Result, Scalar};
 use faer::Par;
 
@@ -52,6 +52,9 @@ fn copy_row<T: Copy>(dst: &mut [T], src: &[T]) {
         _ => dst.copy_from_slice(src),
     }
 }
+
+/// Columns (pixels) per chunk of a pointwise convolution's GEMM.
+const POINTWISE_COLS: usize = 4096;
 
 /// Number of samples per chunk so that `rows_per_sample` elements per sample fit the cap.
 fn chunk_samples(per_sample: usize, n: usize) -> usize {
@@ -130,25 +133,25 @@ fn im2col_row<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, r: usize, dst:
     }
 }
 
-/// Adjoint of [`im2col`]: `x[c][n0+n][..] += cols[..]` (scatter-add),
-/// parallel over channels.
-pub(crate) fn col2im_add<T: Scalar>(
-    cols: &[T],
-    g: &Geom,
-    n0: usize,
-    nc: usize,
-    x: &mut [T],
-    par: Par,
-) {
+/// Adjoint of [`im2col`]: `x[c][n0+n][..] = cols[..]` (scatter-add onto
+/// zeroed samples `n0..n0+nc`), parallel over channels.
+///
+/// # Safety
+/// `xp` must point to a buffer of at least `g.c * g.nt * g.h * g.w`
+/// elements whose samples `n0..n0+nc` (of every channel) nothing else
+/// accesses during the call.
+unsafe fn col2im<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, xp: SyncPtr<T>, par: Par) {
+    let hw = g.h * g.w;
     if s2_fast(g) {
-        return col2im_add_s2(cols, g, n0, nc, x, par);
+        // SAFETY: as for this function.
+        return unsafe { col2im_s2(cols, g, n0, nc, xp, par) };
     }
-    let (hw, ohw) = (g.h * g.w, g.ho * g.wo);
+    let ohw = g.ho * g.wo;
     let row_len = nc * ohw;
-    let xp = SyncPtr(x.as_mut_ptr());
     for_each(par, g.c, g.c * g.k * g.k * row_len, |ci| {
         // SAFETY: task ci owns samples n0..n0+nc of channel ci.
         let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
+        dst_all.fill(T::ZERO);
         for ky in 0..g.k {
             for kx in 0..g.k {
                 let row = ((ci * g.k + ky) * g.k + kx) * row_len;
@@ -253,17 +256,27 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
     });
 }
 
-/// [`col2im_add`] for stride 2 on even widths: the `k` rows of one
+/// [`col2im`] for stride 2 on even widths: the `k` rows of one
 /// `(c, ky)` that land on the same image row are summed into its padded
 /// even and odd halves, which are then added interleaved (see [`im2col_s2`]).
-fn col2im_add_s2<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, x: &mut [T], par: Par) {
+///
+/// # Safety
+/// As for [`col2im`].
+unsafe fn col2im_s2<T: Scalar>(
+    cols: &[T],
+    g: &Geom,
+    n0: usize,
+    nc: usize,
+    xp: SyncPtr<T>,
+    par: Par,
+) {
     let (hw, ohw, k) = (g.h * g.w, g.ho * g.wo, g.k);
     let (wo, row_len) = (g.wo, nc * ohw);
     let hl = wo + 2 * S2_PAD;
-    let xp = SyncPtr(x.as_mut_ptr());
     for_each(par, g.c, g.c * k * k * row_len, |ci| {
         // SAFETY: task ci owns samples n0..n0+nc of channel ci.
         let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
+        dst_all.fill(T::ZERO);
         T::with_scratch(2 * hl, |hbuf| {
             let (even, odd) = hbuf.split_at_mut(hl);
             for ky in 0..k {
@@ -309,8 +322,13 @@ const MAX_ROW: usize = 256;
 /// four `cols` entries that land on it, so the output is written once
 /// (no read-modify-write) and rows are read contiguously.
 /// `cols [(o*4+ky)*4+kx][nc*h*w]`, output `y [c][nt][2h][2w]` (samples n0..n0+nc).
+///
+/// # Safety
+/// `yp` must point to a buffer of at least `c * nt * 4 * h * w` elements,
+/// of which samples `n0..n0+nc` (of every channel) are not accessed by
+/// anything else during the call.
 #[allow(clippy::too_many_arguments)]
-fn col2im_k4s2p1<T: Scalar>(
+unsafe fn col2im_k4s2p1<T: Scalar>(
     cols: &[T],
     c: usize,
     nt: usize,
@@ -319,12 +337,11 @@ fn col2im_k4s2p1<T: Scalar>(
     n0: usize,
     nc: usize,
     bias: &[T],
-    y: &mut [T],
+    yp: SyncPtr<T>,
     par: Par,
 ) {
     let (hw, ohw) = (h * w, 4 * h * w);
     let row_len = nc * hw;
-    let yp = SyncPtr(y.as_mut_ptr());
     // (k, input offset) pairs feeding output phase 0 and 1
     const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
     for_each(par, c, 16 * c * row_len, |o| {
@@ -375,13 +392,6 @@ fn col2im_k4s2p1<T: Scalar>(
             }
         });
     });
-}
-
-/// Zeroes samples `n0..n0+nc` of a CNHW buffer with `c` channels and `hw` pixels.
-fn zero_samples<T: Scalar>(x: &mut [T], c: usize, nt: usize, hw: usize, n0: usize, nc: usize) {
-    for ci in 0..c {
-        x[(ci * nt + n0) * hw..(ci * nt + n0 + nc) * hw].fill(T::ZERO);
-    }
 }
 
 fn add_bias<T: Scalar>(y: &mut [T], bias: &[T], p: usize) {
@@ -594,39 +604,55 @@ impl<T: Scalar> Conv2d<T> {
         if self.output_side() {
             return self.forward_output_side(x, n, h, w, y, cols, par);
         }
+        let yp = SyncPtr(y.as_mut_ptr());
         if self.pointwise() {
-            gemm(
-                y,
-                n * ohw,
-                self.cout,
-                n * ohw,
-                self.cin,
-                Op::n(&self.weight, self.cin),
-                Op::n(x, n * h * w),
-                false,
-                par,
-            );
+            let cn = (POINTWISE_COLS / ohw).max(1);
+            for_sample_chunks(par, n, cn, 0, 0, cols, T::ZERO, |n0, nc, _, _, ip| {
+                // SAFETY: `y` holds cout * n * ohw elements (checked above);
+                // the cout x nc*ohw block at column n0*ohw is this chunk's.
+                unsafe {
+                    gemm_raw(
+                        yp.at(n0 * ohw),
+                        n * ohw,
+                        self.cout,
+                        nc * ohw,
+                        self.cin,
+                        Op::n(&self.weight, self.cin),
+                        Op::n(&x[n0 * ohw..], n * h * w),
+                        false,
+                        ip,
+                    )
+                };
+            });
         } else {
             let cn = chunk_samples(ckk * ohw, n);
-            grow(cols, ckk * cn * ohw);
-            let mut n0 = 0;
-            while n0 < n {
-                let nc = cn.min(n - n0);
-                let cols = &mut cols[..ckk * nc * ohw];
-                im2col(x, &g, n0, nc, cols, par);
-                gemm(
-                    &mut y[n0 * ohw..],
-                    n * ohw,
-                    self.cout,
-                    nc * ohw,
-                    ckk,
-                    Op::n(&self.weight, ckk),
-                    Op::n(cols, nc * ohw),
-                    false,
-                    par,
-                );
-                n0 += nc;
-            }
+            for_sample_chunks(
+                par,
+                n,
+                cn,
+                0,
+                ckk * cn * ohw,
+                cols,
+                T::ZERO,
+                |n0, nc, _, cols, ip| {
+                    let cols = &mut cols[..ckk * nc * ohw];
+                    im2col(x, &g, n0, nc, cols, ip);
+                    // SAFETY: as above.
+                    unsafe {
+                        gemm_raw(
+                            yp.at(n0 * ohw),
+                            n * ohw,
+                            self.cout,
+                            nc * ohw,
+                            ckk,
+                            Op::n(&self.weight, ckk),
+                            Op::n(cols, nc * ohw),
+                            false,
+                            ip,
+                        )
+                    };
+                },
+            );
         }
         add_bias(y, &self.bias, n * ohw);
         Ok(())
@@ -658,41 +684,55 @@ impl<T: Scalar> Conv2d<T> {
         if self.output_side() {
             return self.backward_input_output_side(dy, n, h, w, dx, cols, par);
         }
+        let dxp = SyncPtr(dx.as_mut_ptr());
         if self.pointwise() {
-            gemm(
-                dx,
-                n * ohw,
-                self.cin,
-                n * ohw,
-                self.cout,
-                Op::t(&self.weight, self.cin),
-                Op::n(dy, n * ohw),
-                false,
-                par,
-            );
+            let cn = (POINTWISE_COLS / ohw).max(1);
+            for_sample_chunks(par, n, cn, 0, 0, cols, T::ZERO, |n0, nc, _, _, ip| {
+                // SAFETY: `dx` holds cin * n * hw elements (checked above);
+                // the cin x nc*hw block at column n0*hw is this chunk's.
+                unsafe {
+                    gemm_raw(
+                        dxp.at(n0 * ohw),
+                        n * ohw,
+                        self.cin,
+                        nc * ohw,
+                        self.cout,
+                        Op::t(&self.weight, self.cin),
+                        Op::n(&dy[n0 * ohw..], n * ohw),
+                        false,
+                        ip,
+                    )
+                };
+            });
             return Ok(());
         }
         let cn = chunk_samples(ckk * ohw, n);
-        grow(cols, ckk * cn * ohw);
-        let mut n0 = 0;
-        while n0 < n {
-            let nc = cn.min(n - n0);
-            let cols = &mut cols[..ckk * nc * ohw];
-            gemm(
-                cols,
-                nc * ohw,
-                ckk,
-                nc * ohw,
-                self.cout,
-                Op::t(&self.weight, ckk),
-                Op::n(&dy[n0 * ohw..], n * ohw),
-                false,
-                par,
-            );
-            zero_samples(dx, self.cin, n, h * w, n0, nc);
-            col2im_add(cols, &g, n0, nc, dx, par);
-            n0 += nc;
-        }
+        for_sample_chunks(
+            par,
+            n,
+            cn,
+            0,
+            ckk * cn * ohw,
+            cols,
+            T::ZERO,
+            |n0, nc, _, cols, ip| {
+                let cols = &mut cols[..ckk * nc * ohw];
+                gemm(
+                    cols,
+                    nc * ohw,
+                    ckk,
+                    nc * ohw,
+                    self.cout,
+                    Op::t(&self.weight, ckk),
+                    Op::n(&dy[n0 * ohw..], n * ohw),
+                    false,
+                    ip,
+                );
+                // SAFETY: `dx` holds cin * n * hw elements and this chunk owns
+                // its samples n0..n0+nc.
+                unsafe { col2im(cols, &g, n0, nc, dxp, ip) };
+            },
+        );
         Ok(())
     }
 
@@ -859,44 +899,51 @@ impl<T: Scalar> Conv2d<T> {
         let okk = self.cout * k * k;
         let wlen = okk * self.cin;
         let cn = chunk_samples(okk * hw, n);
-        grow(cols, wlen + okk * cn * hw);
-        let (wr, t) = cols.split_at_mut(wlen);
-        self.permuted_weights(false, wr);
-        let mut n0 = 0;
-        while n0 < n {
-            let nc = cn.min(n - n0);
-            let t = &mut t[..okk * nc * hw];
-            gemm(
-                t,
-                nc * hw,
-                okk,
-                nc * hw,
-                self.cin,
-                Op::n(wr, self.cin),
-                Op::n(&x[n0 * hw..], n * hw),
-                false,
-                par,
-            );
-            let (t, yp) = (&*t, SyncPtr(y.as_mut_ptr()));
-            for_each(par, self.cout, okk * nc * hw, |o| {
-                // SAFETY: task o owns samples n0..n0+nc of output channel o.
-                let dst = unsafe { yp.slice((o * n + n0) * hw, nc * hw) };
-                dst.fill(self.bias[o]);
-                for s in 0..nc {
-                    for ky in 0..k {
-                        for kx in 0..k {
-                            let row = &t[((o * k + ky) * k + kx) * nc * hw + s * hw..][..hw];
-                            let (dy, dx) = (
-                                ky as isize - self.pad as isize,
-                                kx as isize - self.pad as isize,
-                            );
-                            shift_add(row, &mut dst[s * hw..(s + 1) * hw], h, w, dy, dx);
+        grow(cols, wlen);
+        self.permuted_weights(false, &mut cols[..wlen]);
+        let yp = SyncPtr(y.as_mut_ptr());
+        for_sample_chunks(
+            par,
+            n,
+            cn,
+            wlen,
+            okk * cn * hw,
+            cols,
+            T::ZERO,
+            |n0, nc, wr, t, ip| {
+                let t = &mut t[..okk * nc * hw];
+                gemm(
+                    t,
+                    nc * hw,
+                    okk,
+                    nc * hw,
+                    self.cin,
+                    Op::n(wr, self.cin),
+                    Op::n(&x[n0 * hw..], n * hw),
+                    false,
+                    ip,
+                );
+                let t = &*t;
+                for_each(ip, self.cout, okk * nc * hw, |o| {
+                    // SAFETY: task o owns samples n0..n0+nc of output channel o
+                    // (`y` holds cout * n * hw elements, checked by the caller).
+                    let dst = unsafe { yp.slice((o * n + n0) * hw, nc * hw) };
+                    dst.fill(self.bias[o]);
+                    for s in 0..nc {
+                        for ky in 0..k {
+                            for kx in 0..k {
+                                let row = &t[((o * k + ky) * k + kx) * nc * hw + s * hw..][..hw];
+                                let (dy, dx) = (
+                                    ky as isize - self.pad as isize,
+                                    kx as isize - self.pad as isize,
+                                );
+                                shift_add(row, &mut dst[s * hw..(s + 1) * hw], h, w, dy, dx);
+                            }
                         }
                     }
-                }
-            });
-            n0 += nc;
-        }
+                });
+            },
+        );
         Ok(())
     }
 
@@ -915,28 +962,38 @@ impl<T: Scalar> Conv2d<T> {
         let okk = self.cout * k * k;
         let wlen = okk * self.cin;
         let cn = chunk_samples(okk * hw, n);
-        grow(cols, wlen + okk * cn * hw);
-        let (wf, c2) = cols.split_at_mut(wlen);
-        self.permuted_weights(true, wf);
+        grow(cols, wlen);
+        self.permuted_weights(true, &mut cols[..wlen]);
         let g = self.grad_geom(n, h, w);
-        let mut n0 = 0;
-        while n0 < n {
-            let nc = cn.min(n - n0);
-            let c2 = &mut c2[..okk * nc * hw];
-            im2col(dy, &g, n0, nc, c2, par);
-            gemm(
-                &mut dx[n0 * hw..],
-                n * hw,
-                self.cin,
-                nc * hw,
-                okk,
-                Op::n(wf, okk),
-                Op::n(c2, nc * hw),
-                false,
-                par,
-            );
-            n0 += nc;
-        }
+        let dxp = SyncPtr(dx.as_mut_ptr());
+        for_sample_chunks(
+            par,
+            n,
+            cn,
+            wlen,
+            okk * cn * hw,
+            cols,
+            T::ZERO,
+            |n0, nc, wf, c2, ip| {
+                let c2 = &mut c2[..okk * nc * hw];
+                im2col(dy, &g, n0, nc, c2, ip);
+                // SAFETY: `dx` holds cin * n * hw elements (checked by the
+                // caller); the cin x nc*hw block at column n0*hw is this chunk's.
+                unsafe {
+                    gemm_raw(
+                        dxp.at(n0 * hw),
+                        n * hw,
+                        self.cin,
+                        nc * hw,
+                        okk,
+                        Op::n(wf, okk),
+                        Op::n(c2, nc * hw),
+                        false,
+                        ip,
+                    )
+                };
+            },
+        );
         Ok(())
     }
 
@@ -1070,6 +1127,36 @@ impl<T: Scalar> ConvTranspose2d<T> {
         let fast = self.k == 4 && self.stride == 2 && self.pad == 1 && w <= MAX_ROW;
         let okk = self.cout * self.k * self.k;
         let cn = chunk_samples(okk * hw, n);
+        if fast {
+            let yp = SyncPtr(y.as_mut_ptr());
+            for_sample_chunks(
+                par,
+                n,
+                cn,
+                0,
+                okk * cn * hw,
+                cols,
+                T::ZERO,
+                |n0, nc, _, cols, ip| {
+                    let cols = &mut cols[..okk * nc * hw];
+                    gemm(
+                        cols,
+                        nc * hw,
+                        okk,
+                        nc * hw,
+                        self.cin,
+                        Op::t(&self.weight, okk),
+                        Op::n(&x[n0 * hw..], n * hw),
+                        false,
+                        ip,
+                    );
+                    // SAFETY: `y` holds cout * n * 4hw elements (checked above)
+                    // and this chunk owns its samples n0..n0+nc.
+                    unsafe { col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, yp, ip) };
+                },
+            );
+            return Ok(());
+        }
         grow(cols, okk * cn * hw);
         let mut n0 = 0;
         while n0 < n {
@@ -1086,17 +1173,11 @@ impl<T: Scalar> ConvTranspose2d<T> {
                 false,
                 par,
             );
-            if fast {
-                col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, y, par);
-            } else {
-                zero_samples(y, self.cout, n, g.h * g.w, n0, nc);
-                col2im_add(cols, &g, n0, nc, y, par);
-            }
+            // SAFETY: `y` holds cout * n * ho * wo elements (checked above).
+            unsafe { col2im(cols, &g, n0, nc, SyncPtr(y.as_mut_ptr()), par) };
             n0 += nc;
         }
-        if !fast {
-            add_bias(y, &self.bias, n * g.h * g.w);
-        }
+        add_bias(y, &self.bias, n * g.h * g.w);
         Ok(())
     }
 
@@ -1127,25 +1208,36 @@ impl<T: Scalar> ConvTranspose2d<T> {
         let hw = h * w;
         let okk = self.cout * self.k * self.k;
         let cn = chunk_samples(okk * hw, n);
-        grow(cols, okk * cn * hw);
-        let mut n0 = 0;
-        while n0 < n {
-            let nc = cn.min(n - n0);
-            let cols = &mut cols[..okk * nc * hw];
-            im2col(dy, &g, n0, nc, cols, par);
-            gemm(
-                &mut dx[n0 * hw..],
-                n * hw,
-                self.cin,
-                nc * hw,
-                okk,
-                Op::n(&self.weight, okk),
-                Op::n(cols, nc * hw),
-                false,
-                par,
-            );
-            n0 += nc;
-        }
+        let dxp = SyncPtr(dx.as_mut_ptr());
+        for_sample_chunks(
+            par,
+            n,
+            cn,
+            0,
+            okk * cn * hw,
+            cols,
+            T::ZERO,
+            |n0, nc, _, cols, ip| {
+                let cols = &mut cols[..okk * nc * hw];
+                im2col(dy, &g, n0, nc, cols, ip);
+                // SAFETY: `dx` holds cin * n * hw elements (checked above); the
+                // cin x nc*hw matrix at column n0*hw with row stride n*hw lies
+                // inside it and is this chunk's own.
+                unsafe {
+                    gemm_raw(
+                        dxp.at(n0 * hw),
+                        n * hw,
+                        self.cin,
+                        nc * hw,
+                        okk,
+                        Op::n(&self.weight, okk),
+                        Op::n(cols, nc * hw),
+                        false,
+                        ip,
+                    )
+                };
+            },
+        );
         Ok(())
     }
 
