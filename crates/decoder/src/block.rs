@@ -82,8 +82,6 @@ pub struct ResBlockCache<T> {
     xhat6: Vec<T>,
     rstd6: Vec<T>,
     r6: Vec<T>,
-    xhat_s: Vec<T>,
-    rstd_s: Vec<T>,
     rs: Vec<T>,
     tmp: Vec<T>,
     g1: Vec<T>,
@@ -153,19 +151,23 @@ impl<T: Scalar> ResBlock<T> {
         let c = cache;
         c.ready = false;
         let (cin, mid, cout) = (self.cin, self.mid, self.cout);
-        // main path
+        // the two branches' input norms in one pass (same input, shared statistics)
         {
             let r0 = sized(&mut c.r0, cin * p);
-            self.norm0.forward_fused(
+            let rs = sized(&mut c.rs, cin * p);
+            self.norm0.forward_fused_pair(
+                &self.id_norm,
                 x,
                 p,
                 r0,
+                rs,
                 sized(&mut c.xhat0, cin * p),
                 sized(&mut c.rstd0, p),
                 true,
                 par,
             )?;
         }
+        // main path
         let h1 = sized(&mut c.tmp, mid * p);
         self.conv2
             .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
@@ -201,18 +203,6 @@ impl<T: Scalar> ResBlock<T> {
         self.conv8
             .forward(&c.r6[..mid * p2], n, ho, wo, out, &mut c.cols, par)?;
         // side path
-        {
-            let rs = sized(&mut c.rs, cin * p);
-            self.id_norm.forward_fused(
-                x,
-                p,
-                rs,
-                sized(&mut c.xhat_s, cin * p),
-                sized(&mut c.rstd_s, p),
-                true,
-                par,
-            )?;
-        }
         match self.kind {
             BlockKind::Up => {
                 let s2 = sized(&mut c.tmp, cout * p);
@@ -340,19 +330,6 @@ impl<T: Scalar> ResBlock<T> {
                 par,
             )?;
         }
-        // ReLU + norm0 -> dx
-        let gn = grads.as_deref_mut().map(|g| &mut g.norm0);
-        self.norm0.backward_fused(
-            &c.g1[..cin * p],
-            Some(&c.r0[..cin * p]),
-            &c.xhat0[..cin * p],
-            &c.rstd0[..p],
-            p,
-            dx,
-            false,
-            gn,
-            par,
-        )?;
         // side path: gradient at the skip conv's output
         let ds: &[T] = match self.kind {
             BlockKind::Up => {
@@ -377,17 +354,24 @@ impl<T: Scalar> ResBlock<T> {
                 par,
             )?;
         }
-        // ReLU + id norm, added into dx
-        let gn = grads.map(|g| &mut g.id_norm);
-        self.id_norm.backward_fused(
+        // ReLU + norm0 (main) and ReLU + id norm (side) -> dx, in one pass
+        let (gn0, gns) = match grads {
+            Some(g) => (Some(&mut g.norm0), Some(&mut g.id_norm)),
+            None => (None, None),
+        };
+        self.norm0.backward_fused_pair(
+            &self.id_norm,
+            &c.g1[..cin * p],
+            Some(&c.r0[..cin * p]),
             &c.g2[..cin * p],
             Some(&c.rs[..cin * p]),
-            &c.xhat_s[..cin * p],
-            &c.rstd_s[..p],
+            &c.xhat0[..cin * p],
+            &c.rstd0[..p],
             p,
             dx,
-            true,
-            gn,
+            false,
+            gn0,
+            gns,
             par,
         )?;
         Ok(())

@@ -1360,20 +1360,77 @@ impl<T: Scalar> LayerNorm<T> {
         relu: bool,
         par: Par,
     ) -> Result<()> {
+        check_len("layer-norm output", self.c * p, y.len())?;
+        let outs = [(self, SyncPtr(y.as_mut_ptr()))];
+        self.forward_impl(x, p, &outs, xhat, rstd, relu, par)
+    }
+
+    /// Two norms of the same input in one pass (the two branches of a
+    /// residual block): the statistics, `xhat` and `rstd` are shared, `y`
+    /// gets `self`'s scale and shift and `y2` those of `other` (which must
+    /// have the same channels and `eps`), each optionally through a ReLU.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_fused_pair(
+        &self,
+        other: &LayerNorm<T>,
+        x: &[T],
+        p: usize,
+        y: &mut [T],
+        y2: &mut [T],
+        xhat: &mut [T],
+        rstd: &mut [T],
+        relu: bool,
+        par: Par,
+    ) -> Result<()> {
+        self.check_pair(other)?;
+        check_len("layer-norm output", self.c * p, y.len())?;
+        check_len("layer-norm second output", self.c * p, y2.len())?;
+        let outs = [
+            (self, SyncPtr(y.as_mut_ptr())),
+            (other, SyncPtr(y2.as_mut_ptr())),
+        ];
+        self.forward_impl(x, p, &outs, xhat, rstd, relu, par)
+    }
+
+    fn check_pair(&self, other: &LayerNorm<T>) -> Result<()> {
+        check_len("paired layer-norm channels", self.c, other.c)?;
+        check_len("paired layer-norm gamma", self.c, other.gamma.len())?;
+        check_len("paired layer-norm beta", self.c, other.beta.len())?;
+        if self.eps != other.eps {
+            return Err(crate::Error::Config(format!(
+                "paired layer norms with different eps ({} and {})",
+                self.eps, other.eps
+            )));
+        }
+        Ok(())
+    }
+
+    /// Shared forward: every `(norm, y)` of `outs` has `y` valid for
+    /// `c * p` elements (checked by the callers).
+    #[allow(clippy::too_many_arguments)]
+    fn forward_impl(
+        &self,
+        x: &[T],
+        p: usize,
+        outs: &[(&LayerNorm<T>, SyncPtr<T>)],
+        xhat: &mut [T],
+        rstd: &mut [T],
+        relu: bool,
+        par: Par,
+    ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm input", c * p, x.len())?;
-        check_len("layer-norm output", c * p, y.len())?;
         check_len("layer-norm xhat cache", c * p, xhat.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
+        for (m, _) in outs {
+            check_len("layer-norm gamma", c, m.gamma.len())?;
+            check_len("layer-norm beta", c, m.beta.len())?;
+        }
         let inv_c = T::from_f64(1.0 / c as f64);
         let eps = T::from_f64(self.eps);
         let pb = norm_block(c);
         let nb = p.div_ceil(pb);
-        let (yp, xp, rp) = (
-            SyncPtr(y.as_mut_ptr()),
-            SyncPtr(xhat.as_mut_ptr()),
-            SyncPtr(rstd.as_mut_ptr()),
-        );
+        let (xp, rp) = (SyncPtr(xhat.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
         for_each(par, nb, c * p, |b| {
             let p0 = b * pb;
             let len = pb.min(p - p0);
@@ -1383,16 +1440,12 @@ impl<T: Scalar> LayerNorm<T> {
             // CNHW buffer are a power-of-two stride apart and would thrash
             // the caches across the passes below.
             T::with_scratch(c * len, |buf| {
-                for ci in 0..c {
-                    copy_row(
-                        &mut buf[ci * len..(ci + 1) * len],
-                        &x[ci * p + p0..ci * p + p0 + len],
-                    );
-                }
                 let mut mean = [T::ZERO; MAX_BLOCK];
                 let mean = &mut mean[..len];
-                for row in buf.chunks_exact(len) {
-                    for (m, &v) in mean.iter_mut().zip(row) {
+                for (ci, row) in buf.chunks_exact_mut(len).enumerate() {
+                    let src = &x[ci * p + p0..ci * p + p0 + len];
+                    for ((d, m), &v) in row.iter_mut().zip(mean.iter_mut()).zip(src) {
+                        *d = v;
                         *m += v;
                     }
                 }
@@ -1410,20 +1463,26 @@ impl<T: Scalar> LayerNorm<T> {
                     *s = T::ONE / (*s * inv_c + eps).sqrt_s();
                 }
                 for (ci, row) in buf.chunks_exact(len).enumerate() {
-                    let (g, bt) = (self.gamma[ci], self.beta[ci]);
+                    // SAFETY: block b owns columns [p0, p0 + len) of every row.
                     let xh = unsafe { xp.slice(ci * p + p0, len) };
-                    let yy = unsafe { yp.slice(ci * p + p0, len) };
-                    for ((((d, o), &v), &m), &r) in xh
-                        .iter_mut()
-                        .zip(yy.iter_mut())
-                        .zip(row)
-                        .zip(mean.iter())
-                        .zip(rs.iter())
+                    for ((d, &v), (&m, &r)) in
+                        xh.iter_mut().zip(row).zip(mean.iter().zip(rs.iter()))
                     {
-                        let xv = (v - m) * r;
-                        *d = xv;
-                        let val = xv * g + bt;
-                        *o = if relu { val.max_s(T::ZERO) } else { val };
+                        *d = (v - m) * r;
+                    }
+                    for (norm, yp) in outs {
+                        let (g, bt) = (norm.gamma[ci], norm.beta[ci]);
+                        // SAFETY: as above (every output holds c * p elements).
+                        let yy = unsafe { yp.slice(ci * p + p0, len) };
+                        if relu {
+                            for (o, &xv) in yy.iter_mut().zip(xh.iter()) {
+                                *o = (xv * g + bt).max_s(T::ZERO);
+                            }
+                        } else {
+                            for (o, &xv) in yy.iter_mut().zip(xh.iter()) {
+                                *o = xv * g + bt;
+                            }
+                        }
                     }
                 }
             });
@@ -1465,45 +1524,83 @@ impl<T: Scalar> LayerNorm<T> {
         grad: Option<&mut LayerNorm<T>>,
         par: Par,
     ) -> Result<()> {
+        let branch = LnBranch {
+            norm: self,
+            dy,
+            relu_out,
+            grad,
+        };
+        self.backward_impl(&mut [branch], xhat, rstd, p, dx, accumulate, par)
+    }
+
+    /// Backward of [`LayerNorm::forward_fused_pair`]: the input gradient of
+    /// both branches (upstream `dy` through `self`, `dy2` through `other`,
+    /// each masked by its ReLU output when given) in one pass, written (or
+    /// with `accumulate` added) to `dx`; with `grad`/`grad2` the branches'
+    /// gamma/beta gradients are accumulated.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_fused_pair(
+        &self,
+        other: &LayerNorm<T>,
+        dy: &[T],
+        relu_out: Option<&[T]>,
+        dy2: &[T],
+        relu_out2: Option<&[T]>,
+        xhat: &[T],
+        rstd: &[T],
+        p: usize,
+        dx: &mut [T],
+        accumulate: bool,
+        grad: Option<&mut LayerNorm<T>>,
+        grad2: Option<&mut LayerNorm<T>>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_pair(other)?;
+        let mut branches = [
+            LnBranch {
+                norm: self,
+                dy,
+                relu_out,
+                grad,
+            },
+            LnBranch {
+                norm: other,
+                dy: dy2,
+                relu_out: relu_out2,
+                grad: grad2,
+            },
+        ];
+        self.backward_impl(&mut branches, xhat, rstd, p, dx, accumulate, par)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_impl(
+        &self,
+        branches: &mut [LnBranch<'_, T>],
+        xhat: &[T],
+        rstd: &[T],
+        p: usize,
+        dx: &mut [T],
+        accumulate: bool,
+        par: Par,
+    ) -> Result<()> {
         let c = self.c;
-        check_len("layer-norm output grad", c * p, dy.len())?;
         check_len("layer-norm xhat cache", c * p, xhat.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
         check_len("layer-norm input grad", c * p, dx.len())?;
-        if let Some(r) = relu_out {
-            check_len("relu output cache", c * p, r.len())?;
+        for br in branches.iter_mut() {
+            check_len("layer-norm output grad", c * p, br.dy.len())?;
+            check_len("layer-norm gamma", c, br.norm.gamma.len())?;
+            if let Some(r) = br.relu_out {
+                check_len("relu output cache", c * p, r.len())?;
+            }
+            if let Some(g) = br.grad.as_deref_mut() {
+                check_len("layer-norm gamma grad", c, g.gamma.len())?;
+                check_len("layer-norm beta grad", c, g.beta.len())?;
+                norm_param_grads(br.dy, br.relu_out, xhat, c, p, g, par);
+            }
         }
-        if let Some(g) = grad {
-            check_len("layer-norm gamma grad", c, g.gamma.len())?;
-            check_len("layer-norm beta grad", c, g.beta.len())?;
-            let (gp, bp) = (SyncPtr(g.gamma.as_mut_ptr()), SyncPtr(g.beta.as_mut_ptr()));
-            for_each(par, c, c * p, |ci| {
-                let (mut sg, mut sb) = (0.0f64, 0.0f64);
-                let row = &xhat[ci * p..(ci + 1) * p];
-                match relu_out {
-                    Some(r) => {
-                        let rr = &r[ci * p..(ci + 1) * p];
-                        for ((&d, &xv), &rv) in dy[ci * p..(ci + 1) * p].iter().zip(row).zip(rr) {
-                            if rv > T::ZERO {
-                                sg += (d * xv).to_f64();
-                                sb += d.to_f64();
-                            }
-                        }
-                    }
-                    None => {
-                        for (&d, &xv) in dy[ci * p..(ci + 1) * p].iter().zip(row) {
-                            sg += (d * xv).to_f64();
-                            sb += d.to_f64();
-                        }
-                    }
-                }
-                // SAFETY: task ci owns element ci.
-                unsafe {
-                    gp.slice(ci, 1)[0] += T::from_f64(sg);
-                    bp.slice(ci, 1)[0] += T::from_f64(sb);
-                }
-            });
-        }
+        let branches = &*branches;
         let inv_c = T::from_f64(1.0 / c as f64);
         let pb = norm_block(c);
         let nb = p.div_ceil(pb);
@@ -1514,28 +1611,44 @@ impl<T: Scalar> LayerNorm<T> {
             let mut s1 = [T::ZERO; MAX_BLOCK];
             let mut s2 = [T::ZERO; MAX_BLOCK];
             let (s1, s2) = (&mut s1[..len], &mut s2[..len]);
-            // Stage gamma * masked upstream and xhat of the block contiguously
-            // (see forward_fused), reading every global row once.
+            // Stage gamma * masked upstream (summed over the branches) and
+            // xhat of the block contiguously (see forward_impl), reading
+            // every global row once.
             T::with_scratch(2 * c * len, |buf| {
                 let (gbuf, xbuf) = buf.split_at_mut(c * len);
-                for ci in 0..c {
-                    let g = self.gamma[ci];
-                    let d = &dy[ci * p + p0..ci * p + p0 + len];
-                    let grow_ = &mut gbuf[ci * len..(ci + 1) * len];
-                    match relu_out {
-                        Some(r) => {
-                            let rr = &r[ci * p + p0..ci * p + p0 + len];
-                            for ((o, &dv), &rv) in grow_.iter_mut().zip(d).zip(rr) {
-                                *o = if rv > T::ZERO { dv * g } else { T::ZERO };
+                for (ci, (grow_, xrow)) in gbuf
+                    .chunks_exact_mut(len)
+                    .zip(xbuf.chunks_exact_mut(len))
+                    .enumerate()
+                {
+                    for (k, br) in branches.iter().enumerate() {
+                        let g = br.norm.gamma[ci];
+                        let d = &br.dy[ci * p + p0..ci * p + p0 + len];
+                        match (br.relu_out, k) {
+                            (Some(r), 0) => {
+                                let rr = &r[ci * p + p0..ci * p + p0 + len];
+                                for ((o, &dv), &rv) in grow_.iter_mut().zip(d).zip(rr) {
+                                    *o = if rv > T::ZERO { dv * g } else { T::ZERO };
+                                }
                             }
-                        }
-                        None => {
-                            for (o, &dv) in grow_.iter_mut().zip(d) {
-                                *o = dv * g;
+                            (Some(r), _) => {
+                                let rr = &r[ci * p + p0..ci * p + p0 + len];
+                                for ((o, &dv), &rv) in grow_.iter_mut().zip(d).zip(rr) {
+                                    *o += if rv > T::ZERO { dv * g } else { T::ZERO };
+                                }
+                            }
+                            (None, 0) => {
+                                for (o, &dv) in grow_.iter_mut().zip(d) {
+                                    *o = dv * g;
+                                }
+                            }
+                            (None, _) => {
+                                for (o, &dv) in grow_.iter_mut().zip(d) {
+                                    *o += dv * g;
+                                }
                             }
                         }
                     }
-                    let xrow = &mut xbuf[ci * len..(ci + 1) * len];
                     copy_row(xrow, &xhat[ci * p + p0..ci * p + p0 + len]);
                     for (((a, bb), &xv), &gv) in s1
                         .iter_mut()
@@ -1552,11 +1665,11 @@ impl<T: Scalar> LayerNorm<T> {
                     *bb *= inv_c;
                 }
                 let rs = &rstd[p0..p0 + len];
-                for ci in 0..c {
-                    let (grow_, xrow) = (
-                        &gbuf[ci * len..(ci + 1) * len],
-                        &xbuf[ci * len..(ci + 1) * len],
-                    );
+                for (ci, (grow_, xrow)) in gbuf
+                    .chunks_exact(len)
+                    .zip(xbuf.chunks_exact(len))
+                    .enumerate()
+                {
                     // SAFETY: block b owns columns [p0, p0 + len) of every row.
                     let o = unsafe { dxp.slice(ci * p + p0, len) };
                     let it = o
@@ -1604,6 +1717,62 @@ impl<T: Scalar> LayerNorm<T> {
         }
         Ok(())
     }
+}
+
+/// One branch of a (paired) layer-norm backward.
+struct LnBranch<'a, T> {
+    norm: &'a LayerNorm<T>,
+    dy: &'a [T],
+    relu_out: Option<&'a [T]>,
+    grad: Option<&'a mut LayerNorm<T>>,
+}
+
+/// Accumulates `grad.gamma += sum_p dy' xhat` and `grad.beta += sum_p dy'`
+/// with `dy'` = `dy` masked by `relu_out > 0` (when given), parallel over
+/// channels, summed in `f64` with eight interleaved partial sums per
+/// channel (a fixed order: deterministic whatever the thread count).
+fn norm_param_grads<T: Scalar>(
+    dy: &[T],
+    relu_out: Option<&[T]>,
+    xhat: &[T],
+    c: usize,
+    p: usize,
+    grad: &mut LayerNorm<T>,
+    par: Par,
+) {
+    const L: usize = 8;
+    let (gp, bp) = (
+        SyncPtr(grad.gamma.as_mut_ptr()),
+        SyncPtr(grad.beta.as_mut_ptr()),
+    );
+    for_each(par, c, c * p, |ci| {
+        let d = &dy[ci * p..(ci + 1) * p];
+        let xr = &xhat[ci * p..(ci + 1) * p];
+        let (mut sg, mut sb) = ([0.0f64; L], [0.0f64; L]);
+        let mut add = |l: usize, m: T, xv: T| {
+            sg[l] += (m * xv).to_f64();
+            sb[l] += m.to_f64();
+        };
+        match relu_out {
+            Some(r) => {
+                let rr = &r[ci * p..(ci + 1) * p];
+                for (i, ((&dv, &xv), &rv)) in d.iter().zip(xr).zip(rr).enumerate() {
+                    add(i % L, if rv > T::ZERO { dv } else { T::ZERO }, xv);
+                }
+            }
+            None => {
+                for (i, (&dv, &xv)) in d.iter().zip(xr).enumerate() {
+                    add(i % L, dv, xv);
+                }
+            }
+        }
+        let (tg, tb) = (sg.iter().sum::<f64>(), sb.iter().sum::<f64>());
+        // SAFETY: task ci owns element ci (both vectors hold c elements).
+        unsafe {
+            gp.slice(ci, 1)[0] += T::from_f64(tg);
+            bp.slice(ci, 1)[0] += T::from_f64(tb);
+        }
+    });
 }
 
 /// ReLU in place: `x = max(x, 0)`.

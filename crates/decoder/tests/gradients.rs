@@ -316,6 +316,80 @@ fn fd_layer_norm() {
     });
 }
 
+/// Two norms of one input (the residual block's branches) through ReLUs.
+#[derive(Clone)]
+struct LnPair(LayerNorm<f64>, LayerNorm<f64>);
+impl Params for LnPair {
+    fn params(&mut self) -> Vec<TensorMut<'_, f64>> {
+        let mut v = vec![];
+        self.0.push_tensors_mut("a.", &mut v);
+        self.1.push_tensors_mut("b.", &mut v);
+        v
+    }
+}
+
+#[test]
+fn fd_layer_norm_pair() {
+    run("paired layer norm + relu (shared stats)", 256, |rng| {
+        let (c, p) = (2 + rng.below(5), 1 + rng.below(10));
+        let mut m = LnPair(LayerNorm::new(c), LayerNorm::new(c));
+        m.randomize(rng);
+        let x = randv(rng, c * p, 1.5);
+        let (g1, g2) = (randv(rng, c * p, 1.0), randv(rng, c * p, 1.0));
+        let fwd = |m: &LnPair, x: &[f64]| {
+            let (mut y1, mut y2) = (vec![0.0; c * p], vec![0.0; c * p]);
+            let (mut xh, mut r) = (vec![0.0; c * p], vec![0.0; p]);
+            m.0.forward_fused_pair(
+                &m.1,
+                x,
+                p,
+                &mut y1,
+                &mut y2,
+                &mut xh,
+                &mut r,
+                true,
+                Par::Seq,
+            )
+            .unwrap();
+            (y1, y2, xh, r)
+        };
+        let loss = |m: &LnPair, x: &[f64]| {
+            let (y1, y2, _, _) = fwd(m, x);
+            dot(&y1, &g1) + dot(&y2, &g2)
+        };
+        let (y1, y2, xh, r) = fwd(&m, &x);
+        // the pair is the two single norms
+        for (norm, y) in [(&m.0, &y1), (&m.1, &y2)] {
+            let (mut ys, mut xs, mut rs) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
+            norm.forward_fused(&x, p, &mut ys, &mut xs, &mut rs, true, Par::Seq)
+                .unwrap();
+            assert_eq!((&ys, &xs, &rs), (y, &xh, &r));
+        }
+        let mut dx = vec![0.0; c * p];
+        let mut gm = zeros_like(&m);
+        {
+            let LnPair(ga, gb) = &mut gm;
+            m.0.backward_fused_pair(
+                &m.1,
+                &g1,
+                Some(&y1),
+                &g2,
+                Some(&y2),
+                &xh,
+                &r,
+                p,
+                &mut dx,
+                false,
+                Some(ga),
+                Some(gb),
+                Par::Seq,
+            )
+            .unwrap();
+        }
+        check(&m, &x, rng, &loss, &(dx, Some(gm)))
+    });
+}
+
 #[test]
 fn fd_parameter_free_layers() {
     // ReLU, nearest x2 upsampling, global average pooling (no parameters).
