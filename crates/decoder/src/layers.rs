@@ -314,6 +314,116 @@ unsafe fn col2im_s2<T: Scalar>(
     });
 }
 
+/// `(kernel index, input offset)` pairs of a 4x4 / stride 2 / pad 1
+/// transposed convolution feeding output phase 0 and 1 (along one axis):
+/// output `2m + a` receives input `m + offset` through kernel index `k`.
+const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
+
+/// Input pixels (`n * h * w`) from which the 4x4/s2/p1 transposed conv
+/// forward runs by phases ([`ConvTranspose2d`]); below, the weight
+/// permutation it needs costs more than it saves.
+const PHASE_MIN_PIXELS: usize = 64;
+
+/// `dst[j] = src[j + dx]` (0 where `j + dx` is outside `0..w`), `dx` in
+/// `-1..=1`, through a zero-padded copy so that both copies have the fixed
+/// length `w` (`pad` holds at least `w + 2` elements, `pad[0] = pad[w+1] = 0`).
+#[inline(always)]
+fn shifted_copy<T: Copy>(dst: &mut [T], src: &[T], dx: isize, pad: &mut [T]) {
+    let w = dst.len();
+    if dx == 0 {
+        copy_row(dst, src);
+        return;
+    }
+    copy_row(&mut pad[1..w + 1], src);
+    let o = (1 + dx) as usize;
+    copy_row(dst, &pad[o..o + w]);
+}
+
+/// The GEMM operands of the phase-decomposed transposed conv: row
+/// `(ph * 4 + t) * c + i` of `xs` (`16 c` rows of `nc * h * w`) is input
+/// channel `i` (samples `n0..n0+nc` of `x [c][nt][h][w]`) shifted by tap
+/// `t = 2 ty + tx` of output phase `ph = 2 a + b` (offsets
+/// `TAPS[a][ty].1`, `TAPS[b][tx].1`), zero outside the image.
+#[allow(clippy::too_many_arguments)]
+fn phase_cols<T: Scalar>(
+    x: &[T],
+    c: usize,
+    nt: usize,
+    h: usize,
+    w: usize,
+    n0: usize,
+    nc: usize,
+    xs: &mut [T],
+    par: Par,
+) {
+    let (hw, m) = (h * w, nc * h * w);
+    let xp = SyncPtr(xs.as_mut_ptr());
+    for_each(par, 16 * c, 16 * c * m, |r| {
+        let (ph, t, i) = (r / (4 * c), (r / c) % 4, r % c);
+        let dy = TAPS[ph / 2][t / 2].1;
+        let dx = TAPS[ph % 2][t % 2].1;
+        // SAFETY: task r owns row r of `xs` (16 c rows of m).
+        let dst = unsafe { xp.slice(r * m, m) };
+        T::with_scratch(w + 2, |pad| {
+            pad.fill(T::ZERO);
+            for s in 0..nc {
+                let src = &x[(i * nt + n0 + s) * hw..][..hw];
+                for yy in 0..h {
+                    let d = &mut dst[s * hw + yy * w..][..w];
+                    let sy = yy as isize + dy;
+                    if sy < 0 || sy >= h as isize {
+                        d.fill(T::ZERO);
+                    } else {
+                        shifted_copy(d, &src[sy as usize * w..][..w], dx, pad);
+                    }
+                }
+            }
+        });
+    });
+}
+
+/// Writes the four phase planes `ps [(2a + b) * c + o][nc*h*w]` of a
+/// transposed conv, plus the bias, interleaved into samples `n0..n0+nc` of
+/// `y [c][nt][2h][2w]`: `y[o][s][2m + a][2j + b] = ps[2a + b][o][s][m][j] + bias[o]`.
+///
+/// # Safety
+/// `yp` must point to at least `c * nt * 4 * h * w` elements whose samples
+/// `n0..n0+nc` nothing else accesses during the call.
+#[allow(clippy::too_many_arguments)]
+unsafe fn interleave_phases<T: Scalar>(
+    ps: &[T],
+    c: usize,
+    nt: usize,
+    h: usize,
+    w: usize,
+    n0: usize,
+    nc: usize,
+    bias: &[T],
+    yp: SyncPtr<T>,
+    par: Par,
+) {
+    let (hw, m) = (h * w, nc * h * w);
+    for_each(par, c, 4 * c * m, |o| {
+        // SAFETY: task o owns samples n0..n0+nc of output channel o.
+        let dst = unsafe { yp.slice((o * nt + n0) * 4 * hw, nc * 4 * hw) };
+        let bv = bias[o];
+        for s in 0..nc {
+            for yy in 0..h {
+                for a in 0..2 {
+                    let out = &mut dst[s * 4 * hw + (2 * yy + a) * 2 * w..][..2 * w];
+                    let off = s * hw + yy * w;
+                    let p0 = &ps[(2 * a * c + o) * m + off..][..w];
+                    let p1 = &ps[((2 * a + 1) * c + o) * m + off..][..w];
+                    for (pair, (&u, &v)) in out.chunks_exact_mut(2).zip(p0.iter().zip(p1)) {
+                        pair[0] = u + bv;
+                        pair[1] = v + bv;
+                    }
+                }
+            }
+        }
+    });
+}
+
 /// Longest input row of the specialised transposed-conv col2im.
 const MAX_ROW: usize = 256;
 
@@ -342,8 +452,6 @@ unsafe fn col2im_k4s2p1<T: Scalar>(
 ) {
     let (hw, ohw) = (h * w, 4 * h * w);
     let row_len = nc * hw;
-    // (k, input offset) pairs feeding output phase 0 and 1
-    const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
     for_each(par, c, 16 * c * row_len, |o| {
         // SAFETY: task o owns samples n0..n0+nc of output channel o.
         let dst = unsafe { yp.slice((o * nt + n0) * ohw, nc * ohw) };
@@ -1127,6 +1235,10 @@ impl<T: Scalar> ConvTranspose2d<T> {
         let fast = self.k == 4 && self.stride == 2 && self.pad == 1 && w <= MAX_ROW;
         let okk = self.cout * self.k * self.k;
         let cn = chunk_samples(okk * hw, n);
+        if fast && n * hw >= PHASE_MIN_PIXELS {
+            self.forward_phases(x, n, h, w, y, cols, par);
+            return Ok(());
+        }
         if fast {
             let yp = SyncPtr(y.as_mut_ptr());
             for_sample_chunks(
@@ -1179,6 +1291,75 @@ impl<T: Scalar> ConvTranspose2d<T> {
         }
         add_bias(y, &self.bias, n * g.h * g.w);
         Ok(())
+    }
+
+    /// Forward of the 4x4 / stride 2 / pad 1 case by output phases: output
+    /// pixel `(2m + a, 2j + b)` only sees the four kernel taps of phase
+    /// `(a, b)`, i.e. each phase plane is a 2x2 convolution of the input.
+    /// Per chunk of samples: the shifted inputs of all four phases
+    /// ([`phase_cols`], contiguous row copies), one GEMM per phase
+    /// (`cout x 4 cin` times `4 cin x pixels`, direct into a phase plane)
+    /// and one pass interleaving the planes into the output with the bias.
+    /// Compared to one GEMM to all `16 cout` kernel taps followed by a
+    /// gather, the GEMMs have four times the depth and a quarter of the
+    /// output, and the gather is gone. Shapes are checked by the caller.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_phases(
+        &self,
+        x: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        y: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) {
+        let (ci, co, hw) = (self.cin, self.cout, h * w);
+        let kd = 4 * ci;
+        let wlen = 16 * ci * co;
+        grow(cols, wlen);
+        // wp[(ph * co + o) * kd + t * ci + i] = W[i][o][ky][kx] for tap t of phase ph
+        for (r, row) in cols[..wlen].chunks_exact_mut(ci).enumerate() {
+            let (ph, o, t) = (r / (4 * co), (r / 4) % co, r % 4);
+            let ky = TAPS[ph / 2][t / 2].0;
+            let kx = TAPS[ph % 2][t % 2].0;
+            for (i, v) in row.iter_mut().enumerate() {
+                *v = self.weight[((i * co + o) * 4 + ky) * 4 + kx];
+            }
+        }
+        let per = (16 * ci + 4 * co) * hw;
+        let cn = chunk_samples(per, n);
+        let yp = SyncPtr(y.as_mut_ptr());
+        for_sample_chunks(
+            par,
+            n,
+            cn,
+            wlen,
+            per * cn,
+            cols,
+            T::ZERO,
+            |n0, nc, wp, buf, ip| {
+                let m = nc * hw;
+                let (xs, ps) = buf[..per * nc].split_at_mut(16 * ci * m);
+                phase_cols(x, ci, n, h, w, n0, nc, xs, ip);
+                for ph in 0..4 {
+                    gemm(
+                        &mut ps[ph * co * m..(ph + 1) * co * m],
+                        m,
+                        co,
+                        m,
+                        kd,
+                        Op::n(&wp[ph * co * kd..(ph + 1) * co * kd], kd),
+                        Op::n(&xs[ph * kd * m..(ph + 1) * kd * m], m),
+                        false,
+                        ip,
+                    );
+                }
+                // SAFETY: `y` holds cout * n * 4hw elements (checked by the
+                // caller) and this chunk owns its samples n0..n0+nc.
+                unsafe { interleave_phases(ps, co, n, h, w, n0, nc, &self.bias, yp, ip) };
+            },
+        );
     }
 
     /// Input VJP: `dx = W (im2col dy)` (overwrites `dx`).
@@ -1906,6 +2087,86 @@ pub fn cnhw_to_nchw<T: Copy>(src: &[T], n: usize, c: usize, hw: usize, dst: &mut
         for ci in 0..c {
             dst[(ni * c + ci) * hw..(ni * c + ci + 1) * hw]
                 .copy_from_slice(&src[(ci * n + ni) * hw..(ci * n + ni + 1) * hw]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The definition: `y[o][s][2iy - 1 + ky][2ix - 1 + kx] += W[i][o][ky][kx] x[i][s][iy][ix]`.
+    fn conv_transpose_naive(
+        m: &ConvTranspose2d<f64>,
+        x: &[f64],
+        n: usize,
+        h: usize,
+        w: usize,
+    ) -> Vec<f64> {
+        let (ho, wo) = m.out_hw(h, w);
+        let (ci, co, k) = (m.cin, m.cout, m.k);
+        let mut y = vec![0.0; co * n * ho * wo];
+        for o in 0..co {
+            for s in 0..n {
+                for v in &mut y[(o * n + s) * ho * wo..(o * n + s + 1) * ho * wo] {
+                    *v = m.bias[o];
+                }
+            }
+        }
+        for i in 0..ci {
+            for o in 0..co {
+                for s in 0..n {
+                    for iy in 0..h {
+                        for ix in 0..w {
+                            let xv = x[((i * n + s) * h + iy) * w + ix];
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let oy = (m.stride * iy + ky) as isize - m.pad as isize;
+                                    let ox = (m.stride * ix + kx) as isize - m.pad as isize;
+                                    if oy < 0 || ox < 0 || oy >= ho as isize || ox >= wo as isize {
+                                        continue;
+                                    }
+                                    y[((o * n + s) * ho + oy as usize) * wo + ox as usize] +=
+                                        m.weight[((i * co + o) * k + ky) * k + kx] * xv;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    /// Both forward paths of the 4x4/s2/p1 transposed conv (phases for
+    /// `n h w >= PHASE_MIN_PIXELS`, GEMM + gather below), sequential and on
+    /// two threads, against the definition.
+    #[test]
+    fn conv_transpose_phases_match_definition() {
+        let mut rng = Rng::new(7);
+        for case in 0..40 {
+            let (ci, co) = (1 + rng.below(5), 1 + rng.below(5));
+            let (n, h, w) = (1 + rng.below(4), 1 + rng.below(9), 1 + rng.below(9));
+            let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
+            for v in m.weight.iter_mut().chain(m.bias.iter_mut()) {
+                *v = rng.normal();
+            }
+            let x: Vec<f64> = (0..ci * n * h * w).map(|_| rng.normal()).collect();
+            let want = conv_transpose_naive(&m, &x, n, h, w);
+            for par in [Par::Seq, Par::rayon(2)] {
+                let mut y = vec![f64::NAN; want.len()];
+                m.forward(&x, n, h, w, &mut y, &mut vec![], par).unwrap();
+                let err = y
+                    .iter()
+                    .zip(&want)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                assert!(
+                    err < 1e-12,
+                    "case {case} ({ci} {co} {n} {h} {w}): error {err}"
+                );
+            }
         }
     }
 }

@@ -285,6 +285,39 @@ fn fd_conv_transpose2d() {
 }
 
 #[test]
+fn fd_conv_transpose2d_phases() {
+    // n * h * w >= 64: the forward runs by output phases (see layers.rs)
+    run("conv_transpose2d 4x4 s2 p1, phase path", 64, |rng| {
+        let (ci, co, n, h, w) = (
+            1 + rng.below(3),
+            1 + rng.below(3),
+            2 + rng.below(2),
+            6 + rng.below(4),
+            6 + rng.below(4),
+        );
+        let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
+        m.randomize(rng);
+        let (ho, wo) = m.out_hw(h, w);
+        let x = randv(rng, ci * n * h * w, 1.0);
+        let g = randv(rng, co * n * ho * wo, 1.0);
+        let loss = |m: &ConvTranspose2d<f64>, x: &[f64]| {
+            let mut y = vec![0.0; co * n * ho * wo];
+            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
+                .unwrap();
+            dot(&y, &g)
+        };
+        let mut dx = vec![0.0; x.len()];
+        let mut cols = vec![];
+        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
+            .unwrap();
+        let mut gm = zeros_like(&m);
+        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
+            .unwrap();
+        check(&m, &x, rng, &loss, &(dx, Some(gm)))
+    });
+}
+
+#[test]
 fn fd_layer_norm() {
     run("positional layer norm", 256, |rng| {
         let (c, p) = (2 + rng.below(5), 1 + rng.below(10)); // c = 1 is degenerate (output = beta)
