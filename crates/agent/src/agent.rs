@@ -6,7 +6,7 @@ use crate::error::{AgentError, Result};
 use crate::networks::{DecoderChannel, LatentDecoder, LatentEncoder};
 use aif_filtering::{
     integrate, Beliefs, ChannelTerm, Convention, DynamicsTerm, GenerativeModel, IdentityChannel,
-    UpdateRules,
+    Par, UpdateRules,
 };
 use aif_intentions::{BeliefLayout as L, BeliefView, PinholeAngles};
 use aif_precision::{
@@ -124,9 +124,12 @@ pub struct Agent {
     cue: Vec<f64>,
     proprioception: Vec<f64>,
     image: Vec<f64>,
+    image_ok: Vec<bool>,
     images_f32: Vec<f32>,
     latent: Vec<f32>,
     weights: Vec<f64>,
+    locate_scratch: Vec<usize>,
+    par: Par,
 }
 
 impl Agent {
@@ -180,11 +183,36 @@ impl Agent {
             cue: Vec::new(),
             proprioception: Vec::new(),
             image: Vec::new(),
+            image_ok: Vec::new(),
             images_f32: Vec::new(),
             latent: Vec::new(),
             weights: Vec::new(),
+            locate_scratch: Vec::new(),
+            par: Par::Seq,
             config,
-        })
+        }
+        .with_par(Par::rayon(0)))
+    }
+
+    /// The same agent with the given parallelism of its per-sample work
+    /// (sense conversion, errors, precisions and their derivatives; the
+    /// decoder's own GEMM parallelism is set on the decoder). Default:
+    /// `Par::rayon(0)`, one task per thread of the rayon pool current when
+    /// the agent was built. Results do not depend on it.
+    pub fn with_par(mut self, par: Par) -> Self {
+        self.set_par(par);
+        self
+    }
+
+    /// Sets the parallelism of the per-sample work (see [`with_par`](Self::with_par)).
+    pub fn set_par(&mut self, par: Par) {
+        self.par = par;
+        self.model.set_par(par);
+    }
+
+    /// The parallelism of the per-sample work.
+    pub fn par(&self) -> Par {
+        self.par
     }
 
     /// The configuration.
@@ -233,30 +261,88 @@ impl Agent {
 
     fn load_senses(&mut self, frames: &[SenseFrame<'_>]) -> Result<()> {
         let n = frames.len();
+        let len = self.image_len;
         self.cue.clear();
         self.proprioception.clear();
-        self.image.clear();
+        // The first agent with a bad sense, as a sequential check would find it.
+        let mut first_bad: Option<(usize, AgentError)> = None;
         for (b, f) in frames.iter().enumerate() {
-            if f.image.len() != self.image_len {
-                return Err(AgentError::DimensionMismatch {
-                    what: format!("image of agent {b}"),
-                    expected: self.image_len,
-                    found: f.image.len(),
-                });
+            if f.image.len() != len {
+                first_bad = Some((
+                    b,
+                    AgentError::DimensionMismatch {
+                        what: format!("image of agent {b}"),
+                        expected: len,
+                        found: f.image.len(),
+                    },
+                ));
+                break;
             }
-            if f.cue.iter().chain(&f.camera_deg).any(|v| !v.is_finite())
-                || f.image.iter().any(|v| !v.is_finite())
-            {
-                return Err(AgentError::NonFinite {
-                    what: format!("senses of agent {b}"),
-                });
+            if first_bad.is_none() && f.cue.iter().chain(&f.camera_deg).any(|v| !v.is_finite()) {
+                first_bad = Some((
+                    b,
+                    AgentError::NonFinite {
+                        what: format!("senses of agent {b}"),
+                    },
+                ));
             }
             self.cue.extend_from_slice(&f.cue);
             self.proprioception.extend_from_slice(&f.camera_deg);
-            self.image.extend(f.image.iter().map(|&v| v as f64));
+        }
+        if let Some((b, e @ AgentError::DimensionMismatch { .. })) = first_bad {
+            // Earlier agents may still have non-finite images.
+            let bad_image = frames[..b]
+                .iter()
+                .position(|f| f.image.iter().any(|v| !v.is_finite()));
+            return Err(match bad_image {
+                Some(i) => AgentError::NonFinite {
+                    what: format!("senses of agent {i}"),
+                },
+                None => e,
+            });
         }
         debug_assert_eq!(self.cue.len(), 3 * n);
-        Ok(())
+        // The images, to f64, split over the tasks (a finiteness flag per agent).
+        self.image.resize(n * len, 0.0);
+        self.image_ok.clear();
+        self.image_ok.resize(n, true);
+        let convert = |f: &SenseFrame<'_>, out: &mut [f64], ok: &mut bool| {
+            let mut acc = 0.0f32;
+            for (o, &v) in out.iter_mut().zip(f.image) {
+                *o = v as f64;
+                acc += v * 0.0;
+            }
+            *ok = acc == 0.0;
+        };
+        if self.par.degree() == 1 || n < 2 {
+            for ((f, out), ok) in frames
+                .iter()
+                .zip(self.image.chunks_exact_mut(len))
+                .zip(self.image_ok.iter_mut())
+            {
+                convert(f, out, ok);
+            }
+        } else {
+            use rayon::prelude::*;
+            let chunk = self.par.chunk(n);
+            frames
+                .par_chunks(chunk)
+                .zip(self.image.par_chunks_mut(chunk * len))
+                .zip(self.image_ok.par_chunks_mut(chunk))
+                .for_each(|((fs, out), ok)| {
+                    for ((f, out), ok) in fs.iter().zip(out.chunks_exact_mut(len)).zip(ok) {
+                        convert(f, out, ok);
+                    }
+                });
+        }
+        let bad_image = self.image_ok.iter().position(|ok| !ok);
+        match (first_bad, bad_image) {
+            (Some((b, e)), i) if i.is_none_or(|i| b < i) => Err(e),
+            (_, Some(i)) => Err(AgentError::NonFinite {
+                what: format!("senses of agent {i}"),
+            }),
+            _ => Ok(()),
+        }
     }
 
     /// Starts a trial for every agent of a new batch of `frames.len()`:
@@ -371,17 +457,31 @@ impl Agent {
         let e = &state.error[b * len..(b + 1) * len];
         let pi = &state.precision[b * cells..(b + 1) * cells];
         let s = &self.image[b * len..(b + 1) * len];
-        let mu = self.beliefs.order(b, 0);
         self.weights.resize(2 * cells, 0.0);
         self.rules.attention_weights(e, pi, 3, &mut self.weights);
-        let gated = self.gate.gate(mu, s, &self.weights, 2)?;
+        // Gate by d pi / d raw-sum: the scale off the floor, 0 on it (pi =
+        // max(raw, floor) is above the floor exactly where raw is).
+        let (scale, floor) = (self.gate.scale(), self.gate.floor());
+        for row in self.weights.chunks_exact_mut(cells) {
+            for (w, p) in row.iter_mut().zip(pi) {
+                *w = if *p > floor { scale * *w } else { 0.0 };
+            }
+        }
         let convention = self.config.convention;
-        let Some(g) =
-            self.salience
-                .centre_vjp(s, &gated, 2, CentreDerivative::for_convention(convention))
+        let Some(centre) = self
+            .salience
+            .locator()
+            .locate_with(s, &mut self.locate_scratch)
         else {
             return Ok([0.0; 2]); // nothing salient in view
         };
+        let mut g = [[0.0; 2]; 2];
+        self.salience.centre_vjp_at(
+            centre,
+            &self.weights,
+            CentreDerivative::for_convention(convention),
+            &mut g,
+        );
         let (tg, eg) = (&self.rules.trace_gain, &self.rules.error_gain);
         let w = self.config.channel_weights[2];
         let attention = [
@@ -395,7 +495,6 @@ impl Agent {
             // Exact: a_dot = -dF/da = (-dF/dr) . dr/da, with r moving in the
             // image as the camera turns (camera += dt a), per axis.
             Convention::Exact => {
-                let centre = self.salience.locator().locate(s).unwrap_or([0.0, 0.0]);
                 let f = self.pinhole.focal_px();
                 let (w_px, h_px) = (self.pinhole.width_px, self.pinhole.height_px);
                 let du = centre[0] * w_px / 2.0;

@@ -32,7 +32,10 @@ mod networks;
 mod standin;
 
 pub use agent::{generative_model, ActionMode, Agent, SenseFrame};
+pub use aif_filtering::Par;
 pub use config::{ActionConfig, AgentConfig};
 pub use error::{AgentError, Result};
-pub use networks::{DecoderChannel, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder};
+pub use networks::{
+    DecoderChannel, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder, DECODER_MAX_BATCH,
+};
 pub use standin::{CentroidEncoder, SoftSphereDecoder};

@@ -3,7 +3,36 @@
 
 use aif_decoder::{Decoder, DecoderWorkspace, Encoder, EncoderWorkspace, Par};
 use aif_filtering::{ComponentError, ComponentResult, SensoryChannel};
+use rayon::prelude::*;
 use std::ops::Range;
+
+/// Largest batch the visual channel passes to one decoder call: the model
+/// splits larger batches into sub-batches of this size (bounded activation
+/// memory whatever the number of agents stepped together).
+pub const DECODER_MAX_BATCH: usize = 512;
+
+/// `dst[i] = f(src[i])` for two equal-length buffers of `per_sample`-value
+/// samples, split over the tasks of `par` (elementwise: results do not
+/// depend on the split).
+pub(crate) fn par_map<S: Copy + Sync, D: Send>(
+    par: aif_filtering::Par,
+    per_sample: usize,
+    src: &[S],
+    dst: &mut [D],
+    f: impl Fn(S) -> D + Sync,
+) {
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &mut dst[..n]);
+    let batch = n / per_sample.max(1);
+    let chunk = par.chunk(batch.max(1)) * per_sample.max(1);
+    if par.degree() == 1 || batch < 2 {
+        dst.iter_mut().zip(src).for_each(|(d, &s)| *d = f(s));
+        return;
+    }
+    dst.par_chunks_mut(chunk)
+        .zip(src.par_chunks(chunk))
+        .for_each(|(d, s)| d.iter_mut().zip(s).for_each(|(d, &s)| *d = f(s)));
+}
 
 /// A latent -> image model with its input vector-Jacobian product (the VAE
 /// decoder, a small test network or an analytic stand-in).
@@ -104,12 +133,21 @@ impl LatentEncoder for NeuralEncoder {
 
 /// The visual channel: `g(mu) = decoder(mu[latent])`, a channel-first image
 /// of `cells = pixels` and `replicas = 3` colours. Converts the filtering
-/// layer's f64 to the network's f32 and back.
+/// layer's f64 to the network's f32 and back (split over the tasks of its
+/// [`Par`](aif_filtering::Par)).
+///
+/// Asks the model for sub-batches of at most [`DECODER_MAX_BATCH`]
+/// ([`SensoryChannel::max_batch`]); called with a larger batch anyway, it
+/// decodes it in sub-batches and re-decodes each earlier sub-batch before
+/// its VJP (same values, more work).
 pub struct DecoderChannel {
     decoder: Box<dyn LatentDecoder>,
     belief_dim: usize,
     latent: Range<usize>,
     replicas: usize,
+    par: aif_filtering::Par,
+    max_batch: usize,
+    batch: usize,
     z: Vec<f32>,
     image: Vec<f32>,
     upstream: Vec<f32>,
@@ -140,11 +178,20 @@ impl DecoderChannel {
             belief_dim,
             latent,
             replicas: 3,
+            par: aif_filtering::Par::Seq,
+            max_batch: DECODER_MAX_BATCH,
+            batch: 0,
             z: Vec::new(),
             image: Vec::new(),
             upstream: Vec::new(),
             grad_z: Vec::new(),
         })
+    }
+
+    /// The same channel with another largest decoder batch (at least 1).
+    pub fn with_max_batch(mut self, max_batch: usize) -> Self {
+        self.max_batch = max_batch.max(1);
+        self
     }
 }
 
@@ -158,20 +205,50 @@ impl SensoryChannel for DecoderChannel {
     fn replicas(&self) -> usize {
         self.replicas
     }
+    fn max_batch(&self) -> usize {
+        self.max_batch
+    }
+    fn set_par(&mut self, par: aif_filtering::Par) {
+        self.par = par;
+    }
     fn predict(&mut self, beliefs: &[f64], batch: usize, out: &mut [f64]) -> ComponentResult {
         let (n, l) = (self.belief_dim, self.latent.len());
+        let len = self.decoder.image_len();
+        if beliefs.len() < batch * n || out.len() < batch * len {
+            return Err(format!(
+                "decoder channel: {batch} samples need {} belief and {} output values, got {} and {}",
+                batch * n,
+                batch * len,
+                beliefs.len(),
+                out.len()
+            )
+            .into());
+        }
         self.z.clear();
         for b in 0..batch {
             let row = &beliefs[b * n..(b + 1) * n];
             self.z
                 .extend(row[self.latent.clone()].iter().map(|&v| v as f32));
         }
-        self.image.resize(batch * self.decoder.image_len(), 0.0);
-        self.decoder.decode(&self.z, batch, &mut self.image)?;
         debug_assert_eq!(self.z.len(), batch * l);
-        for (o, &v) in out.iter_mut().zip(&self.image) {
-            *o = v as f64;
+        let sub = self.max_batch.min(batch.max(1));
+        self.image.resize(sub * len, 0.0);
+        let mut start = 0;
+        while start < batch {
+            let end = (start + sub).min(batch);
+            let m = end - start;
+            self.decoder
+                .decode(&self.z[start * l..end * l], m, &mut self.image[..m * len])?;
+            par_map(
+                self.par,
+                len,
+                &self.image[..m * len],
+                &mut out[start * len..end * len],
+                |v| v as f64,
+            );
+            start = end;
         }
+        self.batch = batch;
         Ok(())
     }
     fn vjp(
@@ -182,11 +259,42 @@ impl SensoryChannel for DecoderChannel {
         out: &mut [f64],
     ) -> ComponentResult {
         let (n, l) = (self.belief_dim, self.latent.len());
-        self.upstream.clear();
-        self.upstream.extend(upstream.iter().map(|&v| v as f32));
+        let len = self.decoder.image_len();
+        if batch != self.batch || upstream.len() < batch * len || out.len() < batch * n {
+            return Err(format!(
+                "decoder channel: vjp of {batch} samples after a predict of {} (upstream {}, output {})",
+                self.batch,
+                upstream.len(),
+                out.len()
+            )
+            .into());
+        }
+        let sub = self.max_batch.min(batch.max(1));
+        self.upstream.resize(sub * len, 0.0);
         self.grad_z.resize(batch * l, 0.0);
-        self.decoder.decode_vjp(&self.upstream, &mut self.grad_z)?;
-        out.iter_mut().for_each(|v| *v = 0.0);
+        // The last sub-batch's activations are live; earlier ones are decoded again.
+        let count = batch.div_ceil(sub);
+        for k in (0..count).rev() {
+            let (start, end) = (k * sub, ((k + 1) * sub).min(batch));
+            let m = end - start;
+            if k + 1 != count {
+                self.image.resize(sub * len, 0.0);
+                self.decoder
+                    .decode(&self.z[start * l..end * l], m, &mut self.image[..m * len])?;
+            }
+            par_map(
+                self.par,
+                len,
+                &upstream[start * len..end * len],
+                &mut self.upstream[..m * len],
+                |v| v as f32,
+            );
+            self.decoder.decode_vjp(
+                &self.upstream[..m * len],
+                &mut self.grad_z[start * l..end * l],
+            )?;
+        }
+        out[..batch * n].iter_mut().for_each(|v| *v = 0.0);
         for b in 0..batch {
             for (k, j) in self.latent.clone().enumerate() {
                 out[b * n + j] = self.grad_z[b * l + k] as f64;

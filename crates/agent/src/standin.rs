@@ -48,7 +48,8 @@ impl LatentDecoder for SoftSphereDecoder {
     }
     fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
         let (s, n) = (self.size, self.size * self.size);
-        self.last_z = z.to_vec();
+        self.last_z.clear();
+        self.last_z.extend_from_slice(z);
         for b in 0..batch {
             let zb = &z[b * 8..(b + 1) * 8];
             let p = 1.0 / (1.0 + (-(self.presence_gain * zb[2] as f64)).exp());

@@ -72,6 +72,7 @@ mod error;
 mod generalized;
 mod identity;
 mod model;
+mod par;
 mod traits;
 
 pub use convention::{Convention, ErrorRule, TraceRule, UpdateRules, REFERENCE_CLIP};
@@ -81,4 +82,5 @@ pub use identity::IdentityChannel;
 pub use model::{
     integrate, integrate_action, ChannelState, ChannelTerm, DynamicsTerm, GenerativeModel,
 };
-pub use traits::{ComponentResult, Dynamics, Precision, SenseJacobian, SensoryChannel};
+pub use par::Par;
+pub use traits::{ComponentResult, Dynamics, Precision, Scratch, SenseJacobian, SensoryChannel};

@@ -2,9 +2,11 @@
 //! dynamics flows, and the belief and action updates that descend it.
 
 use crate::convention::UpdateRules;
-use crate::error::{check_finite, check_len, FilteringError, Result};
+use crate::error::{check_finite, check_len, ComponentError, FilteringError, Result};
 use crate::generalized::{shift, Beliefs};
-use crate::traits::{Dynamics, Precision, SenseJacobian, SensoryChannel};
+use crate::par::Par;
+use crate::traits::{Dynamics, Precision, Scratch, SenseJacobian, SensoryChannel};
+use rayon::prelude::*;
 
 /// One sensory channel of the model with its precision and weight.
 pub struct ChannelTerm {
@@ -45,20 +47,244 @@ struct ChannelBuffers {
     prediction: Vec<f64>,
     error: Vec<f64>,
     precision: Vec<f64>,
+    /// Likelihood upstream `alpha Pi e` of one sub-batch.
     upstream: Vec<f64>,
     vjp: Vec<f64>,
+    /// Attention terms of the belief update, per sample (`batch * dim`).
+    attention: Vec<f64>,
+    weights: Vec<f64>,
+    sense_grad: Vec<f64>,
+}
+
+/// What went wrong first in one task of a per-sample pass.
+enum PassFailure {
+    Precision { cell: usize, value: f64 },
+    Component(ComponentError),
+}
+
+/// Working memory of one task of the per-sample pass (one per thread).
+#[derive(Default)]
+struct TaskScratch {
+    precision: Scratch,
     weights: Vec<f64>,
     attention: Vec<f64>,
-    sense_grad: Vec<f64>,
+    /// First non-finite sense entry (flat index in the channel's batch).
+    sense_failure: Option<(usize, f64)>,
+    /// First non-finite prediction entry (flat index).
+    prediction_failure: Option<(usize, f64)>,
+    failure: Option<PassFailure>,
+}
+
+impl TaskScratch {
+    fn failed(&self) -> bool {
+        self.sense_failure.is_some() || self.prediction_failure.is_some() || self.failure.is_some()
+    }
 }
 
 #[derive(Default)]
 struct Workspace {
     mu0: Vec<f64>,
     channels: Vec<ChannelBuffers>,
+    tasks: Vec<TaskScratch>,
     flow: Vec<f64>,
     dyn_error: Vec<f64>,
     dyn_vjp: Vec<f64>,
+}
+
+/// The per-sample work of one channel for one task's samples: errors
+/// `e = s - g`, precisions (checked), and with update rules the likelihood
+/// upstream `alpha Pi e` and the attention terms of the belief update.
+struct Pass<'a> {
+    precision: &'a (dyn Precision + Send + Sync),
+    weight: f64,
+    dim: usize,
+    cells: usize,
+    replicas: usize,
+    rules: Option<&'a UpdateRules>,
+    attention: bool,
+}
+
+/// `sum_i 0 * x_i`: NaN iff some entry is not finite (vectorizes, no branch).
+#[inline]
+fn all_finite(x: &[f64]) -> bool {
+    x.iter().fold(0.0, |acc, v| acc + v * 0.0) == 0.0
+}
+
+impl Pass<'_> {
+    /// Samples `first..` (global index, for error reports); the slices hold
+    /// exactly this task's samples (`up`: its part of the sub-batch upstream).
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &self,
+        first: usize,
+        mu0: &[f64],
+        sense: &[f64],
+        prediction: &[f64],
+        error: &mut [f64],
+        precision: &mut [f64],
+        up: &mut [f64],
+        attention: &mut [f64],
+        ts: &mut TaskScratch,
+    ) {
+        let (dim, cells) = (self.dim, self.cells);
+        let l = cells * self.replicas;
+        let n = precision.len() / cells;
+        for b in 0..n {
+            let s = &sense[b * l..(b + 1) * l];
+            let p = &prediction[b * l..(b + 1) * l];
+            let e = &mut error[b * l..(b + 1) * l];
+            for ((e, s), p) in e.iter_mut().zip(s).zip(p) {
+                *e = s - p;
+            }
+            if !all_finite(e) {
+                if ts.sense_failure.is_none() {
+                    if let Some(i) = s.iter().position(|v| !v.is_finite()) {
+                        ts.sense_failure = Some(((first + b) * l + i, s[i]));
+                    }
+                }
+                if ts.prediction_failure.is_none() {
+                    if let Some(i) = p.iter().position(|v| !v.is_finite()) {
+                        ts.prediction_failure = Some(((first + b) * l + i, p[i]));
+                    }
+                }
+            }
+            if ts.failed() {
+                continue;
+            }
+            let mu = &mu0[b * dim..(b + 1) * dim];
+            let pi = &mut precision[b * cells..(b + 1) * cells];
+            if let Err(e) = self.precision.precision_keep(mu, s, pi, &mut ts.precision) {
+                ts.failure = Some(PassFailure::Component(e));
+                continue;
+            }
+            if let Some(c) = pi.iter().position(|p| !(p.is_finite() && *p > 0.0)) {
+                ts.failure = Some(PassFailure::Precision {
+                    cell: c,
+                    value: pi[c],
+                });
+                continue;
+            }
+            let Some(rules) = self.rules else {
+                continue;
+            };
+            let up = &mut up[b * l..(b + 1) * l];
+            for (u, e) in up.chunks_exact_mut(cells).zip(e.chunks_exact(cells)) {
+                for ((u, &p), &e) in u.iter_mut().zip(pi.iter()).zip(e) {
+                    *u = self.weight * p * e;
+                }
+            }
+            if !self.attention {
+                continue;
+            }
+            resize(&mut ts.weights, 2 * cells);
+            resize(&mut ts.attention, 2 * dim);
+            rules.attention_weights(e, pi, self.replicas, &mut ts.weights);
+            if let Err(e) = self.precision.precision_vjp_belief_kept(
+                mu,
+                s,
+                &ts.weights,
+                2,
+                &mut ts.attention,
+                &mut ts.precision,
+            ) {
+                ts.failure = Some(PassFailure::Component(e));
+                continue;
+            }
+            let o = &mut attention[b * dim..(b + 1) * dim];
+            for j in 0..dim {
+                o[j] = self.weight
+                    * (rules.trace_gain[j] * ts.attention[j]
+                        + rules.error_gain[j] * ts.attention[dim + j]);
+            }
+        }
+    }
+}
+
+/// The first failure of a pass, by kind (non-finite senses, then
+/// predictions, then precisions), each the first in sample order.
+fn pass_result(name: &str, tasks: &mut [TaskScratch]) -> Result<()> {
+    if let Some((index, value)) = tasks.iter().find_map(|t| t.sense_failure) {
+        return Err(FilteringError::NonFinite {
+            what: format!("sense of channel '{name}'"),
+            index,
+            value,
+        });
+    }
+    if let Some((index, value)) = tasks.iter().find_map(|t| t.prediction_failure) {
+        return Err(FilteringError::NonFinite {
+            what: format!("prediction of channel '{name}'"),
+            index,
+            value,
+        });
+    }
+    if let Some(f) = tasks.iter_mut().find_map(|t| t.failure.take()) {
+        return Err(match f {
+            PassFailure::Precision { cell, value } => FilteringError::InvalidPrecision {
+                channel: name.to_string(),
+                cell,
+                value,
+            },
+            PassFailure::Component(source) => FilteringError::Component {
+                component: "precision",
+                name: name.to_string(),
+                source,
+            },
+        });
+    }
+    Ok(())
+}
+
+/// Runs the pass over samples `range` of the batch, split into the tasks of
+/// `par` (contiguous sample ranges; each task owns one scratch).
+#[allow(clippy::too_many_arguments)]
+fn run_pass(
+    pass: &Pass<'_>,
+    par: Par,
+    range: std::ops::Range<usize>,
+    mu0: &[f64],
+    sense: &[f64],
+    buf: &mut ChannelBuffers,
+    tasks: &mut Vec<TaskScratch>,
+) {
+    let (dim, cells) = (pass.dim, pass.cells);
+    let l = cells * pass.replicas;
+    let n = range.len();
+    let chunk = par.chunk(n);
+    let ntasks = n.div_ceil(chunk);
+    if tasks.len() < ntasks {
+        tasks.resize_with(ntasks, TaskScratch::default);
+    }
+    for t in tasks.iter_mut() {
+        t.sense_failure = None;
+        t.prediction_failure = None;
+        t.failure = None;
+    }
+    let r = range.clone();
+    let mu0 = &mu0[r.start * dim..r.end * dim];
+    let sense = &sense[r.start * l..r.end * l];
+    let pred = &buf.prediction[r.start * l..r.end * l];
+    let err = &mut buf.error[r.start * l..r.end * l];
+    let pi = &mut buf.precision[r.start * cells..r.end * cells];
+    let up = &mut buf.upstream[..n * l];
+    let att = &mut buf.attention[r.start * dim..r.end * dim];
+    let tasks = &mut tasks[..ntasks];
+    let first = r.start;
+    if ntasks == 1 {
+        pass.run(first, mu0, sense, pred, err, pi, up, att, &mut tasks[0]);
+        return;
+    }
+    mu0.par_chunks(chunk * dim)
+        .zip(sense.par_chunks(chunk * l))
+        .zip(pred.par_chunks(chunk * l))
+        .zip(err.par_chunks_mut(chunk * l))
+        .zip(pi.par_chunks_mut(chunk * cells))
+        .zip(up.par_chunks_mut(chunk * l))
+        .zip(att.par_chunks_mut(chunk * dim))
+        .zip(tasks.par_iter_mut())
+        .enumerate()
+        .for_each(|(t, (((((((mu, s), p), e), pi), up), att), ts))| {
+            pass.run(first + t * chunk, mu, s, p, e, pi, up, att, ts);
+        });
 }
 
 fn resize(v: &mut Vec<f64>, n: usize) {
@@ -79,6 +305,7 @@ pub struct GenerativeModel {
     orders: usize,
     channels: Vec<ChannelTerm>,
     dynamics: Vec<DynamicsTerm>,
+    par: Par,
     ws: Workspace,
 }
 
@@ -96,8 +323,24 @@ impl GenerativeModel {
             orders,
             channels: Vec::new(),
             dynamics: Vec::new(),
+            par: Par::Seq,
             ws: Workspace::default(),
         })
+    }
+
+    /// Sets the parallelism of the per-sample work (errors, precisions and
+    /// their derivatives, attention terms), and passes it to every channel.
+    /// Results do not depend on it (see [`Par`]).
+    pub fn set_par(&mut self, par: Par) {
+        self.par = par;
+        for term in &mut self.channels {
+            term.channel.set_par(par);
+        }
+    }
+
+    /// The parallelism of the per-sample work.
+    pub fn par(&self) -> Par {
+        self.par
     }
 
     /// Adds a sensory channel; checks that its sizes agree with the model.
@@ -112,12 +355,20 @@ impl GenerativeModel {
             term.channel.cells(),
             term.precision.cells(),
         )?;
+        if term.channel.cells() == 0 || term.channel.replicas() == 0 {
+            return Err(FilteringError::InvalidParameter {
+                name: format!("cells of channel '{}'", term.name),
+                reason: "a channel needs at least one cell and one replica".into(),
+            });
+        }
         if !term.weight.is_finite() || term.weight < 0.0 {
             return Err(FilteringError::InvalidParameter {
                 name: format!("weight of channel '{}'", term.name),
                 reason: format!("must be finite and >= 0, got {}", term.weight),
             });
         }
+        let mut term = term;
+        term.channel.set_par(self.par);
         self.channels.push(term);
         self.ws.channels.push(ChannelBuffers::default());
         Ok(())
@@ -221,6 +472,7 @@ impl GenerativeModel {
         check_finite("beliefs", beliefs.as_slice())
     }
 
+    /// Checks the senses' lengths (finiteness is checked by the per-sample pass).
     fn check_senses(&self, senses: &[&[f64]], batch: usize) -> Result<()> {
         check_len(
             "number of senses (one per channel)",
@@ -228,22 +480,38 @@ impl GenerativeModel {
             senses.len(),
         )?;
         for (term, s) in self.channels.iter().zip(senses) {
-            check_len(
-                &format!("sense of channel '{}'", term.name),
-                batch * term.channel.sense_dim(),
-                s.len(),
-            )?;
-            check_finite(&format!("sense of channel '{}'", term.name), s)?;
+            let expected = batch * term.channel.sense_dim();
+            if s.len() != expected {
+                return Err(FilteringError::DimensionMismatch {
+                    what: format!("sense of channel '{}'", term.name),
+                    expected,
+                    found: s.len(),
+                });
+            }
         }
         Ok(())
     }
 
-    /// Predictions, errors and precisions of every channel for the batch.
-    fn evaluate_channels(&mut self, beliefs: &Beliefs, senses: &[&[f64]]) -> Result<()> {
+    /// Predictions, errors and precisions of every channel for the batch
+    /// and, with `rules`, the belief update's likelihood terms `J^T alpha Pi e`
+    /// (into each channel's `vjp`) and attention terms (into `attention`).
+    ///
+    /// Per channel and per sub-batch of at most the channel's
+    /// [`max_batch`](SensoryChannel::max_batch): one batched `predict`, the
+    /// per-sample pass (split over the tasks of `par`), one batched `vjp`.
+    /// Errors within a sub-batch are reported by kind (non-finite sense, then
+    /// prediction, then precision), each at its first sample.
+    fn evaluate_channels(
+        &mut self,
+        beliefs: &Beliefs,
+        senses: &[&[f64]],
+        rules: Option<&UpdateRules>,
+    ) -> Result<()> {
         self.check_beliefs(beliefs)?;
         let batch = beliefs.batch();
         self.check_senses(senses, batch)?;
         let dim = self.dim;
+        let par = self.par;
         resize(&mut self.ws.mu0, batch * dim);
         beliefs.gather_order(0, &mut self.ws.mu0)?;
         for ((term, buf), sense) in self
@@ -254,43 +522,62 @@ impl GenerativeModel {
         {
             let l = term.channel.sense_dim();
             let cells = term.channel.cells();
+            let sub = term.channel.max_batch().max(1).min(batch.max(1));
             resize(&mut buf.prediction, batch * l);
-            term.channel
-                .predict(&self.ws.mu0, batch, &mut buf.prediction)
-                .map_err(|source| FilteringError::Component {
-                    component: "channel",
-                    name: term.name.clone(),
-                    source,
-                })?;
-            check_finite(
-                &format!("prediction of channel '{}'", term.name),
-                &buf.prediction,
-            )?;
             resize(&mut buf.error, batch * l);
-            for ((e, s), p) in buf.error.iter_mut().zip(sense.iter()).zip(&buf.prediction) {
-                *e = s - p;
-            }
             resize(&mut buf.precision, batch * cells);
-            for b in 0..batch {
-                let pi = &mut buf.precision[b * cells..(b + 1) * cells];
-                term.precision
-                    .precision(
-                        &self.ws.mu0[b * dim..(b + 1) * dim],
-                        &sense[b * l..(b + 1) * l],
-                        pi,
+            resize(&mut buf.upstream, sub * l);
+            resize(&mut buf.attention, batch * dim);
+            resize(&mut buf.vjp, batch * dim);
+            let pass = Pass {
+                precision: term.precision.as_ref(),
+                weight: term.weight,
+                dim,
+                cells,
+                replicas: term.channel.replicas(),
+                rules,
+                attention: term.precision.depends_on_belief(),
+            };
+            let mut start = 0;
+            while start < batch {
+                let end = (start + sub).min(batch);
+                let n = end - start;
+                term.channel
+                    .predict(
+                        &self.ws.mu0[start * dim..end * dim],
+                        n,
+                        &mut buf.prediction[start * l..end * l],
                     )
                     .map_err(|source| FilteringError::Component {
-                        component: "precision",
+                        component: "channel",
                         name: term.name.clone(),
                         source,
                     })?;
-                if let Some(c) = pi.iter().position(|p| !(p.is_finite() && *p > 0.0)) {
-                    return Err(FilteringError::InvalidPrecision {
-                        channel: term.name.clone(),
-                        cell: c,
-                        value: pi[c],
-                    });
+                run_pass(
+                    &pass,
+                    par,
+                    start..end,
+                    &self.ws.mu0,
+                    sense,
+                    buf,
+                    &mut self.ws.tasks,
+                );
+                pass_result(&term.name, &mut self.ws.tasks)?;
+                if rules.is_some() {
+                    term.channel
+                        .vjp(
+                            &self.ws.mu0[start * dim..end * dim],
+                            &buf.upstream[..n * l],
+                            n,
+                            &mut buf.vjp[start * dim..end * dim],
+                        )
+                        .map_err(|source| FilteringError::Component {
+                            component: "channel",
+                            name: term.name.clone(),
+                            source,
+                        })?;
                 }
+                start = end;
             }
         }
         Ok(())
@@ -300,7 +587,7 @@ impl GenerativeModel {
     /// step-constant quantities as frozen by the last
     /// [`begin_step`](Self::begin_step).
     pub fn free_energy(&mut self, beliefs: &Beliefs, senses: &[&[f64]]) -> Result<Vec<f64>> {
-        self.evaluate_channels(beliefs, senses)?;
+        self.evaluate_channels(beliefs, senses, None)?;
         let batch = beliefs.batch();
         let mut energy = vec![0.0; batch];
         for (term, buf) in self.channels.iter().zip(&self.ws.channels) {
@@ -360,77 +647,28 @@ impl GenerativeModel {
         out: &mut Beliefs,
     ) -> Result<()> {
         rules.validate(self.dim)?;
-        self.evaluate_channels(beliefs, senses)?;
         let batch = beliefs.batch();
         let (dim, orders) = (self.dim, self.orders);
         check_len("update batch", batch, out.batch())?;
         check_len("update orders", orders, out.orders())?;
         check_len("update dim", dim, out.dim())?;
+        self.evaluate_channels(beliefs, senses, Some(rules))?;
         for b in 0..batch {
             shift(beliefs.sample(b), orders, out.sample_mut(b));
         }
-        for ((term, buf), sense) in self
-            .channels
-            .iter_mut()
-            .zip(&mut self.ws.channels)
-            .zip(senses)
-        {
-            let l = term.channel.sense_dim();
-            let cells = term.channel.cells();
-            let replicas = term.channel.replicas();
-            // Likelihood error J^T (alpha Pi e): one batched VJP.
-            resize(&mut buf.upstream, batch * l);
-            for b in 0..batch {
-                for i in 0..l {
-                    buf.upstream[b * l + i] =
-                        term.weight * buf.precision[b * cells + i % cells] * buf.error[b * l + i];
-                }
-            }
-            resize(&mut buf.vjp, batch * dim);
-            term.channel
-                .vjp(&self.ws.mu0, &buf.upstream, batch, &mut buf.vjp)
-                .map_err(|source| FilteringError::Component {
-                    component: "channel",
-                    name: term.name.clone(),
-                    source,
-                })?;
+        for (term, buf) in self.channels.iter().zip(&self.ws.channels) {
+            let attention = term.precision.depends_on_belief();
             for b in 0..batch {
                 let o = out.order_mut(b, 0);
+                let v = &buf.vjp[b * dim..(b + 1) * dim];
                 for j in 0..dim {
-                    o[j] += buf.vjp[b * dim + j];
+                    o[j] += v[j];
                 }
-            }
-            // Attention terms from belief-dependent precisions.
-            if !term.precision.depends_on_belief() {
-                continue;
-            }
-            resize(&mut buf.weights, 2 * cells);
-            resize(&mut buf.attention, 2 * dim);
-            for b in 0..batch {
-                rules.attention_weights(
-                    &buf.error[b * l..(b + 1) * l],
-                    &buf.precision[b * cells..(b + 1) * cells],
-                    replicas,
-                    &mut buf.weights,
-                );
-                term.precision
-                    .precision_vjp_belief(
-                        &self.ws.mu0[b * dim..(b + 1) * dim],
-                        &sense[b * l..(b + 1) * l],
-                        &buf.weights,
-                        2,
-                        &mut buf.attention,
-                    )
-                    .map_err(|source| FilteringError::Component {
-                        component: "precision",
-                        name: term.name.clone(),
-                        source,
-                    })?;
-                let o = out.order_mut(b, 0);
-                for j in 0..dim {
-                    o[j] += term.weight
-                        * (rules.trace_gain[j] * buf.attention[j]
-                            + rules.error_gain[j] * buf.attention[dim + j]);
+                if attention {
+                    let a = &buf.attention[b * dim..(b + 1) * dim];
+                    for j in 0..dim {
+                        o[j] += a[j];
+                    }
                 }
             }
         }
@@ -488,7 +726,7 @@ impl GenerativeModel {
         out: &mut [f64],
     ) -> Result<()> {
         rules.validate(self.dim)?;
-        self.evaluate_channels(beliefs, senses)?;
+        self.evaluate_channels(beliefs, senses, None)?;
         let batch = beliefs.batch();
         let na = sense_jacobian.action_dim();
         check_len("action update", batch * na, out.len())?;

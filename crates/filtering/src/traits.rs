@@ -33,6 +33,19 @@ pub trait SensoryChannel {
     }
     /// Writes `g(mu_b)` for every sample into `out` (`batch * sense_dim`).
     fn predict(&mut self, beliefs: &[f64], batch: usize, out: &mut [f64]) -> ComponentResult;
+    /// Largest batch the model passes to one `predict`/`vjp` pair: the model
+    /// splits larger batches into sub-batches of at most this size (predict,
+    /// errors, vjp per sub-batch), so that a network's activation memory
+    /// stays bounded. Default: no limit.
+    fn max_batch(&self) -> usize {
+        usize::MAX
+    }
+    /// Parallelism the channel may use for its own per-sample work (format
+    /// conversions); set by [`GenerativeModel::set_par`](crate::GenerativeModel::set_par).
+    /// Default: ignored.
+    fn set_par(&mut self, par: crate::Par) {
+        let _ = par;
+    }
     /// Writes `(dg/dmu)^T v_b` for every sample into `out` (`batch * belief_dim`),
     /// `upstream` holding the `v_b` (`batch * sense_dim`).
     fn vjp(
@@ -44,15 +57,60 @@ pub trait SensoryChannel {
     ) -> ComponentResult;
 }
 
+/// Per-thread working memory of the per-sample methods of a [`Precision`]
+/// ([`Precision::precision_keep`], [`Precision::precision_vjp_belief_kept`]):
+/// the model gives each task of a step its own, reused across samples and
+/// steps. Its content between calls is the implementation's business.
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    /// Real-valued scratch.
+    pub values: Vec<f64>,
+    /// Index scratch.
+    pub indices: Vec<usize>,
+}
+
 /// A diagonal precision `Pi(mu, s)`, one positive value per cell, that may
 /// depend on the 0-th order belief and on the channel's sense. Calls are per
-/// sample (`mu`: `belief_dim`, `sense`: the channel's `sense_dim`).
+/// sample (`mu`: `belief_dim`, `sense`: the channel's `sense_dim`); the model
+/// calls them for different samples from several threads at once (hence
+/// `Sync`, and scratch passed in rather than kept inside).
 pub trait Precision {
     /// Number of cells (must equal the channel's).
     fn cells(&self) -> usize;
     /// Writes `pi_c(mu, s)` for every cell into `out` (`cells`). Values must be
     /// finite and strictly positive.
     fn precision(&self, mu: &[f64], sense: &[f64], out: &mut [f64]) -> ComponentResult;
+    /// Like [`precision`](Self::precision), and may leave in `scratch` what
+    /// [`precision_vjp_belief_kept`](Self::precision_vjp_belief_kept) needs at
+    /// the same point (derivative factors computed with the values), so that
+    /// nothing is evaluated twice. `scratch` is the calling thread's working
+    /// memory, reused across samples and steps (sized once, then no
+    /// allocation). Must give exactly the values of `precision`.
+    fn precision_keep(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        out: &mut [f64],
+        scratch: &mut Scratch,
+    ) -> ComponentResult {
+        let _ = scratch;
+        self.precision(mu, sense, out)
+    }
+    /// [`precision_vjp_belief`](Self::precision_vjp_belief) at the `(mu,
+    /// sense)` of the last [`precision_keep`](Self::precision_keep) call with
+    /// this `scratch` (the caller guarantees it; same values exactly).
+    fn precision_vjp_belief_kept(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        weights: &[f64],
+        rows: usize,
+        out: &mut [f64],
+        scratch: &mut Scratch,
+    ) -> ComponentResult {
+        let _ = scratch;
+        self.precision_vjp_belief(mu, sense, weights, rows, out)
+    }
     /// Vector-Jacobian products with respect to the belief for `rows` weight
     /// vectors at once: `out[r * dim + j] = sum_c weights[r * cells + c] d pi_c / d mu_j`.
     fn precision_vjp_belief(

@@ -35,6 +35,41 @@ pub trait PrecisionField: Send + Sync {
     fn depends_on_belief(&self) -> bool;
     /// True when the field reads the sense.
     fn depends_on_sense(&self) -> bool;
+    /// Values per cell the field keeps between
+    /// [`add_values_kept`](Self::add_values_kept) and
+    /// [`add_vjp_belief_kept`](Self::add_vjp_belief_kept) (default 0).
+    fn kept_per_cell(&self) -> usize {
+        0
+    }
+    /// [`add_values`](Self::add_values), also writing into `kept`
+    /// (`kept_per_cell * cells`) what the belief VJP at the same point needs;
+    /// `indices` is reusable working memory (the calling task's).
+    fn add_values_kept(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        out: &mut [f64],
+        kept: &mut [f64],
+        indices: &mut Vec<usize>,
+    ) -> Result<()> {
+        let _ = (kept, indices);
+        self.add_values(mu, sense, out)
+    }
+    /// [`add_vjp_belief`](Self::add_vjp_belief) at the point of the last
+    /// [`add_values_kept`](Self::add_values_kept) that filled `kept` (same
+    /// values exactly).
+    fn add_vjp_belief_kept(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        weights: &[f64],
+        rows: usize,
+        out: &mut [f64],
+        kept: &[f64],
+    ) -> Result<()> {
+        let _ = kept;
+        self.add_vjp_belief(mu, sense, weights, rows, out)
+    }
 }
 
 /// A constant value on every cell.
@@ -221,6 +256,89 @@ impl PrecisionField for FovealField {
     fn depends_on_sense(&self) -> bool {
         false
     }
+    /// `d rho / d A` and `2 A / (b^2 arg)` (0 on the log floor) per cell.
+    fn kept_per_cell(&self) -> usize {
+        2
+    }
+    fn add_values_kept(
+        &self,
+        mu: &[f64],
+        _sense: &[f64],
+        out: &mut [f64],
+        kept: &mut [f64],
+        _indices: &mut Vec<usize>,
+    ) -> Result<()> {
+        let (a, u, v) = self.read(mu)?;
+        let cells = self.grid.cells();
+        if out.len() != cells || kept.len() != 2 * cells {
+            return Err(PrecisionError::DimensionMismatch {
+                what: "foveal field output / kept values".into(),
+                expected: cells,
+                found: out.len().min(kept.len() / 2),
+            });
+        }
+        let rbf = &self.rbf;
+        let b2 = rbf.width * rbf.width;
+        let floored = crate::rbf::ln(rbf.log_floor) + rbf.offset;
+        let (d_amp, k) = kept.split_at_mut(cells);
+        let w = self.grid.width();
+        for (row, &y) in self.grid.ys().iter().enumerate() {
+            let dy = y - v;
+            let range = row * w..(row + 1) * w;
+            let (o, da, kk) = (
+                &mut out[range.clone()],
+                &mut d_amp[range.clone()],
+                &mut k[range],
+            );
+            for (((o, da), kk), &x) in o.iter_mut().zip(da).zip(kk).zip(self.grid.xs()) {
+                let dx = x - u;
+                // As LogRbf::eval / LogRbf::value, one logarithm per cell
+                // (branch-free: on the floor ln(max(arg, floor)) is ln(floor)).
+                let arg = 1.0 - (dx * dx + dy * dy) / b2;
+                let live = arg > rbf.log_floor;
+                let d = crate::rbf::ln(arg.max(rbf.log_floor)) + rbf.offset;
+                let d = if live { d } else { floored };
+                let kc = if live { 2.0 * a / (b2 * arg) } else { 0.0 };
+                *o += a * d;
+                *da = d;
+                *kk = kc;
+            }
+        }
+        Ok(())
+    }
+    fn add_vjp_belief_kept(
+        &self,
+        mu: &[f64],
+        _sense: &[f64],
+        weights: &[f64],
+        rows: usize,
+        out: &mut [f64],
+        kept: &[f64],
+    ) -> Result<()> {
+        let (a, u, v) = self.read(mu)?;
+        let (cells, dim) = (self.grid.cells(), mu.len());
+        let (d_amp, k) = kept.split_at(cells);
+        let kf = self.centre_derivative.factor(a);
+        let w = self.grid.width();
+        let (xs, ys) = (self.grid.xs(), self.grid.ys());
+        for r in 0..rows {
+            let wr = &weights[r * cells..(r + 1) * cells];
+            let (mut ga, mut gu, mut gv) = (0.0, 0.0, 0.0);
+            for (c, wc) in wr.iter().enumerate() {
+                if *wc == 0.0 {
+                    continue;
+                }
+                let (dx, dy) = (xs[c % w] - u, ys[c / w] - v);
+                ga += wc * d_amp[c];
+                gu += wc * (k[c] * dx);
+                gv += wc * (k[c] * dy);
+            }
+            out[r * dim + self.focus.amplitude] += ga;
+            out[r * dim + self.focus.u] += kf * gu;
+            out[r * dim + self.focus.v] += kf * gv;
+        }
+        Ok(())
+    }
 }
 
 /// The salience precision `rho(x; amplitude, r(s))` centred on the salient
@@ -231,9 +349,9 @@ pub struct SalienceField<L> {
     rbf: LogRbf,
     amplitude: f64,
     locator: L,
-    /// Values for the last centre (a fixed centre, or a red centroid that
-    /// moves only when the image changes, is evaluated once).
-    cache: std::sync::Mutex<Option<([f64; 2], Vec<f64>)>>,
+    /// Values at the centre of a locator that does not read the sense (a
+    /// fixed centre is evaluated once).
+    fixed: std::sync::OnceLock<Option<([f64; 2], Vec<f64>)>>,
 }
 
 impl<L: Clone> Clone for SalienceField<L> {
@@ -243,7 +361,7 @@ impl<L: Clone> Clone for SalienceField<L> {
             rbf: self.rbf,
             amplitude: self.amplitude,
             locator: self.locator.clone(),
-            cache: std::sync::Mutex::new(None),
+            fixed: std::sync::OnceLock::new(),
         }
     }
 }
@@ -256,7 +374,7 @@ impl<L: SalienceLocator> SalienceField<L> {
             rbf,
             amplitude,
             locator,
-            cache: std::sync::Mutex::new(None),
+            fixed: std::sync::OnceLock::new(),
         }
     }
 
@@ -277,51 +395,92 @@ impl<L: SalienceLocator> SalienceField<L> {
         rule: CentreDerivative,
     ) -> Option<Vec<[f64; 2]>> {
         let centre = self.locator.locate(sense)?;
+        let mut out = vec![[0.0; 2]; rows];
+        self.centre_vjp_at(centre, weights, rule, &mut out);
+        Some(out)
+    }
+
+    /// [`centre_vjp`](Self::centre_vjp) at a known centre, for
+    /// `out.len()` rows, without allocating.
+    pub fn centre_vjp_at(
+        &self,
+        centre: [f64; 2],
+        weights: &[f64],
+        rule: CentreDerivative,
+        out: &mut [[f64; 2]],
+    ) {
         let cells = self.grid.cells();
         let k = rule.factor(self.amplitude);
-        Some(
-            (0..rows)
-                .map(|r| {
-                    let mut g = [0.0; 2];
-                    for c in 0..cells {
-                        let wc = weights[r * cells + c];
-                        if wc == 0.0 {
-                            continue;
-                        }
-                        let (x, y) = self.grid.coords(c);
-                        let p = self.rbf.eval(self.amplitude, x - centre[0], y - centre[1]);
-                        g[0] += wc * p.d_centre_u;
-                        g[1] += wc * p.d_centre_v;
-                    }
-                    [k * g[0], k * g[1]]
-                })
-                .collect(),
-        )
+        out.iter_mut().for_each(|g| *g = [0.0; 2]);
+        for c in 0..cells {
+            if out
+                .iter()
+                .enumerate()
+                .all(|(r, _)| weights[r * cells + c] == 0.0)
+            {
+                continue;
+            }
+            let (x, y) = self.grid.coords(c);
+            let (du, dv) = self
+                .rbf
+                .centre_grad(self.amplitude, x - centre[0], y - centre[1]);
+            for (r, g) in out.iter_mut().enumerate() {
+                let wc = weights[r * cells + c];
+                if wc == 0.0 {
+                    continue;
+                }
+                g[0] += wc * du;
+                g[1] += wc * dv;
+            }
+        }
+        out.iter_mut().for_each(|g| *g = [k * g[0], k * g[1]]);
+    }
+
+    /// Adds the field's values for a located centre (nothing without one).
+    fn add_values_at(&self, centre: Option<[f64; 2]>, out: &mut [f64]) {
+        let Some(centre) = centre else {
+            return;
+        };
+        if !self.locator.depends_on_sense() {
+            let fixed = self.fixed.get_or_init(|| {
+                let cells = self.grid.cells();
+                Some((centre, self.values_at(centre, cells).collect()))
+            });
+            if let Some((c, values)) = fixed {
+                if *c == centre && values.len() == out.len() {
+                    out.iter_mut().zip(values).for_each(|(o, v)| *o += v);
+                    return;
+                }
+            }
+        }
+        let n = out.len();
+        out.iter_mut()
+            .zip(self.values_at(centre, n))
+            .for_each(|(o, v)| *o += v);
+    }
+
+    fn values_at(&self, centre: [f64; 2], cells: usize) -> impl Iterator<Item = f64> + '_ {
+        (0..cells).map(move |c| {
+            let (x, y) = self.grid.coords(c);
+            self.rbf.value(self.amplitude, x - centre[0], y - centre[1])
+        })
     }
 }
 
 impl<L: SalienceLocator> PrecisionField for SalienceField<L> {
     fn add_values(&self, _mu: &[f64], sense: &[f64], out: &mut [f64]) -> Result<()> {
-        let Some(centre) = self.locator.locate(sense) else {
-            return Ok(());
-        };
-        let mut cache = self.cache.lock().ok();
-        if let Some(Some((c, values))) = cache.as_deref() {
-            if *c == centre && values.len() == out.len() {
-                out.iter_mut().zip(values).for_each(|(o, v)| *o += v);
-                return Ok(());
-            }
-        }
-        let values: Vec<f64> = (0..out.len())
-            .map(|c| {
-                let (x, y) = self.grid.coords(c);
-                self.rbf.value(self.amplitude, x - centre[0], y - centre[1])
-            })
-            .collect();
-        out.iter_mut().zip(&values).for_each(|(o, v)| *o += v);
-        if let Some(slot) = cache.as_deref_mut() {
-            *slot = Some((centre, values));
-        }
+        self.add_values_at(self.locator.locate(sense), out);
+        Ok(())
+    }
+    fn add_values_kept(
+        &self,
+        _mu: &[f64],
+        sense: &[f64],
+        out: &mut [f64],
+        _kept: &mut [f64],
+        indices: &mut Vec<usize>,
+    ) -> Result<()> {
+        self.add_values_at(self.locator.locate_with(sense, indices), out);
         Ok(())
     }
     fn add_vjp_belief(

@@ -57,6 +57,6 @@ pub use fields::{
 };
 pub use grid::{GridConvention, PixelGrid};
 pub use locator::{FixedCentre, RedRegion, RedRegionCentroid, SalienceLocator, REDNESS_THRESHOLD};
-pub use rbf::{LogRbf, RbfPoint, LOG_ARGUMENT_FLOOR};
+pub use rbf::{ln, LogRbf, RbfPoint, LOG_ARGUMENT_FLOOR};
 pub use sum::{FlooredSum, PRECISION_FLOOR};
 pub use visual::VisualPrecisionConfig;

@@ -8,6 +8,12 @@ use crate::grid::PixelGrid;
 pub trait SalienceLocator: Send + Sync {
     /// The centre, or `None` when nothing salient is in the sense.
     fn locate(&self, sense: &[f64]) -> Option<[f64; 2]>;
+    /// [`locate`](Self::locate) with the caller's reusable index scratch
+    /// (the same value; no allocation once the scratch is sized).
+    fn locate_with(&self, sense: &[f64], scratch: &mut Vec<usize>) -> Option<[f64; 2]> {
+        let _ = scratch;
+        self.locate(sense)
+    }
     /// Adds `g^T d r / d s` to `out` (`sense.len()`); nothing when `locate`
     /// gives `None`.
     fn locate_vjp(&self, sense: &[f64], g: [f64; 2], out: &mut [f64]);
@@ -86,26 +92,57 @@ impl RedRegionCentroid {
 
     /// The largest red region (by redness mass), if any.
     pub fn region(&self, sense: &[f64]) -> Option<RedRegion> {
+        let mut buf = Vec::new();
+        let found = self.scan(sense, &mut buf, true)?;
+        Some(RedRegion {
+            cells: found.cells(&buf).to_vec(),
+            mass: found.mass,
+            centre: found.centre,
+        })
+    }
+
+    /// The flood fill of [`region`](Self::region) on a reused buffer (grown
+    /// to `4 * cells` once): mass and centre of the largest region and, when
+    /// `keep_cells`, where its cells are in `buf` (same values and order as
+    /// `region`).
+    fn scan(&self, sense: &[f64], buf: &mut Vec<usize>, keep_cells: bool) -> Option<Found> {
         let n = self.grid.cells();
         if sense.len() != 3 * n {
             return None;
         }
+        let threshold = self.threshold;
+        let red = |c: usize| self.redness(sense, c).0 > threshold;
+        let first = (0..n).find(|&c| red(c))?;
+        if buf.len() < 4 * n {
+            buf.resize(4 * n, 0);
+        }
         let (w, h) = (self.grid.width(), self.grid.height());
-        let mut label = vec![usize::MAX; n];
-        let mut best: Option<RedRegion> = None;
-        let mut stack = Vec::new();
-        for start in 0..n {
-            if label[start] != usize::MAX || self.redness(sense, start).0 <= self.threshold {
+        let (label, rest) = buf.split_at_mut(n);
+        let (stack, regions) = rest.split_at_mut(n);
+        label.iter_mut().for_each(|l| *l = 0);
+        let mut best: Option<Found> = None;
+        // Cells of the region being filled go to regions[cur * n..], the
+        // best region's stay in the other half.
+        let mut cur = 0;
+        for start in first..n {
+            if label[start] != 0 || !red(start) {
                 continue;
             }
-            let mut cells = Vec::new();
             let (mut mass, mut su, mut sv) = (0.0, 0.0, 0.0);
-            label[start] = start;
-            stack.push(start);
-            while let Some(c) = stack.pop() {
+            let mut len = 0;
+            let mut top = 0;
+            label[start] = 1;
+            stack[top] = start;
+            top += 1;
+            while top > 0 {
+                top -= 1;
+                let c = stack[top];
                 let r = self.redness(sense, c).0;
                 let (u, v) = self.grid.coords(c);
-                cells.push(c);
+                if keep_cells {
+                    regions[cur * n + len] = c;
+                }
+                len += 1;
                 mass += r;
                 su += r * u;
                 sv += r * v;
@@ -117,48 +154,100 @@ impl RedRegionCentroid {
                             continue;
                         }
                         let nb = rr as usize * w + cc as usize;
-                        if label[nb] == usize::MAX && self.redness(sense, nb).0 > self.threshold {
-                            label[nb] = start;
-                            stack.push(nb);
+                        if label[nb] == 0 && red(nb) {
+                            label[nb] = 1;
+                            stack[top] = nb;
+                            top += 1;
                         }
                     }
                 }
             }
             if best.as_ref().is_none_or(|b| mass > b.mass) {
-                best = Some(RedRegion {
-                    cells,
+                best = Some(Found {
                     mass,
                     centre: [su / mass, sv / mass],
+                    cells_at: 2 * n + cur * n,
+                    len,
                 });
+                cur = 1 - cur;
             }
         }
         best
     }
+
+    /// [`scan`](Self::scan) on this thread's reused buffer.
+    fn scan_reused<T>(
+        &self,
+        sense: &[f64],
+        keep_cells: bool,
+        then: impl FnOnce(Option<Found>, &[usize]) -> T,
+    ) -> T {
+        FILL.with(|cell| match cell.try_borrow_mut() {
+            Ok(mut buf) => {
+                let found = self.scan(sense, &mut buf, keep_cells);
+                then(found, &buf)
+            }
+            Err(_) => {
+                let mut buf = Vec::new();
+                let found = self.scan(sense, &mut buf, keep_cells);
+                then(found, &buf)
+            }
+        })
+    }
+}
+
+/// What [`RedRegionCentroid::scan`] found.
+struct Found {
+    mass: f64,
+    centre: [f64; 2],
+    cells_at: usize,
+    len: usize,
+}
+
+impl Found {
+    fn cells<'a>(&self, buf: &'a [usize]) -> &'a [usize] {
+        &buf[self.cells_at..self.cells_at + self.len]
+    }
+}
+
+thread_local! {
+    /// Flood-fill buffer of `locate` / `locate_vjp` (callers with their own
+    /// scratch use `locate_with`).
+    static FILL: std::cell::RefCell<Vec<usize>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 impl SalienceLocator for RedRegionCentroid {
     fn locate(&self, sense: &[f64]) -> Option<[f64; 2]> {
-        self.region(sense).map(|r| r.centre)
+        self.scan_reused(sense, false, |found, _| found.map(|f| f.centre))
+    }
+    fn locate_with(&self, sense: &[f64], scratch: &mut Vec<usize>) -> Option<[f64; 2]> {
+        self.scan(sense, scratch, false).map(|f| f.centre)
     }
     fn locate_vjp(&self, sense: &[f64], g: [f64; 2], out: &mut [f64]) {
-        let Some(region) = self.region(sense) else {
-            return;
-        };
         let n = self.grid.cells();
-        for &c in &region.cells {
-            let (u, v) = self.grid.coords(c);
-            let d = (g[0] * (u - region.centre[0]) + g[1] * (v - region.centre[1])) / region.mass;
-            let (_, [dg, db]) = self.redness(sense, c);
-            out[c] += d;
-            out[n + c] += dg * d;
-            out[2 * n + c] += db * d;
-        }
+        self.scan_reused(sense, true, |found, buf| {
+            let Some(found) = found else {
+                return;
+            };
+            let (mass, centre) = (found.mass, found.centre);
+            for &c in found.cells(buf) {
+                let (u, v) = self.grid.coords(c);
+                let d = (g[0] * (u - centre[0]) + g[1] * (v - centre[1])) / mass;
+                let (_, [dg, db]) = self.redness(sense, c);
+                out[c] += d;
+                out[n + c] += dg * d;
+                out[2 * n + c] += db * d;
+            }
+        })
     }
 }
 
 impl<L: SalienceLocator + ?Sized> SalienceLocator for Box<L> {
     fn locate(&self, sense: &[f64]) -> Option<[f64; 2]> {
         (**self).locate(sense)
+    }
+    fn locate_with(&self, sense: &[f64], scratch: &mut Vec<usize>) -> Option<[f64; 2]> {
+        (**self).locate_with(sense, scratch)
     }
     fn locate_vjp(&self, sense: &[f64], g: [f64; 2], out: &mut [f64]) {
         (**self).locate_vjp(sense, g, out)

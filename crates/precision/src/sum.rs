@@ -3,19 +3,7 @@
 
 use crate::error::{check_len, PrecisionError, Result};
 use crate::fields::PrecisionField;
-use aif_filtering::{ComponentResult, Precision};
-use std::sync::Mutex;
-
-/// The raw sum at the last (belief, sense) it was evaluated for: the belief
-/// update evaluates the precision and then its derivatives at the same point,
-/// and the bottom-up action gates at it again.
-#[derive(Default)]
-struct RawCache {
-    mu: Vec<f64>,
-    sense: Vec<f64>,
-    raw: Vec<f64>,
-    valid: bool,
-}
+use aif_filtering::{ComponentResult, Precision, Scratch};
 
 /// Default floor of a precision: 1% of the foveal precision at the focus
 /// centre for `A = 1`. Cells whose summed field is below it get exactly this
@@ -32,7 +20,6 @@ pub struct FlooredSum {
     scale: f64,
     floor: f64,
     fields: Vec<Box<dyn PrecisionField>>,
-    cache: Mutex<RawCache>,
 }
 
 impl std::fmt::Debug for FlooredSum {
@@ -66,7 +53,6 @@ impl FlooredSum {
             scale,
             floor,
             fields: Vec::new(),
-            cache: Mutex::new(RawCache::default()),
         })
     }
 
@@ -93,9 +79,6 @@ impl FlooredSum {
     /// Adds a field.
     pub fn push(&mut self, field: Box<dyn PrecisionField>) {
         self.fields.push(field);
-        if let Ok(mut c) = self.cache.lock() {
-            c.valid = false;
-        }
     }
 
     /// The floor.
@@ -113,31 +96,42 @@ impl FlooredSum {
         &self.fields
     }
 
-    /// Unfloored `scale * sum` into `out` (from the cache when the belief
-    /// and sense are those of the last evaluation: same values, exactly).
+    /// Unfloored `scale * sum` into `out`.
     fn raw(&self, mu: &[f64], sense: &[f64], out: &mut [f64]) -> Result<()> {
         check_len("precision output", self.cells, out.len())?;
-        if let Ok(c) = self.cache.lock() {
-            if c.valid && c.mu == mu && c.sense == sense {
-                out.copy_from_slice(&c.raw);
-                return Ok(());
-            }
-        }
         out.iter_mut().for_each(|v| *v = 0.0);
         for f in &self.fields {
             f.add_values(mu, sense, out)?;
         }
         out.iter_mut().for_each(|v| *v *= self.scale);
-        if let Ok(mut c) = self.cache.lock() {
-            c.mu.clear();
-            c.mu.extend_from_slice(mu);
-            c.sense.clear();
-            c.sense.extend_from_slice(sense);
-            c.raw.clear();
-            c.raw.extend_from_slice(out);
-            c.valid = true;
-        }
         Ok(())
+    }
+
+    /// Length of the fields' kept values.
+    fn kept_len(&self) -> usize {
+        self.fields.iter().map(|f| f.kept_per_cell()).sum::<usize>() * self.cells
+    }
+
+    /// Grows the scratch to hold the raw sum, the kept values and `rows`
+    /// gated weight rows (never shrinks it: no allocation after warm-up).
+    fn size_scratch(&self, scratch: &mut Scratch, rows: usize) {
+        let need = self.cells * (1 + rows) + self.kept_len();
+        if scratch.values.len() < need {
+            scratch.values.resize(need, 0.0);
+        }
+    }
+
+    /// `weights` times `d pi / d raw-sum` (the scale off the floor, 0 on it)
+    /// into `gated`, from the raw sum.
+    fn gate_into(&self, raw: &[f64], weights: &[f64], gated: &mut [f64]) {
+        for (g, w) in gated
+            .chunks_exact_mut(self.cells)
+            .zip(weights.chunks_exact(self.cells))
+        {
+            for ((g, w), r) in g.iter_mut().zip(w).zip(raw) {
+                *g = if *r > self.floor { self.scale * w } else { 0.0 };
+            }
+        }
     }
 
     /// Per-cell factor `d pi / d raw-sum` (scale off the floor, 0 on it).
@@ -153,15 +147,9 @@ impl FlooredSum {
         check_len("precision weights", rows * self.cells, weights.len())?;
         let mut raw = vec![0.0; self.cells];
         self.raw(mu, sense, &mut raw)?;
-        Ok((0..rows * self.cells)
-            .map(|i| {
-                if raw[i % self.cells] > self.floor {
-                    self.scale * weights[i]
-                } else {
-                    0.0
-                }
-            })
-            .collect())
+        let mut gated = vec![0.0; rows * self.cells];
+        self.gate_into(&raw, weights, &mut gated);
+        Ok(gated)
     }
 
     /// Evaluates the precision (same as the trait method, with this crate's error).
@@ -182,6 +170,59 @@ impl Precision for FlooredSum {
     }
     fn precision(&self, mu: &[f64], sense: &[f64], out: &mut [f64]) -> ComponentResult {
         Ok(self.evaluate(mu, sense, out)?)
+    }
+    fn precision_keep(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        out: &mut [f64],
+        scratch: &mut Scratch,
+    ) -> ComponentResult {
+        check_len("precision output", self.cells, out.len())?;
+        self.size_scratch(scratch, 0);
+        let (raw, rest) = scratch.values.split_at_mut(self.cells);
+        raw.iter_mut().for_each(|v| *v = 0.0);
+        let mut kept = &mut rest[..self.kept_len()];
+        for f in &self.fields {
+            let (mine, others) = kept.split_at_mut(f.kept_per_cell() * self.cells);
+            f.add_values_kept(mu, sense, raw, mine, &mut scratch.indices)?;
+            kept = others;
+        }
+        for (o, r) in out.iter_mut().zip(raw.iter_mut()) {
+            *r *= self.scale;
+            *o = r.max(self.floor);
+        }
+        Ok(())
+    }
+    fn precision_vjp_belief_kept(
+        &self,
+        mu: &[f64],
+        sense: &[f64],
+        weights: &[f64],
+        rows: usize,
+        out: &mut [f64],
+        scratch: &mut Scratch,
+    ) -> ComponentResult {
+        check_len("belief VJP output", rows * mu.len(), out.len())?;
+        check_len("precision weights", rows * self.cells, weights.len())?;
+        out.iter_mut().for_each(|v| *v = 0.0);
+        if !self.depends_on_belief() {
+            return Ok(());
+        }
+        self.size_scratch(scratch, rows);
+        let kept_len = self.kept_len();
+        let (raw, rest) = scratch.values.split_at_mut(self.cells);
+        let (mut kept, gated) = rest.split_at_mut(kept_len);
+        let gated = &mut gated[..rows * self.cells];
+        self.gate_into(raw, weights, gated);
+        for f in &self.fields {
+            let (mine, others) = kept.split_at_mut(f.kept_per_cell() * self.cells);
+            if f.depends_on_belief() {
+                f.add_vjp_belief_kept(mu, sense, gated, rows, out, mine)?;
+            }
+            kept = others;
+        }
+        Ok(())
     }
     fn precision_vjp_belief(
         &self,

@@ -317,3 +317,51 @@ fn bad_parameters_and_beliefs_are_errors() {
     u.precision(&[], &[], &mut out[..3]).unwrap();
     assert_eq!(&out[..3], &[0.5; 3]);
 }
+
+proptest! {
+    #![proptest_config(aif_testkit::proptest_config(32))]
+    /// The per-thread-scratch path (`precision_keep`, then
+    /// `precision_vjp_belief_kept`) gives exactly the values of the plain
+    /// trait methods, with one scratch reused across points, conventions and
+    /// images (red or not), and a stale scratch never leaks into a result.
+    #[test]
+    fn kept_path_is_bit_identical_to_the_plain_path(
+        a in 0.1f64..1.0, u in -1.0f64..1.0, v in -1.0f64..1.0,
+        cx in 4.0f64..28.0, cy in 4.0f64..28.0, r in prop::sample::select(vec![0.0, 1.5, 3.0]),
+    ) {
+        let mut scratch = Scratch::default();
+        let mu = [a, u, v];
+        let s = red_disk(cx, cy, r);
+        for convention in [Convention::Exact, Convention::Reference] {
+            let p = visual(convention);
+            let plain = eval(&p, &mu, &s);
+            let mut kept = vec![0.0; 1024];
+            p.precision_keep(&mu, &s, &mut kept, &mut scratch).unwrap();
+            prop_assert_eq!(
+                plain.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                kept.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+            let w: Vec<f64> = (0..2048).map(|i| ((i * 37 % 101) as f64 - 50.0) / 50.0).collect();
+            let mut g_plain = vec![0.0; 6];
+            let mut g_kept = vec![0.0; 6];
+            p.precision_vjp_belief(&mu, &s, &w, 2, &mut g_plain).unwrap();
+            p.precision_vjp_belief_kept(&mu, &s, &w, 2, &mut g_kept, &mut scratch).unwrap();
+            prop_assert_eq!(
+                g_plain.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                g_kept.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+        }
+    }
+}
+
+#[test]
+fn logarithm_is_within_one_ulp_of_libm() {
+    let mut worst = 0u64;
+    for i in 0..200_000u64 {
+        let x = 1e-3 + i as f64 * 5e-6;
+        let d = (ln(x).to_bits() as i64 - x.ln().to_bits() as i64).unsigned_abs();
+        worst = worst.max(d);
+    }
+    assert!(worst <= 1, "ln differs from libm by {worst} ulp");
+    assert_eq!(ln(1.0), 0.0);
+}

@@ -1,0 +1,110 @@
+//! The per-step path allocates nothing after warm-up (stand-in decoder,
+//! sequential and parallel), counted by a global allocator.
+//!
+//! The parallel case steps from inside the rayon pool: called from outside,
+//! rayon's job injector allocates a queue block about every 60 parallel
+//! regions (rayon internals, independent of the batch size).
+
+use aif_agent::{
+    ActionMode, Agent, AgentConfig, CentroidEncoder, Par, SenseFrame, SoftSphereDecoder,
+};
+use aif_filtering::Convention;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+struct Counting;
+static COUNT: AtomicUsize = AtomicUsize::new(0);
+static ON: AtomicBool = AtomicBool::new(false);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if ON.load(Ordering::Relaxed) {
+            COUNT.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if ON.load(Ordering::Relaxed) {
+            COUNT.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOC: Counting = Counting;
+
+/// Grey image with a red disk at pixel (cx, cy).
+fn image(cx: f64, cy: f64) -> Vec<f32> {
+    let mut img = vec![0.5f32; 3072];
+    for row in 0..32 {
+        for col in 0..32 {
+            let d = ((col as f64 + 0.5 - cx).powi(2) + (row as f64 + 0.5 - cy).powi(2)).sqrt();
+            if d < 3.0 {
+                let c = row * 32 + col;
+                img[c] = 1.0;
+                img[1024 + c] = 0.1;
+                img[2048 + c] = 0.1;
+            }
+        }
+    }
+    img
+}
+
+#[test]
+fn steps_allocate_nothing_after_warm_up() {
+    let images: Vec<Vec<f32>> = (0..8).map(|k| image(6.0 + 3.0 * k as f64, 12.0)).collect();
+    let frames: Vec<SenseFrame<'_>> = images
+        .iter()
+        .map(|img| SenseFrame {
+            image: img,
+            camera_deg: [0.0; 2],
+            cue: [0.0; 3],
+        })
+        .collect();
+    let modes: Vec<ActionMode> = (0..8)
+        .map(|k| [ActionMode::None, ActionMode::BottomUp, ActionMode::TopDown][k % 3])
+        .collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    for convention in [Convention::Reference, Convention::Exact] {
+        for par in [
+            Par::Seq,
+            Par::Rayon(std::num::NonZeroUsize::new(2).unwrap()),
+        ] {
+            let config = AgentConfig {
+                convention,
+                ..AgentConfig::default()
+            };
+            let mut agent = Agent::new(
+                config,
+                Box::new(SoftSphereDecoder::new(0.2, 4.0)),
+                Box::new(CentroidEncoder),
+            )
+            .unwrap()
+            .with_par(par);
+            let n = pool.install(|| {
+                agent.init(&frames).unwrap();
+                for _ in 0..3 {
+                    agent.step(&frames, &modes).unwrap();
+                }
+                COUNT.store(0, Ordering::Relaxed);
+                ON.store(true, Ordering::Relaxed);
+                for _ in 0..20 {
+                    agent.step(&frames, &modes).unwrap();
+                }
+                ON.store(false, Ordering::Relaxed);
+                COUNT.load(Ordering::Relaxed)
+            });
+            assert_eq!(n, 0, "{convention}, {par:?}: {n} allocations in 20 steps");
+        }
+    }
+}
