@@ -63,6 +63,14 @@ pub struct TrainConfig {
     pub grad_clip_norm: Option<f64>,
     /// Seed of the initialisation, the shuffling and the noise.
     pub seed: u64,
+    /// Train the latents from this index on as nuisance noise (the decoder
+    /// sees prior samples there, see [`BatchRef::noise_from`]); `None`: the
+    /// standard VAE. The agent follows the decoder's gradient in every
+    /// latent, so latents the decoder uses but the task does not name give
+    /// it a way to explain a sensation away without changing its presence
+    /// or position belief.
+    #[serde(default)]
+    pub free_latents_as_noise_from: Option<usize>,
 }
 
 impl TrainConfig {
@@ -85,6 +93,7 @@ impl TrainConfig {
             blur_anneal_steps: 0,
             grad_clip_norm: None,
             seed: 0,
+            free_latents_as_noise_from: None,
         }
     }
 
@@ -267,6 +276,12 @@ pub struct BatchRef<'a, T> {
     pub labels: &'a [T],
     /// Reparameterisation noise `[n][latent]`.
     pub eps: &'a [T],
+    /// Latents from this index on reach the decoder as prior noise
+    /// (`label + prior_std * eps`) instead of the encoder's sample, and take
+    /// no reconstruction gradient: the decoder learns to ignore them and the
+    /// encoder's outputs there fall to the prior. `latent` (or more) is the
+    /// standard VAE. See [`TrainConfig::free_latents_as_noise_from`].
+    pub noise_from: usize,
 }
 
 /// Loss of a batch and its gradient with respect to every parameter
@@ -309,7 +324,11 @@ pub fn loss_and_grad<T: Scalar>(
     vae.encoder
         .forward(batch.images, n, &mut ws.enc, &mut ws.mu, &mut ws.ls)?;
     for i in 0..n * l {
-        ws.z[i] = ws.mu[i] + ws.ls[i].exp_s() * batch.eps[i];
+        ws.z[i] = if i % l >= batch.noise_from {
+            batch.labels[i] + T::from_f64(prior_std[i % l]) * batch.eps[i]
+        } else {
+            ws.mu[i] + ws.ls[i].exp_s() * batch.eps[i]
+        };
     }
     vae.decoder.forward(&ws.z, n, &mut ws.dec, &mut ws.xhat)?;
     let inv_n = 1.0 / n as f64;
@@ -340,7 +359,12 @@ pub fn loss_and_grad<T: Scalar>(
             let sp2 = sp * sp;
             kl += sp.ln() - ls + (var_q + (mu - y) * (mu - y)) / (2.0 * sp2) - 0.5;
             let sq = ls.exp();
-            let gz = ws.g_z[k].to_f64();
+            // Noise latents do not depend on the encoder: no reconstruction gradient.
+            let gz = if j >= batch.noise_from {
+                0.0
+            } else {
+                ws.g_z[k].to_f64()
+            };
             ws.g_mu[k] = T::from_f64(gz + beta * inv_n * (mu - y) / sp2);
             ws.g_ls[k] =
                 T::from_f64(gz * batch.eps[k].to_f64() * sq + beta * inv_n * (var_q / sp2 - 1.0));
@@ -548,6 +572,7 @@ impl Trainer {
                 targets: &self.buf_tgt,
                 labels,
                 eps: &self.buf_eps,
+                noise_from: self.config.free_latents_as_noise_from.unwrap_or(a.latent),
             },
             &self.config.prior_std,
             self.config.recon_var,

@@ -575,11 +575,15 @@ fn fd_training_step() {
         let eps = randv(rng, n * l, 1.0);
         let prior: Vec<f64> = (0..l).map(|_| rng.uniform_range(0.1, 1.5)).collect();
         let (rv, beta) = (rng.uniform_range(0.05, 2.0), rng.uniform_range(0.0, 3.0));
+        // Half the cases train the last latents as noise (the decoder sees
+        // prior samples there and they take no reconstruction gradient).
+        let noise_from = if rng.below(2) == 0 { l } else { rng.below(l + 1) };
         let batch = BatchRef {
             images: &images,
             targets: &targets,
             labels: &labels,
             eps: &eps,
+            noise_from,
         };
         let loss = |v: &Vae<f64>, _: &[f64]| {
             let mut g = Vae::<f64>::zeros(&arch).unwrap();
