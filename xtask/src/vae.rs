@@ -98,6 +98,12 @@ pub fn project_recipe(latent: usize, total_steps: u64) -> TrainConfig {
     c.kl_warmup_steps = (total_steps / 10).max(1);
     c.warmup_steps = c.warmup_steps.min((total_steps / 10).max(1));
     c.recon_var = 0.1;
+    // z3..z7 are nuisance noise of prior std 1: the decoder learns to ignore
+    // them, so the agent cannot explain a sensation away through them.
+    c.free_latents_as_noise_from = Some(3);
+    for s in c.prior_std.iter_mut().skip(3) {
+        *s = 1.0;
+    }
     c
 }
 
@@ -522,7 +528,90 @@ const EVAL_SPEC: Spec = &[
     ),
     ("images", true, "fresh renders to evaluate (default 2000)"),
     ("json", false, "print one JSON object"),
+    (
+        "figures",
+        true,
+        "also write recon-grid.png and presence-sweep.png into this directory",
+    ),
 ];
+
+/// Writes two pictures of a VAE into `dir`: `recon-grid.png` (fresh
+/// renders above their reconstructions) and `presence-sweep.png` (the
+/// decoder's picture at three positions as the presence `z2` rises from -1
+/// to 1, free latents 0: what the agent's detection relies on).
+pub fn write_figures(vae: &Vae<f32>, dir: &Path) -> Result<Vec<PathBuf>, String> {
+    use aif_experiments::figures::write_image_grid;
+    std::fs::create_dir_all(dir).map_err(|e| format!("could not create {}: {e}", dir.display()))?;
+    let err = |e: aif_decoder::Error| e.to_string();
+    let l = vae.arch.latent;
+    let k = 10;
+    let (images, _) = render_dataset(k, EVAL_SEED ^ 0xF16, SamplingConfig::default())?;
+    let par = Par::rayon(rayon::current_num_threads());
+    let (mut ews, mut dws) = (EncoderWorkspace::new(par), DecoderWorkspace::new(par));
+    let (mut mu, mut ls) = (vec![0.0f32; k * l], vec![0.0f32; k * l]);
+    vae.encoder
+        .forward(&images, k, &mut ews, &mut mu, &mut ls)
+        .map_err(err)?;
+    let mut recon = vec![0.0f32; k * IMAGE_LEN];
+    vae.decoder
+        .forward(&mu, k, &mut dws, &mut recon)
+        .map_err(err)?;
+    let mut grid: Vec<&[f32]> = images.chunks_exact(IMAGE_LEN).collect();
+    grid.extend(recon.chunks_exact(IMAGE_LEN));
+    let recon_path = dir.join("recon-grid.png");
+    write_image_grid(
+        &format!(
+            "fresh renders (top) and reconstructions (bottom), {}",
+            vae.arch
+        ),
+        &grid,
+        32,
+        k,
+        &["render".into(), "reconstruction".into()],
+        &[],
+        4,
+        &recon_path,
+    )
+    .map_err(|e| e.to_string())?;
+    let positions = [[0.0f32, 0.0], [-0.5, 0.3], [0.6, -0.6]];
+    let presences = [-1.0f32, -0.9, -0.8, -0.6, -0.4, -0.2, 0.0, 0.5, 1.0];
+    let z: Vec<f32> = positions
+        .iter()
+        .flat_map(|p| {
+            presences.iter().flat_map(move |&z2| {
+                let mut z = vec![0.0f32; l];
+                z[0] = p[0];
+                z[1] = p[1];
+                z[2] = z2;
+                z
+            })
+        })
+        .collect();
+    let n = positions.len() * presences.len();
+    let mut sweep = vec![0.0f32; n * IMAGE_LEN];
+    vae.decoder
+        .forward(&z, n, &mut dws, &mut sweep)
+        .map_err(err)?;
+    let sweep_path = dir.join("presence-sweep.png");
+    write_image_grid(
+        "decoded (z0, z1, z2, 0, ..., 0) as the presence z2 rises",
+        &sweep.chunks_exact(IMAGE_LEN).collect::<Vec<_>>(),
+        32,
+        presences.len(),
+        &positions
+            .iter()
+            .map(|p| format!("({:+.1}, {:+.1})", p[0], p[1]))
+            .collect::<Vec<_>>(),
+        &presences
+            .iter()
+            .map(|z2| format!("z2 {z2:+.1}"))
+            .collect::<Vec<_>>(),
+        4,
+        &sweep_path,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(vec![recon_path, sweep_path])
+}
 
 /// `cargo xtask eval-vae`.
 pub fn eval(argv: &[String]) -> Result<(), String> {
@@ -567,6 +656,11 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
             e.absent_median_deviation
         );
         println!("presence monotone: {}", e.presence_monotone);
+    }
+    if let Some(dir) = args.get("figures") {
+        for p in write_figures(&vae, Path::new(dir))? {
+            eprintln!("wrote {}", p.display());
+        }
     }
     Ok(())
 }

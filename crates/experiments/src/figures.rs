@@ -299,3 +299,76 @@ pub fn write_heat_map(
     .map_err(|e| fail(e, "png"))?;
     Ok(())
 }
+
+/// A grid of channel-first RGB images (3 x `side` x `side`, values clamped
+/// to [0, 1]), each enlarged `scale` times, with a title, row labels on the
+/// left and column labels on top; written as PNG.
+#[allow(clippy::too_many_arguments)]
+pub fn write_image_grid(
+    title: &str,
+    images: &[&[f32]],
+    side: usize,
+    cols: usize,
+    row_labels: &[String],
+    col_labels: &[String],
+    scale: u32,
+    path: &Path,
+) -> Result<()> {
+    register_font();
+    let fail = |e: String| ExperimentError::Output {
+        path: path.display().to_string(),
+        reason: e,
+    };
+    if cols == 0 || images.is_empty() || images.iter().any(|i| i.len() != 3 * side * side) {
+        return Err(fail(format!(
+            "need at least one image of 3 x {side} x {side} values and cols >= 1"
+        )));
+    }
+    let rows = images.len().div_ceil(cols);
+    let cell = side as u32 * scale;
+    let gap = 6u32;
+    let (left, top) = (if row_labels.is_empty() { 8 } else { 120 }, 56u32);
+    let width = left + cols as u32 * (cell + gap) + 8;
+    let height = top + rows as u32 * (cell + gap) + 8;
+    let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+    let e = |x: DrawingAreaErrorKind<_>| fail(format!("{x:?}"));
+    root.fill(&WHITE).map_err(e)?;
+    let font = ("sans-serif", 16).into_font();
+    root.draw_text(title, &font.clone().color(&BLACK), (8, 6))
+        .map_err(e)?;
+    let small = ("sans-serif", 13).into_font().color(&BLACK);
+    for (c, label) in col_labels.iter().enumerate().take(cols) {
+        let x = (left + c as u32 * (cell + gap)) as i32;
+        root.draw_text(label, &small, (x, top as i32 - 18))
+            .map_err(e)?;
+    }
+    for (r, label) in row_labels.iter().enumerate().take(rows) {
+        let y = (top + r as u32 * (cell + gap) + cell / 2) as i32 - 7;
+        root.draw_text(label, &small, (8, y)).map_err(e)?;
+    }
+    let n = side * side;
+    for (k, img) in images.iter().enumerate() {
+        let (r, c) = (k / cols, k % cols);
+        let (x0, y0) = (
+            (left + c as u32 * (cell + gap)) as i32,
+            (top + r as u32 * (cell + gap)) as i32,
+        );
+        for py in 0..side {
+            for px in 0..side {
+                let v =
+                    |p: usize| (img[p * n + py * side + px].clamp(0.0, 1.0) * 255.0).round() as u8;
+                let (x, y) = (
+                    x0 + (px as u32 * scale) as i32,
+                    y0 + (py as u32 * scale) as i32,
+                );
+                root.draw(&Rectangle::new(
+                    [(x, y), (x + scale as i32, y + scale as i32)],
+                    RGBColor(v(0), v(1), v(2)).filled(),
+                ))
+                .map_err(e)?;
+            }
+        }
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
