@@ -24,7 +24,11 @@ pub struct ExperimentConfig {
     pub reach_trials: usize,
     /// Seed of every random draw of the run.
     pub seed: u64,
-    /// Trials stepped together in one lockstep batch.
+    /// Trials stepped together in one lockstep batch (default
+    /// [`ALL_TRIALS`]: every trial of the run, all conditions, CTOAs and
+    /// reach trials, in one batch). Not a memory knob: the decoder is called
+    /// in sub-batches of at most [`aif_agent::DECODER_MAX_BATCH`] whatever
+    /// this is, and outcomes do not depend on it.
     pub batch_size: usize,
     /// Phase durations.
     pub timeline: Timeline,
@@ -41,13 +45,17 @@ impl Default for ExperimentConfig {
             ctoas: (0..=6).map(|k| 100 * k).collect(),
             reach_trials: 500,
             seed: 0,
-            batch_size: 1024,
+            batch_size: ALL_TRIALS,
             timeline: Timeline::default(),
             positions: PositionRange::default(),
             agent: AgentConfig::default(),
         }
     }
 }
+
+/// Default `batch_size`: more trials than any run has, i.e. all of them in
+/// one lockstep batch.
+pub const ALL_TRIALS: usize = 1_000_000_000;
 
 /// The CTOA of the main Posner task and of the covert-shift traces.
 pub const MAIN_CTOA: usize = 100;
@@ -168,8 +176,10 @@ impl Recorder for ShiftRecorder {
     }
 }
 
-/// Runs the plan in lockstep chunks of `batch_size` trials on agents from
-/// `make_agent`; `progress(finished, total)`.
+/// Runs the plan on agents from `make_agent`: in one lockstep batch (the
+/// default `batch_size`), or in chunks of `batch_size` trials run one after
+/// another (same outcomes: a trial's numbers do not depend on the others in
+/// its batch); `progress(finished, total)`.
 pub fn run(
     config: &ExperimentConfig,
     specs: &[TrialSpec],
@@ -177,6 +187,12 @@ pub fn run(
     progress: &mut dyn FnMut(usize, usize),
     recorder: &mut ShiftRecorder,
 ) -> Result<Vec<TrialOutcome>> {
+    if config.batch_size == 0 {
+        return Err(ExperimentError::Invalid {
+            key: "batch_size".into(),
+            reason: "must be at least 1".into(),
+        });
+    }
     let mut outcomes = Vec::with_capacity(specs.len());
     let total = specs.len();
     for chunk in specs.chunks(config.batch_size) {

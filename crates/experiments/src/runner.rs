@@ -3,9 +3,10 @@
 
 use crate::error::{ExperimentError, Result};
 use crate::protocol::{distance_px, normalized_position, CueKind, Task, Timeline, TrialSpec};
-use aif_agent::{ActionMode, Agent, SenseFrame};
+use aif_agent::{ActionMode, Agent, Par, SenseFrame};
 use aif_intentions::BeliefView;
 use aif_scene::{Cue, Orientation, Scene, SimulatedWorld, World};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Phase of a trial at a step.
@@ -137,6 +138,27 @@ fn enter_phase(world: &mut SimulatedWorld, spec: &TrialSpec, phase: Phase) -> Re
     Ok(())
 }
 
+/// Renders every world whose scene changed (moving cameras re-render each
+/// step), split over the agent's tasks; the first error in trial order.
+fn refresh(active: &mut [Active], par: Par) -> Result<()> {
+    let chunk = par.chunk(active.len());
+    if par.degree() == 1 || active.len() < 2 {
+        for a in active.iter_mut() {
+            a.world.refresh()?;
+        }
+        return Ok(());
+    }
+    let mut results: Vec<Result<()>> = Vec::new();
+    active
+        .par_chunks_mut(chunk)
+        .map(|c| {
+            c.iter_mut()
+                .try_for_each(|a| a.world.refresh().map_err(Into::into))
+        })
+        .collect_into_vec(&mut results);
+    results.into_iter().collect()
+}
+
 /// Runs `specs` to completion on `agent` (which is re-initialised with one
 /// agent per trial). `noise_variance` is the camera action noise; `progress`
 /// is called after every step with (finished, total).
@@ -184,8 +206,8 @@ pub fn run_trials(
                 enter_phase(&mut a.world, spec, phase)?;
                 a.phase = Some(phase);
             }
-            a.world.refresh()?;
         }
+        refresh(&mut active, agent.par())?;
         let frames: Vec<SenseFrame<'_>> = active
             .iter()
             .map(|a| {

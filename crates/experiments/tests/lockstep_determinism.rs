@@ -1,0 +1,167 @@
+//! The lockstep runner gives every trial the same numbers whatever else runs
+//! beside it (batch composition, chunking, order) and whatever the thread
+//! count: outcomes (RT, reach time) and final beliefs are bit-identical.
+//! Uses the analytic stand-in decoder, so no weights are needed.
+
+use aif_agent::{ActionMode, Agent, AgentConfig, CentroidEncoder, SoftSphereDecoder};
+use aif_experiments::experiment::{self, ExperimentConfig};
+use aif_experiments::protocol::{posner_trials, reach_trials};
+use aif_experiments::runner::{Recorder, StepRecord};
+use aif_experiments::*;
+use aif_filtering::{Convention, Par};
+use std::collections::BTreeMap;
+
+/// Last 0-th and 1st order belief of every trial (by id).
+#[derive(Default)]
+struct LastBelief(BTreeMap<usize, Vec<f64>>);
+
+impl Recorder for LastBelief {
+    fn wants(&self, _: &TrialSpec) -> bool {
+        true
+    }
+    fn record(&mut self, r: &StepRecord<'_>) {
+        let mut v = r.belief.to_vec();
+        v.extend_from_slice(r.velocity);
+        v.extend_from_slice(&r.action);
+        self.0.insert(r.spec.id, v);
+    }
+}
+
+fn timeline() -> Timeline {
+    Timeline {
+        init_steps: 3,
+        cue_steps: 12,
+        max_target_steps: 60,
+        ..Timeline::default()
+    }
+}
+
+fn specs() -> Vec<TrialSpec> {
+    let range = PositionRange::default();
+    let mut specs = Vec::new();
+    for (k, c) in Condition::ALL.into_iter().enumerate() {
+        let ctoa = [0, 5, 10, 5][k];
+        specs.extend(posner_trials(c, ctoa, 2, 7, &range, specs.len()));
+    }
+    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
+        specs.extend(reach_trials(mode, 2, 7, &range, specs.len()));
+    }
+    specs
+}
+
+fn agent(convention: Convention) -> Agent {
+    let config = AgentConfig {
+        convention,
+        ..AgentConfig::default()
+    };
+    Agent::new(
+        config,
+        Box::new(SoftSphereDecoder::new(0.2, 4.0)),
+        Box::new(CentroidEncoder),
+    )
+    .unwrap()
+    .with_par(Par::rayon(0))
+}
+
+type Run = (
+    BTreeMap<usize, (Option<usize>, Option<usize>)>,
+    BTreeMap<usize, Vec<f64>>,
+);
+
+/// Runs `specs` in the given chunks (each chunk one lockstep batch).
+fn run(convention: Convention, chunks: &[Vec<TrialSpec>]) -> Run {
+    let mut outcomes = BTreeMap::new();
+    let mut last = LastBelief::default();
+    for chunk in chunks {
+        let mut a = agent(convention);
+        let out = run_trials(
+            &mut a,
+            chunk,
+            &timeline(),
+            0.0,
+            &mut |_, _| {},
+            Some(&mut last),
+        )
+        .unwrap();
+        for o in out {
+            outcomes.insert(o.spec.id, (o.reaction_time, o.reach_time));
+        }
+    }
+    (outcomes, last.0)
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+}
+
+#[test]
+fn outcomes_and_beliefs_do_not_depend_on_batching_order_or_threads() {
+    let specs = specs();
+    for convention in [Convention::Reference, Convention::Exact] {
+        // All together, on two threads.
+        let all = pool(2).install(|| run(convention, std::slice::from_ref(&specs)));
+        assert_eq!(all.0.len(), specs.len());
+        assert_eq!(all.1.len(), specs.len());
+        if convention == Convention::Exact {
+            assert!(
+                all.0
+                    .values()
+                    .any(|(rt, reach)| rt.is_some() || reach.is_some()),
+                "{convention}: no trial ended early; the test would be weak"
+            );
+        }
+        // All together, one thread.
+        let one = pool(1).install(|| run(convention, std::slice::from_ref(&specs)));
+        assert_eq!(all, one, "{convention}: 1 vs 2 threads");
+        // Reversed order, in uneven chunks, two threads.
+        let mut rev = specs.clone();
+        rev.reverse();
+        let chunks: Vec<Vec<TrialSpec>> = vec![rev[..3].to_vec(), rev[3..].to_vec()];
+        let chunked = pool(2).install(|| run(convention, &chunks));
+        assert_eq!(all, chunked, "{convention}: reversed, chunked");
+        // Every trial alone, one thread.
+        let alone: Vec<Vec<TrialSpec>> = specs.iter().map(|s| vec![*s]).collect();
+        let single = pool(1).install(|| run(convention, &alone));
+        assert_eq!(all, single, "{convention}: each trial alone");
+    }
+}
+
+#[test]
+fn experiment_run_in_one_batch_equals_chunked_runs() {
+    let mut config = ExperimentConfig {
+        trials_per_condition: 1,
+        ctoas: vec![0, 100],
+        reach_trials: 1,
+        seed: 3,
+        timeline: timeline(),
+        ..ExperimentConfig::default()
+    };
+    config.agent.convention = Convention::Exact;
+    config.validate().unwrap();
+    assert_eq!(config.batch_size, experiment::ALL_TRIALS);
+    let specs = config.plan();
+    let outcomes = |config: &ExperimentConfig| {
+        let mut make = || Ok(agent(Convention::Exact));
+        let mut recorder = experiment::ShiftRecorder::default();
+        let out =
+            experiment::run(config, &specs, &mut make, &mut |_, _| {}, &mut recorder).unwrap();
+        let traces: Vec<(usize, Vec<f64>)> = recorder
+            .traces
+            .into_iter()
+            .map(|(id, t)| (id, t.focus_px))
+            .collect();
+        (
+            out.iter()
+                .map(|o| (o.spec.id, o.reaction_time, o.reach_time))
+                .collect::<Vec<_>>(),
+            traces,
+        )
+    };
+    let all = outcomes(&config);
+    assert_eq!(all.0.len(), specs.len());
+    config.batch_size = 3;
+    assert_eq!(all, outcomes(&config));
+}
