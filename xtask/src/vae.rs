@@ -323,7 +323,50 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     let text = serde_json::to_string_pretty(&eval).map_err(|e| e.to_string())?;
     std::fs::write(report.join("eval.json"), &text).map_err(|e| e.to_string())?;
     println!("{text}");
+    let all_rows = read_csv(&csv, u64::MAX);
+    write_loss_chart(&all_rows, &report.join("losses"))?;
+    for p in write_figures(&trainer.vae, &report)? {
+        eprintln!("wrote {}", p.display());
+    }
     Ok(())
+}
+
+/// Loss curves (total, reconstruction, KL; per step, smoothed over 50 steps)
+/// as `stem.png` / `stem.svg`.
+fn write_loss_chart(rows: &[LossRow], stem: &Path) -> Result<(), String> {
+    use aif_experiments::figures::{write_line_chart, Dash, LineChart, Series, PALETTE};
+    let smooth = |f: &dyn Fn(&LossRow) -> f64| -> Vec<(f64, f64)> {
+        let w = 50usize;
+        let v: Vec<f64> = rows.iter().map(f).collect();
+        (0..v.len())
+            .step_by(10)
+            .map(|i| {
+                let lo = i.saturating_sub(w / 2);
+                let hi = (i + w / 2).min(v.len());
+                let m = v[lo..hi].iter().sum::<f64>() / (hi - lo).max(1) as f64;
+                (rows[i].step as f64, m.max(1e-9).log10())
+            })
+            .collect()
+    };
+    let series = |label: &str, k: usize, f: &dyn Fn(&LossRow) -> f64| Series {
+        label: label.into(),
+        points: smooth(f),
+        colour: PALETTE[k % PALETTE.len()],
+        dash: Dash::Solid,
+        width: 2,
+    };
+    let chart = LineChart {
+        title: "VAE training losses (per image, 50-step moving mean)".into(),
+        x_label: "optimiser step".into(),
+        y_label: "log10 loss".into(),
+        series: vec![
+            series("total", 0, &|r| r.loss),
+            series("reconstruction", 1, &|r| r.recon),
+            series("KL", 2, &|r| r.kl),
+        ],
+        vlines: vec![],
+    };
+    write_line_chart(&chart, stem).map_err(|e| e.to_string())
 }
 
 fn shuffle(v: &mut [usize], seed: u64) {
@@ -660,6 +703,11 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
     if let Some(dir) = args.get("figures") {
         for p in write_figures(&vae, Path::new(dir))? {
             eprintln!("wrote {}", p.display());
+        }
+        let csv = Path::new(dir).join("losses.csv");
+        if csv.exists() {
+            write_loss_chart(&read_csv(&csv, u64::MAX), &Path::new(dir).join("losses"))?;
+            eprintln!("wrote {}/losses.png from {}", dir, csv.display());
         }
     }
     Ok(())
