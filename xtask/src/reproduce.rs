@@ -108,6 +108,17 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     std::fs::create_dir_all(&out)
         .map_err(|e| format!("could not create {}: {e}", out.display()))?;
     let vae = load_vae(&weights)?;
+    // The output directory records the config and seed that made it.
+    std::fs::write(
+        out.join("config.toml"),
+        format!(
+            "# Made by `cargo xtask reproduce {}` with weights {}.\n{}",
+            argv.join(" "),
+            weights.display(),
+            crate::config::to_toml(&config)?
+        ),
+    )
+    .map_err(|e| format!("could not write {}: {e}", out.join("config.toml").display()))?;
     eprintln!(
         "weights {} ({}), convention {}, {} trials per condition",
         weights.display(),
@@ -141,6 +152,8 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         let (o_out, o_tr, o_an) = run_one(&oc, &vae, "other convention")?;
         let dir = out.join(format!("other-{}", oc.agent.convention));
         write_outputs(&oc, &o_out, &o_tr, &o_an, &dir).map_err(|e| e.to_string())?;
+        std::fs::write(dir.join("config.toml"), crate::config::to_toml(&oc)?)
+            .map_err(|e| format!("could not write {}: {e}", dir.display()))?;
         other = Some((oc, o_an));
     }
     let wall = started.elapsed().as_secs_f64();
@@ -159,8 +172,6 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         &header,
     );
     std::fs::write(out.join("report.md"), &md).map_err(|e| e.to_string())?;
-    let config_toml = crate::config::to_toml(&config)?;
-    std::fs::write(out.join("config.toml"), config_toml).map_err(|e| e.to_string())?;
     for f in &analysis.findings {
         println!("{:<36} {}", f.key, if f.held { "held" } else { "NOT held" });
     }

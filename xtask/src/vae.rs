@@ -225,6 +225,21 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     } else {
         Trainer::new(&arch, config, par).map_err(|e| e.to_string())?
     };
+    // The report directory records what made it.
+    let record = serde_json::json!({
+        "command": command,
+        "recipe": recipe,
+        "images": n,
+        "epochs": epochs,
+        "seed": seed,
+        "train_config": &trainer.config,
+        "sampling": SamplingConfig::default(),
+    });
+    std::fs::write(
+        report.join("training-config.json"),
+        serde_json::to_string_pretty(&record).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| format!("could not write {}: {e}", report.display()))?;
     let t_render = std::time::Instant::now();
     eprintln!("rendering {n} training images ...");
     let (images, labels) = render_dataset(n, seed, SamplingConfig::default())?;
