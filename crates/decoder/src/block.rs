@@ -291,13 +291,18 @@ impl<T: Scalar> ResBlock<T> {
                     }
                 }
             }
-            (MidConv::Transposed(m), g) => {
-                m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?;
-                if let Some(g) = g {
-                    if let MidConv::Transposed(gm) = &mut g.mid_conv {
-                        m.backward_params(&c.r3[..mid * p], g2, n, h, w, gm, &mut c.cols, par)?;
-                    }
+            (MidConv::Transposed(m), Some(g)) => match &mut g.mid_conv {
+                MidConv::Transposed(gm) => {
+                    m.backward(&c.r3[..mid * p], g2, n, h, w, g1, gm, &mut c.cols, par)?
                 }
+                MidConv::Conv(_) => {
+                    return Err(Error::Config(
+                        "res-block gradient has a different middle layer".into(),
+                    ))
+                }
+            },
+            (MidConv::Transposed(m), None) => {
+                m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?;
             }
         }
         // ReLU + norm3

@@ -1422,6 +1422,80 @@ impl<T: Scalar> ConvTranspose2d<T> {
         Ok(())
     }
 
+    /// [`ConvTranspose2d::backward_input`] and
+    /// [`ConvTranspose2d::backward_params`] together, sharing one im2col of
+    /// `dy` per chunk of samples (the chunks run in order, so that the
+    /// parameter gradients are summed in a fixed order).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        &self,
+        x: &[T],
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        dx: &mut [T],
+        grad: &mut ConvTranspose2d<T>,
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        self.check_io(
+            x.len(),
+            dy.len(),
+            n,
+            h,
+            w,
+            ("conv_transpose2d input", "conv_transpose2d output grad"),
+        )?;
+        check_len("conv_transpose2d input grad", x.len(), dx.len())?;
+        check_len(
+            "conv_transpose2d weight grad",
+            self.weight.len(),
+            grad.weight.len(),
+        )?;
+        check_len(
+            "conv_transpose2d bias grad",
+            self.bias.len(),
+            grad.bias.len(),
+        )?;
+        let g = self.geom(n, h, w);
+        let hw = h * w;
+        let okk = self.cout * self.k * self.k;
+        let cn = chunk_samples(okk * hw, n);
+        grow(cols, okk * cn * hw);
+        let mut n0 = 0;
+        while n0 < n {
+            let nc = cn.min(n - n0);
+            let cols = &mut cols[..okk * nc * hw];
+            im2col(dy, &g, n0, nc, cols, par);
+            gemm(
+                &mut dx[n0 * hw..],
+                n * hw,
+                self.cin,
+                nc * hw,
+                okk,
+                Op::n(&self.weight, okk),
+                Op::n(cols, nc * hw),
+                false,
+                par,
+            );
+            gemm(
+                &mut grad.weight,
+                okk,
+                self.cin,
+                okk,
+                nc * hw,
+                Op::n(&x[n0 * hw..], n * hw),
+                Op::t(cols, nc * hw),
+                true,
+                par,
+            );
+            n0 += nc;
+        }
+        accumulate_bias_grad(&mut grad.bias, dy, n * g.h * g.w);
+        Ok(())
+    }
+
     /// Accumulates `grad.weight += x (im2col dy)^T`, `grad.bias += sum dy`.
     #[allow(clippy::too_many_arguments)]
     pub fn backward_params(
@@ -1910,8 +1984,9 @@ struct LnBranch<'a, T> {
 
 /// Accumulates `grad.gamma += sum_p dy' xhat` and `grad.beta += sum_p dy'`
 /// with `dy'` = `dy` masked by `relu_out > 0` (when given), parallel over
-/// channels, summed in `f64` with eight interleaved partial sums per
-/// channel (a fixed order: deterministic whatever the thread count).
+/// channels. Each run of `RUN` pixels is summed in `T` with `L`
+/// interleaved partial sums (vectorisable), and the runs' sums are added
+/// in `f64`: a fixed order, deterministic whatever the thread count.
 fn norm_param_grads<T: Scalar>(
     dy: &[T],
     relu_out: Option<&[T]>,
@@ -1921,7 +1996,8 @@ fn norm_param_grads<T: Scalar>(
     grad: &mut LayerNorm<T>,
     par: Par,
 ) {
-    const L: usize = 8;
+    const L: usize = 16;
+    const RUN: usize = 256;
     let (gp, bp) = (
         SyncPtr(grad.gamma.as_mut_ptr()),
         SyncPtr(grad.beta.as_mut_ptr()),
@@ -1929,25 +2005,35 @@ fn norm_param_grads<T: Scalar>(
     for_each(par, c, c * p, |ci| {
         let d = &dy[ci * p..(ci + 1) * p];
         let xr = &xhat[ci * p..(ci + 1) * p];
-        let (mut sg, mut sb) = ([0.0f64; L], [0.0f64; L]);
-        let mut add = |l: usize, m: T, xv: T| {
-            sg[l] += (m * xv).to_f64();
-            sb[l] += m.to_f64();
-        };
-        match relu_out {
-            Some(r) => {
-                let rr = &r[ci * p..(ci + 1) * p];
-                for (i, ((&dv, &xv), &rv)) in d.iter().zip(xr).zip(rr).enumerate() {
-                    add(i % L, if rv > T::ZERO { dv } else { T::ZERO }, xv);
+        let rr = relu_out.map(|r| &r[ci * p..(ci + 1) * p]);
+        let (mut tg, mut tb) = (0.0f64, 0.0f64);
+        let mut q0 = 0;
+        while q0 < p {
+            let q1 = (q0 + RUN).min(p);
+            let (mut sg, mut sb) = ([T::ZERO; L], [T::ZERO; L]);
+            let (dc, xc) = (&d[q0..q1], &xr[q0..q1]);
+            match rr {
+                Some(rr) => {
+                    let rc = &rr[q0..q1];
+                    for (l, ((&dv, &xv), &rv)) in dc.iter().zip(xc).zip(rc).enumerate() {
+                        let m = if rv > T::ZERO { dv } else { T::ZERO };
+                        sg[l % L] += m * xv;
+                        sb[l % L] += m;
+                    }
+                }
+                None => {
+                    for (l, (&dv, &xv)) in dc.iter().zip(xc).enumerate() {
+                        sg[l % L] += dv * xv;
+                        sb[l % L] += dv;
+                    }
                 }
             }
-            None => {
-                for (i, (&dv, &xv)) in d.iter().zip(xr).enumerate() {
-                    add(i % L, dv, xv);
-                }
+            for l in 0..L {
+                tg += sg[l].to_f64();
+                tb += sb[l].to_f64();
             }
+            q0 = q1;
         }
-        let (tg, tb) = (sg.iter().sum::<f64>(), sb.iter().sum::<f64>());
         // SAFETY: task ci owns element ci (both vectors hold c elements).
         unsafe {
             gp.slice(ci, 1)[0] += T::from_f64(tg);

@@ -313,6 +313,26 @@ fn fd_conv_transpose2d_phases() {
         let mut gm = zeros_like(&m);
         m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
             .unwrap();
+        // the fused backward (one im2col for both) gives the same
+        let (mut dx2, mut gm2) = (vec![0.0; x.len()], zeros_like(&m));
+        m.backward(
+            &x,
+            &g,
+            n,
+            h,
+            w,
+            &mut dx2,
+            &mut gm2,
+            &mut cols,
+            Par::rayon(2),
+        )
+        .unwrap();
+        let close = |a: &[f64], b: &[f64]| {
+            a.iter()
+                .zip(b)
+                .all(|(u, v)| (u - v).abs() <= 1e-12 * (1.0 + u.abs()))
+        };
+        assert!(close(&dx, &dx2) && close(&gm.weight, &gm2.weight) && close(&gm.bias, &gm2.bias));
         check(&m, &x, rng, &loss, &(dx, Some(gm)))
     });
 }
@@ -577,7 +597,11 @@ fn fd_training_step() {
         let (rv, beta) = (rng.uniform_range(0.05, 2.0), rng.uniform_range(0.0, 3.0));
         // Half the cases train the last latents as noise (the decoder sees
         // prior samples there and they take no reconstruction gradient).
-        let noise_from = if rng.below(2) == 0 { l } else { rng.below(l + 1) };
+        let noise_from = if rng.below(2) == 0 {
+            l
+        } else {
+            rng.below(l + 1)
+        };
         let batch = BatchRef {
             images: &images,
             targets: &targets,
