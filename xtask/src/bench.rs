@@ -1,28 +1,64 @@
-//! `cargo xtask bench decoder`: the decoder's speed against this machine's
-//! GEMM throughput, measured in one run.
+//! `cargo xtask bench [--json]`: agent steps per second (batch 1 and 512)
+//! with the decoder's GFLOP/s inside those steps, against this machine's
+//! GEMM throughput measured in the same run; `cargo xtask bench decoder`:
+//! the decoder crate's own bench report.
 
 use crate::args::{help, Args, Spec};
-use aif_decoder::bench::{run, BenchConfig};
+use aif_agent::{
+    ActionMode, Agent, AgentConfig, LatentDecoder, NeuralDecoder, NeuralEncoder, Par, SenseFrame,
+};
+use aif_decoder::bench::{gemm_gflops, run, BenchConfig};
+use aif_decoder::{rng::Rng, Architecture, Vae};
+use aif_experiments::protocol::posner_trials;
+use aif_experiments::{Condition, PositionRange};
+use aif_filtering::ComponentError;
+use aif_scene::{Scene, SimulatedWorld, World};
+use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
 
-const SPEC: Spec = &[
+const DECODER_SPEC: Spec = &[
     ("arch", true, "paper (default) or quarter"),
     ("batch", true, "large batch size (default 256)"),
 ];
 
-/// `cargo xtask bench decoder`.
+const AGENT_SPEC: Spec = &[
+    (
+        "json",
+        false,
+        "print one JSON object (paper-size decoder figures)",
+    ),
+    ("batch", true, "large batch size (default 512)"),
+    ("threads", true, "threads of the large batch (default 2)"),
+];
+
+/// `cargo xtask bench ...`.
 pub fn bench(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str = "bench decoder: forward + input VJP at batch 1 and at a large batch, training images/s, faer f32 GEMM GFLOP/s and the ratios";
-    if argv.iter().any(|a| a == "--help") || argv.is_empty() {
-        print!("{}", help("bench decoder", SUMMARY, SPEC));
+    const SUMMARY: &str = "bench: agent steps/s at batch 1 and 512 (paper-size decoder, weights/vae-paper.bin or random weights; quarter width too), the decoder's GFLOP/s within those steps, faer f32 GEMM GFLOP/s and the ratio; `bench decoder`: the decoder's own bench";
+    if argv.iter().any(|a| a == "--help") {
+        if argv.first().is_some_and(|a| a == "decoder") {
+            print!("{}", help("bench decoder", DECODER_SUMMARY, DECODER_SPEC));
+        } else {
+            print!("{}", help("bench", SUMMARY, AGENT_SPEC));
+        }
         return Ok(());
     }
-    if argv[0] != "decoder" {
-        return Err(format!(
-            "unknown benchmark '{}' (expected: decoder)",
-            argv[0]
-        ));
+    match argv.first().map(String::as_str) {
+        Some("decoder") => bench_decoder(&argv[1..]),
+        Some("agent") => bench_agent(&argv[1..]),
+        Some(a) if !a.starts_with("--") => Err(format!(
+            "unknown benchmark '{a}' (expected: agent (default) or decoder)"
+        )),
+        _ => bench_agent(argv),
     }
-    let args = Args::parse(&argv[1..], SPEC)?;
+}
+
+const DECODER_SUMMARY: &str = "bench decoder: forward + input VJP at batch 1 and at a large batch, training images/s, faer f32 GEMM GFLOP/s and the ratios";
+
+/// `cargo xtask bench decoder`.
+fn bench_decoder(argv: &[String]) -> Result<(), String> {
+    let args = Args::parse(argv, DECODER_SPEC)?;
     let config = BenchConfig {
         arch: crate::vae::architecture(args.get("arch").unwrap_or("paper"))?,
         batch: args.parse_or("batch", 256)?,
@@ -30,5 +66,266 @@ pub fn bench(argv: &[String]) -> Result<(), String> {
     };
     let report = run(&config).map_err(|e| e.to_string())?;
     println!("{report}");
+    Ok(())
+}
+
+/// A decoder that adds the time spent in it to a shared counter (ns).
+struct Timed {
+    inner: NeuralDecoder,
+    spent: Arc<AtomicU64>,
+}
+
+impl LatentDecoder for Timed {
+    fn latent_dim(&self) -> usize {
+        self.inner.latent_dim()
+    }
+    fn image_len(&self) -> usize {
+        self.inner.image_len()
+    }
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        let t = Instant::now();
+        let r = self.inner.decode(z, batch, out);
+        self.spent
+            .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        r
+    }
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        let t = Instant::now();
+        let r = self.inner.decode_vjp(upstream, out_z);
+        self.spent
+            .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        r
+    }
+}
+
+/// Median step figures at one batch size.
+#[derive(Debug, Clone, Copy)]
+struct StepFigures {
+    batch: usize,
+    /// Seconds per step.
+    step_s: f64,
+    /// Seconds per step inside the decoder (forward + VJP).
+    decoder_s: f64,
+    /// Seconds per step outside it.
+    rest_s: f64,
+}
+
+impl StepFigures {
+    fn steps_per_s(&self) -> f64 {
+        self.batch as f64 / self.step_s
+    }
+    fn decoder_gflops(&self, macs: u64) -> f64 {
+        2.0 * 2.0 * macs as f64 * self.batch as f64 / self.decoder_s / 1e9
+    }
+    fn rest_us_per_agent(&self) -> f64 {
+        self.rest_s * 1e6 / self.batch as f64
+    }
+}
+
+/// The weights at `path`, or random weights of `arch` when the file is missing.
+fn weights(path: &str, arch: &Architecture) -> Result<(Vae<f32>, String), String> {
+    if Path::new(path).exists() {
+        let (vae, _) = Vae::load_expecting(Path::new(path), arch).map_err(|e| e.to_string())?;
+        Ok((vae, path.to_string()))
+    } else {
+        let vae = Vae::random(arch, &mut Rng::new(0)).map_err(|e| e.to_string())?;
+        Ok((vae, format!("random weights ({path} not found)")))
+    }
+}
+
+/// Steps agents seeing rendered scenes (the sphere at Posner target
+/// positions) and returns median figures over at least 3 timed steps
+/// (and at least `min_seconds`).
+fn time_steps(
+    vae: &Vae<f32>,
+    batch: usize,
+    threads: usize,
+    min_seconds: f64,
+) -> Result<StepFigures, String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    let dec_par = if threads > 1 {
+        aif_decoder::Par::rayon(threads)
+    } else {
+        aif_decoder::Par::Seq
+    };
+    let spent = Arc::new(AtomicU64::new(0));
+    let mut agent = Agent::new(
+        AgentConfig::default(),
+        Box::new(Timed {
+            inner: NeuralDecoder::new(vae.decoder.clone(), dec_par),
+            spent: spent.clone(),
+        }),
+        Box::new(NeuralEncoder::new(vae.encoder.clone(), dec_par)),
+    )
+    .map_err(|e| err(&e))?
+    .with_par(if threads > 1 {
+        Par::rayon(threads)
+    } else {
+        Par::Seq
+    });
+    let specs = posner_trials(Condition::ALL[2], 0, batch, 0, &PositionRange::default(), 0);
+    let mut worlds = Vec::with_capacity(batch);
+    for s in &specs {
+        let mut w = SimulatedWorld::new(Scene::paper(), 0.0, s.seed).map_err(|e| err(&e))?;
+        w.set_object_position(0, s.target_position)
+            .map_err(|e| err(&e))?;
+        w.sense().map_err(|e| err(&e))?;
+        worlds.push(w);
+    }
+    let frames: Vec<SenseFrame<'_>> = worlds
+        .iter()
+        .filter_map(|w| w.senses())
+        .map(|s| SenseFrame {
+            image: s.image,
+            camera_deg: [s.camera.pitch_deg, s.camera.yaw_deg],
+            cue: [0.0; 3],
+        })
+        .collect();
+    let modes = vec![ActionMode::None; frames.len()];
+    agent.init(&frames).map_err(|e| err(&e))?;
+    agent.step(&frames, &modes).map_err(|e| err(&e))?; // warm-up
+    let (mut steps, mut decs, mut rests) = (Vec::new(), Vec::new(), Vec::new());
+    let start = Instant::now();
+    while steps.len() < 3 || start.elapsed().as_secs_f64() < min_seconds {
+        spent.store(0, Ordering::Relaxed);
+        let t = Instant::now();
+        agent.step(&frames, &modes).map_err(|e| err(&e))?;
+        let s = t.elapsed().as_secs_f64();
+        let d = spent.load(Ordering::Relaxed) as f64 * 1e-9;
+        steps.push(s);
+        decs.push(d);
+        rests.push(s - d);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Ok(StepFigures {
+        batch: frames.len(),
+        step_s: median(&mut steps),
+        decoder_s: median(&mut decs),
+        rest_s: median(&mut rests),
+    })
+}
+
+/// Figures of one decoder width.
+struct WidthReport {
+    name: &'static str,
+    source: String,
+    macs: u64,
+    b1: StepFigures,
+    bn: StepFigures,
+}
+
+fn measure(
+    name: &'static str,
+    path: &str,
+    arch: &Architecture,
+    batch: usize,
+    threads: usize,
+) -> Result<WidthReport, String> {
+    let (vae, source) = weights(path, arch)?;
+    Ok(WidthReport {
+        name,
+        source,
+        macs: arch.decoder_macs(),
+        b1: time_steps(&vae, 1, 1, 1.0)?,
+        bn: time_steps(&vae, batch, threads, 0.0)?,
+    })
+}
+
+/// `cargo xtask bench [--json]`.
+fn bench_agent(argv: &[String]) -> Result<(), String> {
+    let args = Args::parse(argv, AGENT_SPEC)?;
+    let batch: usize = args.parse_or("batch", 512)?;
+    let threads: usize = args.parse_or("threads", 2)?;
+    if batch == 0 || threads == 0 {
+        return Err("--batch and --threads must be at least 1".into());
+    }
+    let paper = measure(
+        "paper",
+        "weights/vae-paper.bin",
+        &Architecture::paper(),
+        batch,
+        threads,
+    )?;
+    let quarter = measure(
+        "quarter",
+        "weights/vae-quarter.bin",
+        &crate::vae::architecture("quarter")?,
+        batch,
+        threads,
+    )?;
+    let gemm = gemm_gflops(2048, aif_decoder::Par::rayon(threads), 3);
+    if args.flag("json") {
+        let w = |r: &WidthReport, prefix: &str| {
+            vec![
+                (format!("{prefix}steps_per_s_batch1"), r.b1.steps_per_s()),
+                (
+                    format!("{prefix}steps_per_s_batch{}", batch),
+                    r.bn.steps_per_s(),
+                ),
+                (
+                    format!("{prefix}decoder_gflops"),
+                    r.bn.decoder_gflops(r.macs),
+                ),
+                (
+                    format!("{prefix}decoder_gflops_batch1"),
+                    r.b1.decoder_gflops(r.macs),
+                ),
+                (
+                    format!("{prefix}decoder_to_gemm"),
+                    r.bn.decoder_gflops(r.macs) / gemm,
+                ),
+                (
+                    format!("{prefix}decoder_share_batch{}", batch),
+                    r.bn.decoder_s / r.bn.step_s,
+                ),
+                (
+                    format!("{prefix}non_decoder_us_per_agent_batch{}", batch),
+                    r.bn.rest_us_per_agent(),
+                ),
+                (
+                    format!("{prefix}non_decoder_us_per_agent_batch1"),
+                    r.b1.rest_us_per_agent(),
+                ),
+            ]
+        };
+        let mut map = serde_json::Map::new();
+        for (k, v) in w(&paper, "")
+            .into_iter()
+            .chain(w(&quarter, "quarter_"))
+            .chain([("gemm_gflops".to_string(), gemm)])
+        {
+            map.insert(k, serde_json::json!(v));
+        }
+        map.insert("batch".into(), serde_json::json!(batch));
+        map.insert("threads".into(), serde_json::json!(threads));
+        println!("{}", serde_json::Value::Object(map));
+        return Ok(());
+    }
+    println!("agent benchmark ({threads} threads at batch {batch}; batch 1 on one thread)");
+    for r in [&paper, &quarter] {
+        println!(
+            "  {} decoder ({}; {:.2} M MACs forward per sample, the VJP the same again)",
+            r.name,
+            r.source,
+            r.macs as f64 / 1e6
+        );
+        for f in [&r.b1, &r.bn] {
+            let g = f.decoder_gflops(r.macs);
+            println!(
+                "    batch {:>4}: {:>8.1} agent steps/s  ({:.3} ms/step; decoder {:.1}% at {:.1} GFLOP/s = {:.0}% of GEMM; rest {:.1} us/agent)",
+                f.batch,
+                f.steps_per_s(),
+                f.step_s * 1e3,
+                100.0 * f.decoder_s / f.step_s,
+                g,
+                100.0 * g / gemm,
+                f.rest_us_per_agent()
+            );
+        }
+    }
+    println!("  faer f32 GEMM 2048^3 ({threads} threads): {gemm:.1} GFLOP/s");
     Ok(())
 }
