@@ -98,12 +98,10 @@ pub fn project_recipe(latent: usize, total_steps: u64) -> TrainConfig {
     c.kl_warmup_steps = (total_steps / 10).max(1);
     c.warmup_steps = c.warmup_steps.min((total_steps / 10).max(1));
     c.recon_var = 0.1;
-    // z3..z7 are nuisance noise of prior std 1: the decoder learns to ignore
-    // them, so the agent cannot explain a sensation away through them.
+    // z3..z7 are nuisance noise (prior std 0.1): the decoder learns to
+    // ignore them, so the agent cannot explain a sensation away through them.
+    // (With std 1 the quarter model's encoder lost the presence: 0.72.)
     c.free_latents_as_noise_from = Some(3);
-    for s in c.prior_std.iter_mut().skip(3) {
-        *s = 1.0;
-    }
     c
 }
 

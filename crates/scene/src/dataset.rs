@@ -46,8 +46,9 @@ pub struct SamplingConfig {
     /// is blurred with a Gaussian of standard deviation
     /// `faint_blur_px (1 - alpha)` (mass preserved), so a weak presence
     /// belief predicts a faint, diffuse blob whose gradient reaches targets
-    /// some pixels away, and sharpens into the sphere as `z2` rises
-    /// (docs/training-data.md). 0 disables the blur.
+    /// some pixels away, and sharpens into the sphere as `z2` rises.
+    /// Default 0 (off): with a floor of -1 and a blur of 4 px the quarter
+    /// model's empty-background error doubled (docs/training-data.md).
     pub faint_blur_px: f64,
     /// Label absent images with a random position over the presence window
     /// (instead of (0, 0)): nothing in the image tells the position, so the
@@ -64,8 +65,8 @@ impl Default for SamplingConfig {
             turned_fraction: 0.5,
             max_turn_deg: 30.0,
             faint_fraction: 0.2,
-            faint_floor: -1.0,
-            faint_blur_px: 4.0,
+            faint_floor: -0.6,
+            faint_blur_px: 0.0,
             random_absent_position: true,
         }
     }

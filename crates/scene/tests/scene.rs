@@ -375,14 +375,16 @@ fn faint_samples_scale_the_sphere_by_their_presence_label() {
 
 #[test]
 fn faint_samples_are_blurred_more_the_fainter_they_are() {
-    // Default blur: sigma = faint_blur_px (1 - alpha). Mass in view is kept
-    // (up to what the blur carries out of the image), and the peak falls
-    // faster than alpha as the blob spreads.
+    // Blur sigma = faint_blur_px (1 - alpha). Mass in view is kept (up to
+    // what the blur carries out of the image), and the peak falls faster
+    // than alpha as the blob spreads.
     let cfg = SamplingConfig {
         faint_fraction: 1.0,
         absent_fraction: 0.0,
         turned_fraction: 0.0,
         centre_range_px: [12.0, 20.0],
+        faint_floor: -1.0,
+        faint_blur_px: 4.0,
         ..Default::default()
     };
     let mut sampler = TrainingSampler::new(cfg, 5).unwrap();
