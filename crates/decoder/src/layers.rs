@@ -207,6 +207,59 @@ fn s2_tap(kx: usize, p: usize) -> (usize, usize) {
     )
 }
 
+/// Largest kernel of [`im2col_s2_fixed`].
+const S2_MAX_K: usize = 8;
+
+/// The rows `(ci, ky, kx = 0..k)` of [`im2col_s2`] for a fixed output
+/// width `WO` (straight-line copies from stack half-rows, tap offsets
+/// computed once). Returns `false` (doing nothing) for `WO > 8` or
+/// kernels over `S2_MAX_K`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn im2col_s2_fixed<T: Scalar, const WO: usize>(
+    x: &[T],
+    g: &Geom,
+    n0: usize,
+    nc: usize,
+    ci: usize,
+    ky: usize,
+    rows: &mut [T],
+) -> bool {
+    const HL: usize = 8 + 2 * S2_PAD;
+    let (hw, ohw, k) = (g.h * g.w, g.ho * g.wo, g.k);
+    if WO > 8 || k > S2_MAX_K || g.wo != WO {
+        return false;
+    }
+    let row_len = nc * ohw;
+    let mut taps = [(0usize, 0usize); S2_MAX_K];
+    for (kx, t) in taps.iter_mut().enumerate().take(k) {
+        *t = s2_tap(kx, g.p);
+    }
+    let mut halves = [[T::ZERO; HL]; 2];
+    for n in 0..nc {
+        let src = &x[(ci * g.nt + n0 + n) * hw..][..hw];
+        for oy in 0..g.ho {
+            let off = n * ohw + oy * WO;
+            let iy = (2 * oy + ky) as isize - g.p as isize;
+            if iy < 0 || iy >= g.h as isize {
+                for kx in 0..k {
+                    rows[kx * row_len + off..][..WO].fill(T::ZERO);
+                }
+                continue;
+            }
+            let srow = &src[iy as usize * g.w..][..2 * WO];
+            for j in 0..WO {
+                halves[0][S2_PAD + j] = srow[2 * j];
+                halves[1][S2_PAD + j] = srow[2 * j + 1];
+            }
+            for (kx, &(par_, s0)) in taps.iter().enumerate().take(k) {
+                rows[kx * row_len + off..][..WO].copy_from_slice(&halves[par_][s0..s0 + WO]);
+            }
+        }
+    }
+    true
+}
+
 /// [`im2col`] specialised to stride 2 on an image of even width `2 * wo`:
 /// each source row is split once into its even and odd columns (stored
 /// with `S2_PAD` zeros on both sides), and the `k` rows `kx = 0..k` of one
@@ -222,6 +275,19 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
         let (ci, ky) = (t / k, t % k);
         // SAFETY: task t owns rows t*k .. t*k + k of `cols`.
         let rows = unsafe { cp.slice(t * k * row_len, k * row_len) };
+        if k <= S2_MAX_K {
+            let done = match wo {
+                1 => im2col_s2_fixed::<T, 1>(x, g, n0, nc, ci, ky, rows),
+                2 => im2col_s2_fixed::<T, 2>(x, g, n0, nc, ci, ky, rows),
+                4 => im2col_s2_fixed::<T, 4>(x, g, n0, nc, ci, ky, rows),
+                8 => im2col_s2_fixed::<T, 8>(x, g, n0, nc, ci, ky, rows),
+                // (measured: from 16 on the generic path is as fast)
+                _ => false,
+            };
+            if done {
+                return;
+            }
+        }
         T::with_scratch(2 * hl, |hbuf| {
             hbuf.fill(T::ZERO);
             let (even, odd) = hbuf.split_at_mut(hl);
@@ -319,10 +385,15 @@ unsafe fn col2im_s2<T: Scalar>(
 /// output `2m + a` receives input `m + offset` through kernel index `k`.
 const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
 
-/// Input pixels (`n * h * w`) from which the 4x4/s2/p1 transposed conv
-/// forward runs by phases ([`ConvTranspose2d`]); below, the weight
-/// permutation it needs costs more than it saves.
-const PHASE_MIN_PIXELS: usize = 64;
+/// The 4x4/s2/p1 transposed conv forward runs by phases
+/// ([`ConvTranspose2d`]) on input rows of at least `PHASE_MIN_WIDTH`
+/// pixels and batches of at least `PHASE_MIN_PIXELS` input pixels
+/// (`n * h * w`). Measured (one thread, paper widths): by phases is ~30%
+/// faster at 16x16 inputs from batch 2 up, but slower on narrower rows
+/// (per-row overheads of the shifted copies) and at batch 1 (the weight
+/// permutation).
+const PHASE_MIN_WIDTH: usize = 16;
+const PHASE_MIN_PIXELS: usize = 512;
 
 /// `dst[j] = src[j + dx]` (0 where `j + dx` is outside `0..w`), `dx` in
 /// `-1..=1`, through a zero-padded copy so that both copies have the fixed
@@ -427,6 +498,65 @@ unsafe fn interleave_phases<T: Scalar>(
 /// Longest input row of the specialised transposed-conv col2im.
 const MAX_ROW: usize = 256;
 
+/// One output plane (`2h x 2W`, one channel and sample) of
+/// [`col2im_k4s2p1`] for input rows of a fixed width `W`, so that the
+/// row loops compile to straight-line vector code; the 16 kernel-tap rows
+/// of the plane start at `cols[base + (ky * 4 + kx) * row_len]`.
+#[inline(always)]
+fn k4s2p1_plane<T: Scalar, const W: usize>(
+    cols: &[T],
+    base: usize,
+    row_len: usize,
+    h: usize,
+    bv: T,
+    dst: &mut [T],
+) {
+    let hw = h * W;
+    let seg = |ky: usize, kx: usize| &cols[base + (ky * 4 + kx) * row_len..][..hw];
+    for m in 0..h {
+        for a in 0..2 {
+            let mut acc = [[bv; W]; 2];
+            for &(ky, dy) in &TAPS[a] {
+                let iy = m as isize + dy;
+                if iy < 0 || iy >= h as isize {
+                    continue;
+                }
+                let iy = iy as usize;
+                for (b, accb) in acc.iter_mut().enumerate() {
+                    for &(kx, dx) in &TAPS[b] {
+                        let row: &[T; W] = match seg(ky, kx)[iy * W..(iy + 1) * W].try_into() {
+                            Ok(r) => r,
+                            Err(_) => continue, // (lengths match by construction)
+                        };
+                        match dx {
+                            0 => {
+                                for j in 0..W {
+                                    accb[j] += row[j];
+                                }
+                            }
+                            1 => {
+                                for j in 0..W - 1 {
+                                    accb[j] += row[j + 1];
+                                }
+                            }
+                            _ => {
+                                for j in 1..W {
+                                    accb[j] += row[j - 1];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let out = &mut dst[(2 * m + a) * 2 * W..(2 * m + a + 1) * 2 * W];
+            for (j, pair) in out.chunks_exact_mut(2).enumerate() {
+                pair[0] = acc[0][j];
+                pair[1] = acc[1][j];
+            }
+        }
+    }
+}
+
 /// col2im of a 4x4 / stride 2 / pad 1 transposed convolution written as a
 /// gather: each output pixel `(2m+a, 2n+b)` is the bias plus the sum of the
 /// four `cols` entries that land on it, so the output is written once
@@ -456,6 +586,22 @@ unsafe fn col2im_k4s2p1<T: Scalar>(
         // SAFETY: task o owns samples n0..n0+nc of output channel o.
         let dst = unsafe { yp.slice((o * nt + n0) * ohw, nc * ohw) };
         let bv = bias[o];
+        let fixed = |s: usize, dst: &mut [T]| {
+            let base = o * 16 * row_len + s * hw;
+            match w {
+                1 => k4s2p1_plane::<T, 1>(cols, base, row_len, h, bv, dst),
+                2 => k4s2p1_plane::<T, 2>(cols, base, row_len, h, bv, dst),
+                4 => k4s2p1_plane::<T, 4>(cols, base, row_len, h, bv, dst),
+                8 => k4s2p1_plane::<T, 8>(cols, base, row_len, h, bv, dst),
+                16 => k4s2p1_plane::<T, 16>(cols, base, row_len, h, bv, dst),
+                32 => k4s2p1_plane::<T, 32>(cols, base, row_len, h, bv, dst),
+                _ => return false,
+            }
+            true
+        };
+        if (0..nc).all(|s| fixed(s, &mut dst[s * ohw..(s + 1) * ohw])) {
+            return;
+        }
         // (thread-local scratch: a zeroed stack array per task cost a
         // memset per channel at batch 1)
         T::with_scratch(2 * MAX_ROW, |hbuf| {
@@ -1235,7 +1381,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
         let fast = self.k == 4 && self.stride == 2 && self.pad == 1 && w <= MAX_ROW;
         let okk = self.cout * self.k * self.k;
         let cn = chunk_samples(okk * hw, n);
-        if fast && n * hw >= PHASE_MIN_PIXELS {
+        if fast && w >= PHASE_MIN_WIDTH && n * hw >= PHASE_MIN_PIXELS {
             self.forward_phases(x, n, h, w, y, cols, par);
             return Ok(());
         }
@@ -2225,15 +2371,20 @@ mod tests {
         y
     }
 
-    /// Both forward paths of the 4x4/s2/p1 transposed conv (phases for
-    /// `n h w >= PHASE_MIN_PIXELS`, GEMM + gather below), sequential and on
-    /// two threads, against the definition.
+    /// Both forward paths of the 4x4/s2/p1 transposed conv (by phases on
+    /// wide rows and large batches, GEMM + gather otherwise), sequential
+    /// and on two threads, against the definition.
     #[test]
     fn conv_transpose_phases_match_definition() {
         let mut rng = Rng::new(7);
         for case in 0..40 {
             let (ci, co) = (1 + rng.below(5), 1 + rng.below(5));
-            let (n, h, w) = (1 + rng.below(4), 1 + rng.below(9), 1 + rng.below(9));
+            let (n, h, w) = if case % 2 == 0 {
+                (1 + rng.below(4), 1 + rng.below(9), 1 + rng.below(9))
+            } else {
+                // the phase path
+                (2 + rng.below(2), 16 + rng.below(4), 16 + rng.below(4))
+            };
             let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
             for v in m.weight.iter_mut().chain(m.bias.iter_mut()) {
                 *v = rng.normal();

@@ -286,14 +286,15 @@ fn fd_conv_transpose2d() {
 
 #[test]
 fn fd_conv_transpose2d_phases() {
-    // n * h * w >= 64: the forward runs by output phases (see layers.rs)
-    run("conv_transpose2d 4x4 s2 p1, phase path", 64, |rng| {
+    // w >= 16 and n * h * w >= 512: the forward runs by output phases
+    // (see layers.rs)
+    run("conv_transpose2d 4x4 s2 p1, phase path", 32, |rng| {
         let (ci, co, n, h, w) = (
             1 + rng.below(3),
             1 + rng.below(3),
-            2 + rng.below(2),
-            6 + rng.below(4),
-            6 + rng.below(4),
+            2,
+            16 + rng.below(3),
+            16 + rng.below(3),
         );
         let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
         m.randomize(rng);
