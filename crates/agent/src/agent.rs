@@ -307,12 +307,20 @@ impl Agent {
         self.image_ok.clear();
         self.image_ok.resize(n, true);
         let convert = |f: &SenseFrame<'_>, out: &mut [f64], ok: &mut bool| {
-            let mut acc = 0.0f32;
-            for (o, &v) in out.iter_mut().zip(f.image) {
-                *o = v as f64;
-                acc += v * 0.0;
+            // 0 * v is NaN exactly for non-finite v: 8 independent lanes.
+            let mut acc = [0.0f32; 8];
+            for (o, v) in out.chunks_exact_mut(8).zip(f.image.chunks_exact(8)) {
+                for ((o, &v), a) in o.iter_mut().zip(v).zip(acc.iter_mut()) {
+                    *o = v as f64;
+                    *a += v * 0.0;
+                }
             }
-            *ok = acc == 0.0;
+            let tail = f.image.len() / 8 * 8;
+            for (o, &v) in out[tail..].iter_mut().zip(&f.image[tail..]) {
+                *o = v as f64;
+                acc[0] += v * 0.0;
+            }
+            *ok = acc.iter().sum::<f32>() == 0.0;
         };
         if self.par.degree() == 1 || n < 2 {
             for ((f, out), ok) in frames

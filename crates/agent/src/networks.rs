@@ -251,10 +251,58 @@ impl SensoryChannel for DecoderChannel {
         self.batch = batch;
         Ok(())
     }
+    fn upstream_f32(&self) -> bool {
+        true
+    }
+    fn vjp_f32(
+        &mut self,
+        _beliefs: &[f64],
+        upstream: &[f32],
+        batch: usize,
+        out: &mut [f64],
+    ) -> ComponentResult {
+        self.vjp_any(upstream, batch, out)
+    }
     fn vjp(
         &mut self,
         _beliefs: &[f64],
         upstream: &[f64],
+        batch: usize,
+        out: &mut [f64],
+    ) -> ComponentResult {
+        self.vjp_any(upstream, batch, out)
+    }
+}
+
+/// An upstream the decoder channel can feed to the f32 network.
+trait Upstream: Copy + Send + Sync {
+    fn to_f32(self) -> f32;
+    /// The slice itself when it is already f32.
+    fn as_f32(s: &[Self]) -> Option<&[f32]>;
+}
+impl Upstream for f64 {
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+    fn as_f32(_: &[Self]) -> Option<&[f32]> {
+        None
+    }
+}
+impl Upstream for f32 {
+    fn to_f32(self) -> f32 {
+        self
+    }
+    fn as_f32(s: &[Self]) -> Option<&[f32]> {
+        Some(s)
+    }
+}
+
+impl DecoderChannel {
+    /// The VJP for an f64 upstream (converted to f32) or an f32 one (used
+    /// as it is).
+    fn vjp_any<U: Upstream>(
+        &mut self,
+        upstream: &[U],
         batch: usize,
         out: &mut [f64],
     ) -> ComponentResult {
@@ -270,7 +318,9 @@ impl SensoryChannel for DecoderChannel {
             .into());
         }
         let sub = self.max_batch.min(batch.max(1));
-        self.upstream.resize(sub * len, 0.0);
+        if U::as_f32(&[]).is_none() {
+            self.upstream.resize(sub * len, 0.0);
+        }
         self.grad_z.resize(batch * l, 0.0);
         // The last sub-batch's activations are live; earlier ones are decoded again.
         let count = batch.div_ceil(sub);
@@ -282,17 +332,16 @@ impl SensoryChannel for DecoderChannel {
                 self.decoder
                     .decode(&self.z[start * l..end * l], m, &mut self.image[..m * len])?;
             }
-            par_map(
-                self.par,
-                len,
-                &upstream[start * len..end * len],
-                &mut self.upstream[..m * len],
-                |v| v as f32,
-            );
-            self.decoder.decode_vjp(
-                &self.upstream[..m * len],
-                &mut self.grad_z[start * l..end * l],
-            )?;
+            let up = &upstream[start * len..end * len];
+            let up: &[f32] = match U::as_f32(up) {
+                Some(f) => f,
+                None => {
+                    par_map(self.par, len, up, &mut self.upstream[..m * len], U::to_f32);
+                    &self.upstream[..m * len]
+                }
+            };
+            self.decoder
+                .decode_vjp(up, &mut self.grad_z[start * l..end * l])?;
         }
         out[..batch * n].iter_mut().for_each(|v| *v = 0.0);
         for b in 0..batch {

@@ -45,6 +45,27 @@ impl LatentDecoder for Timed {
     }
 }
 
+/// A decoder that costs nothing: a constant grey image, zero gradient (to
+/// time the rest of the step alone).
+struct Null;
+
+impl LatentDecoder for Null {
+    fn latent_dim(&self) -> usize {
+        8
+    }
+    fn image_len(&self) -> usize {
+        3072
+    }
+    fn decode(&mut self, _z: &[f32], _batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        out.iter_mut().for_each(|v| *v = 0.8);
+        Ok(())
+    }
+    fn decode_vjp(&mut self, _up: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        out_z.iter_mut().for_each(|v| *v = 0.0);
+        Ok(())
+    }
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let path = args
@@ -114,14 +135,34 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let step = median(&mut per_step);
     let dec = median(&mut per_dec);
     let us = |s: f64| s * 1e6 / batch as f64;
+    // The same step with a decoder that costs nothing: the rest alone (the
+    // fastest of the steps: the least disturbed by other load).
+    let mut null = Agent::new(
+        AgentConfig {
+            convention,
+            ..AgentConfig::default()
+        },
+        Box::new(Null),
+        Box::new(NeuralEncoder::new(vae.encoder.clone(), par)),
+    )?
+    .with_par(Par::rayon(threads));
+    null.init(&frames)?;
+    null.step(&frames, &modes)?;
+    let mut fastest = f64::INFINITY;
+    for _ in 0..steps.max(3) {
+        let t = Instant::now();
+        null.step(&frames, &modes)?;
+        fastest = fastest.min(t.elapsed().as_secs_f64());
+    }
     println!(
-        "batch {batch} ({convention}, {threads} threads, median of {steps} steps): agent step {:.1} ms ({:.1} us/agent), decoder fwd+vjp {:.1} ms ({:.1}%), rest {:.1} ms ({:.1} us/agent)",
+        "batch {batch} ({convention}, {threads} threads, median of {steps} steps): agent step {:.1} ms ({:.1} us/agent), decoder fwd+vjp {:.1} ms ({:.1}%), rest {:.1} ms ({:.1} us/agent); with a free decoder: {:.1} us/agent (fastest step)",
         step * 1e3,
         us(step),
         dec * 1e3,
         100.0 * dec / step,
         rest * 1e3,
-        us(rest)
+        us(rest),
+        us(fastest)
     );
     Ok(())
 }

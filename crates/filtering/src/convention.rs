@@ -146,20 +146,43 @@ impl UpdateRules {
         let cells = pi.len();
         let (trace_w, error_w) = weights.split_at_mut(cells);
         let r = replicas as f64;
-        for c in 0..cells {
-            trace_w[c] = match self.trace {
-                TraceRule::Sum => 0.5 * r / pi[c],
-                TraceRule::MeanOverCells => 0.5 / (cells as f64 * pi[c]),
-            };
-            error_w[c] = match self.error {
-                ErrorRule::Sum => {
-                    -0.5 * (0..replicas).map(|k| e[k * cells + c].powi(2)).sum::<f64>()
+        // Loops per rule (no per-cell dispatch), the same expressions per cell.
+        match self.trace {
+            TraceRule::Sum => {
+                for (t, p) in trace_w.iter_mut().zip(pi) {
+                    *t = 0.5 * r / p;
                 }
-                ErrorRule::ReplicaMeanSquared => {
-                    let mean = (0..replicas).map(|k| e[k * cells + c]).sum::<f64>() / r;
-                    -0.5 * mean * mean
+            }
+            TraceRule::MeanOverCells => {
+                for (t, p) in trace_w.iter_mut().zip(pi) {
+                    *t = 0.5 / (cells as f64 * p);
                 }
-            };
+            }
+        }
+        let planes = || e.chunks_exact(cells).take(replicas);
+        match self.error {
+            ErrorRule::Sum => {
+                // -1/2 sum_k e_k^2, summed over the replicas in order.
+                error_w.iter_mut().for_each(|w| *w = 0.0);
+                for plane in planes() {
+                    for (w, x) in error_w.iter_mut().zip(plane) {
+                        *w += x.powi(2);
+                    }
+                }
+                error_w.iter_mut().for_each(|w| *w *= -0.5);
+            }
+            ErrorRule::ReplicaMeanSquared => {
+                error_w.iter_mut().for_each(|w| *w = 0.0);
+                for plane in planes() {
+                    for (w, x) in error_w.iter_mut().zip(plane) {
+                        *w += x;
+                    }
+                }
+                for w in error_w.iter_mut() {
+                    let mean = *w / r;
+                    *w = -0.5 * mean * mean;
+                }
+            }
         }
     }
 

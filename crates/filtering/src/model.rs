@@ -49,6 +49,8 @@ struct ChannelBuffers {
     precision: Vec<f64>,
     /// Likelihood upstream `alpha Pi e` of one sub-batch.
     upstream: Vec<f64>,
+    /// The same in f32, for channels that take it so (`upstream_f32`).
+    upstream32: Vec<f32>,
     vjp: Vec<f64>,
     /// Attention terms of the belief update, per sample (`batch * dim`).
     attention: Vec<f64>,
@@ -104,17 +106,44 @@ struct Pass<'a> {
     attention: bool,
 }
 
-/// `sum_i 0 * x_i`: NaN iff some entry is not finite (vectorizes, no branch).
+/// The precision of a likelihood upstream buffer: `alpha Pi e` is computed
+/// in f64 and rounded once to the buffer's type.
+trait Upstream: Copy + Send + Sync {
+    fn from_f64(v: f64) -> Self;
+}
+impl Upstream for f64 {
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
+impl Upstream for f32 {
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+
+/// Whether every entry is finite: `0 * x` is NaN exactly for the non-finite
+/// ones, summed in 8 independent lanes (vectorizes; no branch per entry).
 #[inline]
 fn all_finite(x: &[f64]) -> bool {
-    x.iter().fold(0.0, |acc, v| acc + v * 0.0) == 0.0
+    let mut acc = [0.0f64; 8];
+    let chunks = x.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v * 0.0;
+        }
+    }
+    acc.iter().sum::<f64>() + tail.iter().map(|v| v * 0.0).sum::<f64>() == 0.0
 }
 
 impl Pass<'_> {
     /// Samples `first..` (global index, for error reports); the slices hold
     /// exactly this task's samples (`up`: its part of the sub-batch upstream).
     #[allow(clippy::too_many_arguments)]
-    fn run(
+    fn run<U: Upstream>(
         &self,
         first: usize,
         mu0: &[f64],
@@ -122,7 +151,7 @@ impl Pass<'_> {
         prediction: &[f64],
         error: &mut [f64],
         precision: &mut [f64],
-        up: &mut [f64],
+        up: &mut [U],
         attention: &mut [f64],
         ts: &mut TaskScratch,
     ) {
@@ -170,14 +199,14 @@ impl Pass<'_> {
             let up = &mut up[b * l..(b + 1) * l];
             for (u, e) in up.chunks_exact_mut(cells).zip(e.chunks_exact(cells)) {
                 for ((u, &p), &e) in u.iter_mut().zip(pi.iter()).zip(e) {
-                    *u = self.weight * p * e;
+                    *u = U::from_f64(self.weight * p * e);
                 }
             }
             if !self.attention {
                 continue;
             }
-            resize(&mut ts.weights, 2 * cells);
-            resize(&mut ts.attention, 2 * dim);
+            set_len(&mut ts.weights, 2 * cells);
+            set_len(&mut ts.attention, 2 * dim);
             rules.attention_weights(e, pi, self.replicas, &mut ts.weights);
             if let Err(e) = self.precision.precision_vjp_belief_kept(
                 mu,
@@ -237,13 +266,14 @@ fn pass_result(name: &str, tasks: &mut [TaskScratch]) -> Result<()> {
 /// Runs the pass over samples `range` of the batch, split into the tasks of
 /// `par` (contiguous sample ranges; each task owns one scratch).
 #[allow(clippy::too_many_arguments)]
-fn run_pass(
+fn run_pass<U: Upstream>(
     pass: &Pass<'_>,
     par: Par,
     range: std::ops::Range<usize>,
     mu0: &[f64],
     sense: &[f64],
     buf: &mut ChannelBuffers,
+    up: &mut [U],
     tasks: &mut Vec<TaskScratch>,
 ) {
     let (dim, cells) = (pass.dim, pass.cells);
@@ -265,7 +295,7 @@ fn run_pass(
     let pred = &buf.prediction[r.start * l..r.end * l];
     let err = &mut buf.error[r.start * l..r.end * l];
     let pi = &mut buf.precision[r.start * cells..r.end * cells];
-    let up = &mut buf.upstream[..n * l];
+    let up = &mut up[..n * l];
     let att = &mut buf.attention[r.start * dim..r.end * dim];
     let tasks = &mut tasks[..ntasks];
     let first = r.start;
@@ -289,6 +319,12 @@ fn run_pass(
 
 fn resize(v: &mut Vec<f64>, n: usize) {
     v.clear();
+    v.resize(n, 0.0);
+}
+
+/// Sets the length of a buffer that is overwritten entirely before it is
+/// read (no zeroing pass when the length is unchanged).
+fn set_len(v: &mut Vec<f64>, n: usize) {
     v.resize(n, 0.0);
 }
 
@@ -512,7 +548,7 @@ impl GenerativeModel {
         self.check_senses(senses, batch)?;
         let dim = self.dim;
         let par = self.par;
-        resize(&mut self.ws.mu0, batch * dim);
+        set_len(&mut self.ws.mu0, batch * dim);
         beliefs.gather_order(0, &mut self.ws.mu0)?;
         for ((term, buf), sense) in self
             .channels
@@ -523,12 +559,17 @@ impl GenerativeModel {
             let l = term.channel.sense_dim();
             let cells = term.channel.cells();
             let sub = term.channel.max_batch().max(1).min(batch.max(1));
-            resize(&mut buf.prediction, batch * l);
-            resize(&mut buf.error, batch * l);
-            resize(&mut buf.precision, batch * cells);
-            resize(&mut buf.upstream, sub * l);
-            resize(&mut buf.attention, batch * dim);
-            resize(&mut buf.vjp, batch * dim);
+            set_len(&mut buf.prediction, batch * l);
+            set_len(&mut buf.error, batch * l);
+            set_len(&mut buf.precision, batch * cells);
+            let f32_up = rules.is_some() && term.channel.upstream_f32();
+            if f32_up {
+                buf.upstream32.resize(sub * l, 0.0);
+            } else {
+                set_len(&mut buf.upstream, sub * l);
+            }
+            set_len(&mut buf.attention, batch * dim);
+            set_len(&mut buf.vjp, batch * dim);
             let pass = Pass {
                 precision: term.precision.as_ref(),
                 weight: term.weight,
@@ -553,29 +594,48 @@ impl GenerativeModel {
                         name: term.name.clone(),
                         source,
                     })?;
-                run_pass(
-                    &pass,
-                    par,
-                    start..end,
-                    &self.ws.mu0,
-                    sense,
-                    buf,
-                    &mut self.ws.tasks,
+                let (mut up64, mut up32) = (
+                    std::mem::take(&mut buf.upstream),
+                    std::mem::take(&mut buf.upstream32),
                 );
+                if f32_up {
+                    run_pass(
+                        &pass,
+                        par,
+                        start..end,
+                        &self.ws.mu0,
+                        sense,
+                        buf,
+                        &mut up32,
+                        &mut self.ws.tasks,
+                    );
+                } else {
+                    run_pass(
+                        &pass,
+                        par,
+                        start..end,
+                        &self.ws.mu0,
+                        sense,
+                        buf,
+                        &mut up64,
+                        &mut self.ws.tasks,
+                    );
+                }
+                (buf.upstream, buf.upstream32) = (up64, up32);
                 pass_result(&term.name, &mut self.ws.tasks)?;
                 if rules.is_some() {
-                    term.channel
-                        .vjp(
-                            &self.ws.mu0[start * dim..end * dim],
-                            &buf.upstream[..n * l],
-                            n,
-                            &mut buf.vjp[start * dim..end * dim],
-                        )
-                        .map_err(|source| FilteringError::Component {
-                            component: "channel",
-                            name: term.name.clone(),
-                            source,
-                        })?;
+                    let mu = &self.ws.mu0[start * dim..end * dim];
+                    let out = &mut buf.vjp[start * dim..end * dim];
+                    if f32_up {
+                        term.channel.vjp_f32(mu, &buf.upstream32[..n * l], n, out)
+                    } else {
+                        term.channel.vjp(mu, &buf.upstream[..n * l], n, out)
+                    }
+                    .map_err(|source| FilteringError::Component {
+                        component: "channel",
+                        name: term.name.clone(),
+                        source,
+                    })?;
                 }
                 start = end;
             }

@@ -4,7 +4,7 @@
 use std::num::NonZeroUsize;
 use std::ops::Range;
 
-/// How many tasks the per-sample work of a batch is split into.
+/// How the per-sample work of a batch is split over threads.
 ///
 /// Samples are independent and every reduction runs in a fixed order within
 /// a sample, so results are bit-identical whatever the parallelism (and
@@ -14,9 +14,9 @@ pub enum Par {
     /// On the calling thread.
     #[default]
     Seq,
-    /// Split into this many contiguous ranges of samples, run on the current
-    /// rayon thread pool (the global pool, or the one installed with
-    /// `ThreadPool::install`).
+    /// For this many threads: contiguous ranges of samples (see
+    /// [`chunk`](Par::chunk)) run on the current rayon thread pool (the
+    /// global pool, or the one installed with `ThreadPool::install`).
     Rayon(NonZeroUsize),
 }
 
@@ -35,7 +35,7 @@ impl Par {
         }
     }
 
-    /// Number of tasks (1 for [`Par::Seq`]).
+    /// Number of threads (1 for [`Par::Seq`]).
     pub fn degree(&self) -> usize {
         match self {
             Par::Seq => 1,
@@ -43,10 +43,16 @@ impl Par {
         }
     }
 
-    /// Samples per task for a batch: the batch split into at most
-    /// [`degree`](Self::degree) contiguous ranges of (nearly) equal size.
+    /// Samples per task for a batch: the batch split into contiguous ranges
+    /// of (nearly) equal size, one for [`Par::Seq`] and four per thread for
+    /// [`Par::Rayon`] (so that a thread slowed by other load does not hold
+    /// the others up; results do not depend on the split).
     pub fn chunk(&self, batch: usize) -> usize {
-        batch.div_ceil(self.degree().max(1)).max(1)
+        let tasks = match self {
+            Par::Seq => 1,
+            Par::Rayon(n) => 4 * n.get(),
+        };
+        batch.div_ceil(tasks).max(1)
     }
 
     /// The sample ranges of the tasks for a batch.

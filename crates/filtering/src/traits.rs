@@ -46,6 +46,25 @@ pub trait SensoryChannel {
     fn set_par(&mut self, par: crate::Par) {
         let _ = par;
     }
+    /// Whether the channel takes the likelihood upstream in f32 through
+    /// [`vjp_f32`](Self::vjp_f32) (a network computing in f32): the model
+    /// then writes `alpha Pi e` rounded once to f32 (the values a conversion
+    /// inside `vjp` would give) and skips the f64 buffer. Default: false.
+    fn upstream_f32(&self) -> bool {
+        false
+    }
+    /// [`vjp`](Self::vjp) with an f32 upstream; called only when
+    /// [`upstream_f32`](Self::upstream_f32) is true.
+    fn vjp_f32(
+        &mut self,
+        beliefs: &[f64],
+        upstream: &[f32],
+        batch: usize,
+        out: &mut [f64],
+    ) -> ComponentResult {
+        let _ = (beliefs, upstream, batch, out);
+        Err("this channel takes an f64 upstream (upstream_f32 is false)".into())
+    }
     /// Writes `(dg/dmu)^T v_b` for every sample into `out` (`batch * belief_dim`),
     /// `upstream` holding the `v_b` (`batch * sense_dim`).
     fn vjp(

@@ -321,21 +321,45 @@ impl PrecisionField for FovealField {
         let kf = self.centre_derivative.factor(a);
         let w = self.grid.width();
         let (xs, ys) = (self.grid.xs(), self.grid.ys());
-        for r in 0..rows {
-            let wr = &weights[r * cells..(r + 1) * cells];
-            let (mut ga, mut gu, mut gv) = (0.0, 0.0, 0.0);
-            for (c, wc) in wr.iter().enumerate() {
-                if *wc == 0.0 {
-                    continue;
+        // Each row's sums run over the cells in order (as the plain path);
+        // zero weights add exact zeros, so no test is needed.
+        let mut r = 0;
+        while r < rows {
+            let pair = r + 1 < rows;
+            let w0 = &weights[r * cells..(r + 1) * cells];
+            let w1 = if pair {
+                &weights[(r + 1) * cells..(r + 2) * cells]
+            } else {
+                w0
+            };
+            let mut g = [0.0f64; 6];
+            for (row, &y) in ys.iter().enumerate() {
+                let dy = y - v;
+                let at = row * w..(row + 1) * w;
+                let (da, kk) = (&d_amp[at.clone()], &k[at.clone()]);
+                let (a0, a1) = (&w0[at.clone()], &w1[at]);
+                for col in 0..w {
+                    let dx = xs[col] - u;
+                    let (gu, gv) = (kk[col] * dx, kk[col] * dy);
+                    g[0] += a0[col] * da[col];
+                    g[1] += a0[col] * gu;
+                    g[2] += a0[col] * gv;
+                    g[3] += a1[col] * da[col];
+                    g[4] += a1[col] * gu;
+                    g[5] += a1[col] * gv;
                 }
-                let (dx, dy) = (xs[c % w] - u, ys[c / w] - v);
-                ga += wc * d_amp[c];
-                gu += wc * (k[c] * dx);
-                gv += wc * (k[c] * dy);
             }
-            out[r * dim + self.focus.amplitude] += ga;
-            out[r * dim + self.focus.u] += kf * gu;
-            out[r * dim + self.focus.v] += kf * gv;
+            for (q, gq) in [&g[..3], &g[3..]]
+                .into_iter()
+                .enumerate()
+                .take(1 + pair as usize)
+            {
+                let o = &mut out[(r + q) * dim..(r + q + 1) * dim];
+                o[self.focus.amplitude] += gq[0];
+                o[self.focus.u] += kf * gq[1];
+                o[self.focus.v] += kf * gq[2];
+            }
+            r += 2;
         }
         Ok(())
     }
@@ -453,10 +477,25 @@ impl<L: SalienceLocator> SalienceField<L> {
                 }
             }
         }
-        let n = out.len();
-        out.iter_mut()
-            .zip(self.values_at(centre, n))
-            .for_each(|(o, v)| *o += v);
+        if out.len() != self.grid.cells() {
+            let n = out.len();
+            out.iter_mut()
+                .zip(self.values_at(centre, n))
+                .for_each(|(o, v)| *o += v);
+            return;
+        }
+        // Row by row, as LogRbf::value (the same bits), so that it vectorizes.
+        let rbf = &self.rbf;
+        let b2 = rbf.width * rbf.width;
+        let w = self.grid.width();
+        for (o, &y) in out.chunks_exact_mut(w).zip(self.grid.ys()) {
+            let dy = y - centre[1];
+            for (o, &x) in o.iter_mut().zip(self.grid.xs()) {
+                let dx = x - centre[0];
+                let arg = 1.0 - (dx * dx + dy * dy) / b2;
+                *o += self.amplitude * (crate::rbf::ln(arg.max(rbf.log_floor)) + rbf.offset);
+            }
+        }
     }
 
     fn values_at(&self, centre: [f64; 2], cells: usize) -> impl Iterator<Item = f64> + '_ {
