@@ -211,3 +211,32 @@ fn config_errors_name_the_key() {
         assert!(e.contains(key), "{text}: {e}");
     }
 }
+
+#[test]
+fn image_grid_writes_a_png_and_refuses_bad_images() {
+    use aif_experiments::figures::write_image_grid;
+    let grey = vec![0.8f32; 3 * 32 * 32];
+    let mut red = grey.clone();
+    red[..1024].iter_mut().for_each(|v| *v = 1.0);
+    let path = tmp("grid.png");
+    write_image_grid(
+        "grid",
+        &[&grey, &red, &grey],
+        32,
+        2,
+        &["a".into(), "b".into()],
+        &["x".into(), "y".into()],
+        2,
+        &path,
+    )
+    .unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    // Width and height from the IHDR chunk: 120 + 2 * (64 + 6) + 8 by 56 + 2 * 70 + 8.
+    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    assert_eq!((be(16), be(20)), (268, 204));
+    let short = vec![0.5f32; 10];
+    assert!(write_image_grid("x", &[&short], 32, 1, &[], &[], 2, &tmp("bad.png")).is_err());
+    assert!(write_image_grid("x", &[], 32, 1, &[], &[], 2, &tmp("bad.png")).is_err());
+    assert!(write_image_grid("x", &[&grey], 32, 0, &[], &[], 2, &tmp("bad.png")).is_err());
+}

@@ -38,9 +38,11 @@ pub struct SamplingConfig {
     /// sphere that strengthens as `z2` rises (what the agent's detection
     /// needs, MODEL.md section 7).
     pub faint_fraction: f64,
-    /// Presence label of the faintest sphere (-0.6): the gap to the absent
-    /// label -1 (8 posterior standard deviations) keeps the decoder's picture
-    /// at `z2 = -1` exactly the empty background.
+    /// Presence label of the faintest sphere (-1, the absent label): the
+    /// label runs from -1 (nothing drawn) to 1 (opaque) with the opacity, so
+    /// the decoder's sphere starts to appear as soon as `z2` leaves -1. A
+    /// floor above -1 (e.g. -0.6) leaves `z2` in `[-1, floor]` with no
+    /// picture and so no detection gradient for an agent that starts there.
     pub faint_floor: f64,
     /// Blur of the faintest sphere, px: a faint sphere of opacity `alpha`
     /// is blurred with a Gaussian of standard deviation
@@ -65,7 +67,7 @@ impl Default for SamplingConfig {
             turned_fraction: 0.5,
             max_turn_deg: 30.0,
             faint_fraction: 0.2,
-            faint_floor: -0.6,
+            faint_floor: -1.0,
             faint_blur_px: 0.0,
             random_absent_position: true,
         }
