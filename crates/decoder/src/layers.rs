@@ -1909,7 +1909,10 @@ impl<T: Scalar> LayerNorm<T> {
     }
 
     /// Fused backward of `[ReLU o] LayerNorm`: with `relu_out = Some(r)` (the
-    /// ReLU's output) the upstream `dy` is first masked by `r > 0`. Writes
+    /// ReLU's output in the forward pass with these `gamma`, `beta`) the
+    /// upstream `dy` is first masked by `r > 0`; the mask is recomputed from
+    /// `xhat` exactly as the forward computed `r` (bitwise the same, one
+    /// array less to read), so only the length of `r` is used. Writes
     /// (or with `accumulate` adds) the input gradient to `dx`, and with
     /// `grad` accumulates the gamma/beta gradients.
     #[allow(clippy::too_many_arguments)]
@@ -1992,13 +1995,15 @@ impl<T: Scalar> LayerNorm<T> {
         for br in branches.iter_mut() {
             check_len("layer-norm output grad", c * p, br.dy.len())?;
             check_len("layer-norm gamma", c, br.norm.gamma.len())?;
+            check_len("layer-norm beta", c, br.norm.beta.len())?;
             if let Some(r) = br.relu_out {
                 check_len("relu output cache", c * p, r.len())?;
             }
             if let Some(g) = br.grad.as_deref_mut() {
                 check_len("layer-norm gamma grad", c, g.gamma.len())?;
                 check_len("layer-norm beta grad", c, g.beta.len())?;
-                norm_param_grads(br.dy, br.relu_out, xhat, c, p, g, par);
+                let relu = br.relu_out.map(|_| (&br.norm.gamma[..], &br.norm.beta[..]));
+                norm_param_grads(br.dy, relu, xhat, c, p, g, par);
             }
         }
         let branches = &*branches;
@@ -2022,35 +2027,44 @@ impl<T: Scalar> LayerNorm<T> {
                     .zip(xbuf.chunks_exact_mut(len))
                     .enumerate()
                 {
+                    copy_row(xrow, &xhat[ci * p + p0..ci * p + p0 + len]);
+                    let xrow = &*xrow;
                     for (k, br) in branches.iter().enumerate() {
-                        let g = br.norm.gamma[ci];
+                        let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
                         let d = &br.dy[ci * p + p0..ci * p + p0 + len];
-                        match (br.relu_out, k) {
-                            (Some(r), 0) => {
-                                let rr = &r[ci * p + p0..ci * p + p0 + len];
-                                for ((o, &dv), &rv) in grow_.iter_mut().zip(d).zip(rr) {
-                                    *o = if rv > T::ZERO { dv * g } else { T::ZERO };
+                        // ReLU mask `r > 0` recomputed from xhat exactly as
+                        // the forward computed r (no read of r)
+                        match (br.relu_out.is_some(), k) {
+                            (true, 0) => {
+                                for ((o, &dv), &xv) in grow_.iter_mut().zip(d).zip(xrow) {
+                                    *o = if xv * g + bt > T::ZERO {
+                                        dv * g
+                                    } else {
+                                        T::ZERO
+                                    };
                                 }
                             }
-                            (Some(r), _) => {
-                                let rr = &r[ci * p + p0..ci * p + p0 + len];
-                                for ((o, &dv), &rv) in grow_.iter_mut().zip(d).zip(rr) {
-                                    *o += if rv > T::ZERO { dv * g } else { T::ZERO };
+                            (true, _) => {
+                                for ((o, &dv), &xv) in grow_.iter_mut().zip(d).zip(xrow) {
+                                    *o += if xv * g + bt > T::ZERO {
+                                        dv * g
+                                    } else {
+                                        T::ZERO
+                                    };
                                 }
                             }
-                            (None, 0) => {
+                            (false, 0) => {
                                 for (o, &dv) in grow_.iter_mut().zip(d) {
                                     *o = dv * g;
                                 }
                             }
-                            (None, _) => {
+                            (false, _) => {
                                 for (o, &dv) in grow_.iter_mut().zip(d) {
                                     *o += dv * g;
                                 }
                             }
                         }
                     }
-                    copy_row(xrow, &xhat[ci * p + p0..ci * p + p0 + len]);
                     for (((a, bb), &xv), &gv) in s1
                         .iter_mut()
                         .zip(s2.iter_mut())
@@ -2129,13 +2143,14 @@ struct LnBranch<'a, T> {
 }
 
 /// Accumulates `grad.gamma += sum_p dy' xhat` and `grad.beta += sum_p dy'`
-/// with `dy'` = `dy` masked by `relu_out > 0` (when given), parallel over
+/// with `dy'` = `dy` masked by the ReLU after the norm when `relu` gives
+/// its `(gamma, beta)` (mask `xhat * gamma + beta > 0`, i.e. `r > 0`), parallel over
 /// channels. Each run of `RUN` pixels is summed in `T` with `L`
 /// interleaved partial sums (vectorisable), and the runs' sums are added
 /// in `f64`: a fixed order, deterministic whatever the thread count.
 fn norm_param_grads<T: Scalar>(
     dy: &[T],
-    relu_out: Option<&[T]>,
+    relu: Option<(&[T], &[T])>,
     xhat: &[T],
     c: usize,
     p: usize,
@@ -2151,7 +2166,7 @@ fn norm_param_grads<T: Scalar>(
     for_each(par, c, c * p, |ci| {
         let d = &dy[ci * p..(ci + 1) * p];
         let xr = &xhat[ci * p..(ci + 1) * p];
-        let rr = relu_out.map(|r| &r[ci * p..(ci + 1) * p]);
+        let rr = relu.map(|(g, b)| (g[ci], b[ci]));
         let (mut tg, mut tb) = (0.0f64, 0.0f64);
         let mut q0 = 0;
         while q0 < p {
@@ -2159,10 +2174,9 @@ fn norm_param_grads<T: Scalar>(
             let (mut sg, mut sb) = ([T::ZERO; L], [T::ZERO; L]);
             let (dc, xc) = (&d[q0..q1], &xr[q0..q1]);
             match rr {
-                Some(rr) => {
-                    let rc = &rr[q0..q1];
-                    for (l, ((&dv, &xv), &rv)) in dc.iter().zip(xc).zip(rc).enumerate() {
-                        let m = if rv > T::ZERO { dv } else { T::ZERO };
+                Some((g, bt)) => {
+                    for (l, (&dv, &xv)) in dc.iter().zip(xc).enumerate() {
+                        let m = if xv * g + bt > T::ZERO { dv } else { T::ZERO };
                         sg[l % L] += m * xv;
                         sb[l % L] += m;
                     }

@@ -26,10 +26,14 @@
 //!
 //! Everything runs in `f32` (the layers are generic over [`Scalar`] so that
 //! the tests can check gradients in `f64`). Activations are stored
-//! channel-major over the batch (see [`layers`]), so that every
-//! convolution over a batch is one GEMM through faer (im2col/col2im), not a
-//! loop over samples. Parallelism is an explicit [`Par`] held by each
-//! workspace, never global state. Workspaces ([`DecoderWorkspace`],
+//! channel-major over the batch (see [`layers`]), so that a convolution
+//! over a batch is a few large GEMMs through faer (im2col/col2im over
+//! chunks of samples sized for the L2 cache), not a loop over samples.
+//! Parallelism is an explicit [`Par`] held by each workspace, never global
+//! state: with several threads, the chunks of a convolution run on
+//! different cores (each GEMM on one thread), and the norms run in
+//! parallel over pixel blocks (see [`mod@bench`] for the measured effect
+//! of these choices). Workspaces ([`DecoderWorkspace`],
 //! [`EncoderWorkspace`]) keep the activations of the last forward pass for
 //! the VJP and only grow, so repeated calls with the same batch size do not
 //! allocate.
