@@ -18,7 +18,7 @@ type Task = fn(&[String]) -> Result<(), String>;
 const TASKS: &[(&str, &str, Task)] = &[
     (
         "bench",
-        "bench decoder: decoder speed against the machine's GEMM throughput",
+        "agent steps/s (paper and quarter decoders) and `bench decoder`, against the machine's GEMM throughput",
         bench::bench,
     ),
     (

@@ -178,7 +178,7 @@ impl Recorder for TrialTrace {
                 sensed: r.image.to_vec(),
                 predicted: r
                     .prediction
-                    .map_or_else(|| vec![0.0; r.image.len()], |p| to_f32(p)),
+                    .map_or_else(|| vec![0.0; r.image.len()], to_f32),
                 precision: r.precision.map_or_else(Vec::new, to_f32),
             });
         }

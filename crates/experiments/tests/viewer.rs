@@ -169,9 +169,11 @@ fn gif_decodes_with_one_frame_per_stride() {
 
 #[test]
 fn config_round_trips_through_toml() {
-    let mut c = ExperimentConfig::default();
-    c.seed = 17;
-    c.ctoas = vec![0, 100, 350];
+    let mut c = ExperimentConfig {
+        seed: 17,
+        ctoas: vec![0, 100, 350],
+        ..ExperimentConfig::default()
+    };
     c.agent.dt = 0.3;
     c.agent.free_latent_limit = 0.3;
     c.timeline.cue_steps = 40;
