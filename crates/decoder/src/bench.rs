@@ -7,6 +7,41 @@
 //! [`Architecture::decoder_macs`] = 26.18 M multiply-accumulates per sample
 //! and the VJP the same again; 1 MAC = 2 FLOP), training images/s at the
 //! large batch, and faer's f32 GEMM GFLOP/s on 2048 x 2048 in the same run.
+//!
+//! # Performance notes (decoder issue 3)
+//!
+//! The decoder's time at batch 256 was mostly data movement around the
+//! GEMMs, not the GEMMs. What changed, in order, with what it bought
+//! (measured on the 2-core project machine while it was shared with other
+//! builds, so as ratios between binaries run back to back):
+//!
+//! * stride-2 im2col/col2im copy full rows from zero-padded even/odd
+//!   half-rows: no short (`w - 1` element) `memmove` calls; the transposed
+//!   conv VJP became 2.4x (16x16 input) to 7x (8x8) faster;
+//! * convolutions run their chunks of samples on separate cores, each chunk
+//!   a one-thread GEMM plus its im2col/col2im in that core's cache
+//!   (`par::for_sample_chunks`), instead of every small GEMM split over both
+//!   threads with barriers; pointwise convolutions are chunked the same way
+//!   (~1.3x on the convolutions at two threads, median of A/B runs);
+//! * the two input norms of a residual block (main and skip branch) share
+//!   one statistics pass and one fused backward; the norm backward stages
+//!   `xhat` instead of re-reading strided rows (the rows of a CNHW buffer
+//!   are a power-of-two stride apart and alias in the caches: 3x on the
+//!   norm backward at batch 256) and recomputes the ReLU mask from `xhat`
+//!   (~15% on the norm backward);
+//! * the 4x4 stride-2 transposed conv forward runs by output phases (four
+//!   GEMMs of depth `4 cin` into phase planes, interleaved with the bias)
+//!   on 16-pixel-wide inputs from batch 2 up (~1.3x there); on narrower
+//!   rows and at batch 1 the 16-tap GEMM plus gather stays faster, with
+//!   fixed-width row kernels for the gather (1.3-1.7x) and for the stride-2
+//!   im2col (1.2-1.3x at output widths up to 8);
+//! * training: the transposed conv's input and weight gradients share one
+//!   im2col; the norm parameter gradients are summed in vectorised runs.
+//!
+//! Tried and dropped: AVX2 code generation for the norm loops (through
+//! `#[target_feature]`; no measurable gain, they are memory-bound), a
+//! hand-written few-column GEMM for batch 1 (slower than faer), the phase
+//! forward below 16-pixel rows (slower: per-row overheads).
 
 use crate::nets::{DecoderWorkspace, Vae};
 use crate::rng::Rng;
