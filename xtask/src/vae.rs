@@ -70,7 +70,12 @@ const TRAIN_SPEC: Spec = &[
     (
         "recipe",
         true,
-        "project (default: see docs/training.md) or reference (MODEL.md section 7)",
+        "conditional (default), project or reference (MODEL.md section 7); see docs/training.md",
+    ),
+    (
+        "faint-floor",
+        true,
+        "presence label of the faintest sphere (default -1; the first paper model used -0.6)",
     ),
     ("out", true, "weights file (default weights/vae-<arch>.bin)"),
     (
@@ -98,10 +103,17 @@ pub fn project_recipe(latent: usize, total_steps: u64) -> TrainConfig {
     c.kl_warmup_steps = (total_steps / 10).max(1);
     c.warmup_steps = c.warmup_steps.min((total_steps / 10).max(1));
     c.recon_var = 0.1;
-    // z3..z7 are nuisance noise (prior std 0.1): the decoder learns to
-    // ignore them, so the agent cannot explain a sensation away through them.
-    // (With std 1 the quarter model's encoder lost the presence: 0.72.)
-    c.free_latents_as_noise_from = Some(3);
+    c
+}
+
+/// The project recipe with the decoder trained on prior samples around the
+/// labels in every latent: a conditional generator of the image given
+/// position and presence (z3..z7 are noise it learns to ignore), and the
+/// encoder trained by its KL to the labels alone (a regression). The
+/// decoder's sphere then strengthens smoothly with `z2` (docs/training.md).
+pub fn conditional_recipe(latent: usize, total_steps: u64) -> TrainConfig {
+    let mut c = project_recipe(latent, total_steps);
+    c.free_latents_as_noise_from = Some(0);
     c
 }
 
@@ -190,13 +202,14 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     }
     let steps_per_epoch = n.div_ceil(batch) as u64;
     let total_steps = epochs * steps_per_epoch;
-    let recipe = args.get("recipe").unwrap_or("project");
+    let recipe = args.get("recipe").unwrap_or("conditional");
     let mut config = match recipe {
+        "conditional" => conditional_recipe(arch.latent, total_steps),
         "project" => project_recipe(arch.latent, total_steps),
         "reference" => TrainConfig::reference(arch.latent),
         other => {
             return Err(format!(
-                "unknown recipe '{other}' (expected project or reference)"
+                "unknown recipe '{other}' (expected conditional, project or reference)"
             ))
         }
     };
@@ -223,6 +236,13 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     } else {
         Trainer::new(&arch, config, par).map_err(|e| e.to_string())?
     };
+    let sampling = SamplingConfig {
+        faint_floor: args.parse_or("faint-floor", SamplingConfig::default().faint_floor)?,
+        ..SamplingConfig::default()
+    };
+    sampling
+        .validate()
+        .map_err(|e| format!("--faint-floor: {e}"))?;
     // The report directory records what made it.
     let record = serde_json::json!({
         "command": command,
@@ -231,7 +251,7 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         "epochs": epochs,
         "seed": seed,
         "train_config": &trainer.config,
-        "sampling": SamplingConfig::default(),
+        "sampling": sampling,
     });
     std::fs::write(
         report.join("training-config.json"),
@@ -240,7 +260,7 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     .map_err(|e| format!("could not write {}: {e}", report.display()))?;
     let t_render = std::time::Instant::now();
     eprintln!("rendering {n} training images ...");
-    let (images, labels) = render_dataset(n, seed, SamplingConfig::default())?;
+    let (images, labels) = render_dataset(n, seed, sampling)?;
     eprintln!("rendered in {:.1} s", t_render.elapsed().as_secs_f64());
     let csv = report.join("losses.csv");
     let mut rows = read_csv(&csv, trainer.state.step);
