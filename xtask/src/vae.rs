@@ -77,6 +77,11 @@ const TRAIN_SPEC: Spec = &[
         true,
         "presence label of the faintest sphere (default -1; the first paper model used -0.6)",
     ),
+    (
+        "faint-blur",
+        true,
+        "blur (px) of the faintest sphere, scaled by 1 - opacity (default 0)",
+    ),
     ("out", true, "weights file (default weights/vae-<arch>.bin)"),
     (
         "checkpoint",
@@ -238,6 +243,7 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     };
     let sampling = SamplingConfig {
         faint_floor: args.parse_or("faint-floor", SamplingConfig::default().faint_floor)?,
+        faint_blur_px: args.parse_or("faint-blur", SamplingConfig::default().faint_blur_px)?,
         ..SamplingConfig::default()
     };
     sampling
