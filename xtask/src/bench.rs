@@ -5,13 +5,12 @@
 
 use crate::args::{help, Args, Spec};
 use aif_agent::{
-    ActionMode, Agent, AgentConfig, LatentDecoder, NeuralDecoder, NeuralEncoder, Par, SenseFrame,
+    ActionMode, Agent, AgentConfig, NeuralDecoder, NeuralEncoder, Par, SenseFrame, TimedDecoder,
 };
 use aif_decoder::bench::{gemm_gflops, run, BenchConfig};
 use aif_decoder::{rng::Rng, Architecture, Vae};
 use aif_experiments::protocol::posner_trials;
 use aif_experiments::{Condition, PositionRange};
-use aif_filtering::ComponentError;
 use aif_scene::{Scene, SimulatedWorld, World};
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -69,35 +68,6 @@ fn bench_decoder(argv: &[String]) -> Result<(), String> {
     Ok(())
 }
 
-/// A decoder that adds the time spent in it to a shared counter (ns).
-struct Timed {
-    inner: NeuralDecoder,
-    spent: Arc<AtomicU64>,
-}
-
-impl LatentDecoder for Timed {
-    fn latent_dim(&self) -> usize {
-        self.inner.latent_dim()
-    }
-    fn image_len(&self) -> usize {
-        self.inner.image_len()
-    }
-    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
-        let t = Instant::now();
-        let r = self.inner.decode(z, batch, out);
-        self.spent
-            .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        r
-    }
-    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
-        let t = Instant::now();
-        let r = self.inner.decode_vjp(upstream, out_z);
-        self.spent
-            .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        r
-    }
-}
-
 /// Median step figures at one batch size.
 #[derive(Debug, Clone, Copy)]
 struct StepFigures {
@@ -151,7 +121,7 @@ fn time_steps(
     let spent = Arc::new(AtomicU64::new(0));
     let mut agent = Agent::new(
         AgentConfig::default(),
-        Box::new(Timed {
+        Box::new(TimedDecoder {
             inner: NeuralDecoder::new(vae.decoder.clone(), dec_par),
             spent: spent.clone(),
         }),

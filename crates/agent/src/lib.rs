@@ -36,6 +36,7 @@ pub use aif_filtering::Par;
 pub use config::{ActionConfig, AgentConfig};
 pub use error::{AgentError, Result};
 pub use networks::{
-    DecoderChannel, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder, DECODER_MAX_BATCH,
+    DecoderChannel, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder, TimedDecoder,
+    DECODER_MAX_BATCH,
 };
 pub use standin::{CentroidEncoder, SoftSphereDecoder};

@@ -34,6 +34,43 @@ pub(crate) fn par_map<S: Copy + Sync, D: Send>(
         .for_each(|(d, s)| d.iter_mut().zip(s).for_each(|(d, &s)| *d = f(s)));
 }
 
+/// Wraps a [`LatentDecoder`] and adds the wall time spent in its calls to a
+/// shared counter (nanoseconds): how benchmarks split an agent step into the
+/// decoder's share and the rest.
+pub struct TimedDecoder<D> {
+    /// The decoder timed.
+    pub inner: D,
+    /// Nanoseconds spent in `decode` and `decode_vjp` so far.
+    pub spent: std::sync::Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl<D: LatentDecoder> TimedDecoder<D> {
+    fn timed<R>(&mut self, f: impl FnOnce(&mut D) -> R) -> R {
+        let t = std::time::Instant::now();
+        let r = f(&mut self.inner);
+        self.spent.fetch_add(
+            t.elapsed().as_nanos() as u64,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+        r
+    }
+}
+
+impl<D: LatentDecoder> LatentDecoder for TimedDecoder<D> {
+    fn latent_dim(&self) -> usize {
+        self.inner.latent_dim()
+    }
+    fn image_len(&self) -> usize {
+        self.inner.image_len()
+    }
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        self.timed(|d| d.decode(z, batch, out))
+    }
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        self.timed(|d| d.decode_vjp(upstream, out_z))
+    }
+}
+
 /// A latent -> image model with its input vector-Jacobian product (the VAE
 /// decoder, a small test network or an analytic stand-in).
 pub trait LatentDecoder: Send {

@@ -7,6 +7,7 @@
 
 use aif_agent::{
     ActionMode, Agent, AgentConfig, LatentDecoder, NeuralDecoder, NeuralEncoder, Par, SenseFrame,
+    TimedDecoder,
 };
 use aif_experiments::protocol::posner_trials;
 use aif_experiments::{Condition, PositionRange};
@@ -15,35 +16,6 @@ use aif_scene::{Scene, SimulatedWorld, World};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
-
-/// A decoder that adds the time spent in it to a shared counter (ns).
-struct Timed {
-    inner: NeuralDecoder,
-    spent: Arc<AtomicU64>,
-}
-
-impl LatentDecoder for Timed {
-    fn latent_dim(&self) -> usize {
-        self.inner.latent_dim()
-    }
-    fn image_len(&self) -> usize {
-        self.inner.image_len()
-    }
-    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
-        let t = Instant::now();
-        let r = self.inner.decode(z, batch, out);
-        self.spent
-            .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        r
-    }
-    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
-        let t = Instant::now();
-        let r = self.inner.decode_vjp(upstream, out_z);
-        self.spent
-            .fetch_add(t.elapsed().as_nanos() as u64, Ordering::Relaxed);
-        r
-    }
-}
 
 /// A decoder that costs nothing: a constant grey image, zero gradient (to
 /// time the rest of the step alone).
@@ -86,7 +58,7 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     };
     let mut agent = Agent::new(
         config,
-        Box::new(Timed {
+        Box::new(TimedDecoder {
             inner: NeuralDecoder::new(vae.decoder.clone(), par),
             spent: spent.clone(),
         }),
