@@ -197,6 +197,13 @@ pub fn trial(argv: &[String]) -> Result<(), String> {
             config.timeline.max_target_steps
         ),
     }
+    let rules = agent.update_rules();
+    if let Some(clip) = rules.clip {
+        let presence = aif_intentions::BeliefLayout::Z_PRESENCE;
+        let (at, of) =
+            trace.steps_at_limit(aif_experiments::Phase::Target, presence, rules.dt * clip);
+        println!("presence update at the clip (|dz2| = dt x {clip}) on {at} of {of} target steps");
+    }
     if let Some(p) = &trajectory {
         write_record(&parent(p), &config, &spec, &weights)?;
         trace.write_trajectory(p).map_err(|e| e.to_string())?;

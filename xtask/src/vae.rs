@@ -428,6 +428,13 @@ pub struct Evaluation {
     pub presence_accuracy: f64,
     /// Mean squared error of decode(encode mean) against the image.
     pub recon_mse: f64,
+    /// `median_px` on the training distribution (with faint spheres).
+    pub training_distribution_median_px: f64,
+    /// `p95_px` on the training distribution.
+    pub training_distribution_p95_px: f64,
+    /// `presence_accuracy` on the training distribution (faint spheres
+    /// near opacity 1/2 have labels near 0, so their sign is ambiguous).
+    pub training_distribution_presence_accuracy: f64,
     /// Median distance between (u, v) and the red centroid of decode(u, v, +1, 0...), px.
     pub decoder_median_px: f64,
     /// Largest of the same (infinite when a decoded image has no red).
@@ -463,11 +470,24 @@ fn red_mass(img: &[f32]) -> f64 {
 }
 
 /// Evaluates a VAE on `n` fresh renders from `seed` and on decoder probes.
-pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, String> {
+/// Encoder figures on one set of labelled images: median and p95 position
+/// error (px, present images), presence accuracy, reconstruction MSE.
+struct EncoderFigures {
+    median_px: f64,
+    p95_px: f64,
+    presence_accuracy: f64,
+    recon_mse: f64,
+}
+
+fn encoder_figures(
+    vae: &Vae<f32>,
+    images: &[f32],
+    labels: &[f32],
+    par: Par,
+) -> Result<EncoderFigures, String> {
     let err = |e: aif_decoder::Error| e.to_string();
-    let (images, labels) = render_dataset(n, seed, SamplingConfig::default())?;
+    let n = images.len() / IMAGE_LEN;
     let l = vae.arch.latent;
-    let par = Par::rayon(rayon::current_num_threads());
     let mut ews = EncoderWorkspace::new(par);
     let mut dws = DecoderWorkspace::new(par);
     let (mut mu, mut ls) = (vec![0.0f32; n * l], vec![0.0f32; n * l]);
@@ -510,10 +530,35 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
     errors.sort_by(f64::total_cmp);
     let recon_mse = recon
         .iter()
-        .zip(&images)
+        .zip(images)
         .map(|(a, b)| ((a - b) as f64).powi(2))
         .sum::<f64>()
         / recon.len() as f64;
+    Ok(EncoderFigures {
+        median_px: percentile(&errors, 0.5),
+        p95_px: percentile(&errors, 0.95),
+        presence_accuracy: correct as f64 / n.max(1) as f64,
+        recon_mse,
+    })
+}
+
+/// Evaluates a VAE on `n` fresh images of the seed `seed`.
+///
+/// The encoder figures that decide issue 4's criteria are taken on renders
+/// of the scene (`SamplingConfig::scene_renders()`: opaque spheres, what a
+/// camera sees); the same figures on the training distribution, which adds
+/// the faint spheres (a training device whose labels run through the sign
+/// change of the presence, so their sign is ambiguous near opacity 1/2),
+/// are reported beside them.
+pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, String> {
+    let err = |e: aif_decoder::Error| e.to_string();
+    let l = vae.arch.latent;
+    let par = Par::rayon(rayon::current_num_threads());
+    let mut dws = DecoderWorkspace::new(par);
+    let (images, labels) = render_dataset(n, seed, SamplingConfig::scene_renders())?;
+    let scene = encoder_figures(vae, &images, &labels, par)?;
+    let (images, labels) = render_dataset(n, seed, SamplingConfig::default())?;
+    let training = encoder_figures(vae, &images, &labels, par)?;
     // Decoder probes on a 19 x 19 grid over [-0.9, 0.9]^2.
     let grid: Vec<[f32; 2]> = (0..19)
         .flat_map(|i| (0..19).map(move |j| [-0.9 + 0.1 * i as f32, -0.9 + 0.1 * j as f32]))
@@ -587,10 +632,13 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
         monotone &= masses.windows(2).all(|w| w[1] >= w[0] - 1e-3);
     }
     Ok(Evaluation {
-        median_px: percentile(&errors, 0.5),
-        p95_px: percentile(&errors, 0.95),
-        presence_accuracy: correct as f64 / n as f64,
-        recon_mse,
+        median_px: scene.median_px,
+        p95_px: scene.p95_px,
+        presence_accuracy: scene.presence_accuracy,
+        recon_mse: scene.recon_mse,
+        training_distribution_median_px: training.median_px,
+        training_distribution_p95_px: training.p95_px,
+        training_distribution_presence_accuracy: training.presence_accuracy,
         decoder_median_px: percentile(&dec_err, 0.5),
         decoder_max_px: dec_err.last().copied().unwrap_or(f64::NAN),
         absent_is_empty: absent_max_deviation <= 0.05,
@@ -720,10 +768,16 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
             println!("made by: {c}");
         }
         println!(
-            "encoder (z0, z1) error: median {:.3} px, p95 {:.3} px",
+            "scene renders: encoder (z0, z1) error: median {:.3} px, p95 {:.3} px",
             e.median_px, e.p95_px
         );
         println!("presence accuracy: {:.4}", e.presence_accuracy);
+        println!(
+            "(training distribution, with faint spheres: median {:.3} px, p95 {:.3} px, presence accuracy {:.4})",
+            e.training_distribution_median_px,
+            e.training_distribution_p95_px,
+            e.training_distribution_presence_accuracy
+        );
         println!("reconstruction MSE: {:.5}", e.recon_mse);
         println!(
             "decoder placement: median {:.3} px, max {:.3} px",

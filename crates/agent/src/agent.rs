@@ -219,6 +219,11 @@ impl Agent {
     pub fn config(&self) -> &AgentConfig {
         &self.config
     }
+    /// The update rules (convention, `dt`, clip, bounds, gains).
+    pub fn update_rules(&self) -> &UpdateRules {
+        &self.rules
+    }
+
     /// Number of agents in the batch.
     pub fn batch(&self) -> usize {
         self.beliefs.batch()

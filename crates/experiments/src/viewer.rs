@@ -121,6 +121,30 @@ impl TrialTrace {
         }
     }
 
+    /// How many steps of `phase` changed belief entry `entry` by at least
+    /// `limit` in magnitude (less a relative 1e-9 for rounding), and how
+    /// many steps of `phase` there were. With `limit = dt * clip` this
+    /// counts the steps whose update the clip cut: when the presence's
+    /// steps are at the clip the reaction time is set by the clip, not by
+    /// the size of the detection gradient.
+    pub fn steps_at_limit(&self, phase: Phase, entry: usize, limit: f64) -> (usize, usize) {
+        let mut at_limit = 0;
+        let mut total = 0;
+        for w in self.rows.windows(2) {
+            if w[1].phase != phase {
+                continue;
+            }
+            total += 1;
+            let (Some(a), Some(b)) = (w[0].belief.get(entry), w[1].belief.get(entry)) else {
+                continue;
+            };
+            if (b - a).abs() >= limit * (1.0 - 1e-9) {
+                at_limit += 1;
+            }
+        }
+        (at_limit, total)
+    }
+
     /// The trajectory as CSV: one header line, one line per step.
     pub fn to_csv(&self) -> String {
         trajectory_csv(&self.rows)

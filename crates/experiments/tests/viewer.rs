@@ -242,3 +242,42 @@ fn image_grid_writes_a_png_and_refuses_bad_images() {
     assert!(write_image_grid("x", &[], 32, 1, &[], &[], 2, &tmp("bad.png")).is_err());
     assert!(write_image_grid("x", &[&grey], 32, 0, &[], &[], 2, &tmp("bad.png")).is_err());
 }
+
+#[test]
+fn steps_at_the_clip_are_counted_against_the_belief_changes() {
+    let spec = posner_spec(4);
+    let mut trace = record(spec, false);
+    let presence = aif_intentions::BeliefLayout::Z_PRESENCE;
+    let target_steps = trace
+        .rows
+        .windows(2)
+        .filter(|w| w[1].phase == Phase::Target)
+        .count();
+    assert!(target_steps > 0);
+    // A limit of 0 counts every target step; an unreachable one none.
+    assert_eq!(
+        trace.steps_at_limit(Phase::Target, presence, 0.0),
+        (target_steps, target_steps)
+    );
+    assert_eq!(
+        trace.steps_at_limit(Phase::Target, presence, 1e9),
+        (0, target_steps)
+    );
+    // Force two known steps: one at the limit, one just below it.
+    let first = trace
+        .rows
+        .iter()
+        .position(|r| r.phase == Phase::Target)
+        .unwrap();
+    for r in trace.rows[first..].iter_mut() {
+        r.belief[presence] = -1.0;
+    }
+    trace.rows[first].belief[presence] = trace.rows[first - 1].belief[presence] + 0.1;
+    if trace.rows.len() > first + 1 {
+        trace.rows[first + 1].belief[presence] = trace.rows[first].belief[presence] - 0.0999;
+    }
+    let (at, of) = trace.steps_at_limit(Phase::Target, presence, 0.1);
+    assert_eq!(of, target_steps);
+    // The step from the last forced row back to -1 may reach the limit too.
+    assert!((1..=2).contains(&at), "{at}");
+}

@@ -75,6 +75,16 @@ impl Default for SamplingConfig {
 }
 
 impl SamplingConfig {
+    /// Renders of the scene as a camera sees it: the default distribution
+    /// without faint spheres (every present sphere opaque, labels +1 / -1).
+    /// Evaluation uses it: faint spheres are a training device, not scenes.
+    pub fn scene_renders() -> Self {
+        Self {
+            faint_fraction: 0.0,
+            ..Self::default()
+        }
+    }
+
     /// Checks the ranges.
     pub fn validate(&self) -> Result<()> {
         let bad = |name: &str, reason: String| {
