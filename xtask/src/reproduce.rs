@@ -4,7 +4,9 @@ use crate::args::{help, Args, Spec};
 use crate::progress::Progress;
 use aif_agent::{Agent, NeuralDecoder, NeuralEncoder};
 use aif_decoder::{Par, Vae};
-use aif_experiments::experiment::{analyse, run, Analysis, ExperimentConfig, ShiftRecorder};
+use aif_experiments::experiment::{
+    analyse, fingerprint, run, Analysis, Checkpoints, ExperimentConfig, ShiftRecorder,
+};
 use aif_experiments::precision_demo::precision_figure;
 use aif_experiments::report::{report_markdown, write_outputs, write_precision_figure};
 use aif_filtering::Convention;
@@ -20,6 +22,8 @@ const SPEC: Spec = &[
     ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-quarter.bin with --fast)"),
     ("fast", false, "use the quarter-width VAE (fast mode)"),
     ("other-trials", true, "trials per condition for the other convention's table (default: --trials with --fast, else 50; 0 skips it)"),
+    ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in <out>/checkpoints"),
+    ("resume", false, "reuse the finished chunks in <out>/checkpoints (same config, trials and weights) instead of running them again"),
 ];
 
 /// Loads VAE weights and checks the agent can use them.
@@ -40,6 +44,7 @@ fn run_one(
     config: &ExperimentConfig,
     vae: &Vae<f32>,
     label: &str,
+    checkpoints: Option<&Checkpoints>,
 ) -> Result<(Vec<aif_experiments::TrialOutcome>, ShiftRecorder, Analysis), String> {
     let specs = config.plan();
     let par = Par::rayon(rayon::current_num_threads());
@@ -58,6 +63,7 @@ fn run_one(
         &mut make_agent,
         &mut |done, _| bar.update(done as u64, "trials"),
         &mut recorder,
+        checkpoints,
     )
     .map_err(|e| e.to_string())?;
     bar.finish(specs.len() as u64, "trials");
@@ -98,6 +104,15 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         config.reach_trials = (n as usize * 5).div_ceil(2);
     }
     config.seed = args.parse_or("seed", config.seed)?;
+    if let Some(b) = args.get("batch-size") {
+        let n: i64 = b
+            .parse()
+            .map_err(|e| format!("invalid value '{b}' for --batch-size: {e}"))?;
+        if n <= 0 {
+            return Err(format!("--batch-size must be a positive count, got {n}"));
+        }
+        config.batch_size = n as usize;
+    }
     if let Some(c) = args.get("convention") {
         config.agent.convention = c.parse::<Convention>().map_err(|e| e.to_string())?;
     }
@@ -108,6 +123,23 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     std::fs::create_dir_all(&out)
         .map_err(|e| format!("could not create {}: {e}", out.display()))?;
     let vae = load_vae(&weights)?;
+    let weights_key = fingerprint(
+        &std::fs::read(&weights)
+            .map_err(|e| format!("could not read {}: {e}", weights.display()))?,
+    );
+    let chunked = config.batch_size < config.plan().len();
+    let checkpoints = |dir: PathBuf| {
+        chunked.then(|| Checkpoints {
+            dir,
+            key: weights_key.clone(),
+            resume: args.flag("resume"),
+        })
+    };
+    if args.flag("resume") && !chunked {
+        return Err(
+            "--resume needs a chunked run: give the --batch-size of the run to resume".into(),
+        );
+    }
     // The output directory records the config and seed that made it.
     std::fs::write(
         out.join("config.toml"),
@@ -126,7 +158,9 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         config.agent.convention,
         config.trials_per_condition
     );
-    let (outcomes, traces, analysis) = run_one(&config, &vae, "reproduce")?;
+    let main_checkpoints = checkpoints(out.join("checkpoints"));
+    let (outcomes, traces, analysis) =
+        run_one(&config, &vae, "reproduce", main_checkpoints.as_ref())?;
     write_outputs(&config, &outcomes, &traces, &analysis, &out).map_err(|e| e.to_string())?;
     let fig = precision_figure(&config.agent).map_err(|e| e.to_string())?;
     write_precision_figure(&fig.precision, fig.focus, fig.error, fig.mu_dot_u, &out)
@@ -149,20 +183,30 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         };
         oc.trials_per_condition = other_n;
         oc.reach_trials = (other_n * 5).div_ceil(2);
-        let (o_out, o_tr, o_an) = run_one(&oc, &vae, "other convention")?;
         let dir = out.join(format!("other-{}", oc.agent.convention));
+        let other_checkpoints = checkpoints(dir.join("checkpoints"));
+        let (o_out, o_tr, o_an) =
+            run_one(&oc, &vae, "other convention", other_checkpoints.as_ref())?;
         write_outputs(&oc, &o_out, &o_tr, &o_an, &dir).map_err(|e| e.to_string())?;
         std::fs::write(dir.join("config.toml"), crate::config::to_toml(&oc)?)
             .map_err(|e| format!("could not write {}: {e}", dir.display()))?;
+        if let Some(c) = &other_checkpoints {
+            let _ = std::fs::remove_dir_all(&c.dir);
+        }
         other = Some((oc, o_an));
     }
     let wall = started.elapsed().as_secs_f64();
     let header = format!(
-        "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min. Precision figure: mu_dot_u = {:.3} (paper: -0.839).",
+        "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min{}. Precision figure: mu_dot_u = {:.3} (paper: -0.839).",
         argv.join(" "),
         weights.display(),
         vae.arch,
         wall / 60.0,
+        if args.flag("resume") {
+            " (this invocation only: the chunks finished before the resume are not counted)"
+        } else {
+            ""
+        },
         fig.mu_dot_u
     );
     let md = report_markdown(
@@ -172,6 +216,10 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         &header,
     );
     std::fs::write(out.join("report.md"), &md).map_err(|e| e.to_string())?;
+    // The run is complete: its chunk checkpoints are no longer needed.
+    if let Some(c) = &main_checkpoints {
+        let _ = std::fs::remove_dir_all(&c.dir);
+    }
     for f in &analysis.findings {
         println!("{:<36} {}", f.key, if f.held { "held" } else { "NOT held" });
     }

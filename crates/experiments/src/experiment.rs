@@ -176,16 +176,81 @@ impl Recorder for ShiftRecorder {
     }
 }
 
+/// Where [`run`] keeps the outcomes of finished chunks, so that a long run
+/// that stops can continue where it was (`reproduce --resume`).
+#[derive(Debug, Clone)]
+pub struct Checkpoints {
+    /// Directory of the chunk files (created when missing).
+    pub dir: std::path::PathBuf,
+    /// What else the outcomes depend on besides the config and the trials
+    /// (e.g. a hash of the weights): a chunk file made with another key is
+    /// not reused.
+    pub key: String,
+    /// Reuse matching chunk files (otherwise they are overwritten).
+    pub resume: bool,
+}
+
+/// One finished chunk on disk.
+#[derive(Debug, Serialize, Deserialize)]
+struct ChunkFile {
+    fingerprint: String,
+    outcomes: Vec<TrialOutcome>,
+    traces: Vec<ShiftTrace>,
+}
+
+/// 64-bit FNV-1a of `bytes`, as hex (stable across platforms and builds).
+pub fn fingerprint(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+fn chunk_fingerprint(config: &ExperimentConfig, chunk: &[TrialSpec], key: &str) -> Result<String> {
+    let text =
+        serde_json::to_string(&(config, chunk, key)).map_err(|e| ExperimentError::Output {
+            path: "checkpoint fingerprint".into(),
+            reason: e.to_string(),
+        })?;
+    Ok(fingerprint(text.as_bytes()))
+}
+
+fn load_chunk(path: &std::path::Path, fingerprint: &str, len: usize) -> Option<ChunkFile> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let chunk: ChunkFile = serde_json::from_str(&text).ok()?;
+    (chunk.fingerprint == fingerprint && chunk.outcomes.len() == len).then_some(chunk)
+}
+
+fn save_chunk(path: &std::path::Path, chunk: &ChunkFile) -> Result<()> {
+    let io = |source| ExperimentError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let text = serde_json::to_string(chunk).map_err(|e| ExperimentError::Output {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    // Write then rename, so a run stopped mid-write leaves no torn file.
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
 /// Runs the plan on agents from `make_agent`: in one lockstep batch (the
 /// default `batch_size`), or in chunks of `batch_size` trials run one after
 /// another (same outcomes: a trial's numbers do not depend on the others in
-/// its batch); `progress(finished, total)`.
+/// its batch); `progress(finished, total)`. With `checkpoints`, every
+/// finished chunk is written to its directory, and with `resume` a chunk
+/// whose file matches (same config, trials and key) is read instead of run.
 pub fn run(
     config: &ExperimentConfig,
     specs: &[TrialSpec],
     make_agent: &mut dyn FnMut() -> Result<Agent>,
     progress: &mut dyn FnMut(usize, usize),
     recorder: &mut ShiftRecorder,
+    checkpoints: Option<&Checkpoints>,
 ) -> Result<Vec<TrialOutcome>> {
     if config.batch_size == 0 {
         return Err(ExperimentError::Invalid {
@@ -193,19 +258,55 @@ pub fn run(
             reason: "must be at least 1".into(),
         });
     }
+    if let Some(c) = checkpoints {
+        std::fs::create_dir_all(&c.dir).map_err(|source| ExperimentError::Io {
+            path: c.dir.display().to_string(),
+            source,
+        })?;
+    }
     let mut outcomes = Vec::with_capacity(specs.len());
     let total = specs.len();
-    for chunk in specs.chunks(config.batch_size) {
-        let mut agent = make_agent()?;
+    for (k, chunk) in specs.chunks(config.batch_size).enumerate() {
         let done = outcomes.len();
+        let file = match checkpoints {
+            Some(c) => Some((
+                c.dir.join(format!("chunk-{k:05}.json")),
+                chunk_fingerprint(config, chunk, &c.key)?,
+                c.resume,
+            )),
+            None => None,
+        };
+        if let Some((path, fp, true)) = &file {
+            if let Some(saved) = load_chunk(path, fp, chunk.len()) {
+                for t in saved.traces {
+                    recorder.traces.insert(t.trial, t);
+                }
+                outcomes.extend(saved.outcomes);
+                progress(outcomes.len(), total);
+                continue;
+            }
+        }
+        let mut agent = make_agent()?;
+        let mut chunk_recorder = ShiftRecorder::default();
         let out = run_trials(
             &mut agent,
             chunk,
             &config.timeline,
             config.agent.action.noise_variance,
             &mut |f, _| progress(done + f, total),
-            Some(recorder),
+            Some(&mut chunk_recorder),
         )?;
+        if let Some((path, fp, _)) = &file {
+            save_chunk(
+                path,
+                &ChunkFile {
+                    fingerprint: fp.clone(),
+                    outcomes: out.clone(),
+                    traces: chunk_recorder.traces.values().cloned().collect(),
+                },
+            )?;
+        }
+        recorder.traces.append(&mut chunk_recorder.traces);
         outcomes.extend(out);
     }
     Ok(outcomes)

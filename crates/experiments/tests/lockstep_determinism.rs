@@ -146,8 +146,15 @@ fn experiment_run_in_one_batch_equals_chunked_runs() {
     let outcomes = |config: &ExperimentConfig| {
         let mut make = || Ok(agent(Convention::Exact));
         let mut recorder = experiment::ShiftRecorder::default();
-        let out =
-            experiment::run(config, &specs, &mut make, &mut |_, _| {}, &mut recorder).unwrap();
+        let out = experiment::run(
+            config,
+            &specs,
+            &mut make,
+            &mut |_, _| {},
+            &mut recorder,
+            None,
+        )
+        .unwrap();
         let traces: Vec<(usize, Vec<f64>)> = recorder
             .traces
             .into_iter()
@@ -164,4 +171,70 @@ fn experiment_run_in_one_batch_equals_chunked_runs() {
     assert_eq!(all.0.len(), specs.len());
     config.batch_size = 3;
     assert_eq!(all, outcomes(&config));
+}
+
+#[test]
+fn a_resumed_run_reads_its_chunks_and_equals_the_first() {
+    let mut config = ExperimentConfig {
+        trials_per_condition: 1,
+        ctoas: vec![0, 100],
+        reach_trials: 1,
+        seed: 5,
+        timeline: timeline(),
+        batch_size: 3,
+        ..ExperimentConfig::default()
+    };
+    config.agent.convention = Convention::Reference;
+    config.validate().unwrap();
+    let specs = config.plan();
+    let dir = std::env::temp_dir().join(format!("aif-resume-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let checkpoints = |key: &str, resume: bool| experiment::Checkpoints {
+        dir: dir.clone(),
+        key: key.into(),
+        resume,
+    };
+    // Runs the plan, counting the agents made (one per chunk that runs).
+    let go = |config: &ExperimentConfig, c: &experiment::Checkpoints| {
+        let mut made = 0;
+        let mut make = || {
+            made += 1;
+            Ok(agent(Convention::Reference))
+        };
+        let mut recorder = experiment::ShiftRecorder::default();
+        let out = experiment::run(
+            config,
+            &specs,
+            &mut make,
+            &mut |_, _| {},
+            &mut recorder,
+            Some(c),
+        )
+        .unwrap();
+        let traces: Vec<(usize, Vec<f64>)> = recorder
+            .traces
+            .into_iter()
+            .map(|(id, t)| (id, t.belief_px))
+            .collect();
+        (out, traces, made)
+    };
+    let chunks = specs.len().div_ceil(3);
+    let first = go(&config, &checkpoints("w1", false));
+    assert_eq!(first.2, chunks);
+    assert!(!first.1.is_empty(), "no covert-shift trace recorded");
+    // Resumed with every chunk on disk: nothing runs, same numbers.
+    let resumed = go(&config, &checkpoints("w1", true));
+    assert_eq!(resumed.2, 0);
+    assert_eq!((&first.0, &first.1), (&resumed.0, &resumed.1));
+    // A lost chunk and a torn one run again; the others are read.
+    std::fs::remove_file(dir.join("chunk-00001.json")).unwrap();
+    std::fs::write(dir.join("chunk-00000.json"), "{ torn").unwrap();
+    let partly = go(&config, &checkpoints("w1", true));
+    assert_eq!(partly.2, 2);
+    assert_eq!((&first.0, &first.1), (&partly.0, &partly.1));
+    // Another key (other weights) or another config reuses nothing.
+    assert_eq!(go(&config, &checkpoints("w2", true)).2, chunks);
+    config.timeline.max_target_steps += 1;
+    assert_eq!(go(&config, &checkpoints("w2", true)).2, chunks);
+    let _ = std::fs::remove_dir_all(&dir);
 }
