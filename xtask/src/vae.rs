@@ -70,12 +70,12 @@ const TRAIN_SPEC: Spec = &[
     (
         "recipe",
         true,
-        "conditional (default), project or reference (MODEL.md section 7); see docs/training.md",
+        "project (default: made the shipped paper-width model), conditional or reference (MODEL.md section 7); see docs/training.md",
     ),
     (
         "faint-floor",
         true,
-        "presence label of the faintest sphere (default -1; the first paper model used -0.6)",
+        "presence label of the faintest sphere (default -0.6; -1 closes the gap to the absent label)",
     ),
     (
         "faint-blur",
@@ -207,7 +207,7 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     }
     let steps_per_epoch = n.div_ceil(batch) as u64;
     let total_steps = epochs * steps_per_epoch;
-    let recipe = args.get("recipe").unwrap_or("conditional");
+    let recipe = args.get("recipe").unwrap_or("project");
     let mut config = match recipe {
         "conditional" => conditional_recipe(arch.latent, total_steps),
         "project" => project_recipe(arch.latent, total_steps),

@@ -38,11 +38,13 @@ pub struct SamplingConfig {
     /// sphere that strengthens as `z2` rises (what the agent's detection
     /// needs, MODEL.md section 7).
     pub faint_fraction: f64,
-    /// Presence label of the faintest sphere (-1, the absent label): the
-    /// label runs from -1 (nothing drawn) to 1 (opaque) with the opacity, so
-    /// the decoder's sphere starts to appear as soon as `z2` leaves -1. A
-    /// floor above -1 (e.g. -0.6) leaves `z2` in `[-1, floor]` with no
-    /// picture and so no detection gradient for an agent that starts there.
+    /// Presence label of the faintest sphere (default -0.6, the recipe of
+    /// the shipped paper-width model): the label runs from the floor
+    /// (nothing drawn) to 1 (opaque) with the opacity, which leaves a gap
+    /// `[-1, floor]` between the absent label and the faintest sphere. A
+    /// floor of -1 makes the sphere appear as soon as `z2` leaves -1; with
+    /// it the agent's detection is much faster than the paper's (the
+    /// presence update runs at the clip; docs/training.md).
     pub faint_floor: f64,
     /// Blur of the faintest sphere, px: a faint sphere of opacity `alpha`
     /// is blurred with a Gaussian of standard deviation
@@ -67,7 +69,7 @@ impl Default for SamplingConfig {
             turned_fraction: 0.5,
             max_turn_deg: 30.0,
             faint_fraction: 0.2,
-            faint_floor: -1.0,
+            faint_floor: -0.6,
             faint_blur_px: 0.0,
             random_absent_position: true,
         }
