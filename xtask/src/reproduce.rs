@@ -80,6 +80,21 @@ pub fn weights_path(args: &Args) -> PathBuf {
     }))
 }
 
+/// The value of `--name` as a positive count (`None` when not given); a
+/// negative, zero or non-numeric value is an error naming the option.
+fn positive_count(args: &Args, name: &str) -> Result<Option<usize>, String> {
+    let Some(t) = args.get(name) else {
+        return Ok(None);
+    };
+    let n: i64 = t
+        .parse()
+        .map_err(|e| format!("invalid value '{t}' for --{name}: {e}"))?;
+    if n <= 0 {
+        return Err(format!("--{name} must be a positive count, got {n}"));
+    }
+    Ok(Some(n as usize))
+}
+
 /// `cargo xtask reproduce`.
 pub fn reproduce(argv: &[String]) -> Result<(), String> {
     const SUMMARY: &str = "run the Posner task, the CTOA sweep, the covert-shift traces, the reach task and the precision figure; write CSVs, summary.json, figures and report.md";
@@ -93,25 +108,13 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         Some(p) => crate::config::load(Path::new(p))?,
         None => ExperimentConfig::default(),
     };
-    if let Some(t) = args.get("trials") {
-        let n: i64 = t
-            .parse()
-            .map_err(|e| format!("invalid value '{t}' for --trials: {e}"))?;
-        if n <= 0 {
-            return Err(format!("--trials must be a positive count, got {n}"));
-        }
-        config.trials_per_condition = n as usize;
-        config.reach_trials = (n as usize * 5).div_ceil(2);
+    if let Some(n) = positive_count(&args, "trials")? {
+        config.trials_per_condition = n;
+        config.reach_trials = (n * 5).div_ceil(2);
     }
     config.seed = args.parse_or("seed", config.seed)?;
-    if let Some(b) = args.get("batch-size") {
-        let n: i64 = b
-            .parse()
-            .map_err(|e| format!("invalid value '{b}' for --batch-size: {e}"))?;
-        if n <= 0 {
-            return Err(format!("--batch-size must be a positive count, got {n}"));
-        }
-        config.batch_size = n as usize;
+    if let Some(n) = positive_count(&args, "batch-size")? {
+        config.batch_size = n;
     }
     if let Some(c) = args.get("convention") {
         config.agent.convention = c.parse::<Convention>().map_err(|e| e.to_string())?;
