@@ -9,6 +9,7 @@ use crate::runner::{Phase, Recorder, StepRecord};
 use crate::TrialSpec;
 use aif_intentions::BeliefLayout as L;
 use aif_precision::{PixelGrid, RedRegionCentroid, REDNESS_THRESHOLD};
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -468,8 +469,57 @@ pub fn render_frame(row: &TrajectoryRow, images: &FrameImages, title: &str) -> R
     Ok(buf)
 }
 
-fn frame_indices(n: usize, stride: usize) -> impl Iterator<Item = usize> {
-    (0..n).step_by(stride.max(1))
+fn require_images(trace: &TrialTrace) -> Result<()> {
+    if trace.images.len() != trace.rows.len() || trace.rows.is_empty() {
+        return Err(ExperimentError::Invalid {
+            key: "trial trace".into(),
+            reason: "no images recorded (record with keep_images)".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Renders every `stride`-th step of `trace` and hands each frame's RGB
+/// buffer to `put`; returns the number of frames. The trace must hold its
+/// images (recorded with `keep_images`).
+fn each_frame(
+    trace: &TrialTrace,
+    title: &str,
+    stride: usize,
+    progress: &mut dyn FnMut(usize, usize),
+    mut put: impl FnMut(&TrajectoryRow, Vec<u8>) -> Result<()>,
+) -> Result<usize> {
+    require_images(trace)?;
+    let total = trace.rows.len().div_ceil(stride.max(1));
+    let mut frames = 0;
+    for i in (0..trace.rows.len()).step_by(stride.max(1)) {
+        put(
+            &trace.rows[i],
+            render_frame(&trace.rows[i], &trace.images[i], title)?,
+        )?;
+        frames += 1;
+        progress(frames, total);
+    }
+    Ok(frames)
+}
+
+/// Draws one frame's RGB buffer on `root` and presents it (`path` names
+/// the file in errors).
+fn draw_frame<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    rgb: Vec<u8>,
+    path: &Path,
+) -> Result<()> {
+    let out = |e: String| ExperimentError::Output {
+        path: path.display().to_string(),
+        reason: e,
+    };
+    root.draw(
+        &BitMapElement::<(i32, i32)>::with_owned_buffer((0, 0), FRAME_SIZE, rgb)
+            .ok_or_else(|| out("frame buffer of the wrong size".into()))?,
+    )
+    .map_err(|e| out(format!("{e:?}")))?;
+    root.present().map_err(|e| out(format!("{e:?}")))
 }
 
 /// Writes an animated GIF of every `stride`-th step (`delay_ms` per frame).
@@ -481,33 +531,15 @@ pub fn write_gif(
     path: &Path,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<usize> {
-    if trace.images.len() != trace.rows.len() || trace.rows.is_empty() {
-        return Err(ExperimentError::Invalid {
-            key: "trial trace".into(),
-            reason: "no images recorded (record with keep_images)".into(),
-        });
-    }
-    let out = |e: String| ExperimentError::Output {
-        path: path.display().to_string(),
-        reason: e,
-    };
     let root = BitMapBackend::gif(path, FRAME_SIZE, delay_ms)
-        .map_err(|e| out(format!("{e:?}")))?
+        .map_err(|e| ExperimentError::Output {
+            path: path.display().to_string(),
+            reason: format!("{e:?}"),
+        })?
         .into_drawing_area();
-    let total = trace.rows.len().div_ceil(stride.max(1));
-    let mut frames = 0;
-    for i in frame_indices(trace.rows.len(), stride) {
-        let rgb = render_frame(&trace.rows[i], &trace.images[i], title)?;
-        root.draw(
-            &BitMapElement::<(i32, i32)>::with_owned_buffer((0, 0), FRAME_SIZE, rgb)
-                .ok_or_else(|| out("frame buffer of the wrong size".into()))?,
-        )
-        .map_err(|e| out(format!("{e:?}")))?;
-        root.present().map_err(|e| out(format!("{e:?}")))?;
-        frames += 1;
-        progress(frames, total);
-    }
-    Ok(frames)
+    each_frame(trace, title, stride, progress, |_, rgb| {
+        draw_frame(&root, rgb, path)
+    })
 }
 
 /// Writes every `stride`-th step as `DIR/frame_00000.png`, ...
@@ -518,34 +550,14 @@ pub fn write_frames(
     dir: &Path,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<usize> {
-    if trace.images.len() != trace.rows.len() || trace.rows.is_empty() {
-        return Err(ExperimentError::Invalid {
-            key: "trial trace".into(),
-            reason: "no images recorded (record with keep_images)".into(),
-        });
-    }
+    require_images(trace)?;
     std::fs::create_dir_all(dir).map_err(|e| ExperimentError::Output {
         path: dir.display().to_string(),
         reason: e.to_string(),
     })?;
-    let total = trace.rows.len().div_ceil(stride.max(1));
-    let mut frames = 0;
-    for i in frame_indices(trace.rows.len(), stride) {
-        let rgb = render_frame(&trace.rows[i], &trace.images[i], title)?;
-        let path = dir.join(format!("frame_{:05}.png", trace.rows[i].step));
-        let out = |e: String| ExperimentError::Output {
-            path: path.display().to_string(),
-            reason: e,
-        };
+    each_frame(trace, title, stride, progress, |row, rgb| {
+        let path = dir.join(format!("frame_{:05}.png", row.step));
         let root = BitMapBackend::new(&path, FRAME_SIZE).into_drawing_area();
-        root.draw(
-            &BitMapElement::<(i32, i32)>::with_owned_buffer((0, 0), FRAME_SIZE, rgb)
-                .ok_or_else(|| out("frame buffer of the wrong size".into()))?,
-        )
-        .map_err(|e| out(format!("{e:?}")))?;
-        root.present().map_err(|e| out(format!("{e:?}")))?;
-        frames += 1;
-        progress(frames, total);
-    }
-    Ok(frames)
+        draw_frame(&root, rgb, &path)
+    })
 }

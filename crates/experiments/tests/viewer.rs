@@ -263,21 +263,27 @@ fn steps_at_the_clip_are_counted_against_the_belief_changes() {
         trace.steps_at_limit(Phase::Target, presence, 1e9),
         (0, target_steps)
     );
-    // Force two known steps: one at the limit, one just below it.
+    // Force known steps: one at the limit, one just below it, then none.
     let first = trace
         .rows
         .iter()
         .position(|r| r.phase == Phase::Target)
         .unwrap();
-    for r in trace.rows[first..].iter_mut() {
-        r.belief[presence] = -1.0;
-    }
-    trace.rows[first].belief[presence] = trace.rows[first - 1].belief[presence] + 0.1;
-    if trace.rows.len() > first + 1 {
-        trace.rows[first + 1].belief[presence] = trace.rows[first].belief[presence] - 0.0999;
+    trace.rows[first - 1].belief[presence] = 0.0;
+    for (k, r) in trace.rows[first..].iter_mut().enumerate() {
+        r.belief[presence] = if k == 0 { 0.1 } else { 0.1 - 0.0999 };
     }
     let (at, of) = trace.steps_at_limit(Phase::Target, presence, 0.1);
-    assert_eq!(of, target_steps);
-    // The step from the last forced row back to -1 may reach the limit too.
-    assert!((1..=2).contains(&at), "{at}");
+    assert_eq!((at, of), (1, target_steps));
+    // Each phase counts its own steps only.
+    let cue_steps = trace
+        .rows
+        .windows(2)
+        .filter(|w| w[1].phase == Phase::Cue)
+        .count();
+    assert_eq!(cue_steps, short_timeline().cue_steps);
+    assert_eq!(
+        trace.steps_at_limit(Phase::Cue, presence, 0.0),
+        (cue_steps, cue_steps)
+    );
 }
