@@ -129,63 +129,82 @@ fn outcomes_and_beliefs_do_not_depend_on_batching_order_or_threads() {
     }
 }
 
-#[test]
-fn experiment_run_in_one_batch_equals_chunked_runs() {
+/// A small plan: one trial per condition at CTOAs 0 and 100, one reach
+/// trial per mode, on the short timeline.
+fn small_config(seed: u64, convention: Convention) -> ExperimentConfig {
     let mut config = ExperimentConfig {
         trials_per_condition: 1,
         ctoas: vec![0, 100],
         reach_trials: 1,
-        seed: 3,
+        seed,
         timeline: timeline(),
         ..ExperimentConfig::default()
     };
-    config.agent.convention = Convention::Exact;
+    config.agent.convention = convention;
     config.validate().unwrap();
+    config
+}
+
+/// What one `experiment::run` gave.
+struct PlanRun {
+    outcomes: Vec<TrialOutcome>,
+    /// Covert-shift traces: trial id, focus and belief distances per step.
+    traces: Vec<(usize, Vec<f64>, Vec<f64>)>,
+    /// Agents made: one per chunk that ran (not read from a checkpoint).
+    agents_made: usize,
+}
+
+fn run_plan(
+    config: &ExperimentConfig,
+    specs: &[TrialSpec],
+    checkpoints: Option<&experiment::Checkpoints>,
+) -> PlanRun {
+    let mut agents_made = 0;
+    let mut make = || {
+        agents_made += 1;
+        Ok(agent(config.agent.convention))
+    };
+    let mut recorder = experiment::ShiftRecorder::default();
+    let outcomes = experiment::run(
+        config,
+        specs,
+        &mut make,
+        &mut |_, _| {},
+        &mut recorder,
+        checkpoints,
+    )
+    .unwrap();
+    let traces = recorder
+        .traces
+        .into_iter()
+        .map(|(id, t)| (id, t.focus_px, t.belief_px))
+        .collect();
+    PlanRun {
+        outcomes,
+        traces,
+        agents_made,
+    }
+}
+
+#[test]
+fn experiment_run_in_one_batch_equals_chunked_runs() {
+    let mut config = small_config(3, Convention::Exact);
     assert_eq!(config.batch_size, experiment::ALL_TRIALS);
     let specs = config.plan();
-    let outcomes = |config: &ExperimentConfig| {
-        let mut make = || Ok(agent(Convention::Exact));
-        let mut recorder = experiment::ShiftRecorder::default();
-        let out = experiment::run(
-            config,
-            &specs,
-            &mut make,
-            &mut |_, _| {},
-            &mut recorder,
-            None,
-        )
-        .unwrap();
-        let traces: Vec<(usize, Vec<f64>)> = recorder
-            .traces
-            .into_iter()
-            .map(|(id, t)| (id, t.focus_px))
-            .collect();
-        (
-            out.iter()
-                .map(|o| (o.spec.id, o.reaction_time, o.reach_time))
-                .collect::<Vec<_>>(),
-            traces,
-        )
-    };
-    let all = outcomes(&config);
-    assert_eq!(all.0.len(), specs.len());
+    let all = run_plan(&config, &specs, None);
+    assert_eq!(all.outcomes.len(), specs.len());
     config.batch_size = 3;
-    assert_eq!(all, outcomes(&config));
+    let chunked = run_plan(&config, &specs, None);
+    assert_eq!(
+        (&all.outcomes, &all.traces),
+        (&chunked.outcomes, &chunked.traces)
+    );
 }
 
 #[test]
 fn a_resumed_run_reads_its_chunks_and_equals_the_first() {
-    let mut config = ExperimentConfig {
-        trials_per_condition: 1,
-        ctoas: vec![0, 100],
-        reach_trials: 1,
-        seed: 5,
-        timeline: timeline(),
-        batch_size: 3,
-        ..ExperimentConfig::default()
-    };
-    config.agent.convention = Convention::Reference;
-    config.validate().unwrap();
+    let mut config = small_config(5, Convention::Reference);
+    config.batch_size = 3;
     let specs = config.plan();
     let dir = std::env::temp_dir().join(format!("aif-resume-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -194,47 +213,26 @@ fn a_resumed_run_reads_its_chunks_and_equals_the_first() {
         key: key.into(),
         resume,
     };
-    // Runs the plan, counting the agents made (one per chunk that runs).
-    let go = |config: &ExperimentConfig, c: &experiment::Checkpoints| {
-        let mut made = 0;
-        let mut make = || {
-            made += 1;
-            Ok(agent(Convention::Reference))
-        };
-        let mut recorder = experiment::ShiftRecorder::default();
-        let out = experiment::run(
-            config,
-            &specs,
-            &mut make,
-            &mut |_, _| {},
-            &mut recorder,
-            Some(c),
-        )
-        .unwrap();
-        let traces: Vec<(usize, Vec<f64>)> = recorder
-            .traces
-            .into_iter()
-            .map(|(id, t)| (id, t.belief_px))
-            .collect();
-        (out, traces, made)
-    };
+    let same = |a: &PlanRun, b: &PlanRun| (&a.outcomes, &a.traces) == (&b.outcomes, &b.traces);
     let chunks = specs.len().div_ceil(3);
-    let first = go(&config, &checkpoints("w1", false));
-    assert_eq!(first.2, chunks);
-    assert!(!first.1.is_empty(), "no covert-shift trace recorded");
+    let first = run_plan(&config, &specs, Some(&checkpoints("w1", false)));
+    assert_eq!(first.agents_made, chunks);
+    assert!(!first.traces.is_empty(), "no covert-shift trace recorded");
     // Resumed with every chunk on disk: nothing runs, same numbers.
-    let resumed = go(&config, &checkpoints("w1", true));
-    assert_eq!(resumed.2, 0);
-    assert_eq!((&first.0, &first.1), (&resumed.0, &resumed.1));
+    let resumed = run_plan(&config, &specs, Some(&checkpoints("w1", true)));
+    assert_eq!(resumed.agents_made, 0);
+    assert!(same(&first, &resumed));
     // A lost chunk and a torn one run again; the others are read.
     std::fs::remove_file(dir.join("chunk-00001.json")).unwrap();
     std::fs::write(dir.join("chunk-00000.json"), "{ torn").unwrap();
-    let partly = go(&config, &checkpoints("w1", true));
-    assert_eq!(partly.2, 2);
-    assert_eq!((&first.0, &first.1), (&partly.0, &partly.1));
+    let partly = run_plan(&config, &specs, Some(&checkpoints("w1", true)));
+    assert_eq!(partly.agents_made, 2);
+    assert!(same(&first, &partly));
     // Another key (other weights) or another config reuses nothing.
-    assert_eq!(go(&config, &checkpoints("w2", true)).2, chunks);
+    let other_key = run_plan(&config, &specs, Some(&checkpoints("w2", true)));
+    assert_eq!(other_key.agents_made, chunks);
     config.timeline.max_target_steps += 1;
-    assert_eq!(go(&config, &checkpoints("w2", true)).2, chunks);
+    let other_config = run_plan(&config, &specs, Some(&checkpoints("w2", true)));
+    assert_eq!(other_config.agents_made, chunks);
     let _ = std::fs::remove_dir_all(&dir);
 }
