@@ -472,14 +472,7 @@ impl Agent {
         let s = &self.image[b * len..(b + 1) * len];
         self.weights.resize(2 * cells, 0.0);
         self.rules.attention_weights(e, pi, 3, &mut self.weights);
-        // Gate by d pi / d raw-sum: the scale off the floor, 0 on it (pi =
-        // max(raw, floor) is above the floor exactly where raw is).
-        let (scale, floor) = (self.gate.scale(), self.gate.floor());
-        for row in self.weights.chunks_exact_mut(cells) {
-            for (w, p) in row.iter_mut().zip(pi) {
-                *w = if *p > floor { scale * *w } else { 0.0 };
-            }
-        }
+        self.gate.gate_by_precision(pi, &mut self.weights)?;
         let convention = self.config.convention;
         let Some(centre) = self
             .salience

@@ -121,20 +121,50 @@ impl FlooredSum {
         }
     }
 
-    /// `weights` times `d pi / d raw-sum` (the scale off the floor, 0 on it)
-    /// into `gated`, from the raw sum.
+    /// `w d pi / d raw-sum` for a cell whose scaled raw sum (or precision:
+    /// `pi = max(raw, floor)` is above the floor exactly where `raw` is) is
+    /// `level`: the scale off the floor, 0 on it.
+    #[inline]
+    fn gated(&self, level: f64, w: f64) -> f64 {
+        if level > self.floor {
+            self.scale * w
+        } else {
+            0.0
+        }
+    }
+
+    /// `weights` times `d pi / d raw-sum` into `gated`, from the raw sum.
     fn gate_into(&self, raw: &[f64], weights: &[f64], gated: &mut [f64]) {
         for (g, w) in gated
             .chunks_exact_mut(self.cells)
             .zip(weights.chunks_exact(self.cells))
         {
             for ((g, w), r) in g.iter_mut().zip(w).zip(raw) {
-                *g = if *r > self.floor { self.scale * w } else { 0.0 };
+                *g = self.gated(*r, *w);
             }
         }
     }
 
-    /// Per-cell factor `d pi / d raw-sum` (scale off the floor, 0 on it).
+    /// [`gate`](Self::gate) in place and without recomputing the sum, from
+    /// the precision `pi` (`cells`) this sum gave: every row of `weights`
+    /// (`rows * cells`) is multiplied by `d pi / d raw-sum`. No allocation.
+    pub fn gate_by_precision(&self, pi: &[f64], weights: &mut [f64]) -> Result<()> {
+        check_len("precision", self.cells, pi.len())?;
+        if weights.len() % self.cells.max(1) != 0 {
+            return Err(PrecisionError::DimensionMismatch {
+                what: "precision weights (rows x cells)".into(),
+                expected: self.cells,
+                found: weights.len(),
+            });
+        }
+        for row in weights.chunks_exact_mut(self.cells) {
+            for (w, p) in row.iter_mut().zip(pi) {
+                *w = self.gated(*p, *w);
+            }
+        }
+        Ok(())
+    }
+
     /// The weights (`rows * cells`) multiplied by `d pi / d raw-sum` (the
     /// scale off the floor, 0 on it), ready for a field's own VJPs.
     pub fn gate(

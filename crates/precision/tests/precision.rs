@@ -365,3 +365,35 @@ fn logarithm_is_within_one_ulp_of_libm() {
     assert!(worst <= 1, "ln differs from libm by {worst} ulp");
     assert_eq!(ln(1.0), 0.0);
 }
+
+/// `gate_by_precision` (from the precision, in place) equals `gate` (from
+/// the recomputed raw sum), on foci that put some cells on the floor and
+/// some off it; bad lengths are errors.
+#[test]
+fn gating_from_the_precision_equals_gating_from_the_raw_sum() {
+    let s = red_disk(20.0, 12.0, 3.0);
+    let weights: Vec<f64> = (0..2048)
+        .map(|i| ((i * 37) % 101) as f64 / 50.0 - 1.0)
+        .collect();
+    let mut on_floor = 0;
+    for convention in [Convention::Exact, Convention::Reference] {
+        let p = visual(convention);
+        for mu in [[1.0, 0.0, 0.0], [0.1, -1.0, 1.0], [0.4, 0.9, -0.9]] {
+            let pi = eval(&p, &mu, &s);
+            on_floor += pi.iter().filter(|v| **v <= PRECISION_FLOOR).count();
+            let expected = p.gate(&mu, &s, &weights, 2).unwrap();
+            let mut got = weights.clone();
+            p.gate_by_precision(&pi, &mut got).unwrap();
+            assert_eq!(got, expected, "{convention} {mu:?}");
+        }
+        let mut w = weights.clone();
+        assert!(p.gate_by_precision(&[1.0; 10], &mut w).is_err());
+        assert!(p
+            .gate_by_precision(&eval(&p, &[1.0, 0.0, 0.0], &s), &mut w[..1000])
+            .is_err());
+    }
+    assert!(
+        on_floor > 0,
+        "no cell on the floor: the test would not see the gate"
+    );
+}
