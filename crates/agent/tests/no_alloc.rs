@@ -1,5 +1,8 @@
 //! The per-step path allocates nothing after warm-up (stand-in decoder,
-//! sequential and parallel), counted by a global allocator.
+//! sequential and parallel), counted by a global allocator on the threads
+//! that step the agent (the rayon pool's workers). Allocations elsewhere
+//! (the test harness's own threads: seen, 2-6 in a window, when the machine
+//! was loaded) are not the agent's and are not counted.
 //!
 //! The parallel case steps from inside the rayon pool: called from outside,
 //! rayon's job injector allocates a queue block about every 60 parallel
@@ -16,9 +19,18 @@ struct Counting;
 static COUNT: AtomicUsize = AtomicUsize::new(0);
 static ON: AtomicBool = AtomicBool::new(false);
 
+thread_local! {
+    /// Set on the threads whose allocations count (the pool's workers).
+    static COUNTED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn counted_here() -> bool {
+    ON.load(Ordering::Relaxed) && COUNTED.with(|c| c.get())
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ON.load(Ordering::Relaxed) {
+        if counted_here() {
             COUNT.fetch_add(1, Ordering::Relaxed);
         }
         // SAFETY: forwarded unchanged to the system allocator.
@@ -29,7 +41,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ON.load(Ordering::Relaxed) {
+        if counted_here() {
             COUNT.fetch_add(1, Ordering::Relaxed);
         }
         // SAFETY: forwarded unchanged to the system allocator.
@@ -75,6 +87,9 @@ fn steps_allocate_nothing_after_warm_up() {
         .num_threads(2)
         .build()
         .unwrap();
+    // Every worker counts (the agent's parallel work runs there, and the
+    // sequential steps run inside `install`, on a worker too).
+    pool.broadcast(|_| COUNTED.with(|c| c.set(true)));
     for convention in [Convention::Reference, Convention::Exact] {
         for par in [
             Par::Seq,
