@@ -61,6 +61,77 @@ fn chunk_samples(per_sample: usize, n: usize) -> usize {
     (COLS_CAP / per_sample.max(1)).clamp(1, n.max(1))
 }
 
+/// Where [`gemm_im2col`] finds its weight matrix.
+#[derive(Clone, Copy)]
+enum WeightAt<'a, T> {
+    /// A slice of its own.
+    Slice(&'a [T]),
+    /// The first `rows * kdim` elements of the working buffer (written
+    /// there by the caller, e.g. permuted weights).
+    Buffer,
+}
+
+/// `dst = weight . im2col(src)`: `dst` is `rows x n*hw` (row stride `n*hw`,
+/// overwritten), `weight` is `rows x kdim` (row-major), and the im2col of
+/// `src` with geometry `g` (`kdim x nc*hw` per chunk of `nc` samples) is
+/// built chunk by chunk in `cols`, after the weights when they are kept
+/// there. The convolution forward and both transposed-convolution input
+/// VJPs are this product.
+#[allow(clippy::too_many_arguments)]
+fn gemm_im2col<T: Scalar>(
+    src: &[T],
+    g: &Geom,
+    n: usize,
+    hw: usize,
+    rows: usize,
+    kdim: usize,
+    weight: WeightAt<'_, T>,
+    dst: &mut [T],
+    cols: &mut Vec<T>,
+    par: Par,
+) {
+    debug_assert!(dst.len() >= rows * n * hw);
+    let base = match weight {
+        WeightAt::Slice(_) => 0,
+        WeightAt::Buffer => rows * kdim,
+    };
+    let cn = chunk_samples(kdim * hw, n);
+    let dp = SyncPtr(dst.as_mut_ptr());
+    for_sample_chunks(
+        par,
+        n,
+        cn,
+        base,
+        kdim * cn * hw,
+        cols,
+        T::ZERO,
+        |n0, nc, shared, cols, ip| {
+            let cols = &mut cols[..kdim * nc * hw];
+            im2col(src, g, n0, nc, cols, ip);
+            let w = match weight {
+                WeightAt::Slice(w) => w,
+                WeightAt::Buffer => shared,
+            };
+            // SAFETY: `dst` holds rows * n * hw elements (the callers check
+            // their buffers); the rows x nc*hw block at column n0*hw with
+            // row stride n*hw lies inside it and is this chunk's own.
+            unsafe {
+                gemm_raw(
+                    dp.at(n0 * hw),
+                    n * hw,
+                    rows,
+                    nc * hw,
+                    kdim,
+                    Op::n(w, kdim),
+                    Op::n(cols, nc * hw),
+                    false,
+                    ip,
+                )
+            };
+        },
+    );
+}
+
 /// Geometry of an im2col: a `c x h x w` image (batch `nt`) read by a `k x k`
 /// window with stride `s` and padding `p`, giving `ho x wo` positions.
 #[derive(Clone, Copy, Debug)]
@@ -858,8 +929,8 @@ impl<T: Scalar> Conv2d<T> {
         if self.output_side() {
             return self.forward_output_side(x, n, h, w, y, cols, par);
         }
-        let yp = SyncPtr(y.as_mut_ptr());
         if self.pointwise() {
+            let yp = SyncPtr(y.as_mut_ptr());
             let cn = (POINTWISE_COLS / ohw).max(1);
             for_sample_chunks(par, n, cn, 0, 0, cols, T::ZERO, |n0, nc, _, _, ip| {
                 // SAFETY: `y` holds cout * n * ohw elements (checked above);
@@ -879,33 +950,17 @@ impl<T: Scalar> Conv2d<T> {
                 };
             });
         } else {
-            let cn = chunk_samples(ckk * ohw, n);
-            for_sample_chunks(
-                par,
+            gemm_im2col(
+                x,
+                &g,
                 n,
-                cn,
-                0,
-                ckk * cn * ohw,
+                ohw,
+                self.cout,
+                ckk,
+                WeightAt::Slice(&self.weight),
+                y,
                 cols,
-                T::ZERO,
-                |n0, nc, _, cols, ip| {
-                    let cols = &mut cols[..ckk * nc * ohw];
-                    im2col(x, &g, n0, nc, cols, ip);
-                    // SAFETY: as above.
-                    unsafe {
-                        gemm_raw(
-                            yp.at(n0 * ohw),
-                            n * ohw,
-                            self.cout,
-                            nc * ohw,
-                            ckk,
-                            Op::n(&self.weight, ckk),
-                            Op::n(cols, nc * ohw),
-                            false,
-                            ip,
-                        )
-                    };
-                },
+                par,
             );
         }
         add_bias(y, &self.bias, n * ohw);
@@ -1215,38 +1270,20 @@ impl<T: Scalar> Conv2d<T> {
         let (k, hw) = (self.k, h * w);
         let okk = self.cout * k * k;
         let wlen = okk * self.cin;
-        let cn = chunk_samples(okk * hw, n);
         grow(cols, wlen);
         self.permuted_weights(true, &mut cols[..wlen]);
         let g = self.grad_geom(n, h, w);
-        let dxp = SyncPtr(dx.as_mut_ptr());
-        for_sample_chunks(
-            par,
+        gemm_im2col(
+            dy,
+            &g,
             n,
-            cn,
-            wlen,
-            okk * cn * hw,
+            hw,
+            self.cin,
+            okk,
+            WeightAt::Buffer,
+            dx,
             cols,
-            T::ZERO,
-            |n0, nc, wf, c2, ip| {
-                let c2 = &mut c2[..okk * nc * hw];
-                im2col(dy, &g, n0, nc, c2, ip);
-                // SAFETY: `dx` holds cin * n * hw elements (checked by the
-                // caller); the cin x nc*hw block at column n0*hw is this chunk's.
-                unsafe {
-                    gemm_raw(
-                        dxp.at(n0 * hw),
-                        n * hw,
-                        self.cin,
-                        nc * hw,
-                        okk,
-                        Op::n(wf, okk),
-                        Op::n(c2, nc * hw),
-                        false,
-                        ip,
-                    )
-                };
-            },
+            par,
         );
         Ok(())
     }
@@ -1532,38 +1569,18 @@ impl<T: Scalar> ConvTranspose2d<T> {
             ),
         )?;
         let g = self.geom(n, h, w);
-        let hw = h * w;
         let okk = self.cout * self.k * self.k;
-        let cn = chunk_samples(okk * hw, n);
-        let dxp = SyncPtr(dx.as_mut_ptr());
-        for_sample_chunks(
-            par,
+        gemm_im2col(
+            dy,
+            &g,
             n,
-            cn,
-            0,
-            okk * cn * hw,
+            h * w,
+            self.cin,
+            okk,
+            WeightAt::Slice(&self.weight),
+            dx,
             cols,
-            T::ZERO,
-            |n0, nc, _, cols, ip| {
-                let cols = &mut cols[..okk * nc * hw];
-                im2col(dy, &g, n0, nc, cols, ip);
-                // SAFETY: `dx` holds cin * n * hw elements (checked above); the
-                // cin x nc*hw matrix at column n0*hw with row stride n*hw lies
-                // inside it and is this chunk's own.
-                unsafe {
-                    gemm_raw(
-                        dxp.at(n0 * hw),
-                        n * hw,
-                        self.cin,
-                        nc * hw,
-                        okk,
-                        Op::n(&self.weight, okk),
-                        Op::n(cols, nc * hw),
-                        false,
-                        ip,
-                    )
-                };
-            },
+            par,
         );
         Ok(())
     }
