@@ -251,70 +251,30 @@ fn fd_conv2d() {
     });
 }
 
-#[test]
-fn fd_conv_transpose2d() {
-    run("conv_transpose2d 4x4 s2 p1", 256, |rng| {
-        let (ci, co, n, h, w) = (
-            1 + rng.below(4),
-            1 + rng.below(4),
-            1 + rng.below(3),
-            1 + rng.below(5),
-            1 + rng.below(5),
-        );
-        let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
-        m.randomize(rng);
-        let (ho, wo) = m.out_hw(h, w);
-        assert_eq!((ho, wo), (2 * h, 2 * w));
-        let x = randv(rng, ci * n * h * w, 1.0);
-        let g = randv(rng, co * n * ho * wo, 1.0);
-        let loss = |m: &ConvTranspose2d<f64>, x: &[f64]| {
-            let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
-                .unwrap();
-            dot(&y, &g)
-        };
-        let mut dx = vec![0.0; x.len()];
-        let mut cols = vec![];
-        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
+/// FD check of a random 4x4 stride-2 transposed convolution of the given
+/// sizes; with `fused`, the fused backward (one im2col for both gradients,
+/// two threads) must also equal the separate ones to 1e-12.
+fn check_conv_transpose(rng: &mut Rng, (ci, co, n, h, w): Dims, fused: bool) -> f64 {
+    let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
+    m.randomize(rng);
+    let (ho, wo) = m.out_hw(h, w);
+    assert_eq!((ho, wo), (2 * h, 2 * w));
+    let x = randv(rng, ci * n * h * w, 1.0);
+    let g = randv(rng, co * n * ho * wo, 1.0);
+    let loss = |m: &ConvTranspose2d<f64>, x: &[f64]| {
+        let mut y = vec![0.0; co * n * ho * wo];
+        m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
             .unwrap();
-        let mut gm = zeros_like(&m);
-        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
-            .unwrap();
-        check(&m, &x, rng, &loss, &(dx, Some(gm)))
-    });
-}
-
-#[test]
-fn fd_conv_transpose2d_phases() {
-    // w >= 16 and n * h * w >= 512: the forward runs by output phases
-    // (see layers.rs)
-    run("conv_transpose2d 4x4 s2 p1, phase path", 32, |rng| {
-        let (ci, co, n, h, w) = (
-            1 + rng.below(3),
-            1 + rng.below(3),
-            2,
-            16 + rng.below(3),
-            16 + rng.below(3),
-        );
-        let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
-        m.randomize(rng);
-        let (ho, wo) = m.out_hw(h, w);
-        let x = randv(rng, ci * n * h * w, 1.0);
-        let g = randv(rng, co * n * ho * wo, 1.0);
-        let loss = |m: &ConvTranspose2d<f64>, x: &[f64]| {
-            let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
-                .unwrap();
-            dot(&y, &g)
-        };
-        let mut dx = vec![0.0; x.len()];
-        let mut cols = vec![];
-        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
-            .unwrap();
-        let mut gm = zeros_like(&m);
-        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
-            .unwrap();
-        // the fused backward (one im2col for both) gives the same
+        dot(&y, &g)
+    };
+    let mut dx = vec![0.0; x.len()];
+    let mut cols = vec![];
+    m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
+        .unwrap();
+    let mut gm = zeros_like(&m);
+    m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
+        .unwrap();
+    if fused {
         let (mut dx2, mut gm2) = (vec![0.0; x.len()], zeros_like(&m));
         m.backward(
             &x,
@@ -334,7 +294,40 @@ fn fd_conv_transpose2d_phases() {
                 .all(|(u, v)| (u - v).abs() <= 1e-12 * (1.0 + u.abs()))
         };
         assert!(close(&dx, &dx2) && close(&gm.weight, &gm2.weight) && close(&gm.bias, &gm2.bias));
-        check(&m, &x, rng, &loss, &(dx, Some(gm)))
+    }
+    check(&m, &x, rng, &loss, &(dx, Some(gm)))
+}
+
+/// Channels in, channels out, batch, height, width.
+type Dims = (usize, usize, usize, usize, usize);
+
+#[test]
+fn fd_conv_transpose2d() {
+    run("conv_transpose2d 4x4 s2 p1", 256, |rng| {
+        let dims = (
+            1 + rng.below(4),
+            1 + rng.below(4),
+            1 + rng.below(3),
+            1 + rng.below(5),
+            1 + rng.below(5),
+        );
+        check_conv_transpose(rng, dims, false)
+    });
+}
+
+#[test]
+fn fd_conv_transpose2d_phases() {
+    // w >= 16 and n * h * w >= 512: the forward runs by output phases
+    // (see layers.rs)
+    run("conv_transpose2d 4x4 s2 p1, phase path", 32, |rng| {
+        let dims = (
+            1 + rng.below(3),
+            1 + rng.below(3),
+            2,
+            16 + rng.below(3),
+            16 + rng.below(3),
+        );
+        check_conv_transpose(rng, dims, true)
     });
 }
 
