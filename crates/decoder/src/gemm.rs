@@ -63,29 +63,26 @@ pub(crate) fn gemm<T: Scalar>(
     if m == 0 || n == 0 {
         return;
     }
-    // Small products do not pay for waking other threads.
-    let par = if m * n * k < PAR_MIN_MACS {
-        Par::Seq
-    } else {
-        par
-    };
-    if k == 0 {
-        if !accumulate {
-            for i in 0..m {
-                dst[i * dst_rs..i * dst_rs + n].fill(T::ZERO);
-            }
-        }
-        return;
-    }
-    let a = view(lhs, m, k);
-    let b = view(rhs, k, n);
-    if n <= SKINNY_N && m >= 2 * n {
+    assert!(
+        (m - 1) * dst_rs + n <= dst.len() && (m == 1 || dst_rs >= n),
+        "gemm destination of {} elements cannot hold {m} x {n} with row stride {dst_rs}",
+        dst.len()
+    );
+    if k > 0 && n <= SKINNY_N && m >= 2 * n {
         // Few columns (batch 1, 2x2 images): a row-major destination makes
         // faer run its micro-kernel across the short dimension. Compute into
         // a column-major scratch instead and copy.
+        let (a, b) = (view(lhs, m, k), view(rhs, k, n));
         T::with_scratch(m * n, |tmp| {
             let t = MatMut::from_column_major_slice_mut(tmp, m, n);
-            matmul(t, Accum::Replace, a, b, T::ONE, par);
+            matmul(
+                t,
+                Accum::Replace,
+                a,
+                b,
+                T::ONE,
+                serial_if_small(m, n, k, par),
+            );
             for i in 0..m {
                 let row = &mut dst[i * dst_rs..i * dst_rs + n];
                 for (j, dv) in row.iter_mut().enumerate() {
@@ -100,16 +97,18 @@ pub(crate) fn gemm<T: Scalar>(
         });
         return;
     }
-    // Note: faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut`
-    // builds the view with the strides swapped (column-major), which makes
-    // its GEMM write out of bounds; go through the column-major constructor.
-    let d = MatMut::from_column_major_slice_with_stride_mut(dst, n, m, dst_rs).transpose_mut();
-    let beta = if accumulate {
-        Accum::Add
+    // SAFETY: `dst` is borrowed exclusively and holds the m x n matrix with
+    // row stride dst_rs (asserted above).
+    unsafe { gemm_raw(dst.as_mut_ptr(), dst_rs, m, n, k, lhs, rhs, accumulate, par) }
+}
+
+/// Small products do not pay for waking other threads.
+fn serial_if_small(m: usize, n: usize, k: usize, par: Par) -> Par {
+    if m * n * k < PAR_MIN_MACS {
+        Par::Seq
     } else {
-        Accum::Replace
-    };
-    matmul(d, beta, a, b, T::ONE, par);
+        par
+    }
 }
 
 /// [`gemm`] into a destination given by a raw pointer, for
@@ -136,11 +135,10 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
     if m == 0 || n == 0 {
         return;
     }
-    let par = if m * n * k < PAR_MIN_MACS {
-        Par::Seq
-    } else {
-        par
-    };
+    let par = serial_if_small(m, n, k, par);
+    // faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut` builds
+    // the view with the strides swapped (column-major), which makes its GEMM
+    // write out of bounds; the raw-parts constructor takes both strides.
     // SAFETY: guaranteed by the caller (valid, exclusively owned elements).
     let mut d = unsafe { MatMut::from_raw_parts_mut(dst, m, n, dst_rs as isize, 1) };
     if k == 0 {
