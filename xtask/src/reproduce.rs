@@ -5,7 +5,7 @@ use crate::progress::Progress;
 use aif_agent::{Agent, NeuralDecoder, NeuralEncoder};
 use aif_decoder::{Par, Vae};
 use aif_experiments::experiment::{
-    analyse, fingerprint, run, Analysis, Checkpoints, ExperimentConfig, ShiftRecorder,
+    analyse, run, Analysis, Checkpoints, ExperimentConfig, ShiftRecorder,
 };
 use aif_experiments::precision_demo::precision_figure;
 use aif_experiments::report::{report_markdown, write_outputs, write_precision_figure};
@@ -126,9 +126,14 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     std::fs::create_dir_all(&out)
         .map_err(|e| format!("could not create {}: {e}", out.display()))?;
     let vae = load_vae(&weights)?;
-    let weights_key = fingerprint(
-        &std::fs::read(&weights)
-            .map_err(|e| format!("could not read {}: {e}", weights.display()))?,
+    // The checkpoints' key: the weights file's FNV-1a hash (the same hash
+    // its header stores for its payload, here over the whole file).
+    let weights_key = format!(
+        "{:016x}",
+        aif_decoder::weights::fnv1a64(
+            &std::fs::read(&weights)
+                .map_err(|e| format!("could not read {}: {e}", weights.display()))?
+        )
     );
     let chunked = config.batch_size < config.plan().len();
     let checkpoints = |dir: PathBuf| {

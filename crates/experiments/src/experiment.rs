@@ -183,44 +183,47 @@ pub struct Checkpoints {
     /// Directory of the chunk files (created when missing).
     pub dir: std::path::PathBuf,
     /// What else the outcomes depend on besides the config and the trials
-    /// (e.g. a hash of the weights): a chunk file made with another key is
+    /// (e.g. the weights' checksum): a chunk file made with another key is
     /// not reused.
     pub key: String,
     /// Reuse matching chunk files (otherwise they are overwritten).
     pub resume: bool,
 }
 
-/// One finished chunk on disk.
+/// One finished chunk on disk (JSON), with what made it: it is reused only
+/// for the same key, config and trials. The config is kept as its TOML
+/// text (TOML writes the infinite limits JSON cannot); JSON keeps every
+/// finite f64 exactly (serde_json's `float_roundtrip`). A file that does not
+/// parse (torn, or a non-finite number) is run again, never misread.
 #[derive(Debug, Serialize, Deserialize)]
 struct ChunkFile {
-    fingerprint: String,
+    key: String,
+    config_toml: String,
+    specs: Vec<TrialSpec>,
     outcomes: Vec<TrialOutcome>,
     traces: Vec<ShiftTrace>,
 }
 
-/// 64-bit FNV-1a of `bytes`, as hex (stable across platforms and builds).
-pub fn fingerprint(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("{h:016x}")
+fn config_toml(config: &ExperimentConfig) -> Result<String> {
+    toml::to_string(config).map_err(|e| ExperimentError::Output {
+        path: "checkpoint".into(),
+        reason: format!("the config cannot be written as TOML: {e}"),
+    })
 }
 
-fn chunk_fingerprint(config: &ExperimentConfig, chunk: &[TrialSpec], key: &str) -> Result<String> {
-    let text =
-        serde_json::to_string(&(config, chunk, key)).map_err(|e| ExperimentError::Output {
-            path: "checkpoint fingerprint".into(),
-            reason: e.to_string(),
-        })?;
-    Ok(fingerprint(text.as_bytes()))
-}
-
-fn load_chunk(path: &std::path::Path, fingerprint: &str, len: usize) -> Option<ChunkFile> {
+fn load_chunk(
+    path: &std::path::Path,
+    key: &str,
+    config_toml: &str,
+    specs: &[TrialSpec],
+) -> Option<ChunkFile> {
     let text = std::fs::read_to_string(path).ok()?;
     let chunk: ChunkFile = serde_json::from_str(&text).ok()?;
-    (chunk.fingerprint == fingerprint && chunk.outcomes.len() == len).then_some(chunk)
+    let matches = chunk.key == key
+        && chunk.config_toml == config_toml
+        && chunk.specs == specs
+        && chunk.outcomes.len() == specs.len();
+    matches.then_some(chunk)
 }
 
 fn save_chunk(path: &std::path::Path, chunk: &ChunkFile) -> Result<()> {
@@ -264,20 +267,21 @@ pub fn run(
             source,
         })?;
     }
+    let toml_text = match checkpoints {
+        Some(_) => config_toml(config)?,
+        None => String::new(),
+    };
     let mut outcomes = Vec::with_capacity(specs.len());
     let total = specs.len();
     for (k, chunk) in specs.chunks(config.batch_size).enumerate() {
         let done = outcomes.len();
-        let file = match checkpoints {
-            Some(c) => Some((
-                c.dir.join(format!("chunk-{k:05}.json")),
-                chunk_fingerprint(config, chunk, &c.key)?,
-                c.resume,
-            )),
-            None => None,
-        };
-        if let Some((path, fp, true)) = &file {
-            if let Some(saved) = load_chunk(path, fp, chunk.len()) {
+        let path = checkpoints.map(|c| c.dir.join(format!("chunk-{k:05}.json")));
+        if let (Some(c), Some(path)) = (checkpoints, &path) {
+            if let Some(saved) = c
+                .resume
+                .then(|| load_chunk(path, &c.key, &toml_text, chunk))
+                .flatten()
+            {
                 for t in saved.traces {
                     recorder.traces.insert(t.trial, t);
                 }
@@ -296,11 +300,13 @@ pub fn run(
             &mut |f, _| progress(done + f, total),
             Some(&mut chunk_recorder),
         )?;
-        if let Some((path, fp, _)) = &file {
+        if let (Some(c), Some(path)) = (checkpoints, &path) {
             save_chunk(
                 path,
                 &ChunkFile {
-                    fingerprint: fp.clone(),
+                    key: c.key.clone(),
+                    config_toml: toml_text.clone(),
+                    specs: chunk.to_vec(),
                     outcomes: out.clone(),
                     traces: chunk_recorder.traces.values().cloned().collect(),
                 },
