@@ -126,8 +126,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     std::fs::create_dir_all(&out)
         .map_err(|e| format!("could not create {}: {e}", out.display()))?;
     let vae = load_vae(&weights)?;
-    // The checkpoints' key: the weights file's FNV-1a hash (the same hash
-    // its header stores for its payload, here over the whole file).
+    // The checkpoints' key: the FNV-1a hash of the weights file.
     let weights_key = format!(
         "{:016x}",
         aif_decoder::weights::fnv1a64(
