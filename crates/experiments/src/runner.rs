@@ -195,6 +195,8 @@ pub fn run_trials(
     let dt = agent.config().dt;
     let mut finished = 0;
     let mut modes = Vec::with_capacity(specs.len());
+    let mut actions: Vec<[f64; 2]> = Vec::with_capacity(specs.len());
+    let mut keep: Vec<bool> = Vec::with_capacity(specs.len());
     for t in 0.. {
         if active.is_empty() {
             break;
@@ -233,7 +235,8 @@ pub fn run_trials(
         };
         modes.clear();
         modes.extend(active.iter().map(|a| a.mode));
-        let actions: Vec<[f64; 2]> = agent.step(&frames, &modes)?.to_vec();
+        actions.clear();
+        actions.extend_from_slice(agent.step(&frames, &modes)?);
         if let Some(rec) = recorder.as_deref_mut() {
             for (b, a) in active.iter().enumerate() {
                 if wanted[a.index] {
@@ -258,7 +261,8 @@ pub fn run_trials(
             }
         }
         drop(frames);
-        let mut keep = vec![true; active.len()];
+        keep.clear();
+        keep.resize(active.len(), true);
         for (b, a) in active.iter_mut().enumerate() {
             let spec = &specs[a.index];
             if a.phase != Some(Phase::Target) {
