@@ -132,6 +132,51 @@ fn gemm_im2col<T: Scalar>(
     );
 }
 
+/// The dual of [`gemm_im2col`]: per chunk of `nc` samples, `cols =
+/// weight^T . src` (`weight`: `inner x kdim` row-major; `src`: `inner x
+/// n*hw`, row stride `n*hw`; `cols`: `kdim x nc*hw`), handed to
+/// `scatter(cols, n0, nc, par)`, which adds it into the destination (a
+/// col2im) and must touch only samples `n0..n0 + nc`. The convolution input
+/// VJP and the transposed-convolution forward are this product.
+#[allow(clippy::too_many_arguments)]
+fn gemm_t_col2im<T: Scalar>(
+    src: &[T],
+    n: usize,
+    hw: usize,
+    inner: usize,
+    kdim: usize,
+    weight: &[T],
+    cols: &mut Vec<T>,
+    par: Par,
+    scatter: impl Fn(&[T], usize, usize, Par) + Sync,
+) {
+    let cn = chunk_samples(kdim * hw, n);
+    for_sample_chunks(
+        par,
+        n,
+        cn,
+        0,
+        kdim * cn * hw,
+        cols,
+        T::ZERO,
+        |n0, nc, _, cols, ip| {
+            let cols = &mut cols[..kdim * nc * hw];
+            gemm(
+                cols,
+                nc * hw,
+                kdim,
+                nc * hw,
+                inner,
+                Op::t(weight, kdim),
+                Op::n(&src[n0 * hw..], n * hw),
+                false,
+                ip,
+            );
+            scatter(cols, n0, nc, ip);
+        },
+    );
+}
+
 /// Geometry of an im2col: a `c x h x w` image (batch `nt`) read by a `k x k`
 /// window with stride `s` and padding `p`, giving `ho x wo` positions.
 #[derive(Clone, Copy, Debug)]
@@ -1015,32 +1060,18 @@ impl<T: Scalar> Conv2d<T> {
             });
             return Ok(());
         }
-        let cn = chunk_samples(ckk * ohw, n);
-        for_sample_chunks(
-            par,
+        gemm_t_col2im(
+            dy,
             n,
-            cn,
-            0,
-            ckk * cn * ohw,
+            ohw,
+            self.cout,
+            ckk,
+            &self.weight,
             cols,
-            T::ZERO,
-            |n0, nc, _, cols, ip| {
-                let cols = &mut cols[..ckk * nc * ohw];
-                gemm(
-                    cols,
-                    nc * ohw,
-                    ckk,
-                    nc * ohw,
-                    self.cout,
-                    Op::t(&self.weight, ckk),
-                    Op::n(&dy[n0 * ohw..], n * ohw),
-                    false,
-                    ip,
-                );
-                // SAFETY: `dx` holds cin * n * hw elements and this chunk owns
-                // its samples n0..n0+nc.
-                unsafe { col2im(cols, &g, n0, nc, dxp, ip) };
-            },
+            par,
+            // SAFETY: `dx` holds cin * n * hw elements (checked above) and
+            // each chunk owns its samples n0..n0+nc.
+            |cols, n0, nc, ip| unsafe { col2im(cols, &g, n0, nc, dxp, ip) },
         );
         Ok(())
     }
@@ -1417,61 +1448,42 @@ impl<T: Scalar> ConvTranspose2d<T> {
         let hw = h * w;
         let fast = self.k == 4 && self.stride == 2 && self.pad == 1 && w <= MAX_ROW;
         let okk = self.cout * self.k * self.k;
-        let cn = chunk_samples(okk * hw, n);
         if fast && w >= PHASE_MIN_WIDTH && n * hw >= PHASE_MIN_PIXELS {
             self.forward_phases(x, n, h, w, y, cols, par);
             return Ok(());
         }
+        let yp = SyncPtr(y.as_mut_ptr());
         if fast {
-            let yp = SyncPtr(y.as_mut_ptr());
-            for_sample_chunks(
-                par,
+            gemm_t_col2im(
+                x,
                 n,
-                cn,
-                0,
-                okk * cn * hw,
+                hw,
+                self.cin,
+                okk,
+                &self.weight,
                 cols,
-                T::ZERO,
-                |n0, nc, _, cols, ip| {
-                    let cols = &mut cols[..okk * nc * hw];
-                    gemm(
-                        cols,
-                        nc * hw,
-                        okk,
-                        nc * hw,
-                        self.cin,
-                        Op::t(&self.weight, okk),
-                        Op::n(&x[n0 * hw..], n * hw),
-                        false,
-                        ip,
-                    );
-                    // SAFETY: `y` holds cout * n * 4hw elements (checked above)
-                    // and this chunk owns its samples n0..n0+nc.
-                    unsafe { col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, yp, ip) };
+                par,
+                // SAFETY: `y` holds cout * n * 4hw elements (checked above)
+                // and each chunk owns its samples n0..n0+nc.
+                |cols, n0, nc, ip| unsafe {
+                    col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, yp, ip)
                 },
             );
             return Ok(());
         }
-        grow(cols, okk * cn * hw);
-        let mut n0 = 0;
-        while n0 < n {
-            let nc = cn.min(n - n0);
-            let cols = &mut cols[..okk * nc * hw];
-            gemm(
-                cols,
-                nc * hw,
-                okk,
-                nc * hw,
-                self.cin,
-                Op::t(&self.weight, okk),
-                Op::n(&x[n0 * hw..], n * hw),
-                false,
-                par,
-            );
-            // SAFETY: `y` holds cout * n * ho * wo elements (checked above).
-            unsafe { col2im(cols, &g, n0, nc, SyncPtr(y.as_mut_ptr()), par) };
-            n0 += nc;
-        }
+        gemm_t_col2im(
+            x,
+            n,
+            hw,
+            self.cin,
+            okk,
+            &self.weight,
+            cols,
+            par,
+            // SAFETY: `y` holds cout * n * ho * wo elements (checked above)
+            // and each chunk owns its samples n0..n0+nc.
+            |cols, n0, nc, ip| unsafe { col2im(cols, &g, n0, nc, yp, ip) },
+        );
         add_bias(y, &self.bias, n * g.h * g.w);
         Ok(())
     }
@@ -2402,21 +2414,28 @@ mod tests {
         y
     }
 
-    /// Both forward paths of the 4x4/s2/p1 transposed conv (by phases on
-    /// wide rows and large batches, GEMM + gather otherwise), sequential
-    /// and on two threads, against the definition.
+    /// Every forward path of the transposed conv: for 4x4/s2/p1 by phases
+    /// (wide rows and large batches) or GEMM + gather, and the general
+    /// GEMM + col2im of other kernels, strides and paddings; sequential and
+    /// on two threads, against the definition.
     #[test]
     fn conv_transpose_phases_match_definition() {
         let mut rng = Rng::new(7);
-        for case in 0..40 {
+        for case in 0..60 {
             let (ci, co) = (1 + rng.below(5), 1 + rng.below(5));
-            let (n, h, w) = if case % 2 == 0 {
-                (1 + rng.below(4), 1 + rng.below(9), 1 + rng.below(9))
-            } else {
+            let (n, h, w) = match case % 3 {
+                0 | 2 => (1 + rng.below(4), 1 + rng.below(9), 1 + rng.below(9)),
                 // the phase path
-                (2 + rng.below(2), 16 + rng.below(4), 16 + rng.below(4))
+                _ => (2 + rng.below(2), 16 + rng.below(4), 16 + rng.below(4)),
             };
-            let mut m = ConvTranspose2d::<f64>::new(ci, co, 4, 2, 1);
+            let (k, stride, pad) = if case % 3 == 2 {
+                // the general path
+                let k = 2 + rng.below(2);
+                (k, 1 + rng.below(2), rng.below(k))
+            } else {
+                (4, 2, 1)
+            };
+            let mut m = ConvTranspose2d::<f64>::new(ci, co, k, stride, pad);
             for v in m.weight.iter_mut().chain(m.bias.iter_mut()) {
                 *v = rng.normal();
             }
