@@ -21,7 +21,7 @@ const SPEC: Spec = &[
     ("config", true, "experiment config TOML (see `cargo xtask config --print-default`)"),
     ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-quarter.bin with --fast)"),
     ("fast", false, "use the quarter-width VAE (fast mode)"),
-    ("other-trials", true, "trials per condition for the other convention's table (default: --trials with --fast, else 50; 0 skips it)"),
+    ("other-trials", true, "trials per condition for the other convention's table (default: --trials with --fast, else 25; 0 skips it)"),
     ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in <out>/checkpoints"),
     ("resume", false, "reuse the finished chunks in <out>/checkpoints (same config, trials and weights) instead of running them again"),
 ];
@@ -178,7 +178,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         if fast {
             config.trials_per_condition
         } else {
-            50
+            25
         },
     )?;
     let mut other = None;

@@ -70,7 +70,12 @@ const TRAIN_SPEC: Spec = &[
     (
         "recipe",
         true,
-        "project (default: made the shipped paper-width model), conditional or reference (MODEL.md section 7); see docs/training.md",
+        "project (default: made the shipped paper-width model), conditional, reference (MODEL.md section 7) or encoder-finetune (with --init-from: the decoder held fixed); see docs/training.md",
+    ),
+    (
+        "init-from",
+        true,
+        "start from this trained weights file (fresh optimiser) instead of a random initialisation; its architecture is used",
     ),
     (
         "faint-floor",
@@ -108,6 +113,26 @@ pub fn project_recipe(latent: usize, total_steps: u64) -> TrainConfig {
     c.kl_warmup_steps = (total_steps / 10).max(1);
     c.warmup_steps = c.warmup_steps.min((total_steps / 10).max(1));
     c.recon_var = 0.1;
+    c
+}
+
+/// Fine-tuning the encoder of a trained model with its decoder held fixed,
+/// so that what the agent predicts does not change: the project recipe's
+/// loss without blur or KL warm-up, position priors tightened to 0.025
+/// (four times the KL weight pulling `(z0, z1)` to the labels), and a short
+/// warm-up to 3e-4 followed by a linear decay to 2% of it at the last step.
+pub fn encoder_finetune_recipe(latent: usize, total_steps: u64) -> TrainConfig {
+    let mut c = project_recipe(latent, total_steps);
+    c.freeze_decoder = true;
+    c.blur_sigma_px = 0.0;
+    c.kl_warmup_steps = 0;
+    c.lr = 3e-4;
+    c.warmup_steps = 200.min((total_steps / 10).max(1));
+    c.lr_decay_end_step = total_steps;
+    c.lr_final_factor = 0.02;
+    for s in c.prior_std.iter_mut().take(2) {
+        *s = 0.025;
+    }
     c
 }
 
@@ -176,8 +201,31 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         return Ok(());
     }
     let args = Args::parse(argv, TRAIN_SPEC)?;
-    let arch_name = args.get("arch").unwrap_or("paper").to_string();
-    let arch = architecture(&arch_name)?;
+    let base = match args.get("init-from") {
+        Some(path) => Some(
+            Vae::<f32>::load(Path::new(path)).map_err(|e| format!("--init-from {path}: {e}"))?,
+        ),
+        None => None,
+    };
+    let arch_name = match (&base, args.get("arch")) {
+        (Some((vae, meta)), given) => {
+            let name = meta.get("arch").cloned().unwrap_or_else(|| "custom".into());
+            if let Some(g) = given {
+                if architecture(g)? != vae.arch {
+                    return Err(format!(
+                        "--arch {g} differs from the architecture of --init-from ({})",
+                        vae.arch
+                    ));
+                }
+            }
+            given.map_or(name, str::to_string)
+        }
+        (None, given) => given.unwrap_or("paper").to_string(),
+    };
+    let arch = match &base {
+        Some((vae, _)) => vae.arch.clone(),
+        None => architecture(&arch_name)?,
+    };
     let n: usize = args.parse_or("images", 240_000)?;
     let epochs: u64 = args.parse_or("epochs", 5)?;
     let batch: usize = args.parse_or("batch", 256)?;
@@ -212,12 +260,16 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         "conditional" => conditional_recipe(arch.latent, total_steps),
         "project" => project_recipe(arch.latent, total_steps),
         "reference" => TrainConfig::reference(arch.latent),
+        "encoder-finetune" => encoder_finetune_recipe(arch.latent, total_steps),
         other => {
             return Err(format!(
-                "unknown recipe '{other}' (expected conditional, project or reference)"
+                "unknown recipe '{other}' (expected project, conditional, reference or encoder-finetune)"
             ))
         }
     };
+    if recipe == "encoder-finetune" && base.is_none() {
+        return Err("--recipe encoder-finetune needs --init-from <trained weights>".into());
+    }
     config.batch_size = batch;
     config.seed = seed;
     let par = Par::rayon(rayon::current_num_threads());
@@ -226,6 +278,14 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     meta.insert("command".into(), command.clone());
     meta.insert("recipe".into(), recipe.into());
     meta.insert("training_images".into(), n.to_string());
+    if let (Some((_, base_meta)), Some(path)) = (&base, args.get("init-from")) {
+        meta.insert("initialised_from".into(), path.into());
+        for key in ["command", "images_seen"] {
+            if let Some(v) = base_meta.get(key) {
+                meta.insert(format!("initialised_from_{key}"), v.clone());
+            }
+        }
+    }
     let mut trainer = if args.flag("resume") {
         let (t, _) = Trainer::load_checkpoint(&ckpt, par)
             .map_err(|e| format!("could not resume from {}: {e}", ckpt.display()))?;
@@ -238,6 +298,8 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         }
         eprintln!("resuming at step {} of {total_steps}", t.state.step);
         t
+    } else if let Some((vae, _)) = base {
+        Trainer::from_vae(vae, config, par).map_err(|e| e.to_string())?
     } else {
         Trainer::new(&arch, config, par).map_err(|e| e.to_string())?
     };

@@ -71,6 +71,24 @@ pub struct TrainConfig {
     /// or position belief.
     #[serde(default)]
     pub free_latents_as_noise_from: Option<usize>,
+    /// Hold the decoder fixed: only the encoder learns (the decoder's
+    /// latent VJP still carries the reconstruction gradient to it). For
+    /// fine-tuning the encoder of a trained model without changing what the
+    /// decoder draws (reference: false).
+    #[serde(default)]
+    pub freeze_decoder: bool,
+    /// After the warm-up the learning rate falls linearly to
+    /// `lr * lr_final_factor` at this step and stays there (0 = constant
+    /// learning rate; reference: 0).
+    #[serde(default)]
+    pub lr_decay_end_step: u64,
+    /// Final learning-rate factor of the linear decay (in [0, 1]; reference: 1).
+    #[serde(default = "one")]
+    pub lr_final_factor: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl TrainConfig {
@@ -94,6 +112,9 @@ impl TrainConfig {
             grad_clip_norm: None,
             seed: 0,
             free_latents_as_noise_from: None,
+            freeze_decoder: false,
+            lr_decay_end_step: 0,
+            lr_final_factor: 1.0,
         }
     }
 
@@ -133,14 +154,27 @@ impl TrainConfig {
         if !non_negative(self.lr) || !non_negative(self.beta) || !non_negative(self.blur_sigma_px) {
             return bad("lr, beta and blur must be non-negative".into());
         }
+        if !(0.0..=1.0).contains(&self.lr_final_factor) {
+            return bad(format!(
+                "final learning-rate factor {} is not in [0, 1]",
+                self.lr_final_factor
+            ));
+        }
         Ok(())
     }
 
     /// Learning rate at optimiser step `step` (0-based): linear warm-up
-    /// from `warmup_start_factor * lr` to `lr` over `warmup_steps`.
+    /// from `warmup_start_factor * lr` to `lr` over `warmup_steps`, then,
+    /// if `lr_decay_end_step` lies beyond the warm-up, a linear decay to
+    /// `lr * lr_final_factor` at that step.
     pub fn lr_at(&self, step: u64) -> f64 {
         if self.warmup_steps == 0 || step >= self.warmup_steps {
-            return self.lr;
+            let (start, end) = (self.warmup_steps, self.lr_decay_end_step);
+            if end <= start {
+                return self.lr;
+            }
+            let t = ((step - start) as f64 / (end - start) as f64).min(1.0);
+            return self.lr * (1.0 + (self.lr_final_factor - 1.0) * t);
         }
         let f = self.warmup_start_factor
             + (1.0 - self.warmup_start_factor) * step as f64 / self.warmup_steps as f64;
@@ -282,6 +316,10 @@ pub struct BatchRef<'a, T> {
     /// encoder's outputs there fall to the prior. `latent` (or more) is the
     /// standard VAE. See [`TrainConfig::free_latents_as_noise_from`].
     pub noise_from: usize,
+    /// Accumulate the decoder's parameter gradients (false: the decoder
+    /// runs its latent VJP only and `grads.decoder` is left untouched; see
+    /// [`TrainConfig::freeze_decoder`]).
+    pub decoder_gradients: bool,
 }
 
 /// Loss of a batch and its gradient with respect to every parameter
@@ -340,12 +378,16 @@ pub fn loss_and_grad<T: Scalar>(
         *g = d * sr;
     }
     recon *= 0.5 / recon_var * inv_n;
-    vae.decoder.backward(
-        &mut ws.dec,
-        &ws.g_img,
-        Some(&mut ws.g_z),
-        &mut grads.decoder,
-    )?;
+    if batch.decoder_gradients {
+        vae.decoder.backward(
+            &mut ws.dec,
+            &ws.g_img,
+            Some(&mut ws.g_z),
+            &mut grads.decoder,
+        )?;
+    } else {
+        vae.decoder.vjp_input(&mut ws.dec, &ws.g_img, &mut ws.g_z)?;
+    }
     let mut kl = 0.0f64;
     for i in 0..n {
         for (j, &sp) in prior_std.iter().enumerate() {
@@ -573,6 +615,7 @@ impl Trainer {
                 labels,
                 eps: &self.buf_eps,
                 noise_from: self.config.free_latents_as_noise_from.unwrap_or(a.latent),
+                decoder_gradients: !self.config.freeze_decoder,
             },
             &self.config.prior_std,
             self.config.recon_var,
@@ -612,6 +655,13 @@ impl Trainer {
         let step_size = (lr / bc1) as f32;
         let bc2_sqrt = bc2.sqrt() as f32;
         let (b1f, b2f, epsf, scalef) = (b1 as f32, b2 as f32, c.adam_eps as f32, scale as f32);
+        // A frozen decoder takes no step (not even the weight decay): only
+        // the encoder's tensors, which come first, are updated.
+        let trained = if c.freeze_decoder {
+            self.vae.encoder.tensors().len()
+        } else {
+            usize::MAX
+        };
         let grads: Vec<TensorRef<'_, f32>> = self.grads.tensors();
         for (((p, m), v), g) in self
             .vae
@@ -620,6 +670,7 @@ impl Trainer {
             .zip(self.adam_m.tensors_mut())
             .zip(self.adam_v.tensors_mut())
             .zip(grads)
+            .take(trained)
         {
             for (((pv, mv), vv), &gv) in p
                 .data

@@ -575,6 +575,71 @@ fn fd_encoder() {
 }
 
 #[test]
+fn a_frozen_decoder_gives_the_encoder_the_same_gradient_and_itself_none() {
+    // Holding the decoder fixed (fine-tuning the encoder) must not change
+    // the encoder's gradient: the reconstruction term reaches it through the
+    // decoder's latent VJP either way. Same arithmetic in the same order,
+    // so equal to a rounding error of f64 accumulation (1e-12 relative).
+    for seed in 0..16u64 {
+        let rng = &mut Rng::new(seed);
+        let arch = small_arch(rng);
+        let n = 1 + rng.below(3);
+        let l = arch.latent;
+        let vae = Vae::<f64>::random(&arch, rng).unwrap();
+        let images: Vec<f64> = (0..n * arch.image_len()).map(|_| rng.uniform()).collect();
+        let labels = randv(rng, n * l, 0.7);
+        let eps = randv(rng, n * l, 1.0);
+        let prior: Vec<f64> = (0..l).map(|_| rng.uniform_range(0.1, 1.5)).collect();
+        let grads_with = |decoder_gradients: bool| {
+            let mut g = Vae::<f64>::zeros(&arch).unwrap();
+            let batch = BatchRef {
+                images: &images,
+                targets: &images,
+                labels: &labels,
+                eps: &eps,
+                noise_from: l,
+                decoder_gradients,
+            };
+            let parts = loss_and_grad(
+                &vae,
+                &mut g,
+                &mut TrainWorkspace::new(Par::Seq),
+                &batch,
+                &prior,
+                0.5,
+                1.0,
+            )
+            .unwrap();
+            (parts, g)
+        };
+        let (full_loss, full) = grads_with(true);
+        let (frozen_loss, frozen) = grads_with(false);
+        assert_eq!(full_loss, frozen_loss, "seed {seed}: the loss changed");
+        for (a, b) in full.encoder.tensors().iter().zip(frozen.encoder.tensors()) {
+            let scale = a.data.iter().fold(1e-30f64, |m, v| m.max(v.abs()));
+            let worst = a
+                .data
+                .iter()
+                .zip(b.data)
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+            assert!(
+                worst <= 1e-12 * scale,
+                "seed {seed}, {}: encoder gradient differs by {worst:.3e} (scale {scale:.3e})",
+                a.name
+            );
+        }
+        assert!(
+            frozen
+                .decoder
+                .tensors()
+                .iter()
+                .all(|t| t.data.iter().all(|&v| v == 0.0)),
+            "seed {seed}: a frozen decoder received parameter gradients"
+        );
+    }
+}
+
+#[test]
 fn fd_training_step() {
     // The gradient of the whole beta-VAE loss (reconstruction + KL through
     // the reparameterisation) with respect to every parameter.
@@ -602,6 +667,7 @@ fn fd_training_step() {
             labels: &labels,
             eps: &eps,
             noise_from,
+            decoder_gradients: true,
         };
         let loss = |v: &Vae<f64>, _: &[f64]| {
             let mut g = Vae::<f64>::zeros(&arch).unwrap();

@@ -109,3 +109,55 @@ fn bad_batches_are_errors() {
     c.prior_std = vec![1.0; 2];
     assert!(Trainer::new(&a, c, Par::Seq).is_err());
 }
+
+#[test]
+fn a_frozen_decoder_stays_bit_identical_while_the_encoder_learns() {
+    let a = arch();
+    let mut d = data(40, &a, 6);
+    let mut base = Trainer::new(&a, config(&a), Par::Seq).unwrap();
+    base.train(&mut d, 1).unwrap();
+    let mut c = config(&a);
+    c.freeze_decoder = true;
+    let mut tuned = Trainer::from_vae(base.vae.clone(), c, Par::Seq).unwrap();
+    tuned.train(&mut d, 2).unwrap();
+    assert_eq!(
+        tuned.vae.decoder, base.vae.decoder,
+        "the frozen decoder moved"
+    );
+    assert_ne!(
+        tuned.vae.encoder, base.vae.encoder,
+        "the encoder did not learn"
+    );
+    // No Adam moments either: the decoder took no step at all.
+    assert!(tuned
+        .adam_m
+        .decoder
+        .tensors()
+        .iter()
+        .all(|t| t.data.iter().all(|&v| v == 0.0)));
+}
+
+#[test]
+fn the_learning_rate_warms_up_then_decays_linearly_to_its_final_factor() {
+    let mut c = TrainConfig::reference(3);
+    c.lr = 1e-3;
+    c.warmup_steps = 10;
+    c.warmup_start_factor = 0.1;
+    c.lr_decay_end_step = 110;
+    c.lr_final_factor = 0.01;
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-15;
+    assert!(close(c.lr_at(0), 1e-4));
+    assert!(close(c.lr_at(10), 1e-3));
+    assert!(close(c.lr_at(60), 1e-3 * (1.0 + (0.01 - 1.0) * 0.5)));
+    assert!(close(c.lr_at(110), 1e-5));
+    assert!(close(c.lr_at(10_000), 1e-5));
+    // Without a decay end beyond the warm-up the rate stays constant.
+    c.lr_decay_end_step = 0;
+    assert!(close(c.lr_at(500), 1e-3));
+    c.lr_final_factor = 1.5;
+    assert!(c.validate(&arch_for_latent(3)).is_err());
+}
+
+fn arch_for_latent(latent: usize) -> Architecture {
+    Architecture::new(vec![4, 8, 8], 8, latent).unwrap()
+}
