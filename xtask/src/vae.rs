@@ -513,6 +513,114 @@ pub struct Evaluation {
     pub absent_worst_at: [f64; 2],
     /// Images evaluated.
     pub images: usize,
+    /// Where the decoder's gradient moves a belief that is off a visible
+    /// sphere, at several presence beliefs (see [`position_pull`]).
+    pub position_pull: Vec<PresencePull>,
+}
+
+/// The direction of the belief update `-dF/dz` with
+/// `F = 1/2 |s - decoder(z)|^2` (uniform precision) for an image `s` with a
+/// visible sphere at `t` and a belief `z = (t + d (cos a, sin a), z2, 0,
+/// ..., 0)` in four diagonal directions `a`: the agent's detection and
+/// localisation signal at that presence belief, before any precision or
+/// clipping.
+#[derive(Clone, Debug, Serialize)]
+pub struct PresencePull {
+    /// Distance `d` of the belief from the sphere (normalized units; 1 = 16 px).
+    pub distance: f64,
+    /// The presence belief `z2`.
+    pub presence: f64,
+    /// Fraction of cases whose `(z0, z1)` update points toward the sphere
+    /// (positive cosine with `t - z`).
+    pub toward_sphere: f64,
+    /// Mean of that cosine.
+    pub mean_cosine: f64,
+    /// Fraction of cases whose `z2` update is positive (presence rises).
+    pub presence_rises: f64,
+    /// Cases evaluated.
+    pub cases: usize,
+}
+
+/// Seed of the sphere renders of [`position_pull`].
+const PULL_SEED: u64 = 0x9011;
+
+/// [`PresencePull`] at distances 0.2, 0.4, 0.6 and `z2` = -1.2, -0.8,
+/// -0.4, 0, 0.4, over `n` renders.
+pub fn position_pull(vae: &Vae<f32>, n: usize, par: Par) -> Result<Vec<PresencePull>, String> {
+    let err = |e: aif_decoder::Error| e.to_string();
+    let l = vae.arch.latent;
+    let (images, labels) = render_dataset(n, PULL_SEED, SamplingConfig::scene_renders())?;
+    let present: Vec<usize> = (0..n)
+        .filter(|&i| labels[i * LABEL_LEN + 2] > 0.0)
+        .collect();
+    let dirs = [(1.0f32, 1.0f32), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)];
+    let mut dws = DecoderWorkspace::new(par);
+    let mut rows = Vec::new();
+    for (distance, presence) in [0.2f32, 0.4, 0.6]
+        .into_iter()
+        .flat_map(|d| [-1.2f32, -0.8, -0.4, 0.0, 0.4].map(|p| (d, p)))
+    {
+        let step = distance / std::f32::consts::SQRT_2;
+        // One case per (image, direction): belief latents, the image, the target.
+        let cases: Vec<(usize, [f32; 2], [f32; 2])> = present
+            .iter()
+            .flat_map(|&i| {
+                let t = [labels[i * LABEL_LEN], labels[i * LABEL_LEN + 1]];
+                dirs.iter().map(move |&(dx, dy)| {
+                    let z = [
+                        (t[0] + step * dx).clamp(-0.9, 0.9),
+                        (t[1] + step * dy).clamp(-0.9, 0.9),
+                    ];
+                    (i, t, z)
+                })
+            })
+            .collect();
+        let (mut toward, mut cos_sum, mut rises) = (0usize, 0.0f64, 0usize);
+        for chunk in cases.chunks(256) {
+            let k = chunk.len();
+            let mut z = vec![0.0f32; k * l];
+            for (j, (_, _, zp)) in chunk.iter().enumerate() {
+                z[j * l] = zp[0];
+                z[j * l + 1] = zp[1];
+                z[j * l + 2] = presence;
+            }
+            let mut g = vec![0.0f32; k * IMAGE_LEN];
+            vae.decoder.forward(&z, k, &mut dws, &mut g).map_err(err)?;
+            for (j, (i, _, _)) in chunk.iter().enumerate() {
+                let s = &images[i * IMAGE_LEN..(i + 1) * IMAGE_LEN];
+                for (gv, &sv) in g[j * IMAGE_LEN..(j + 1) * IMAGE_LEN].iter_mut().zip(s) {
+                    *gv -= sv; // dF/dg = g - s
+                }
+            }
+            let mut grad = vec![0.0f32; k * l];
+            vae.decoder
+                .vjp_input(&mut dws, &g, &mut grad)
+                .map_err(err)?;
+            for (j, (_, t, zp)) in chunk.iter().enumerate() {
+                let mv = [-grad[j * l] as f64, -grad[j * l + 1] as f64];
+                let to = [(t[0] - zp[0]) as f64, (t[1] - zp[1]) as f64];
+                let norm = mv[0].hypot(mv[1]) * to[0].hypot(to[1]);
+                let cos = if norm > 0.0 {
+                    (mv[0] * to[0] + mv[1] * to[1]) / norm
+                } else {
+                    0.0
+                };
+                cos_sum += cos;
+                toward += usize::from(cos > 0.0);
+                rises += usize::from(-grad[j * l + 2] > 0.0);
+            }
+        }
+        let m = cases.len().max(1) as f64;
+        rows.push(PresencePull {
+            distance: distance as f64,
+            presence: presence as f64,
+            toward_sphere: toward as f64 / m,
+            mean_cosine: cos_sum / m,
+            presence_rises: rises as f64 / m,
+            cases: cases.len(),
+        });
+    }
+    Ok(rows)
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -709,6 +817,7 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
         absent_median_deviation,
         absent_worst_at: worst,
         images: n,
+        position_pull: position_pull(vae, (n / 10).max(8), par)?,
     })
 }
 
@@ -854,6 +963,21 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
             e.absent_median_deviation
         );
         println!("presence monotone: {}", e.presence_monotone);
+        println!(
+            "position pull (belief d off a visible sphere, uniform precision; -dF/dz of 1/2 |s - g(z)|^2):"
+        );
+        for r in &e.position_pull {
+            println!(
+                "  d {:.1} ({:4.1} px), z2 {:+.1}: (z0, z1) moves toward the sphere in {:5.1}% (mean cosine {:+.2}), z2 rises in {:5.1}% ({} cases)",
+                r.distance,
+                16.0 * r.distance,
+                r.presence,
+                100.0 * r.toward_sphere,
+                r.mean_cosine,
+                100.0 * r.presence_rises,
+                r.cases
+            );
+        }
     }
     if let Some(dir) = args.get("figures") {
         for p in write_figures(&vae, Path::new(dir))? {
@@ -866,4 +990,37 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aif_decoder::rng::Rng;
+
+    #[test]
+    fn position_pull_covers_every_distance_and_presence_with_valid_fractions() {
+        // A small random decoder on the 32 x 32 image: the figures are
+        // meaningless, their shape and ranges are not.
+        let arch = Architecture::new(vec![2, 4, 4, 4, 4], 8, 8).unwrap();
+        let vae = Vae::<f32>::random(&arch, &mut Rng::new(3)).unwrap();
+        let rows = position_pull(&vae, 12, Par::Seq).unwrap();
+        assert_eq!(rows.len(), 15);
+        let (images, labels) =
+            render_dataset(12, PULL_SEED, SamplingConfig::scene_renders()).unwrap();
+        assert_eq!(images.len(), 12 * IMAGE_LEN);
+        let present = (0..12).filter(|&i| labels[i * LABEL_LEN + 2] > 0.0).count();
+        assert!(present > 0, "no visible sphere among the renders");
+        for r in &rows {
+            assert_eq!(r.cases, 4 * present);
+            assert!((0.0..=1.0).contains(&r.toward_sphere), "{r:?}");
+            assert!((0.0..=1.0).contains(&r.presence_rises), "{r:?}");
+            assert!((-1.0..=1.0).contains(&r.mean_cosine), "{r:?}");
+        }
+        let again = position_pull(&vae, 12, Par::Seq).unwrap();
+        assert_eq!(
+            format!("{rows:?}"),
+            format!("{again:?}"),
+            "not deterministic"
+        );
+    }
 }

@@ -2028,19 +2028,33 @@ impl<T: Scalar> LayerNorm<T> {
             if let Some(r) = br.relu_out {
                 check_len("relu output cache", c * p, r.len())?;
             }
-            if let Some(g) = br.grad.as_deref_mut() {
+            if let Some(g) = br.grad.as_deref() {
                 check_len("layer-norm gamma grad", c, g.gamma.len())?;
                 check_len("layer-norm beta grad", c, g.beta.len())?;
-                let relu = br.relu_out.map(|_| (&br.norm.gamma[..], &br.norm.beta[..]));
-                norm_param_grads(br.dy, relu, xhat, c, p, g, par);
             }
         }
-        let branches = &*branches;
         let inv_c = T::from_f64(1.0 / c as f64);
         let pb = norm_block(c);
         let nb = p.div_ceil(pb);
+        // Parameter gradients are summed while each block's rows are staged
+        // (no second pass over dy and xhat): per block and channel a partial
+        // (sum dy' xhat, sum dy') in f64, added over the blocks in order
+        // afterwards, a fixed order whatever the thread count. Only the
+        // training path allocates these; the VJP path has no grads.
+        // (At most two branches; arrays, so the VJP path allocates nothing.)
+        debug_assert!(branches.len() <= 2);
+        let mut partials: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+        for (part, br) in partials.iter_mut().zip(branches.iter()) {
+            if br.grad.is_some() {
+                *part = vec![0.0; 2 * nb * c];
+            }
+        }
+        let [p0_ptr, p1_ptr] = &mut partials;
+        let partial_ptrs = [SyncPtr(p0_ptr.as_mut_ptr()), SyncPtr(p1_ptr.as_mut_ptr())];
+        let branches_ref = &*branches;
         let dxp = SyncPtr(dx.as_mut_ptr());
         for_each(par, nb, c * p, |b| {
+            let branches = branches_ref;
             let p0 = b * pb;
             let len = pb.min(p - p0);
             let mut s1 = [T::ZERO; MAX_BLOCK];
@@ -2061,6 +2075,15 @@ impl<T: Scalar> LayerNorm<T> {
                     for (k, br) in branches.iter().enumerate() {
                         let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
                         let d = &br.dy[ci * p + p0..ci * p + p0 + len];
+                        if br.grad.is_some() {
+                            let relu = br.relu_out.map(|_| (g, bt));
+                            let (sg, sb) = param_partial(d, xrow, relu);
+                            // SAFETY: block b owns entries [2 (b c + ci), +2)
+                            // of the partials (2 nb c of them).
+                            let slot = unsafe { partial_ptrs[k].slice(2 * (b * c + ci), 2) };
+                            slot[0] = sg;
+                            slot[1] = sb;
+                        }
                         // ReLU mask `r > 0` recomputed from xhat exactly as
                         // the forward computed r (no read of r)
                         match (br.relu_out.is_some(), k) {
@@ -2135,6 +2158,19 @@ impl<T: Scalar> LayerNorm<T> {
                 }
             });
         });
+        for (br, part) in branches.iter_mut().zip(&partials) {
+            if let Some(g) = br.grad.as_deref_mut() {
+                for ci in 0..c {
+                    let (mut sg, mut sb) = (0.0f64, 0.0f64);
+                    for blk in part.chunks_exact(2 * c) {
+                        sg += blk[2 * ci];
+                        sb += blk[2 * ci + 1];
+                    }
+                    g.gamma[ci] += T::from_f64(sg);
+                    g.beta[ci] += T::from_f64(sb);
+                }
+            }
+        }
         Ok(())
     }
 
@@ -2171,64 +2207,35 @@ struct LnBranch<'a, T> {
     grad: Option<&'a mut LayerNorm<T>>,
 }
 
-/// Accumulates `grad.gamma += sum_p dy' xhat` and `grad.beta += sum_p dy'`
-/// with `dy'` = `dy` masked by the ReLU after the norm when `relu` gives
-/// its `(gamma, beta)` (mask `xhat * gamma + beta > 0`, i.e. `r > 0`), parallel over
-/// channels. Each run of `RUN` pixels is summed in `T` with `L`
-/// interleaved partial sums (vectorisable), and the runs' sums are added
-/// in `f64`: a fixed order, deterministic whatever the thread count.
-fn norm_param_grads<T: Scalar>(
-    dy: &[T],
-    relu: Option<(&[T], &[T])>,
-    xhat: &[T],
-    c: usize,
-    p: usize,
-    grad: &mut LayerNorm<T>,
-    par: Par,
-) {
+/// `(sum dy' xhat, sum dy')` over one staged row segment, with `dy'` =
+/// `dy` masked by the ReLU after the norm when `relu` gives its
+/// `(gamma, beta)` (mask `xhat * gamma + beta > 0`, i.e. `r > 0`, recomputed
+/// exactly as the forward computed `r`). Summed in `T` with `L`
+/// interleaved partial sums (vectorisable), then in `f64`.
+fn param_partial<T: Scalar>(dy: &[T], xhat: &[T], relu: Option<(T, T)>) -> (f64, f64) {
     const L: usize = 16;
-    const RUN: usize = 256;
-    let (gp, bp) = (
-        SyncPtr(grad.gamma.as_mut_ptr()),
-        SyncPtr(grad.beta.as_mut_ptr()),
-    );
-    for_each(par, c, c * p, |ci| {
-        let d = &dy[ci * p..(ci + 1) * p];
-        let xr = &xhat[ci * p..(ci + 1) * p];
-        let rr = relu.map(|(g, b)| (g[ci], b[ci]));
-        let (mut tg, mut tb) = (0.0f64, 0.0f64);
-        let mut q0 = 0;
-        while q0 < p {
-            let q1 = (q0 + RUN).min(p);
-            let (mut sg, mut sb) = ([T::ZERO; L], [T::ZERO; L]);
-            let (dc, xc) = (&d[q0..q1], &xr[q0..q1]);
-            match rr {
-                Some((g, bt)) => {
-                    for (l, (&dv, &xv)) in dc.iter().zip(xc).enumerate() {
-                        let m = if xv * g + bt > T::ZERO { dv } else { T::ZERO };
-                        sg[l % L] += m * xv;
-                        sb[l % L] += m;
-                    }
-                }
-                None => {
-                    for (l, (&dv, &xv)) in dc.iter().zip(xc).enumerate() {
-                        sg[l % L] += dv * xv;
-                        sb[l % L] += dv;
-                    }
-                }
+    let (mut sg, mut sb) = ([T::ZERO; L], [T::ZERO; L]);
+    match relu {
+        Some((g, bt)) => {
+            for (l, (&dv, &xv)) in dy.iter().zip(xhat).enumerate() {
+                let m = if xv * g + bt > T::ZERO { dv } else { T::ZERO };
+                sg[l % L] += m * xv;
+                sb[l % L] += m;
             }
-            for l in 0..L {
-                tg += sg[l].to_f64();
-                tb += sb[l].to_f64();
+        }
+        None => {
+            for (l, (&dv, &xv)) in dy.iter().zip(xhat).enumerate() {
+                sg[l % L] += dv * xv;
+                sb[l % L] += dv;
             }
-            q0 = q1;
         }
-        // SAFETY: task ci owns element ci (both vectors hold c elements).
-        unsafe {
-            gp.slice(ci, 1)[0] += T::from_f64(tg);
-            bp.slice(ci, 1)[0] += T::from_f64(tb);
-        }
-    });
+    }
+    let (mut tg, mut tb) = (0.0f64, 0.0f64);
+    for l in 0..L {
+        tg += sg[l].to_f64();
+        tb += sb[l].to_f64();
+    }
+    (tg, tb)
 }
 
 /// ReLU in place: `x = max(x, 0)`.

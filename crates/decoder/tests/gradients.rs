@@ -363,6 +363,71 @@ fn fd_layer_norm() {
     });
 }
 
+#[test]
+fn fused_norm_parameter_gradients_equal_the_plain_sums_over_many_pixel_blocks() {
+    // The fused backward sums the gamma/beta gradients block by block while
+    // it stages each pixel block (the FD tests above have one block only).
+    // Over several blocks, with and without the ReLU mask, serial and on
+    // two threads, it must equal the plain per-channel sums of
+    // `backward_params` (the ReLU case against the masked upstream) to
+    // f64 rounding (1e-12 relative: only the grouping of the sums differs),
+    // and the thread count must not change a bit.
+    let mut rng = Rng::new(7);
+    for &(c, p) in &[(20usize, 3000usize), (64, 700), (3, 5000)] {
+        let mut m = LayerNorm::<f64>::new(c);
+        m.randomize(&mut rng);
+        let x = randv(&mut rng, c * p, 1.5);
+        let g = randv(&mut rng, c * p, 1.0);
+        let (mut y, mut xh, mut r) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
+        m.forward_fused(&x, p, &mut y, &mut xh, &mut r, true, Par::Seq)
+            .unwrap();
+        for relu in [false, true] {
+            let masked: Vec<f64> = g
+                .iter()
+                .zip(&y)
+                .map(|(&gv, &yv)| if !relu || yv > 0.0 { gv } else { 0.0 })
+                .collect();
+            let mut plain = LayerNorm::<f64>::new(c);
+            plain.gamma.fill(0.0);
+            m.backward_params(&masked, &xh, p, &mut plain).unwrap();
+            let mut results = Vec::new();
+            for par in [Par::Seq, Par::rayon(2)] {
+                let mut fused = LayerNorm::<f64>::new(c);
+                fused.gamma.fill(0.0);
+                let mut dx = vec![0.0; c * p];
+                m.backward_fused(
+                    &g,
+                    relu.then_some(&y[..]),
+                    &xh,
+                    &r,
+                    p,
+                    &mut dx,
+                    false,
+                    Some(&mut fused),
+                    par,
+                )
+                .unwrap();
+                for (what, a, b) in [
+                    ("gamma", &fused.gamma, &plain.gamma),
+                    ("beta", &fused.beta, &plain.beta),
+                ] {
+                    for (ci, (u, v)) in a.iter().zip(b.iter()).enumerate() {
+                        assert!(
+                            (u - v).abs() <= 1e-12 * v.abs().max(1.0),
+                            "c {c}, p {p}, relu {relu}: {what}[{ci}] {u} vs {v}"
+                        );
+                    }
+                }
+                results.push((fused, dx));
+            }
+            assert_eq!(
+                results[0], results[1],
+                "the thread count changed the result"
+            );
+        }
+    }
+}
+
 /// Two norms of one input (the residual block's branches) through ReLUs.
 #[derive(Clone)]
 struct LnPair(LayerNorm<f64>, LayerNorm<f64>);
