@@ -544,11 +544,48 @@ pub struct PresencePull {
 /// Seed of the sphere renders of [`position_pull`].
 const PULL_SEED: u64 = 0x9011;
 
+/// The belief update `-dF/dz` in `(z0, z1, z2)`, `F = 1/2 |s - g(z)|^2`,
+/// for beliefs `(z0, z1, z2, 0, ..., 0)` against the images `image_of[j]`
+/// of `images`: one decoder forward and one VJP per chunk of 256.
+fn belief_moves(
+    vae: &Vae<f32>,
+    images: &[f32],
+    image_of: &[usize],
+    beliefs: &[([f32; 2], f32)],
+    dws: &mut DecoderWorkspace<f32>,
+) -> Result<Vec<[f64; 3]>, String> {
+    let err = |e: aif_decoder::Error| e.to_string();
+    let l = vae.arch.latent;
+    let mut moves = Vec::with_capacity(beliefs.len());
+    for (chunk, imgs) in beliefs.chunks(256).zip(image_of.chunks(256)) {
+        let k = chunk.len();
+        let mut z = vec![0.0f32; k * l];
+        for (j, &(zp, presence)) in chunk.iter().enumerate() {
+            z[j * l] = zp[0];
+            z[j * l + 1] = zp[1];
+            z[j * l + 2] = presence;
+        }
+        let mut g = vec![0.0f32; k * IMAGE_LEN];
+        vae.decoder.forward(&z, k, dws, &mut g).map_err(err)?;
+        for (gj, &i) in g.chunks_exact_mut(IMAGE_LEN).zip(imgs) {
+            let s = &images[i * IMAGE_LEN..(i + 1) * IMAGE_LEN];
+            for (gv, &sv) in gj.iter_mut().zip(s) {
+                *gv -= sv; // dF/dg = g - s
+            }
+        }
+        let mut grad = vec![0.0f32; k * l];
+        vae.decoder.vjp_input(dws, &g, &mut grad).map_err(err)?;
+        moves.extend(
+            grad.chunks_exact(l)
+                .map(|d| [-d[0] as f64, -d[1] as f64, -d[2] as f64]),
+        );
+    }
+    Ok(moves)
+}
+
 /// [`PresencePull`] at distances 0.2, 0.4, 0.6 and `z2` = -1.2, -0.8,
 /// -0.4, 0, 0.4, over `n` renders.
 pub fn position_pull(vae: &Vae<f32>, n: usize, par: Par) -> Result<Vec<PresencePull>, String> {
-    let err = |e: aif_decoder::Error| e.to_string();
-    let l = vae.arch.latent;
     let (images, labels) = render_dataset(n, PULL_SEED, SamplingConfig::scene_renders())?;
     let present: Vec<usize> = (0..n)
         .filter(|&i| labels[i * LABEL_LEN + 2] > 0.0)
@@ -575,40 +612,21 @@ pub fn position_pull(vae: &Vae<f32>, n: usize, par: Par) -> Result<Vec<PresenceP
                 })
             })
             .collect();
+        let beliefs: Vec<([f32; 2], f32)> = cases.iter().map(|&(_, _, z)| (z, presence)).collect();
+        let image_of: Vec<usize> = cases.iter().map(|&(i, _, _)| i).collect();
+        let moves = belief_moves(vae, &images, &image_of, &beliefs, &mut dws)?;
         let (mut toward, mut cos_sum, mut rises) = (0usize, 0.0f64, 0usize);
-        for chunk in cases.chunks(256) {
-            let k = chunk.len();
-            let mut z = vec![0.0f32; k * l];
-            for (j, (_, _, zp)) in chunk.iter().enumerate() {
-                z[j * l] = zp[0];
-                z[j * l + 1] = zp[1];
-                z[j * l + 2] = presence;
-            }
-            let mut g = vec![0.0f32; k * IMAGE_LEN];
-            vae.decoder.forward(&z, k, &mut dws, &mut g).map_err(err)?;
-            for (j, (i, _, _)) in chunk.iter().enumerate() {
-                let s = &images[i * IMAGE_LEN..(i + 1) * IMAGE_LEN];
-                for (gv, &sv) in g[j * IMAGE_LEN..(j + 1) * IMAGE_LEN].iter_mut().zip(s) {
-                    *gv -= sv; // dF/dg = g - s
-                }
-            }
-            let mut grad = vec![0.0f32; k * l];
-            vae.decoder
-                .vjp_input(&mut dws, &g, &mut grad)
-                .map_err(err)?;
-            for (j, (_, t, zp)) in chunk.iter().enumerate() {
-                let mv = [-grad[j * l] as f64, -grad[j * l + 1] as f64];
-                let to = [(t[0] - zp[0]) as f64, (t[1] - zp[1]) as f64];
-                let norm = mv[0].hypot(mv[1]) * to[0].hypot(to[1]);
-                let cos = if norm > 0.0 {
-                    (mv[0] * to[0] + mv[1] * to[1]) / norm
-                } else {
-                    0.0
-                };
-                cos_sum += cos;
-                toward += usize::from(cos > 0.0);
-                rises += usize::from(-grad[j * l + 2] > 0.0);
-            }
+        for (&(_, t, zp), mv) in cases.iter().zip(&moves) {
+            let to = [(t[0] - zp[0]) as f64, (t[1] - zp[1]) as f64];
+            let norm = mv[0].hypot(mv[1]) * to[0].hypot(to[1]);
+            let cos = if norm > 0.0 {
+                (mv[0] * to[0] + mv[1] * to[1]) / norm
+            } else {
+                0.0
+            };
+            cos_sum += cos;
+            toward += usize::from(cos > 0.0);
+            rises += usize::from(mv[2] > 0.0);
         }
         let m = cases.len().max(1) as f64;
         rows.push(PresencePull {
@@ -1021,6 +1039,66 @@ mod tests {
             format!("{rows:?}"),
             format!("{again:?}"),
             "not deterministic"
+        );
+    }
+
+    #[test]
+    fn belief_moves_are_minus_the_gradient_of_the_squared_error() {
+        // Central differences of F = 1/2 |s - g(z)|^2 along z0, z1, z2,
+        // computed with the same decoder cast to f64 (h = 1e-5: rounding
+        // ~1e-16 F / h ~ 1e-9, truncation O(h^2); the ReLU kinks of a small
+        // random decoder lie within 1e-3 of some beliefs, so a coarse step
+        // would straddle them), against the f32 VJP (relative rounding
+        // ~1e-5 over its sums). Tolerance: 1e-3 of the largest component.
+        // Widths of 8 and more: a layer norm over 2 channels is a sign
+        // function (its output is +-1), which would make F jump.
+        let arch = Architecture::new(vec![8, 8, 16, 16, 16], 8, 8).unwrap();
+        let vae = Vae::<f32>::random(&arch, &mut Rng::new(5)).unwrap();
+        let vae64 = vae.cast::<f64>().unwrap();
+        let (images, _) = render_dataset(3, PULL_SEED, SamplingConfig::scene_renders()).unwrap();
+        let beliefs = [
+            ([0.3f32, -0.2], -1.0f32),
+            ([-0.5, 0.4], 0.2),
+            ([0.0, 0.6], 0.8),
+        ];
+        let image_of = [0usize, 1, 2];
+        let mut dws = DecoderWorkspace::new(Par::Seq);
+        let moves = belief_moves(&vae, &images, &image_of, &beliefs, &mut dws).unwrap();
+        let mut dws64 = DecoderWorkspace::<f64>::new(Par::Seq);
+        let mut free_energy = |j: usize, z: [f64; 3]| {
+            let mut lat = vec![0.0f64; arch.latent];
+            lat[..3].copy_from_slice(&z);
+            let mut g = vec![0.0f64; IMAGE_LEN];
+            vae64.decoder.forward(&lat, 1, &mut dws64, &mut g).unwrap();
+            let s = &images[image_of[j] * IMAGE_LEN..(image_of[j] + 1) * IMAGE_LEN];
+            0.5 * g
+                .iter()
+                .zip(s)
+                .map(|(&a, &b)| (a - b as f64).powi(2))
+                .sum::<f64>()
+        };
+        let h = 1e-5f64;
+        let mut worst = 0.0f64;
+        for (j, &(zp, p)) in beliefs.iter().enumerate() {
+            let z = [zp[0] as f64, zp[1] as f64, p as f64];
+            let scale = moves[j].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(scale > 0.0, "case {j}: no gradient at all");
+            for q in 0..3 {
+                let (mut up, mut down) = (z, z);
+                up[q] += h;
+                down[q] -= h;
+                let fd = -(free_energy(j, up) - free_energy(j, down)) / (2.0 * h);
+                let e = (fd - moves[j][q]).abs() / scale;
+                worst = worst.max(e);
+                assert!(
+                    e <= 1e-3,
+                    "case {j}, latent {q}: finite difference {fd:.6} vs VJP {:.6}",
+                    moves[j][q]
+                );
+            }
+        }
+        println!(
+            "belief moves vs finite differences: largest error {worst:.2e} of the largest component"
         );
     }
 }

@@ -1453,24 +1453,6 @@ impl<T: Scalar> ConvTranspose2d<T> {
             return Ok(());
         }
         let yp = SyncPtr(y.as_mut_ptr());
-        if fast {
-            gemm_t_col2im(
-                x,
-                n,
-                hw,
-                self.cin,
-                okk,
-                &self.weight,
-                cols,
-                par,
-                // SAFETY: `y` holds cout * n * 4hw elements (checked above)
-                // and each chunk owns its samples n0..n0+nc.
-                |cols, n0, nc, ip| unsafe {
-                    col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, yp, ip)
-                },
-            );
-            return Ok(());
-        }
         gemm_t_col2im(
             x,
             n,
@@ -1481,10 +1463,19 @@ impl<T: Scalar> ConvTranspose2d<T> {
             cols,
             par,
             // SAFETY: `y` holds cout * n * ho * wo elements (checked above)
-            // and each chunk owns its samples n0..n0+nc.
-            |cols, n0, nc, ip| unsafe { col2im(cols, &g, n0, nc, yp, ip) },
+            // and each chunk owns its samples n0..n0+nc. The 4x4/s2/p1
+            // gather also adds the bias.
+            |cols, n0, nc, ip| unsafe {
+                if fast {
+                    col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, yp, ip)
+                } else {
+                    col2im(cols, &g, n0, nc, yp, ip)
+                }
+            },
         );
-        add_bias(y, &self.bias, n * g.h * g.w);
+        if !fast {
+            add_bias(y, &self.bias, n * g.h * g.w);
+        }
         Ok(())
     }
 
@@ -2039,9 +2030,8 @@ impl<T: Scalar> LayerNorm<T> {
         // Parameter gradients are summed while each block's rows are staged
         // (no second pass over dy and xhat): per block and channel a partial
         // (sum dy' xhat, sum dy') in f64, added over the blocks in order
-        // afterwards, a fixed order whatever the thread count. Only the
-        // training path allocates these; the VJP path has no grads.
-        // (At most two branches; arrays, so the VJP path allocates nothing.)
+        // afterwards, a fixed order whatever the thread count. At most two
+        // branches, held in arrays: the VJP path (no grads) allocates nothing.
         debug_assert!(branches.len() <= 2);
         let mut partials: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
         for (part, br) in partials.iter_mut().zip(branches.iter()) {
