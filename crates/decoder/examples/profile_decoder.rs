@@ -1,5 +1,6 @@
 //! Profiling aid: repeated paper-size decoder forward + VJP at one batch size.
-//! `cargo run --release -p aif-decoder --example profile_decoder -- [batch] [reps] [threads]`
+//! `cargo run --release -p aif-decoder --example profile_decoder -- [batch] [reps] [threads] [width divisor]`
+//! (divisor 4: the quarter-width fast-mode decoder).
 use aif_decoder::rng::Rng;
 use aif_decoder::{Architecture, DecoderWorkspace, Par, Vae};
 use std::time::Instant;
@@ -19,7 +20,13 @@ fn main() -> aif_decoder::Result<()> {
     } else {
         Par::Seq
     };
-    let arch = Architecture::paper();
+    let div = (*args.get(3).unwrap_or(&1)).max(1);
+    let paper = Architecture::paper();
+    let arch = Architecture::new(
+        paper.widths.iter().map(|w| (w / div).max(1)).collect(),
+        (paper.hidden / div).max(1),
+        paper.latent,
+    )?;
     let vae = Vae::<f32>::random(&arch, &mut Rng::new(0))?;
     let mut rng = Rng::new(1);
     let z: Vec<f32> = (0..batch * arch.latent)

@@ -36,10 +36,19 @@
 //!   fixed-width row kernels for the gather (1.3-1.7x) and for the stride-2
 //!   im2col (1.2-1.3x at output widths up to 8);
 //! * training: the transposed conv's input and weight gradients share one
-//!   im2col; the norm parameter gradients are summed in vectorised runs.
+//!   im2col; the norm parameter gradients are summed in vectorised runs;
+//! * the norms stage blocks of `65536 / c` pixels (at most 4096; was
+//!   `16384 / c`, at most 1024): the row segments they read and write are
+//!   then 8 KiB long instead of 2 KiB, which the prefetchers follow (the
+//!   norms ran at about 9 GB/s against the machine's ~24 GB/s per core;
+//!   25-30% off the norm kernels at batch 256);
+//! * the workspace builds with `-C target-cpu=native` (`.cargo/config.toml`):
+//!   our own loops get AVX-512 instead of SSE2 (bit-identical results; 2-10%
+//!   on the decoder, ~25% on a whole probe reproduction with the agent's
+//!   per-pixel terms).
 //!
-//! Tried and dropped: AVX2 code generation for the norm loops (through
-//! `#[target_feature]`; no measurable gain, they are memory-bound), a
+//! Tried and dropped: `#[target_feature]` on the norm loops alone (no
+//! measurable gain), a
 //! hand-written few-column GEMM for batch 1 (slower than faer), the phase
 //! forward below 16-pixel rows (slower: per-row overheads).
 

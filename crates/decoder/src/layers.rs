@@ -1738,10 +1738,10 @@ pub struct LayerNorm<T> {
 /// Pixels per block of the blocked norm loops (so that a block of all
 /// channels stays in cache).
 fn norm_block(c: usize) -> usize {
-    (16384 / c.max(1)).clamp(16, 1024)
+    (65536 / c.max(1)).clamp(16, 4096)
 }
 
-const MAX_BLOCK: usize = 1024;
+const MAX_BLOCK: usize = 4096;
 
 impl<T: Scalar> LayerNorm<T> {
     /// Identity-initialised norm (`gamma = 1`, `beta = 0`, `eps = 1e-5`).
