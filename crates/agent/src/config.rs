@@ -52,12 +52,16 @@ pub struct AgentConfig {
     /// Overt attention (MODEL.md section 6).
     pub action: ActionConfig,
     /// Bound on the free latents `z3..z7`: after every step (and at
-    /// initialisation) they are clipped to `[-limit, limit]`; `None` leaves
-    /// them free (the reference). Our VAE trains them under a prior of
-    /// standard deviation 0.1, so beyond about 0.3 the decoder extrapolates;
-    /// left free, the agent can explain a vanished sphere by pushing them
-    /// there instead of lowering the presence belief `z2`
-    /// (docs/results/README.md).
+    /// initialisation) they are clipped to `[-limit, limit]`; `inf` leaves
+    /// them free (the reference implementation). Default 0: they stay at
+    /// their prior mean. Our VAE trains them under a prior of standard
+    /// deviation 0.1, so beyond about 0.3 the decoder extrapolates; left
+    /// free, the agent explains a vanished exogenous cue by pushing them
+    /// there (z3 to about 1.3) instead of lowering the presence belief `z2`,
+    /// and the endogenous validity effect is lost
+    /// (docs/findings-not-held.md). MODEL.md names only `z0..z2`; the
+    /// reference's decoder, trained with the free latents under a unit prior,
+    /// gave them little to explain with.
     pub free_latent_limit: f64,
 }
 
@@ -74,7 +78,7 @@ impl Default for AgentConfig {
             visual: VisualPrecisionConfig::default(),
             intentions: IntentionConfig::default(),
             action: ActionConfig::default(),
-            free_latent_limit: f64::INFINITY,
+            free_latent_limit: 0.0,
         }
     }
 }

@@ -180,10 +180,15 @@ fn config_round_trips_through_toml() {
     let text = toml::to_string_pretty(&c).unwrap();
     let back: ExperimentConfig = toml::from_str(&text).unwrap();
     assert_eq!(back, c);
-    // The default round-trips too (including the infinite latent limit).
+    // The default round-trips too, and so does an infinite latent limit
+    // (the reference's free latents; TOML writes it as `inf`).
     let d = ExperimentConfig::default();
     let back: ExperimentConfig = toml::from_str(&toml::to_string_pretty(&d).unwrap()).unwrap();
     assert_eq!(back, d);
+    let mut free = ExperimentConfig::default();
+    free.agent.free_latent_limit = f64::INFINITY;
+    let back: ExperimentConfig = toml::from_str(&toml::to_string_pretty(&free).unwrap()).unwrap();
+    assert_eq!(back, free);
     // A partial file takes the defaults for the rest.
     let partial: ExperimentConfig = toml::from_str("seed = 5\n[agent]\ndt = 0.2\n").unwrap();
     assert_eq!(partial.seed, 5);
