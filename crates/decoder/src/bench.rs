@@ -42,12 +42,6 @@
 //!   then 8 KiB long instead of 2 KiB, which the prefetchers follow (the
 //!   norms ran at about 9 GB/s against the machine's ~24 GB/s per core;
 //!   25-30% off the norm kernels at batch 256);
-//! * the norms keep no `xhat [c][p]` cache: the forward writes only its
-//!   output and the per-pixel `mean`, `rstd`; the backward recomputes
-//!   `xhat = (x - mean) rstd` from the forward's input (kept anyway: block
-//!   inputs are the previous block's outputs, and the middle norms' inputs
-//!   now have buffers of their own) while it stages each pixel block, bit
-//!   for bit the forward's values. One full-size write less per norm;
 //! * the workspace builds with `-C target-cpu=native` (`.cargo/config.toml`):
 //!   our own loops get AVX-512 instead of SSE2 (bit-identical results; 2-10%
 //!   on the decoder, ~25% on a whole probe reproduction with the agent's

@@ -73,15 +73,13 @@ pub struct ResBlockCache<T> {
     h: usize,
     w: usize,
     ready: bool,
-    mean0: Vec<T>,
+    xhat0: Vec<T>,
     rstd0: Vec<T>,
     r0: Vec<T>,
-    h1: Vec<T>,
-    mean3: Vec<T>,
+    xhat3: Vec<T>,
     rstd3: Vec<T>,
     r3: Vec<T>,
-    h4: Vec<T>,
-    mean6: Vec<T>,
+    xhat6: Vec<T>,
     rstd6: Vec<T>,
     r6: Vec<T>,
     rs: Vec<T>,
@@ -163,30 +161,29 @@ impl<T: Scalar> ResBlock<T> {
                 p,
                 r0,
                 rs,
-                sized(&mut c.mean0, p),
+                sized(&mut c.xhat0, cin * p),
                 sized(&mut c.rstd0, p),
                 true,
                 par,
             )?;
         }
         // main path
-        // the norms' inputs h1, h4 are kept: their backward recomputes xhat
-        let h1 = sized(&mut c.h1, mid * p);
+        let h1 = sized(&mut c.tmp, mid * p);
         self.conv2
             .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
         {
             let r3 = sized(&mut c.r3, mid * p);
             self.norm3.forward_fused(
-                &c.h1[..mid * p],
+                &c.tmp[..mid * p],
                 p,
                 r3,
-                sized(&mut c.mean3, p),
+                sized(&mut c.xhat3, mid * p),
                 sized(&mut c.rstd3, p),
                 true,
                 par,
             )?;
         }
-        let h4 = sized(&mut c.h4, mid * p2);
+        let h4 = sized(&mut c.tmp, mid * p2);
         match &self.mid_conv {
             MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
             MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
@@ -194,10 +191,10 @@ impl<T: Scalar> ResBlock<T> {
         {
             let r6 = sized(&mut c.r6, mid * p2);
             self.norm6.forward_fused(
-                &c.h4[..mid * p2],
+                &c.tmp[..mid * p2],
                 p2,
                 r6,
-                sized(&mut c.mean6, p2),
+                sized(&mut c.xhat6, mid * p2),
                 sized(&mut c.rstd6, p2),
                 true,
                 par,
@@ -230,13 +227,10 @@ impl<T: Scalar> ResBlock<T> {
     }
 
     /// Backward pass from `dout [cout][n*ho*wo]` to `dx [cin][n*h*w]`
-    /// (overwritten), using the activations of the last `forward` on `cache`
-    /// and that forward's input `x` (unchanged since: the input norms'
-    /// backward recomputes their normalised input from it).
+    /// (overwritten), using the activations of the last `forward` on `cache`.
     /// With `grads`, parameter gradients are *accumulated* into it.
     pub fn backward(
         &self,
-        x: &[T],
         dout: &[T],
         dx: &mut [T],
         cache: &mut ResBlockCache<T>,
@@ -253,7 +247,6 @@ impl<T: Scalar> ResBlock<T> {
         let (ho, wo) = self.out_hw(h, w);
         let (p, p2) = (n * h * w, n * ho * wo);
         let (cin, mid, cout) = (self.cin, self.mid, self.cout);
-        check_len("res-block input", cin * p, x.len())?;
         check_len("res-block output grad", cout * p2, dout.len())?;
         check_len("res-block input grad", cin * p, dx.len())?;
         // conv8
@@ -278,8 +271,7 @@ impl<T: Scalar> ResBlock<T> {
         self.norm6.backward_fused(
             &c.g1[..mid * p2],
             Some(&c.r6[..mid * p2]),
-            &c.h4[..mid * p2],
-            &c.mean6[..p2],
+            &c.xhat6[..mid * p2],
             &c.rstd6[..p2],
             p2,
             g2,
@@ -319,8 +311,7 @@ impl<T: Scalar> ResBlock<T> {
         self.norm3.backward_fused(
             &c.g1[..mid * p],
             Some(&c.r3[..mid * p]),
-            &c.h1[..mid * p],
-            &c.mean3[..p],
+            &c.xhat3[..mid * p],
             &c.rstd3[..p],
             p,
             g2,
@@ -379,8 +370,7 @@ impl<T: Scalar> ResBlock<T> {
             Some(&c.r0[..cin * p]),
             &c.g2[..cin * p],
             Some(&c.rs[..cin * p]),
-            x,
-            &c.mean0[..p],
+            &c.xhat0[..cin * p],
             &c.rstd0[..p],
             p,
             dx,

@@ -1754,35 +1754,18 @@ impl<T: Scalar> LayerNorm<T> {
         }
     }
 
-    /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y` and the
-    /// per-pixel statistics `mean [p]` and `rstd [p] = 1/sqrt(var + eps)`.
-    /// The backward pass takes `x` with these statistics and recomputes
-    /// `xhat = (x - mean) rstd` bit for bit, so the forward writes no
-    /// `[c][p]` cache besides `y`.
+    /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y`, the
+    /// normalised input `xhat [c][p]` and `rstd [p] = 1/sqrt(var + eps)`
+    /// (both cached for the backward pass).
     pub fn forward(
         &self,
         x: &[T],
         p: usize,
         y: &mut [T],
-        mean: &mut [T],
+        xhat: &mut [T],
         rstd: &mut [T],
     ) -> Result<()> {
-        self.forward_fused(x, p, y, mean, rstd, false, Par::Seq)
-    }
-
-    /// `xhat = (x - mean) * rstd` for `[c][p]` data and per-pixel statistics
-    /// of a forward pass (bitwise the values the forward normalised with).
-    pub fn normalized(&self, x: &[T], mean: &[T], rstd: &[T], p: usize) -> Result<Vec<T>> {
-        check_len("layer-norm input", self.c * p, x.len())?;
-        check_len("layer-norm mean cache", p, mean.len())?;
-        check_len("layer-norm rstd cache", p, rstd.len())?;
-        let mut out = vec![T::ZERO; self.c * p];
-        for (o, xr) in out.chunks_exact_mut(p.max(1)).zip(x.chunks_exact(p.max(1))) {
-            for (((d, &v), &m), &r) in o.iter_mut().zip(xr).zip(mean).zip(rstd) {
-                *d = (v - m) * r;
-            }
-        }
-        Ok(out)
+        self.forward_fused(x, p, y, xhat, rstd, false, Par::Seq)
     }
 
     /// [`LayerNorm::forward`], optionally followed by a ReLU (`y = max(., 0)`),
@@ -1793,18 +1776,18 @@ impl<T: Scalar> LayerNorm<T> {
         x: &[T],
         p: usize,
         y: &mut [T],
-        mean: &mut [T],
+        xhat: &mut [T],
         rstd: &mut [T],
         relu: bool,
         par: Par,
     ) -> Result<()> {
         check_len("layer-norm output", self.c * p, y.len())?;
         let outs = [(self, SyncPtr(y.as_mut_ptr()))];
-        self.forward_impl(x, p, &outs, mean, rstd, relu, par)
+        self.forward_impl(x, p, &outs, xhat, rstd, relu, par)
     }
 
     /// Two norms of the same input in one pass (the two branches of a
-    /// residual block): the statistics `mean` and `rstd` are shared, `y`
+    /// residual block): the statistics, `xhat` and `rstd` are shared, `y`
     /// gets `self`'s scale and shift and `y2` those of `other` (which must
     /// have the same channels and `eps`), each optionally through a ReLU.
     #[allow(clippy::too_many_arguments)]
@@ -1815,7 +1798,7 @@ impl<T: Scalar> LayerNorm<T> {
         p: usize,
         y: &mut [T],
         y2: &mut [T],
-        mean: &mut [T],
+        xhat: &mut [T],
         rstd: &mut [T],
         relu: bool,
         par: Par,
@@ -1827,7 +1810,7 @@ impl<T: Scalar> LayerNorm<T> {
             (self, SyncPtr(y.as_mut_ptr())),
             (other, SyncPtr(y2.as_mut_ptr())),
         ];
-        self.forward_impl(x, p, &outs, mean, rstd, relu, par)
+        self.forward_impl(x, p, &outs, xhat, rstd, relu, par)
     }
 
     fn check_pair(&self, other: &LayerNorm<T>) -> Result<()> {
@@ -1851,14 +1834,14 @@ impl<T: Scalar> LayerNorm<T> {
         x: &[T],
         p: usize,
         outs: &[(&LayerNorm<T>, SyncPtr<T>)],
-        mean: &mut [T],
+        xhat: &mut [T],
         rstd: &mut [T],
         relu: bool,
         par: Par,
     ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm input", c * p, x.len())?;
-        check_len("layer-norm mean cache", p, mean.len())?;
+        check_len("layer-norm xhat cache", c * p, xhat.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
         for (m, _) in outs {
             check_len("layer-norm gamma", c, m.gamma.len())?;
@@ -1868,18 +1851,18 @@ impl<T: Scalar> LayerNorm<T> {
         let eps = T::from_f64(self.eps);
         let pb = norm_block(c);
         let nb = p.div_ceil(pb);
-        let (mp, rp) = (SyncPtr(mean.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
+        let (xp, rp) = (SyncPtr(xhat.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
         for_each(par, nb, c * p, |b| {
             let p0 = b * pb;
             let len = pb.min(p - p0);
-            // SAFETY: block b owns entries [p0, p0 + len) of mean and rstd.
+            // SAFETY: block b owns columns [p0, p0 + len) of every row.
             let rs = unsafe { rp.slice(p0, len) };
-            let mean = unsafe { mp.slice(p0, len) };
             // Stage the block's rows in a contiguous buffer: the rows of the
             // CNHW buffer are a power-of-two stride apart and would thrash
             // the caches across the passes below.
             T::with_scratch(c * len, |buf| {
-                mean.fill(T::ZERO);
+                let mut mean = [T::ZERO; MAX_BLOCK];
+                let mean = &mut mean[..len];
                 for (ci, row) in buf.chunks_exact_mut(len).enumerate() {
                     let src = &x[ci * p + p0..ci * p + p0 + len];
                     for ((d, m), &v) in row.iter_mut().zip(mean.iter_mut()).zip(src) {
@@ -1900,12 +1883,14 @@ impl<T: Scalar> LayerNorm<T> {
                 for s in rs.iter_mut() {
                     *s = T::ONE / (*s * inv_c + eps).sqrt_s();
                 }
-                for (ci, row) in buf.chunks_exact_mut(len).enumerate() {
-                    // xhat in place of the staged row (L1/L2-resident)
-                    for ((d, &m), &r) in row.iter_mut().zip(mean.iter()).zip(rs.iter()) {
-                        *d = (*d - m) * r;
+                for (ci, row) in buf.chunks_exact(len).enumerate() {
+                    // SAFETY: block b owns columns [p0, p0 + len) of every row.
+                    let xh = unsafe { xp.slice(ci * p + p0, len) };
+                    for ((d, &v), (&m, &r)) in
+                        xh.iter_mut().zip(row).zip(mean.iter().zip(rs.iter()))
+                    {
+                        *d = (v - m) * r;
                     }
-                    let xh = &*row;
                     for (norm, yp) in outs {
                         let (g, bt) = (norm.gamma[ci], norm.beta[ci]);
                         // SAFETY: as above (every output holds c * p elements).
@@ -1927,14 +1912,12 @@ impl<T: Scalar> LayerNorm<T> {
     }
 
     /// Input VJP: `dx = rstd * (g - mean_c g - xhat * mean_c(g * xhat))`
-    /// with `g = gamma * dy`, for the forward input `x` and the statistics
-    /// `mean`, `rstd` its forward wrote. `s1`, `s2` are scratch of length `p`.
+    /// with `g = gamma * dy`. `s1`, `s2` are scratch of length `p`.
     #[allow(clippy::too_many_arguments)]
     pub fn backward_input(
         &self,
         dy: &[T],
-        x: &[T],
-        mean: &[T],
+        xhat: &[T],
         rstd: &[T],
         p: usize,
         dx: &mut [T],
@@ -1942,13 +1925,13 @@ impl<T: Scalar> LayerNorm<T> {
         s2: &mut [T],
     ) -> Result<()> {
         check_len("layer-norm scratch", 2 * p, s1.len() + s2.len())?;
-        self.backward_fused(dy, None, x, mean, rstd, p, dx, false, None, Par::Seq)
+        self.backward_fused(dy, None, xhat, rstd, p, dx, false, None, Par::Seq)
     }
 
     /// Fused backward of `[ReLU o] LayerNorm`: with `relu_out = Some(r)` (the
     /// ReLU's output in the forward pass with these `gamma`, `beta`) the
     /// upstream `dy` is first masked by `r > 0`; the mask is recomputed from
-    /// `xhat = (x - mean) rstd` exactly as the forward computed `r` (bitwise the same, one
+    /// `xhat` exactly as the forward computed `r` (bitwise the same, one
     /// array less to read), so only the length of `r` is used. Writes
     /// (or with `accumulate` adds) the input gradient to `dx`, and with
     /// `grad` accumulates the gamma/beta gradients.
@@ -1957,8 +1940,7 @@ impl<T: Scalar> LayerNorm<T> {
         &self,
         dy: &[T],
         relu_out: Option<&[T]>,
-        x: &[T],
-        mean: &[T],
+        xhat: &[T],
         rstd: &[T],
         p: usize,
         dx: &mut [T],
@@ -1972,7 +1954,7 @@ impl<T: Scalar> LayerNorm<T> {
             relu_out,
             grad,
         };
-        self.backward_impl(&mut [branch], x, mean, rstd, p, dx, accumulate, par)
+        self.backward_impl(&mut [branch], xhat, rstd, p, dx, accumulate, par)
     }
 
     /// Backward of [`LayerNorm::forward_fused_pair`]: the input gradient of
@@ -1988,8 +1970,7 @@ impl<T: Scalar> LayerNorm<T> {
         relu_out: Option<&[T]>,
         dy2: &[T],
         relu_out2: Option<&[T]>,
-        x: &[T],
-        mean: &[T],
+        xhat: &[T],
         rstd: &[T],
         p: usize,
         dx: &mut [T],
@@ -2013,15 +1994,14 @@ impl<T: Scalar> LayerNorm<T> {
                 grad: grad2,
             },
         ];
-        self.backward_impl(&mut branches, x, mean, rstd, p, dx, accumulate, par)
+        self.backward_impl(&mut branches, xhat, rstd, p, dx, accumulate, par)
     }
 
     #[allow(clippy::too_many_arguments)]
     fn backward_impl(
         &self,
         branches: &mut [LnBranch<'_, T>],
-        x: &[T],
-        mean: &[T],
+        xhat: &[T],
         rstd: &[T],
         p: usize,
         dx: &mut [T],
@@ -2029,8 +2009,7 @@ impl<T: Scalar> LayerNorm<T> {
         par: Par,
     ) -> Result<()> {
         let c = self.c;
-        check_len("layer-norm input", c * p, x.len())?;
-        check_len("layer-norm mean cache", p, mean.len())?;
+        check_len("layer-norm xhat cache", c * p, xhat.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
         check_len("layer-norm input grad", c * p, dx.len())?;
         for br in branches.iter_mut() {
@@ -2073,9 +2052,7 @@ impl<T: Scalar> LayerNorm<T> {
             let (s1, s2) = (&mut s1[..len], &mut s2[..len]);
             // Stage gamma * masked upstream (summed over the branches) and
             // xhat of the block contiguously (see forward_impl), reading
-            // every global row once; xhat is recomputed from x with the
-            // forward's statistics (bitwise the forward's values).
-            let (mb, rs) = (&mean[p0..p0 + len], &rstd[p0..p0 + len]);
+            // every global row once.
             T::with_scratch(2 * c * len, |buf| {
                 let (gbuf, xbuf) = buf.split_at_mut(c * len);
                 for (ci, (grow_, xrow)) in gbuf
@@ -2083,10 +2060,7 @@ impl<T: Scalar> LayerNorm<T> {
                     .zip(xbuf.chunks_exact_mut(len))
                     .enumerate()
                 {
-                    let src = &x[ci * p + p0..ci * p + p0 + len];
-                    for (((d, &v), &m), &r) in xrow.iter_mut().zip(src).zip(mb).zip(rs) {
-                        *d = (v - m) * r;
-                    }
+                    copy_row(xrow, &xhat[ci * p + p0..ci * p + p0 + len]);
                     let xrow = &*xrow;
                     for (k, br) in branches.iter().enumerate() {
                         let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
@@ -2147,6 +2121,7 @@ impl<T: Scalar> LayerNorm<T> {
                     *a *= inv_c;
                     *bb *= inv_c;
                 }
+                let rs = &rstd[p0..p0 + len];
                 for (ci, (grow_, xrow)) in gbuf
                     .chunks_exact(len)
                     .zip(xbuf.chunks_exact(len))
@@ -2189,23 +2164,19 @@ impl<T: Scalar> LayerNorm<T> {
         Ok(())
     }
 
-    /// Accumulates `grad.gamma += sum_p dy * xhat`, `grad.beta += sum_p dy`
-    /// with `xhat = (x - mean) rstd` (the forward input and statistics).
-    #[allow(clippy::too_many_arguments)]
+    /// Accumulates `grad.gamma += sum_p dy * xhat`, `grad.beta += sum_p dy`.
     pub fn backward_params(
         &self,
         dy: &[T],
-        x: &[T],
-        mean: &[T],
-        rstd: &[T],
+        xhat: &[T],
         p: usize,
         grad: &mut LayerNorm<T>,
     ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm output grad", c * p, dy.len())?;
+        check_len("layer-norm xhat cache", c * p, xhat.len())?;
         check_len("layer-norm gamma grad", c, grad.gamma.len())?;
         check_len("layer-norm beta grad", c, grad.beta.len())?;
-        let xhat = self.normalized(x, mean, rstd, p)?;
         for ci in 0..c {
             let d = &dy[ci * p..(ci + 1) * p];
             let xh = &xhat[ci * p..(ci + 1) * p];

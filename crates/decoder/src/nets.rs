@@ -192,7 +192,7 @@ pub struct DecoderWorkspace<T = f32> {
     v: Vec<T>,
     xs: Vec<Vec<T>>,
     caches: Vec<ResBlockCache<T>>,
-    mean_n: Vec<T>,
+    xhat_n: Vec<T>,
     rstd_n: Vec<T>,
     r_n: Vec<T>,
     img: Vec<T>,
@@ -219,7 +219,7 @@ impl<T: Scalar> DecoderWorkspace<T> {
             v: vec![],
             xs: vec![],
             caches: vec![],
-            mean_n: vec![],
+            xhat_n: vec![],
             rstd_n: vec![],
             r_n: vec![],
             img: vec![],
@@ -424,7 +424,7 @@ impl<T: Scalar> Decoder<T> {
                 &ws.xs[b][..w0 * p],
                 p,
                 rn,
-                sized(&mut ws.mean_n, p),
+                sized(&mut ws.xhat_n, w0 * p),
                 sized(&mut ws.rstd_n, p),
                 true,
                 par,
@@ -520,8 +520,7 @@ impl<T: Scalar> Decoder<T> {
         self.norm.backward_fused(
             &ws.g_rn[..w0 * p],
             Some(&ws.r_n[..w0 * p]),
-            &ws.xs[b][..w0 * p],
-            &ws.mean_n[..p],
+            &ws.xhat_n[..w0 * p],
             &ws.rstd_n[..p],
             p,
             gx,
@@ -536,7 +535,6 @@ impl<T: Scalar> Decoder<T> {
             let dout = &hi[0][..blk.cout * n * 4 * s * s];
             let dx = sized(&mut lo[j], blk.cin * n * s * s);
             blk.backward(
-                &ws.xs[j][..blk.cin * n * s * s],
                 dout,
                 dx,
                 &mut ws.caches[j],
@@ -626,7 +624,7 @@ pub struct EncoderWorkspace<T = f32> {
     x_in: Vec<T>,
     xs: Vec<Vec<T>>,
     caches: Vec<ResBlockCache<T>>,
-    mean_n: Vec<T>,
+    xhat_n: Vec<T>,
     rstd_n: Vec<T>,
     r_n: Vec<T>,
     pooled: Vec<T>,
@@ -653,7 +651,7 @@ impl<T: Scalar> EncoderWorkspace<T> {
             x_in: vec![],
             xs: vec![],
             caches: vec![],
-            mean_n: vec![],
+            xhat_n: vec![],
             rstd_n: vec![],
             r_n: vec![],
             pooled: vec![],
@@ -834,7 +832,7 @@ impl<T: Scalar> Encoder<T> {
                 &ws.xs[b][..wb * p],
                 p,
                 rn,
-                sized(&mut ws.mean_n, p),
+                sized(&mut ws.xhat_n, wb * p),
                 sized(&mut ws.rstd_n, p),
                 true,
                 par,
@@ -961,8 +959,7 @@ impl<T: Scalar> Encoder<T> {
         self.norm.backward_fused(
             &ws.g_rn[..wb * p],
             Some(&ws.r_n[..wb * p]),
-            &ws.xs[b][..wb * p],
-            &ws.mean_n[..p],
+            &ws.xhat_n[..wb * p],
             &ws.rstd_n[..p],
             p,
             gx,
@@ -978,7 +975,6 @@ impl<T: Scalar> Encoder<T> {
             let dout = &hi[0][..blk.cout * n * side * side];
             let dx = sized(&mut lo[i], blk.cin * n * sin * sin);
             blk.backward(
-                &ws.xs[i][..blk.cin * n * sin * sin],
                 dout,
                 dx,
                 &mut ws.caches[i],

@@ -340,17 +340,16 @@ fn fd_layer_norm() {
         let x = randv(rng, c * p, 1.5);
         let g = randv(rng, c * p, 1.0);
         let fwd = |m: &LayerNorm<f64>, x: &[f64]| {
-            let (mut y, mut mean, mut r) = (vec![0.0; c * p], vec![0.0; p], vec![0.0; p]);
-            m.forward(x, p, &mut y, &mut mean, &mut r).unwrap();
-            (y, mean, r)
+            let (mut y, mut xh, mut r) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
+            m.forward(x, p, &mut y, &mut xh, &mut r).unwrap();
+            (y, xh, r)
         };
         let loss = |m: &LayerNorm<f64>, x: &[f64]| dot(&fwd(m, x).0, &g);
-        let (_, mean, r) = fwd(&m, &x);
+        let (_, xh, r) = fwd(&m, &x);
         let mut dx = vec![0.0; c * p];
         m.backward_input(
             &g,
-            &x,
-            &mean,
+            &xh,
             &r,
             p,
             &mut dx,
@@ -359,7 +358,7 @@ fn fd_layer_norm() {
         )
         .unwrap();
         let mut gm = zeros_like(&m);
-        m.backward_params(&g, &x, &mean, &r, p, &mut gm).unwrap();
+        m.backward_params(&g, &xh, p, &mut gm).unwrap();
         check(&m, &x, rng, &loss, &(dx, Some(gm)))
     });
 }
@@ -379,8 +378,8 @@ fn fused_norm_parameter_gradients_equal_the_plain_sums_over_many_pixel_blocks() 
         m.randomize(&mut rng);
         let x = randv(&mut rng, c * p, 1.5);
         let g = randv(&mut rng, c * p, 1.0);
-        let (mut y, mut mean, mut r) = (vec![0.0; c * p], vec![0.0; p], vec![0.0; p]);
-        m.forward_fused(&x, p, &mut y, &mut mean, &mut r, true, Par::Seq)
+        let (mut y, mut xh, mut r) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
+        m.forward_fused(&x, p, &mut y, &mut xh, &mut r, true, Par::Seq)
             .unwrap();
         for relu in [false, true] {
             let masked: Vec<f64> = g
@@ -390,8 +389,7 @@ fn fused_norm_parameter_gradients_equal_the_plain_sums_over_many_pixel_blocks() 
                 .collect();
             let mut plain = LayerNorm::<f64>::new(c);
             plain.gamma.fill(0.0);
-            m.backward_params(&masked, &x, &mean, &r, p, &mut plain)
-                .unwrap();
+            m.backward_params(&masked, &xh, p, &mut plain).unwrap();
             let mut results = Vec::new();
             for par in [Par::Seq, Par::rayon(2)] {
                 let mut fused = LayerNorm::<f64>::new(c);
@@ -400,8 +398,7 @@ fn fused_norm_parameter_gradients_equal_the_plain_sums_over_many_pixel_blocks() 
                 m.backward_fused(
                     &g,
                     relu.then_some(&y[..]),
-                    &x,
-                    &mean,
+                    &xh,
                     &r,
                     p,
                     &mut dx,
@@ -453,32 +450,32 @@ fn fd_layer_norm_pair() {
         let (g1, g2) = (randv(rng, c * p, 1.0), randv(rng, c * p, 1.0));
         let fwd = |m: &LnPair, x: &[f64]| {
             let (mut y1, mut y2) = (vec![0.0; c * p], vec![0.0; c * p]);
-            let (mut mean, mut r) = (vec![0.0; p], vec![0.0; p]);
+            let (mut xh, mut r) = (vec![0.0; c * p], vec![0.0; p]);
             m.0.forward_fused_pair(
                 &m.1,
                 x,
                 p,
                 &mut y1,
                 &mut y2,
-                &mut mean,
+                &mut xh,
                 &mut r,
                 true,
                 Par::Seq,
             )
             .unwrap();
-            (y1, y2, mean, r)
+            (y1, y2, xh, r)
         };
         let loss = |m: &LnPair, x: &[f64]| {
             let (y1, y2, _, _) = fwd(m, x);
             dot(&y1, &g1) + dot(&y2, &g2)
         };
-        let (y1, y2, mean, r) = fwd(&m, &x);
+        let (y1, y2, xh, r) = fwd(&m, &x);
         // the pair is the two single norms
         for (norm, y) in [(&m.0, &y1), (&m.1, &y2)] {
-            let (mut ys, mut ms, mut rs) = (vec![0.0; c * p], vec![0.0; p], vec![0.0; p]);
-            norm.forward_fused(&x, p, &mut ys, &mut ms, &mut rs, true, Par::Seq)
+            let (mut ys, mut xs, mut rs) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
+            norm.forward_fused(&x, p, &mut ys, &mut xs, &mut rs, true, Par::Seq)
                 .unwrap();
-            assert_eq!((&ys, &ms, &rs), (y, &mean, &r));
+            assert_eq!((&ys, &xs, &rs), (y, &xh, &r));
         }
         let mut dx = vec![0.0; c * p];
         let mut gm = zeros_like(&m);
@@ -490,8 +487,7 @@ fn fd_layer_norm_pair() {
                 Some(&y1),
                 &g2,
                 Some(&y2),
-                &x,
-                &mean,
+                &xh,
                 &r,
                 p,
                 &mut dx,
@@ -561,11 +557,11 @@ fn fd_res_blocks() {
                 .unwrap();
             let mut dx = vec![0.0; x.len()];
             let mut gm = zeros_like(&m);
-            m.backward(&x, &g, &mut dx, &mut cache, Some(&mut gm), Par::Seq)
+            m.backward(&g, &mut dx, &mut cache, Some(&mut gm), Par::Seq)
                 .unwrap();
             // the VJP-only path must give the same input gradient
             let mut dx2 = vec![0.0; x.len()];
-            m.backward(&x, &g, &mut dx2, &mut cache, None, Par::Seq)
+            m.backward(&g, &mut dx2, &mut cache, None, Par::Seq)
                 .unwrap();
             assert_eq!(dx, dx2);
             check(&m, &x, rng, &loss, &(dx, Some(gm)))
