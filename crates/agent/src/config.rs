@@ -59,9 +59,8 @@ pub struct AgentConfig {
     /// free, the agent explains a vanished exogenous cue by pushing them
     /// there (z3 to about 1.3) instead of lowering the presence belief `z2`,
     /// and the endogenous validity effect is lost
-    /// (docs/findings-not-held.md). MODEL.md names only `z0..z2`; the
-    /// reference's decoder, trained with the free latents under a unit prior,
-    /// gave them little to explain with.
+    /// (docs/findings-not-held.md). MODEL.md gives `z3..z7` no role in the
+    /// task (the intention's targets for them are `h = z`).
     pub free_latent_limit: f64,
 }
 

@@ -24,7 +24,7 @@ fn main() -> aif_decoder::Result<()> {
     let paper = Architecture::paper();
     let arch = Architecture::new(
         paper.widths.iter().map(|w| (w / div).max(1)).collect(),
-        (paper.hidden / div).max(1),
+        paper.hidden, // the shipped quarter model keeps the hidden width 64
         paper.latent,
     )?;
     let vae = Vae::<f32>::random(&arch, &mut Rng::new(0))?;
