@@ -1,7 +1,7 @@
 //! The visual generative model as a sensory channel: anything that decodes
 //! a latent into an image and back-propagates through it.
 
-use aif_decoder::{Decoder, DecoderWorkspace, Encoder, EncoderWorkspace, Par};
+use aif_decoder::{ChunkedDecoderWorkspace, Decoder, Encoder, EncoderWorkspace, Par};
 use aif_filtering::{ComponentError, ComponentResult, SensoryChannel};
 use rayon::prelude::*;
 use std::ops::Range;
@@ -102,16 +102,32 @@ pub trait LatentEncoder: Send {
 /// The VAE decoder of `aif-decoder` with its reusable workspace.
 pub struct NeuralDecoder {
     decoder: Decoder<f32>,
-    ws: DecoderWorkspace<f32>,
+    ws: ChunkedDecoderWorkspace<f32>,
 }
 
 impl NeuralDecoder {
-    /// Wraps a decoder; `par` is the parallelism of its GEMMs.
+    /// Wraps a decoder; `par` is the parallelism of its GEMMs. The batch
+    /// runs in whole-network chunks of
+    /// [`aif_decoder::chunked::DEFAULT_CHUNK`] samples, one chunk
+    /// per core (the same bits as one pass over the batch, faster).
     pub fn new(decoder: Decoder<f32>, par: Par) -> Self {
         Self {
             decoder,
-            ws: DecoderWorkspace::new(par),
+            ws: ChunkedDecoderWorkspace::with_default_chunk(par),
         }
+    }
+
+    /// [`NeuralDecoder::new`] with chunks of at most `chunk` samples
+    /// (an error for 0).
+    pub fn with_chunk(
+        decoder: Decoder<f32>,
+        par: Par,
+        chunk: usize,
+    ) -> Result<Self, ComponentError> {
+        Ok(Self {
+            decoder,
+            ws: ChunkedDecoderWorkspace::new(par, chunk)?,
+        })
     }
 }
 
@@ -123,10 +139,12 @@ impl LatentDecoder for NeuralDecoder {
         self.decoder.arch.image_len()
     }
     fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
-        Ok(self.decoder.forward(z, batch, &mut self.ws, out)?)
+        Ok(self.decoder.forward_chunked(z, batch, &mut self.ws, out)?)
     }
     fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
-        Ok(self.decoder.vjp_input(&mut self.ws, upstream, out_z)?)
+        Ok(self
+            .decoder
+            .vjp_input_chunked(&mut self.ws, upstream, out_z)?)
     }
 }
 

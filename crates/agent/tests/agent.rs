@@ -132,6 +132,60 @@ fn batch_equals_single_agents() {
     }
 }
 
+/// The same with a (small, random) neural decoder, plain and in chunks of 2:
+/// the decoder gives a sample the same bits whatever batch it is in, so a
+/// trial's numbers do not depend on which other trials run beside it (the
+/// lockstep runner's batch shrinks as trials end, down to 1).
+#[test]
+fn batch_equals_single_agents_with_a_neural_decoder() {
+    use aif_decoder::rng::Rng;
+    use aif_decoder::{Architecture, Vae};
+    let arch = Architecture::new(vec![4, 4, 8, 8, 16], 16, 8).unwrap();
+    let vae = Vae::<f32>::random(&arch, &mut Rng::new(2)).unwrap();
+    let agent = |chunk: usize| {
+        let decoder =
+            NeuralDecoder::with_chunk(vae.decoder.clone(), aif_decoder::Par::rayon(2), chunk)
+                .unwrap();
+        Agent::new(
+            AgentConfig::default(),
+            Box::new(decoder),
+            Box::new(CentroidEncoder),
+        )
+        .unwrap()
+    };
+    let images: Vec<Vec<f32>> = [(0.3, -0.2), (-0.5, 0.1), (0.0, 0.6)]
+        .iter()
+        .map(|&(u, v)| blob_image(u, v, 2.0))
+        .collect();
+    let modes = [ActionMode::None, ActionMode::BottomUp, ActionMode::TopDown];
+    for chunk in [32, 2] {
+        let mut batch = agent(chunk);
+        batch.init(&frames(&images, [0.1, 0.1, 1.0])).unwrap();
+        for _ in 0..10 {
+            batch
+                .step(&frames(&images, [0.1, 0.1, 1.0]), &modes)
+                .unwrap();
+        }
+        for (k, image) in images.iter().enumerate() {
+            let mut single = agent(1);
+            let one = std::slice::from_ref(image);
+            single.init(&frames(one, [0.1, 0.1, 1.0])).unwrap();
+            for _ in 0..10 {
+                single
+                    .step(&frames(one, [0.1, 0.1, 1.0]), &modes[k..k + 1])
+                    .unwrap();
+            }
+            assert_eq!(
+                single.beliefs().sample(0),
+                batch.beliefs().sample(k),
+                "agent {k}, chunks of {chunk}"
+            );
+            assert_eq!(single.actions()[0], batch.actions()[k]);
+        }
+    }
+    assert!(NeuralDecoder::with_chunk(vae.decoder.clone(), aif_decoder::Par::Seq, 0).is_err());
+}
+
 /// Initialisation follows MODEL.md section 2 and A is clipped after a step.
 #[test]
 fn init_sets_the_layout_and_amplitude_is_clipped() {

@@ -1,8 +1,9 @@
 //! Profiling aid: repeated paper-size decoder forward + VJP at one batch size.
-//! `cargo run --release -p aif-decoder --example profile_decoder -- [batch] [reps] [threads] [width divisor]`
-//! (divisor 4: the quarter-width fast-mode decoder).
+//! `cargo run --release -p aif-decoder --example profile_decoder -- [batch] [reps] [threads] [width divisor] [chunk]`
+//! (divisor 4: the quarter-width fast-mode decoder; chunk > 0: whole-network
+//! chunks of that many samples, `Decoder::forward_chunked`, as the agent runs).
 use aif_decoder::rng::Rng;
-use aif_decoder::{Architecture, DecoderWorkspace, Par, Vae};
+use aif_decoder::{Architecture, ChunkedDecoderWorkspace, DecoderWorkspace, Par, Vae};
 use std::time::Instant;
 
 fn main() -> aif_decoder::Result<()> {
@@ -39,13 +40,23 @@ fn main() -> aif_decoder::Result<()> {
         vec![0.0f32; batch * arch.image_len()],
         vec![0.0f32; batch * arch.latent],
     );
+    let chunk = *args.get(4).unwrap_or(&0);
     let mut ws = DecoderWorkspace::new(par);
+    let mut cws = ChunkedDecoderWorkspace::new(par, chunk.max(1))?;
     let (mut tf, mut tv) = (0.0, 0.0);
     for r in 0..=reps {
         let t0 = Instant::now();
-        vae.decoder.forward(&z, batch, &mut ws, &mut out)?;
+        if chunk > 0 {
+            vae.decoder.forward_chunked(&z, batch, &mut cws, &mut out)?;
+        } else {
+            vae.decoder.forward(&z, batch, &mut ws, &mut out)?;
+        }
         let t1 = Instant::now();
-        vae.decoder.vjp_input(&mut ws, &g, &mut gz)?;
+        if chunk > 0 {
+            vae.decoder.vjp_input_chunked(&mut cws, &g, &mut gz)?;
+        } else {
+            vae.decoder.vjp_input(&mut ws, &g, &mut gz)?;
+        }
         if r > 0 {
             tf += (t1 - t0).as_secs_f64();
             tv += t1.elapsed().as_secs_f64();

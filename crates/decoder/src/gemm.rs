@@ -68,21 +68,50 @@ pub(crate) fn gemm<T: Scalar>(
         "gemm destination of {} elements cannot hold {m} x {n} with row stride {dst_rs}",
         dst.len()
     );
-    if k > 0 && n <= SKINNY_N && m >= 2 * n {
+    if k > 0 && n <= SKINNY_N && (m >= 2 * n || n == 1) {
         // Few columns (batch 1, 2x2 images): a row-major destination makes
         // faer run its micro-kernel across the short dimension. Compute into
         // a column-major scratch instead and copy.
-        let (a, b) = (view(lhs, m, k), view(rhs, k, n));
-        T::with_scratch(m * n, |tmp| {
-            let t = MatMut::from_column_major_slice_mut(tmp, m, n);
-            matmul(
-                t,
-                Accum::Replace,
-                a,
-                b,
-                T::ONE,
-                serial_if_small(m, n, k, par),
-            );
+        //
+        // A single column is computed as two equal columns: faer takes a
+        // matrix-vector path for one column whose sums come out in another
+        // order, so a sample decoded alone would differ in the last bits from
+        // the same sample decoded in a batch. With two columns every batch
+        // size goes through the same micro-kernel (`batch_size_never_changes
+        // _a_sample's_bits` in tests/api.rs).
+        let cols = n.max(2);
+        let rhs_len = if n == 1 { 2 * k } else { 0 };
+        T::with_scratch(m * cols + rhs_len, |scratch| {
+            let (tmp, rhs_copy) = scratch.split_at_mut(m * cols);
+            let a = view(lhs, m, k);
+            let t = MatMut::from_column_major_slice_mut(tmp, m, cols);
+            if n == 1 {
+                let column = view(rhs, k, 1);
+                for l in 0..k {
+                    let v = column[(l, 0)];
+                    rhs_copy[l] = v;
+                    rhs_copy[k + l] = v;
+                }
+                let b = MatRef::from_column_major_slice(rhs_copy, k, 2);
+                matmul(
+                    t,
+                    Accum::Replace,
+                    a,
+                    b,
+                    T::ONE,
+                    serial_if_small(m, 2, k, par),
+                );
+            } else {
+                let b = view(rhs, k, n);
+                matmul(
+                    t,
+                    Accum::Replace,
+                    a,
+                    b,
+                    T::ONE,
+                    serial_if_small(m, n, k, par),
+                );
+            }
             for i in 0..m {
                 let row = &mut dst[i * dst_rs..i * dst_rs + n];
                 for (j, dv) in row.iter_mut().enumerate() {

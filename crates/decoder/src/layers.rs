@@ -503,13 +503,14 @@ const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
 
 /// The 4x4/s2/p1 transposed conv forward runs by phases
 /// ([`ConvTranspose2d`]) on input rows of at least `PHASE_MIN_WIDTH`
-/// pixels and batches of at least `PHASE_MIN_PIXELS` input pixels
-/// (`n * h * w`). Measured (one thread, paper widths): by phases is ~30%
-/// faster at 16x16 inputs from batch 2 up, but slower on narrower rows
-/// (per-row overheads of the shifted copies) and at batch 1 (the weight
+/// pixels. Measured (one thread, paper widths): by phases is ~30% faster
+/// at 16x16 inputs from batch 2 up, but slower on narrower rows (per-row
+/// overheads of the shifted copies). The choice depends on the image
+/// geometry only, never on the batch size: the two paths sum in different
+/// orders, and a sample must get the same bits whatever batch it is
+/// decoded in (at batch 1 the phases cost a little more, for the weight
 /// permutation).
 const PHASE_MIN_WIDTH: usize = 16;
-const PHASE_MIN_PIXELS: usize = 512;
 
 /// `dst[j] = src[j + dx]` (0 where `j + dx` is outside `0..w`), `dx` in
 /// `-1..=1`, through a zero-padded copy so that both copies have the fixed
@@ -1448,7 +1449,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
         let hw = h * w;
         let fast = self.k == 4 && self.stride == 2 && self.pad == 1 && w <= MAX_ROW;
         let okk = self.cout * self.k * self.k;
-        if fast && w >= PHASE_MIN_WIDTH && n * hw >= PHASE_MIN_PIXELS {
+        if fast && w >= PHASE_MIN_WIDTH {
             self.forward_phases(x, n, h, w, y, cols, par);
             return Ok(());
         }

@@ -69,6 +69,7 @@
 pub mod arch;
 pub mod bench;
 pub mod block;
+pub mod chunked;
 pub mod error;
 mod gemm;
 pub mod import;
@@ -81,6 +82,7 @@ pub mod train;
 pub mod weights;
 
 pub use arch::Architecture;
+pub use chunked::ChunkedDecoderWorkspace;
 pub use error::{Error, Result};
 pub use faer::Par;
 pub use nets::{Decoder, DecoderWorkspace, Encoder, EncoderWorkspace, Vae};

@@ -3,7 +3,9 @@
 //! workspace is warm (checked with a counting global allocator).
 
 use aif_decoder::rng::Rng;
-use aif_decoder::{Architecture, DecoderWorkspace, EncoderWorkspace, Error, Par, Vae};
+use aif_decoder::{
+    Architecture, ChunkedDecoderWorkspace, DecoderWorkspace, EncoderWorkspace, Error, Par, Vae,
+};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
@@ -170,4 +172,128 @@ fn batch_sizes_and_parallelism_agree() {
             .unwrap();
         assert!(close(&out, &o_seq[..b * arch.image_len()]));
     }
+}
+
+/// Forward output and input VJP of every sample, decoded in batches of
+/// `b` (the last one shorter) with `par`, plain or chunked.
+fn decode_in_batches(
+    vae: &Vae<f32>,
+    z: &[f32],
+    g: &[f32],
+    b: usize,
+    par: Par,
+    chunk: Option<usize>,
+) -> (Vec<f32>, Vec<f32>) {
+    let arch = &vae.decoder.arch;
+    let (il, l) = (arch.image_len(), arch.latent);
+    let (mut out, mut gz) = (vec![0.0f32; g.len()], vec![0.0f32; z.len()]);
+    let mut plain = DecoderWorkspace::new(par);
+    let mut chunked = ChunkedDecoderWorkspace::new(par, chunk.unwrap_or(1)).unwrap();
+    for (((zs, gs), os), gzs) in z
+        .chunks(b * l)
+        .zip(g.chunks(b * il))
+        .zip(out.chunks_mut(b * il))
+        .zip(gz.chunks_mut(b * l))
+    {
+        let n = zs.len() / l;
+        if chunk.is_some() {
+            vae.decoder
+                .forward_chunked(zs, n, &mut chunked, os)
+                .unwrap();
+            vae.decoder
+                .vjp_input_chunked(&mut chunked, gs, gzs)
+                .unwrap();
+        } else {
+            vae.decoder.forward(zs, n, &mut plain, os).unwrap();
+            vae.decoder.vjp_input(&mut plain, gs, gzs).unwrap();
+        }
+    }
+    (out, gz)
+}
+
+/// The lockstep runner decodes a trial in batches whose size changes as
+/// other trials end; a trial's numbers must not depend on that. So a
+/// sample's output and VJP must be the same bits whatever the batch size
+/// (1 included: a single column once took faer's matrix-vector path, and the
+/// transposed convolution once switched algorithm by batch size), the thread
+/// count and the chunking. Five widths, so that the last block's transposed
+/// convolution sees 16-pixel rows (the by-phases path).
+#[test]
+fn batch_size_never_changes_a_samples_bits() {
+    let arch = Architecture::new(vec![4, 4, 8, 8, 16], 16, 8).unwrap();
+    let vae = Vae::<f32>::random(&arch, &mut Rng::new(5)).unwrap();
+    let mut rng = Rng::new(11);
+    let n = 9;
+    let z: Vec<f32> = (0..n * arch.latent).map(|_| rng.normal() as f32).collect();
+    let g: Vec<f32> = (0..n * arch.image_len())
+        .map(|_| rng.normal() as f32)
+        .collect();
+    // number of elements whose bits differ (0 asserted; a count, not the vectors, on failure)
+    let differing = |a: &[f32], b: &[f32]| {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .filter(|(x, y)| x.to_bits() != y.to_bits())
+            .count()
+    };
+    let (o_ref, g_ref) = decode_in_batches(&vae, &z, &g, n, Par::Seq, None);
+    let runs = [
+        (1, Par::Seq, None),
+        (2, Par::Seq, None),
+        (4, Par::rayon(2), None),
+        (1, Par::rayon(2), None),
+        (n, Par::rayon(2), None),
+        (n, Par::rayon(2), Some(2)),
+        (n, Par::rayon(2), Some(4)),
+        (n, Par::Seq, Some(3)),
+        (5, Par::rayon(2), Some(32)),
+        (1, Par::rayon(2), Some(1)),
+    ];
+    for (b, par, chunk) in runs {
+        let (o, gz) = decode_in_batches(&vae, &z, &g, b, par, chunk);
+        let what = format!("batches of {b}, {par:?}, chunks {chunk:?}");
+        assert_eq!(differing(&o, &o_ref), 0, "output bits differ, {what}");
+        assert_eq!(differing(&gz, &g_ref), 0, "VJP bits differ, {what}");
+    }
+}
+
+#[test]
+fn chunked_workspace_errors() {
+    let (vae, arch) = setup();
+    assert!(matches!(
+        ChunkedDecoderWorkspace::<f32>::new(Par::Seq, 0),
+        Err(Error::Config(_))
+    ));
+    let mut ws = ChunkedDecoderWorkspace::new(Par::rayon(2), 2).unwrap();
+    let mut gz = vec![0.0f32; 3 * arch.latent];
+    let g = vec![0.0f32; 3 * arch.image_len()];
+    // VJP before any forward
+    assert!(vae.decoder.vjp_input_chunked(&mut ws, &g, &mut gz).is_err());
+    let z = vec![0.0f32; 3 * arch.latent];
+    let mut out = vec![0.0f32; 3 * arch.image_len()];
+    assert!(vae
+        .decoder
+        .forward_chunked(&z, 0, &mut ws, &mut out)
+        .is_err());
+    assert!(vae
+        .decoder
+        .forward_chunked(&z[1..], 3, &mut ws, &mut out)
+        .is_err());
+    assert!(vae
+        .decoder
+        .forward_chunked(&z, 3, &mut ws, &mut out[1..])
+        .is_err());
+    vae.decoder
+        .forward_chunked(&z, 3, &mut ws, &mut out)
+        .unwrap();
+    assert_eq!(ws.batch(), 3);
+    assert!(vae
+        .decoder
+        .vjp_input_chunked(&mut ws, &g[1..], &mut gz)
+        .is_err());
+    assert!(vae
+        .decoder
+        .vjp_input_chunked(&mut ws, &g, &mut gz[1..])
+        .is_err());
+    vae.decoder.vjp_input_chunked(&mut ws, &g, &mut gz).unwrap();
 }

@@ -1,0 +1,199 @@
+//! Whole-network chunking of a decoder batch: the batch is cut into chunks
+//! of at most [`ChunkedDecoderWorkspace::chunk`] samples, and each chunk
+//! goes through the entire decoder (forward, later its input VJP) on one
+//! core, with a workspace of its own.
+//!
+//! Why: layer by layer, a large batch streams every activation through the
+//! shared cache once per layer and synchronises the cores at every layer.
+//! A chunk of a few dozen samples keeps its activations in its core's
+//! cache from one layer to the next and needs no synchronisation at all;
+//! the GEMMs are still batched (a chunk's columns are `samples x pixels`).
+//!
+//! Results: a sample's output and VJP do not depend on the chunk size, the
+//! batch it is in or the thread count (the layers never choose a code path
+//! by batch size; `tests/api.rs` checks the bits), so chunking changes the
+//! speed and nothing else.
+
+use crate::nets::{Decoder, DecoderWorkspace};
+use crate::par::threads;
+use crate::{Error, Result, Scalar};
+use faer::Par;
+
+/// Default samples per chunk. Measured on the project machine (one thread,
+/// `examples/profile_decoder`, forward + VJP per sample): the paper decoder
+/// is fastest at 16-32 samples (1.95 ms at 32 against 2.12 at 4 and 2.04 at
+/// 64), the quarter-width one at 32 (0.29 ms against 0.35 at 4 and 0.40 at 64).
+pub const DEFAULT_CHUNK: usize = 32;
+
+/// Workspaces of a chunked decoder pass (see the module docs).
+#[derive(Debug)]
+pub struct ChunkedDecoderWorkspace<T = f32> {
+    par: Par,
+    chunk: usize,
+    parts: Vec<DecoderWorkspace<T>>,
+    /// Layout of the last forward: batch size and samples per chunk.
+    layout: Option<(usize, usize)>,
+}
+
+impl<T: Scalar> ChunkedDecoderWorkspace<T> {
+    /// Chunks of at most `chunk` samples, shared out between the threads of
+    /// `par` (one thread: the chunks run in order; a single chunk uses all
+    /// of `par` inside its GEMMs). `chunk` must be at least 1.
+    pub fn new(par: Par, chunk: usize) -> Result<Self> {
+        if chunk == 0 {
+            return Err(Error::Config(
+                "chunked decoder: chunk size must be at least 1 sample".into(),
+            ));
+        }
+        Ok(ChunkedDecoderWorkspace {
+            par,
+            chunk,
+            parts: Vec::new(),
+            layout: None,
+        })
+    }
+
+    /// Chunks of at most [`DEFAULT_CHUNK`] samples.
+    pub fn with_default_chunk(par: Par) -> Self {
+        ChunkedDecoderWorkspace {
+            par,
+            chunk: DEFAULT_CHUNK,
+            parts: Vec::new(),
+            layout: None,
+        }
+    }
+
+    /// Most samples per chunk.
+    pub fn chunk(&self) -> usize {
+        self.chunk
+    }
+
+    /// Parallelism.
+    pub fn par(&self) -> Par {
+        self.par
+    }
+
+    /// Batch size of the last forward pass (0 before the first).
+    pub fn batch(&self) -> usize {
+        self.layout.map_or(0, |(n, _)| n)
+    }
+
+    /// Samples per chunk for a batch of `n`: at most `chunk`, and as many
+    /// chunks as keep every thread equally busy (a multiple of the thread
+    /// count where there are enough samples).
+    fn chunk_for(&self, n: usize) -> usize {
+        let t = threads(self.par).max(1);
+        let rounds = n.div_ceil(t * self.chunk).max(1);
+        n.div_ceil(t * rounds).clamp(1, self.chunk)
+    }
+}
+
+impl<T: Scalar> Decoder<T> {
+    /// [`Decoder::forward`] in whole-network chunks (module docs): the same
+    /// output bits, in less time at large batches.
+    pub fn forward_chunked(
+        &self,
+        z: &[T],
+        batch: usize,
+        ws: &mut ChunkedDecoderWorkspace<T>,
+        out: &mut [T],
+    ) -> Result<()> {
+        let a = &self.arch;
+        if batch == 0 {
+            return Err(Error::Config("decoder forward: batch size 0".into()));
+        }
+        crate::error::check_len(
+            "decoder input z (batch x latent)",
+            batch * a.latent,
+            z.len(),
+        )?;
+        crate::error::check_len(
+            "decoder output image (batch x 3 x S x S)",
+            batch * a.image_len(),
+            out.len(),
+        )?;
+        ws.layout = None;
+        let c = ws.chunk_for(batch);
+        let chunks = batch.div_ceil(c);
+        let inner = inner_par(ws.par, chunks);
+        if ws.parts.len() < chunks {
+            ws.parts
+                .resize_with(chunks, || DecoderWorkspace::new(inner));
+        }
+        let (il, l) = (a.image_len(), a.latent);
+        let parts = &mut ws.parts[..chunks];
+        for p in parts.iter_mut() {
+            p.set_par(inner);
+        }
+        let run = |(p, (zc, oc)): (&mut DecoderWorkspace<T>, (&[T], &mut [T]))| {
+            self.forward(zc, zc.len() / l, p, oc)
+        };
+        if chunks == 1 || threads(ws.par) <= 1 {
+            parts
+                .iter_mut()
+                .zip(z.chunks(c * l).zip(out.chunks_mut(c * il)))
+                .try_for_each(run)?;
+        } else {
+            use rayon::prelude::*;
+            parts
+                .par_iter_mut()
+                .zip(z.par_chunks(c * l).zip(out.par_chunks_mut(c * il)))
+                .with_max_len(1)
+                .try_for_each(run)?;
+        }
+        ws.layout = Some((batch, c));
+        Ok(())
+    }
+
+    /// [`Decoder::vjp_input`] at the latents of the last
+    /// [`Decoder::forward_chunked`] on `ws`.
+    pub fn vjp_input_chunked(
+        &self,
+        ws: &mut ChunkedDecoderWorkspace<T>,
+        upstream: &[T],
+        out_z: &mut [T],
+    ) -> Result<()> {
+        let a = &self.arch;
+        let (batch, c) = ws.layout.ok_or_else(|| {
+            Error::Config("decoder VJP called before a forward pass on this workspace".into())
+        })?;
+        crate::error::check_len(
+            "decoder VJP upstream (batch x 3 x S x S)",
+            batch * a.image_len(),
+            upstream.len(),
+        )?;
+        crate::error::check_len(
+            "decoder VJP output (batch x latent)",
+            batch * a.latent,
+            out_z.len(),
+        )?;
+        let chunks = batch.div_ceil(c);
+        let (il, l) = (a.image_len(), a.latent);
+        let parts = &mut ws.parts[..chunks];
+        let run =
+            |(p, (gc, oz)): (&mut DecoderWorkspace<T>, (&[T], &mut [T]))| self.vjp_input(p, gc, oz);
+        if chunks == 1 || threads(ws.par) <= 1 {
+            parts
+                .iter_mut()
+                .zip(upstream.chunks(c * il).zip(out_z.chunks_mut(c * l)))
+                .try_for_each(run)
+        } else {
+            use rayon::prelude::*;
+            parts
+                .par_iter_mut()
+                .zip(upstream.par_chunks(c * il).zip(out_z.par_chunks_mut(c * l)))
+                .with_max_len(1)
+                .try_for_each(run)
+        }
+    }
+}
+
+/// Parallelism inside one chunk: all of `par` when there is one chunk,
+/// else one thread per chunk.
+fn inner_par(par: Par, chunks: usize) -> Par {
+    if chunks == 1 {
+        par
+    } else {
+        Par::Seq
+    }
+}
