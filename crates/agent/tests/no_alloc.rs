@@ -1,5 +1,6 @@
-//! The per-step path allocates nothing after warm-up (stand-in decoder,
-//! sequential and parallel), counted by a global allocator on the threads
+//! The per-step path allocates nothing after warm-up (stand-in decoder and
+//! a small neural decoder run in whole-network chunks; sequential and
+//! parallel), counted by a global allocator on the threads
 //! that step the agent (the rayon pool's workers). Allocations elsewhere
 //! (the test harness's own threads: seen, 2-6 in a window, when the machine
 //! was loaded) are not the agent's and are not counted.
@@ -9,8 +10,11 @@
 //! regions (rayon internals, independent of the batch size).
 
 use aif_agent::{
-    ActionMode, Agent, AgentConfig, CentroidEncoder, Par, SenseFrame, SoftSphereDecoder,
+    ActionMode, Agent, AgentConfig, CentroidEncoder, LatentDecoder, NeuralDecoder, Par, SenseFrame,
+    SoftSphereDecoder,
 };
+use aif_decoder::rng::Rng;
+use aif_decoder::{Architecture, Vae};
 use aif_filtering::Convention;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -90,7 +94,13 @@ fn steps_allocate_nothing_after_warm_up() {
     // Every worker counts (the agent's parallel work runs there, and the
     // sequential steps run inside `install`, on a worker too).
     pool.broadcast(|_| COUNTED.with(|c| c.set(true)));
-    for convention in [Convention::Reference, Convention::Exact] {
+    let arch = Architecture::new(vec![4, 4, 8, 8, 16], 16, 8).unwrap();
+    let vae = Vae::<f32>::random(&arch, &mut Rng::new(4)).unwrap();
+    for (convention, neural) in [
+        (Convention::Reference, false),
+        (Convention::Exact, false),
+        (Convention::Reference, true),
+    ] {
         for par in [
             Par::Seq,
             Par::Rayon(std::num::NonZeroUsize::new(2).unwrap()),
@@ -99,13 +109,20 @@ fn steps_allocate_nothing_after_warm_up() {
                 convention,
                 ..AgentConfig::default()
             };
-            let mut agent = Agent::new(
-                config,
-                Box::new(SoftSphereDecoder::new(0.2, 4.0)),
-                Box::new(CentroidEncoder),
-            )
-            .unwrap()
-            .with_par(par);
+            let decoder: Box<dyn LatentDecoder> = if neural {
+                // chunks of 3: 8 agents make several chunks, shared out
+                // between the pool's threads in the parallel case
+                let dec_par = match par {
+                    Par::Seq => aif_decoder::Par::Seq,
+                    Par::Rayon(n) => aif_decoder::Par::Rayon(n),
+                };
+                Box::new(NeuralDecoder::with_chunk(vae.decoder.clone(), dec_par, 3).unwrap())
+            } else {
+                Box::new(SoftSphereDecoder::new(0.2, 4.0))
+            };
+            let mut agent = Agent::new(config, decoder, Box::new(CentroidEncoder))
+                .unwrap()
+                .with_par(par);
             let n = pool.install(|| {
                 agent.init(&frames).unwrap();
                 for _ in 0..3 {
@@ -119,7 +136,10 @@ fn steps_allocate_nothing_after_warm_up() {
                 ON.store(false, Ordering::Relaxed);
                 COUNT.load(Ordering::Relaxed)
             });
-            assert_eq!(n, 0, "{convention}, {par:?}: {n} allocations in 20 steps");
+            assert_eq!(
+                n, 0,
+                "{convention}, {par:?}, neural decoder {neural}: {n} allocations in 20 steps"
+            );
         }
     }
 }

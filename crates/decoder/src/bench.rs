@@ -31,8 +31,9 @@
 //!   (~15% on the norm backward);
 //! * the 4x4 stride-2 transposed conv forward runs by output phases (four
 //!   GEMMs of depth `4 cin` into phase planes, interleaved with the bias)
-//!   on 16-pixel-wide inputs from batch 2 up (~1.3x there); on narrower
-//!   rows and at batch 1 the 16-tap GEMM plus gather stays faster, with
+//!   on 16-pixel-wide inputs (~1.3x there, from batch 2 up; at batch 1 too
+//!   since the choice may not depend on the batch size, see below); on
+//!   narrower rows the 16-tap GEMM plus gather stays faster, with
 //!   fixed-width row kernels for the gather (1.3-1.7x) and for the stride-2
 //!   im2col (1.2-1.3x at output widths up to 8);
 //! * training: the transposed conv's input and weight gradients share one
@@ -45,13 +46,27 @@
 //! * the workspace builds with `-C target-cpu=native` (`.cargo/config.toml`):
 //!   our own loops get AVX-512 instead of SSE2 (bit-identical results; 2-10%
 //!   on the decoder, ~25% on a whole probe reproduction with the agent's
-//!   per-pixel terms).
+//!   per-pixel terms);
+//! * whole-network chunks ([`crate::chunked`]): the agent's batch is cut
+//!   into chunks of 32 samples, each run through the entire decoder on one
+//!   core with its own workspace (no synchronisation between layers, a
+//!   chunk's activations stay in that core's cache). Whole-process A/B at
+//!   batch 512 (`examples/profile_decoder`, 5 pairs, wall median): quarter
+//!   width 0.83 of the one-pass time; paper width 1.32 against 1.51 ms per
+//!   sample, one run of each back to back (0.87).
+//!
+//! A sample's bits never depend on its batch: no layer chooses its
+//! algorithm by batch size, and a one-column GEMM (batch 1 in the linear
+//! layers) is computed as two equal columns, since faer's matrix-vector
+//! path sums in another order. So the lockstep runner, whose batch shrinks
+//! as trials end, gives a trial the same numbers whatever runs beside it.
 //!
 //! Tried and dropped: `#[target_feature]` on the norm loops alone (no
 //! measurable gain), a
 //! hand-written few-column GEMM for batch 1 (slower than faer), the phase
 //! forward below 16-pixel rows (slower: per-row overheads).
 
+use crate::chunked::{ChunkedDecoderWorkspace, DEFAULT_CHUNK};
 use crate::nets::{DecoderWorkspace, Vae};
 use crate::rng::Rng;
 use crate::train::{TrainConfig, Trainer};
@@ -77,6 +92,9 @@ pub struct BenchConfig {
     pub reps: usize,
     /// Training steps timed (after one warm-up step).
     pub train_steps: usize,
+    /// Samples per chunk of the chunked large-batch run
+    /// ([`crate::chunked`], the path the agent uses).
+    pub chunk: usize,
     /// GEMM size for the reference figure.
     pub gemm_n: usize,
 }
@@ -91,6 +109,7 @@ impl Default for BenchConfig {
             min_seconds: 1.0,
             reps: 3,
             train_steps: 3,
+            chunk: DEFAULT_CHUNK,
             gemm_n: 2048,
         }
     }
@@ -113,6 +132,13 @@ pub struct BenchReport {
     pub bn_forward_ms: f64,
     /// Large batch: input VJP, ms per sample.
     pub bn_vjp_ms: f64,
+    /// Samples per chunk of the chunked run.
+    pub chunk: usize,
+    /// Large batch in whole-network chunks (one chunk per core, as the
+    /// agent runs it): forward, ms per sample.
+    pub bn_chunked_forward_ms: f64,
+    /// The same: input VJP, ms per sample.
+    pub bn_chunked_vjp_ms: f64,
     /// Large batch on one thread (`Par::Seq`): forward + VJP, ms per sample
     /// (shows how much the second thread adds, and is robust to a busy machine).
     pub bn_seq_total_ms: f64,
@@ -133,6 +159,14 @@ impl BenchReport {
     }
     fn gflops(&self, ms: f64) -> f64 {
         2.0 * 2.0 * self.macs_per_sample as f64 / (ms * 1e-3) / 1e9
+    }
+    /// Chunked large-batch forward + VJP, ms per sample.
+    pub fn bn_chunked_total_ms(&self) -> f64 {
+        self.bn_chunked_forward_ms + self.bn_chunked_vjp_ms
+    }
+    /// Chunked large-batch forward + VJP GFLOP/s (the figure the targets use).
+    pub fn bn_chunked_gflops(&self) -> f64 {
+        self.gflops(self.bn_chunked_total_ms())
     }
     /// Batch-1 forward + VJP GFLOP/s.
     pub fn b1_gflops(&self) -> f64 {
@@ -183,6 +217,17 @@ impl fmt::Display for BenchReport {
         )?;
         writeln!(
             f,
+            "  batch {} in chunks of {} (one per core): forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
+            self.batch,
+            self.chunk,
+            self.bn_chunked_forward_ms,
+            self.bn_chunked_vjp_ms,
+            self.bn_chunked_total_ms(),
+            self.bn_chunked_gflops(),
+            100.0 * self.bn_chunked_gflops() / g
+        )?;
+        writeln!(
+            f,
             "  batch {} on one thread: {:.3} ms/sample  ({:.1} GFLOP/s)",
             self.batch,
             self.bn_seq_total_ms,
@@ -197,9 +242,9 @@ impl fmt::Display for BenchReport {
         let (pt_bn, pt_b1, pt_train) = PYTORCH_REFERENCE;
         writeln!(
             f,
-            "  vs PyTorch (2 threads): batch {} x{:.2}, batch 1 x{:.2}, training x{:.2} (higher = faster)",
+            "  vs PyTorch (2 threads): batch {} (chunked) x{:.2}, batch 1 x{:.2}, training x{:.2} (higher = faster)",
             self.batch,
-            pt_bn / self.bn_total_ms(),
+            pt_bn / self.bn_chunked_total_ms(),
             pt_b1 / self.b1_total_ms(),
             self.train_images_per_s / pt_train
         )?;
@@ -207,10 +252,10 @@ impl fmt::Display for BenchReport {
         let mark = |ok: bool| if ok { "met" } else { "not met" };
         write!(
             f,
-            "  targets: batch {} >= {:.0}% of GEMM ({}), batch 1 <= {} ms ({}), training >= {} img/s ({})",
+            "  targets: batch {} (chunked) >= {:.0}% of GEMM ({}), batch 1 <= {} ms ({}), training >= {} img/s ({})",
             self.batch,
             100.0 * t_frac,
-            mark(self.bn_gflops() >= t_frac * g),
+            mark(self.bn_chunked_gflops() >= t_frac * g),
             t_b1,
             mark(self.b1_total_ms() <= t_b1),
             t_train,
@@ -230,11 +275,13 @@ fn time<F: FnMut() -> Result<()>>(min_seconds: f64, min_reps: usize, mut f: F) -
     Ok(start.elapsed().as_secs_f64() / reps as f64)
 }
 
-/// Times `batch`-sample forward and VJP; returns (forward s, VJP s) per call.
+/// Times `batch`-sample forward and VJP, in one pass or (with `chunk`) in
+/// whole-network chunks; returns (forward s, VJP s) per call.
 fn time_decoder(
     vae: &Vae<f32>,
     batch: usize,
     par: Par,
+    chunk: Option<usize>,
     min_seconds: f64,
     reps: usize,
 ) -> Result<(f64, f64)> {
@@ -246,8 +293,18 @@ fn time_decoder(
         .collect();
     let mut out = vec![0.0f32; batch * a.image_len()];
     let mut gz = vec![0.0f32; batch * a.latent];
-    let mut ws = DecoderWorkspace::new(par);
     let d = &vae.decoder;
+    if let Some(c) = chunk {
+        let mut ws = ChunkedDecoderWorkspace::new(par, c)?;
+        let tf = time(min_seconds, reps, || {
+            d.forward_chunked(&z, batch, &mut ws, &mut out)
+        })?;
+        let tv = time(min_seconds, reps, || {
+            d.vjp_input_chunked(&mut ws, &g, &mut gz)
+        })?;
+        return Ok((tf, tv));
+    }
+    let mut ws = DecoderWorkspace::new(par);
     let tf = time(min_seconds, reps, || {
         d.forward(&z, batch, &mut ws, &mut out)
     })?;
@@ -287,9 +344,17 @@ pub fn gemm_gflops(n: usize, par: Par, reps: usize) -> f64 {
 pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let a = &cfg.arch;
     let vae = Vae::<f32>::random(a, &mut Rng::new(0))?;
-    let (f1, v1) = time_decoder(&vae, 1, cfg.par_small, cfg.min_seconds, 5)?;
-    let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, 0.0, cfg.reps)?;
-    let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, 0.0, cfg.reps.min(2))?;
+    let (f1, v1) = time_decoder(&vae, 1, cfg.par_small, None, cfg.min_seconds, 5)?;
+    let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, None, 0.0, cfg.reps)?;
+    let (fc, vc) = time_decoder(
+        &vae,
+        cfg.batch,
+        cfg.par_large,
+        Some(cfg.chunk),
+        0.0,
+        cfg.reps,
+    )?;
+    let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, None, 0.0, cfg.reps.min(2))?;
     // training
     let mut tc = TrainConfig::reference(a.latent);
     tc.batch_size = cfg.batch;
@@ -314,6 +379,9 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         b1_vjp_ms: v1 * 1e3,
         bn_forward_ms: fnn * 1e3 / bn,
         bn_vjp_ms: vn * 1e3 / bn,
+        chunk: cfg.chunk,
+        bn_chunked_forward_ms: fc * 1e3 / bn,
+        bn_chunked_vjp_ms: vc * 1e3 / bn,
         bn_seq_total_ms: (fs + vs) * 1e3 / bn,
         train_images_per_s: bn / tt,
         gemm_gflops: gemm,

@@ -58,6 +58,28 @@ fn no_allocation_after_warm_up() {
             0,
             "decoder allocated after warm-up (batch {batch})"
         );
+        // chunked, sequential (counted on this thread): chunks of 2
+        let mut cws = ChunkedDecoderWorkspace::new(Par::Seq, 2).unwrap();
+        vae.decoder
+            .forward_chunked(&z, batch, &mut cws, &mut out)
+            .unwrap();
+        vae.decoder
+            .vjp_input_chunked(&mut cws, &g, &mut gz)
+            .unwrap();
+        let before = allocs();
+        for _ in 0..3 {
+            vae.decoder
+                .forward_chunked(&z, batch, &mut cws, &mut out)
+                .unwrap();
+            vae.decoder
+                .vjp_input_chunked(&mut cws, &g, &mut gz)
+                .unwrap();
+        }
+        assert_eq!(
+            allocs() - before,
+            0,
+            "chunked decoder allocated after warm-up (batch {batch})"
+        );
 
         let img = vec![0.5f32; batch * arch.image_len()];
         let (mut mu, mut ls) = (vec![0.0f32; z.len()], vec![0.0f32; z.len()]);
