@@ -36,7 +36,11 @@
 //! of these choices). Workspaces ([`DecoderWorkspace`],
 //! [`EncoderWorkspace`]) keep the activations of the last forward pass for
 //! the VJP and only grow, so repeated calls with the same batch size do not
-//! allocate.
+//! allocate. [`ChunkedDecoderWorkspace`] runs a large batch as
+//! whole-network chunks, one per core ([`chunked`]): what the agent uses.
+//! A sample's output bits never depend on the batch, chunk or thread count
+//! it is computed in (no layer picks its algorithm by batch size;
+//! `tests/api.rs`).
 //!
 //! The outputs and VJPs match the PyTorch reference to ~2e-6 relative
 //! (`tests/conformance_reference_vae.rs`).
