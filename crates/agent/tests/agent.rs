@@ -99,37 +99,45 @@ fn standin_agent(config: AgentConfig) -> Agent {
     .unwrap()
 }
 
-/// Agents stepped in one batch follow exactly the trajectories they follow alone.
-#[test]
-fn batch_equals_single_agents() {
+/// Steps three agents (one per action mode) `steps` times in one batch made
+/// by `batch_agent`, and each alone in an agent made by `single_agent`, and
+/// asserts equal beliefs and actions (bit for bit).
+fn assert_batch_equals_single(
+    batch_agent: impl Fn() -> Agent,
+    single_agent: impl Fn() -> Agent,
+    steps: usize,
+    what: &str,
+) {
     let images: Vec<Vec<f32>> = [(0.3, -0.2), (-0.5, 0.1), (0.0, 0.6)]
         .iter()
         .map(|&(u, v)| blob_image(u, v, 2.0))
         .collect();
     let modes = [ActionMode::None, ActionMode::BottomUp, ActionMode::TopDown];
-    let mut batch = standin_agent(AgentConfig::default());
-    batch.init(&frames(&images, [0.1, 0.1, 1.0])).unwrap();
-    for _ in 0..20 {
-        batch
-            .step(&frames(&images, [0.1, 0.1, 1.0]), &modes)
-            .unwrap();
-    }
-    for (k, image) in images.iter().enumerate() {
-        let mut single = standin_agent(AgentConfig::default());
-        let one = std::slice::from_ref(image);
-        single.init(&frames(one, [0.1, 0.1, 1.0])).unwrap();
-        for _ in 0..20 {
-            single
-                .step(&frames(one, [0.1, 0.1, 1.0]), &modes[k..k + 1])
-                .unwrap();
+    let run = |agent: &mut Agent, images: &[Vec<f32>], modes: &[ActionMode]| {
+        agent.init(&frames(images, [0.1, 0.1, 1.0])).unwrap();
+        for _ in 0..steps {
+            agent.step(&frames(images, [0.1, 0.1, 1.0]), modes).unwrap();
         }
+    };
+    let mut batch = batch_agent();
+    run(&mut batch, &images, &modes);
+    for (k, image) in images.iter().enumerate() {
+        let mut single = single_agent();
+        run(&mut single, std::slice::from_ref(image), &modes[k..k + 1]);
         assert_eq!(
             single.beliefs().sample(0),
             batch.beliefs().sample(k),
-            "agent {k}"
+            "agent {k}, {what}"
         );
-        assert_eq!(single.actions()[0], batch.actions()[k]);
+        assert_eq!(single.actions()[0], batch.actions()[k], "agent {k}, {what}");
     }
+}
+
+/// Agents stepped in one batch follow exactly the trajectories they follow alone.
+#[test]
+fn batch_equals_single_agents() {
+    let make = || standin_agent(AgentConfig::default());
+    assert_batch_equals_single(make, make, 20, "stand-in decoder");
 }
 
 /// The same with a (small, random) neural decoder, plain and in chunks of 2:
@@ -153,35 +161,13 @@ fn batch_equals_single_agents_with_a_neural_decoder() {
         )
         .unwrap()
     };
-    let images: Vec<Vec<f32>> = [(0.3, -0.2), (-0.5, 0.1), (0.0, 0.6)]
-        .iter()
-        .map(|&(u, v)| blob_image(u, v, 2.0))
-        .collect();
-    let modes = [ActionMode::None, ActionMode::BottomUp, ActionMode::TopDown];
     for chunk in [32, 2] {
-        let mut batch = agent(chunk);
-        batch.init(&frames(&images, [0.1, 0.1, 1.0])).unwrap();
-        for _ in 0..10 {
-            batch
-                .step(&frames(&images, [0.1, 0.1, 1.0]), &modes)
-                .unwrap();
-        }
-        for (k, image) in images.iter().enumerate() {
-            let mut single = agent(1);
-            let one = std::slice::from_ref(image);
-            single.init(&frames(one, [0.1, 0.1, 1.0])).unwrap();
-            for _ in 0..10 {
-                single
-                    .step(&frames(one, [0.1, 0.1, 1.0]), &modes[k..k + 1])
-                    .unwrap();
-            }
-            assert_eq!(
-                single.beliefs().sample(0),
-                batch.beliefs().sample(k),
-                "agent {k}, chunks of {chunk}"
-            );
-            assert_eq!(single.actions()[0], batch.actions()[k]);
-        }
+        assert_batch_equals_single(
+            || agent(chunk),
+            || agent(1),
+            10,
+            &format!("neural decoder in chunks of {chunk}"),
+        );
     }
     assert!(NeuralDecoder::with_chunk(vae.decoder.clone(), aif_decoder::Par::Seq, 0).is_err());
 }
