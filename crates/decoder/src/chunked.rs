@@ -99,19 +99,7 @@ impl<T: Scalar> Decoder<T> {
         out: &mut [T],
     ) -> Result<()> {
         let a = &self.arch;
-        if batch == 0 {
-            return Err(Error::Config("decoder forward: batch size 0".into()));
-        }
-        crate::error::check_len(
-            "decoder input z (batch x latent)",
-            batch * a.latent,
-            z.len(),
-        )?;
-        crate::error::check_len(
-            "decoder output image (batch x 3 x S x S)",
-            batch * a.image_len(),
-            out.len(),
-        )?;
+        self.check_forward_io(batch, z.len(), out.len())?;
         ws.layout = None;
         let c = ws.chunk_for(batch);
         let chunks = batch.div_ceil(c);
@@ -120,27 +108,14 @@ impl<T: Scalar> Decoder<T> {
             ws.parts
                 .resize_with(chunks, || DecoderWorkspace::new(inner));
         }
-        let (il, l) = (a.image_len(), a.latent);
         let parts = &mut ws.parts[..chunks];
         for p in parts.iter_mut() {
             p.set_par(inner);
         }
-        let run = |(p, (zc, oc)): (&mut DecoderWorkspace<T>, (&[T], &mut [T]))| {
+        let (l, il) = (a.latent, a.image_len());
+        each_chunk(ws.par, parts, (z, c * l), (out, c * il), |p, zc, oc| {
             self.forward(zc, zc.len() / l, p, oc)
-        };
-        if chunks == 1 || threads(ws.par) <= 1 {
-            parts
-                .iter_mut()
-                .zip(z.chunks(c * l).zip(out.chunks_mut(c * il)))
-                .try_for_each(run)?;
-        } else {
-            use rayon::prelude::*;
-            parts
-                .par_iter_mut()
-                .zip(z.par_chunks(c * l).zip(out.par_chunks_mut(c * il)))
-                .with_max_len(1)
-                .try_for_each(run)?;
-        }
+        })?;
         ws.layout = Some((batch, c));
         Ok(())
     }
@@ -167,24 +142,46 @@ impl<T: Scalar> Decoder<T> {
             batch * a.latent,
             out_z.len(),
         )?;
-        let chunks = batch.div_ceil(c);
-        let (il, l) = (a.image_len(), a.latent);
-        let parts = &mut ws.parts[..chunks];
-        let run =
-            |(p, (gc, oz)): (&mut DecoderWorkspace<T>, (&[T], &mut [T]))| self.vjp_input(p, gc, oz);
-        if chunks == 1 || threads(ws.par) <= 1 {
-            parts
-                .iter_mut()
-                .zip(upstream.chunks(c * il).zip(out_z.chunks_mut(c * l)))
-                .try_for_each(run)
-        } else {
-            use rayon::prelude::*;
-            parts
-                .par_iter_mut()
-                .zip(upstream.par_chunks(c * il).zip(out_z.par_chunks_mut(c * l)))
-                .with_max_len(1)
-                .try_for_each(run)
-        }
+        let parts = &mut ws.parts[..batch.div_ceil(c)];
+        let (l, il) = (a.latent, a.image_len());
+        each_chunk(
+            ws.par,
+            parts,
+            (upstream, c * il),
+            (out_z, c * l),
+            |p, gc, oz| self.vjp_input(p, gc, oz),
+        )
+    }
+}
+
+/// Runs `f(part, input chunk, output chunk)` for every part, the inputs and
+/// outputs cut into chunks of the given lengths (the last may be shorter):
+/// in order on the calling thread with one part or one thread in `par`,
+/// else one part per rayon task.
+fn each_chunk<T: Scalar>(
+    par: Par,
+    parts: &mut [DecoderWorkspace<T>],
+    (input, in_chunk): (&[T], usize),
+    (output, out_chunk): (&mut [T], usize),
+    f: impl Fn(&mut DecoderWorkspace<T>, &[T], &mut [T]) -> Result<()> + Sync,
+) -> Result<()> {
+    let run = |(p, (i, o)): (&mut DecoderWorkspace<T>, (&[T], &mut [T]))| f(p, i, o);
+    if parts.len() == 1 || threads(par) <= 1 {
+        parts
+            .iter_mut()
+            .zip(input.chunks(in_chunk).zip(output.chunks_mut(out_chunk)))
+            .try_for_each(run)
+    } else {
+        use rayon::prelude::*;
+        parts
+            .par_iter_mut()
+            .zip(
+                input
+                    .par_chunks(in_chunk)
+                    .zip(output.par_chunks_mut(out_chunk)),
+            )
+            .with_max_len(1)
+            .try_for_each(run)
     }
 }
 

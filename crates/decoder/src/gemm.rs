@@ -83,35 +83,20 @@ pub(crate) fn gemm<T: Scalar>(
         let rhs_len = if n == 1 { 2 * k } else { 0 };
         T::with_scratch(m * cols + rhs_len, |scratch| {
             let (tmp, rhs_copy) = scratch.split_at_mut(m * cols);
-            let a = view(lhs, m, k);
-            let t = MatMut::from_column_major_slice_mut(tmp, m, cols);
-            if n == 1 {
+            let b = if n == 1 {
                 let column = view(rhs, k, 1);
                 for l in 0..k {
                     let v = column[(l, 0)];
                     rhs_copy[l] = v;
                     rhs_copy[k + l] = v;
                 }
-                let b = MatRef::from_column_major_slice(rhs_copy, k, 2);
-                matmul(
-                    t,
-                    Accum::Replace,
-                    a,
-                    b,
-                    T::ONE,
-                    serial_if_small(m, 2, k, par),
-                );
+                MatRef::from_column_major_slice(&*rhs_copy, k, 2)
             } else {
-                let b = view(rhs, k, n);
-                matmul(
-                    t,
-                    Accum::Replace,
-                    a,
-                    b,
-                    T::ONE,
-                    serial_if_small(m, n, k, par),
-                );
-            }
+                view(rhs, k, n)
+            };
+            let t = MatMut::from_column_major_slice_mut(tmp, m, cols);
+            let ip = serial_if_small(m, cols, k, par);
+            matmul(t, Accum::Replace, view(lhs, m, k), b, T::ONE, ip);
             for i in 0..m {
                 let row = &mut dst[i * dst_rs..i * dst_rs + n];
                 for (j, dv) in row.iter_mut().enumerate() {

@@ -363,19 +363,7 @@ impl<T: Scalar> Decoder<T> {
         out: &mut [T],
     ) -> Result<()> {
         let a = &self.arch;
-        if batch == 0 {
-            return Err(Error::Config("decoder forward: batch size 0".into()));
-        }
-        check_len(
-            "decoder input z (batch x latent)",
-            batch * a.latent,
-            z.len(),
-        )?;
-        check_len(
-            "decoder output image (batch x 3 x S x S)",
-            batch * a.image_len(),
-            out.len(),
-        )?;
+        self.check_forward_io(batch, z.len(), out.len())?;
         let (n, par, b) = (batch, ws.par, self.blocks.len());
         ws.ready = false;
         let zt = sized(&mut ws.zt, a.latent * n);
@@ -440,6 +428,26 @@ impl<T: Scalar> Decoder<T> {
         }
         ws.ready = true;
         Ok(())
+    }
+
+    /// Shapes of a forward pass: `batch > 0`, `z` of `batch x latent` and
+    /// `out` of `batch x image_len` values.
+    pub(crate) fn check_forward_io(
+        &self,
+        batch: usize,
+        z_len: usize,
+        out_len: usize,
+    ) -> Result<()> {
+        let a = &self.arch;
+        if batch == 0 {
+            return Err(Error::Config("decoder forward: batch size 0".into()));
+        }
+        check_len("decoder input z (batch x latent)", batch * a.latent, z_len)?;
+        check_len(
+            "decoder output image (batch x 3 x S x S)",
+            batch * a.image_len(),
+            out_len,
+        )
     }
 
     /// Vector-Jacobian product `out_z [batch][latent] = J^T upstream` at the

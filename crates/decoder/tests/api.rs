@@ -45,41 +45,34 @@ fn no_allocation_after_warm_up() {
         let z = vec![0.3f32; batch * arch.latent];
         let g = vec![0.5f32; batch * arch.image_len()];
         let (mut out, mut gz) = (vec![0.0f32; g.len()], vec![0.0f32; z.len()]);
+        // one warm-up call, then no allocation (counted on this thread)
+        let assert_warm_calls_allocate_nothing = |what: &str, call: &mut dyn FnMut()| {
+            call();
+            let before = allocs();
+            for _ in 0..3 {
+                call();
+            }
+            assert_eq!(
+                allocs() - before,
+                0,
+                "{what} allocated after warm-up (batch {batch})"
+            );
+        };
         let mut ws = DecoderWorkspace::new(Par::Seq);
-        vae.decoder.forward(&z, batch, &mut ws, &mut out).unwrap();
-        vae.decoder.vjp_input(&mut ws, &g, &mut gz).unwrap();
-        let before = allocs();
-        for _ in 0..3 {
+        assert_warm_calls_allocate_nothing("decoder", &mut || {
             vae.decoder.forward(&z, batch, &mut ws, &mut out).unwrap();
             vae.decoder.vjp_input(&mut ws, &g, &mut gz).unwrap();
-        }
-        assert_eq!(
-            allocs() - before,
-            0,
-            "decoder allocated after warm-up (batch {batch})"
-        );
-        // chunked, sequential (counted on this thread): chunks of 2
+        });
+        // chunked, sequential: chunks of 2
         let mut cws = ChunkedDecoderWorkspace::new(Par::Seq, 2).unwrap();
-        vae.decoder
-            .forward_chunked(&z, batch, &mut cws, &mut out)
-            .unwrap();
-        vae.decoder
-            .vjp_input_chunked(&mut cws, &g, &mut gz)
-            .unwrap();
-        let before = allocs();
-        for _ in 0..3 {
+        assert_warm_calls_allocate_nothing("chunked decoder", &mut || {
             vae.decoder
                 .forward_chunked(&z, batch, &mut cws, &mut out)
                 .unwrap();
             vae.decoder
                 .vjp_input_chunked(&mut cws, &g, &mut gz)
                 .unwrap();
-        }
-        assert_eq!(
-            allocs() - before,
-            0,
-            "chunked decoder allocated after warm-up (batch {batch})"
-        );
+        });
 
         let img = vec![0.5f32; batch * arch.image_len()];
         let (mut mu, mut ls) = (vec![0.0f32; z.len()], vec![0.0f32; z.len()]);
