@@ -4,11 +4,22 @@ use crate::Scalar;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
-/// Products with fewer multiply-accumulates run sequentially whatever `par` says.
-const PAR_MIN_MACS: usize = 1 << 20;
+/// Products with fewer multiply-accumulates run sequentially whatever `par`
+/// says. 2^23 keeps every product of a batch-1 paper decoder pass (at most
+/// 4.2 M) on one core: waking the second core for each of them made that
+/// pass slower, not faster (whole-process A/B on the project machine,
+/// batch 1 with two threads: 2^23 against 2^20, wall ratio 0.77).
+const PAR_MIN_MACS: usize = 1 << 23;
 
-/// Column count up to which [`gemm`] computes through a column-major scratch.
+/// Column count up to which [`gemm_raw`] computes through a column-major scratch.
 const SKINNY_N: usize = 16;
+
+/// faer 0.24.4 (pinned) hands products of at most 16^3 multiply-accumulates
+/// to its small-matrix kernels, whose sums depend on the orientation of the
+/// destination; the few-columns path of [`gemm_raw`] reorients only larger
+/// products, which go to faer's main kernels, whose sums do not (both
+/// checked bitwise by `tests/api.rs`, `batch_size_never_changes_a_samples_bits*`).
+const FAER_NANO_MNK: usize = 16 * 16 * 16;
 
 /// A row-major operand: `data` holds `rows x cols` (before transposition)
 /// with `row_stride` elements between the starts of consecutive rows.
@@ -68,49 +79,6 @@ pub(crate) fn gemm<T: Scalar>(
         "gemm destination of {} elements cannot hold {m} x {n} with row stride {dst_rs}",
         dst.len()
     );
-    if k > 0 && n <= SKINNY_N && (m >= 2 * n || n == 1) {
-        // Few columns (batch 1, 2x2 images): a row-major destination makes
-        // faer run its micro-kernel across the short dimension. Compute into
-        // a column-major scratch instead and copy.
-        //
-        // A single column is computed as two equal columns: faer takes a
-        // matrix-vector path for one column whose sums come out in another
-        // order, so a sample decoded alone would differ in the last bits from
-        // the same sample decoded in a batch. With two columns every batch
-        // size goes through the same micro-kernel (`batch_size_never_changes
-        // _a_sample's_bits` in tests/api.rs).
-        let cols = n.max(2);
-        let rhs_len = if n == 1 { 2 * k } else { 0 };
-        T::with_scratch(m * cols + rhs_len, |scratch| {
-            let (tmp, rhs_copy) = scratch.split_at_mut(m * cols);
-            let b = if n == 1 {
-                let column = view(rhs, k, 1);
-                for l in 0..k {
-                    let v = column[(l, 0)];
-                    rhs_copy[l] = v;
-                    rhs_copy[k + l] = v;
-                }
-                MatRef::from_column_major_slice(&*rhs_copy, k, 2)
-            } else {
-                view(rhs, k, n)
-            };
-            let t = MatMut::from_column_major_slice_mut(tmp, m, cols);
-            let ip = serial_if_small(m, cols, k, par);
-            matmul(t, Accum::Replace, view(lhs, m, k), b, T::ONE, ip);
-            for i in 0..m {
-                let row = &mut dst[i * dst_rs..i * dst_rs + n];
-                for (j, dv) in row.iter_mut().enumerate() {
-                    let v = tmp[j * m + i];
-                    if accumulate {
-                        *dv += v;
-                    } else {
-                        *dv = v;
-                    }
-                }
-            }
-        });
-        return;
-    }
     // SAFETY: `dst` is borrowed exclusively and holds the m x n matrix with
     // row stride dst_rs (asserted above).
     unsafe { gemm_raw(dst.as_mut_ptr(), dst_rs, m, n, k, lhs, rhs, accumulate, par) }
@@ -147,6 +115,54 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
     par: Par,
 ) {
     if m == 0 || n == 0 {
+        return;
+    }
+    if k > 0 && (n == 1 || (n <= SKINNY_N && m >= 2 * n && m * n * k > FAER_NANO_MNK)) {
+        // Few columns (batch 1, 2x2 images): a row-major destination makes
+        // faer run its micro-kernel (96 rows by 4 columns for f32 with
+        // AVX-512) across the short dimension, mostly empty. Compute into a
+        // column-major scratch instead and copy.
+        //
+        // A single column is computed as two equal columns: faer takes a
+        // matrix-vector path for one column whose sums come out in another
+        // order, so a sample decoded alone would differ in the last bits from
+        // the same sample decoded in a batch. With two columns every batch
+        // size goes through the same micro-kernel, whose sums run over the
+        // depth in the same order whatever the orientation
+        // (`batch_size_never_changes_a_samples_bits` in tests/api.rs).
+        let cols = n.max(2);
+        let rhs_len = if n == 1 { 2 * k } else { 0 };
+        T::with_scratch(m * cols + rhs_len, |scratch| {
+            let (tmp, rhs_copy) = scratch.split_at_mut(m * cols);
+            let b = if n == 1 {
+                let column = view(rhs, k, 1);
+                for l in 0..k {
+                    let v = column[(l, 0)];
+                    rhs_copy[l] = v;
+                    rhs_copy[k + l] = v;
+                }
+                MatRef::from_column_major_slice(&*rhs_copy, k, 2)
+            } else {
+                view(rhs, k, n)
+            };
+            let t = MatMut::from_column_major_slice_mut(tmp, m, cols);
+            let ip = serial_if_small(m, cols, k, par);
+            matmul(t, Accum::Replace, view(lhs, m, k), b, T::ONE, ip);
+            for i in 0..m {
+                // SAFETY: row i of the destination (n elements from
+                // i * dst_rs) is valid and exclusively ours (caller's
+                // guarantee).
+                let row = unsafe { std::slice::from_raw_parts_mut(dst.add(i * dst_rs), n) };
+                for (j, dv) in row.iter_mut().enumerate() {
+                    let v = tmp[j * m + i];
+                    if accumulate {
+                        *dv += v;
+                    } else {
+                        *dv = v;
+                    }
+                }
+            }
+        });
         return;
     }
     let par = serial_if_small(m, n, k, par);

@@ -44,10 +44,12 @@ pub(crate) fn threads(par: Par) -> usize {
 }
 
 /// Runs `f(i)` for `i in 0..n`, in parallel when `par` has several threads
-/// and `work` (a rough element count) makes it worthwhile.
+/// and `work` (a rough element count, at least 2^17: the element-wise
+/// passes of a batch-1 decoder, up to 2^15 values, ran slower on two cores
+/// than on one) makes it worthwhile.
 pub(crate) fn for_each(par: Par, n: usize, work: usize, f: impl Fn(usize) + Sync + Send) {
     let t = threads(par);
-    if t <= 1 || n <= 1 || work < 1 << 15 {
+    if t <= 1 || n <= 1 || work < 1 << 17 {
         (0..n).for_each(f);
     } else {
         use rayon::prelude::*;

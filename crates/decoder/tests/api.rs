@@ -235,8 +235,20 @@ fn decode_in_batches(
 /// convolution sees 16-pixel rows (the by-phases path).
 #[test]
 fn batch_size_never_changes_a_samples_bits() {
-    let arch = Architecture::new(vec![4, 4, 8, 8, 16], 16, 8).unwrap();
-    let vae = Vae::<f32>::random(&arch, &mut Rng::new(5)).unwrap();
+    assert_batch_invariant(&Architecture::new(vec![4, 4, 8, 8, 16], 16, 8).unwrap());
+}
+
+/// The same at widths whose GEMMs are deeper than faer's depth block (512):
+/// the first block's transposed-convolution VJP sums over 64 x 16 = 1024
+/// products, in two depth blocks, and at batch 1 its 2x2 output goes
+/// through the few-columns path of the GEMM wrapper.
+#[test]
+fn batch_size_never_changes_a_samples_bits_with_deep_products() {
+    assert_batch_invariant(&Architecture::new(vec![8, 16, 32, 64, 128], 16, 8).unwrap());
+}
+
+fn assert_batch_invariant(arch: &Architecture) {
+    let vae = Vae::<f32>::random(arch, &mut Rng::new(5)).unwrap();
     let mut rng = Rng::new(11);
     let n = 9;
     let z: Vec<f32> = (0..n * arch.latent).map(|_| rng.normal() as f32).collect();
