@@ -53,7 +53,14 @@
 //!   chunk's activations stay in that core's cache). Whole-process A/B at
 //!   batch 512 (`examples/profile_decoder`, 5 pairs, wall median): quarter
 //!   width 0.83 of the one-pass time; paper width 1.32 against 1.51 ms per
-//!   sample, one run of each back to back (0.87).
+//!   sample, one run of each back to back (0.87);
+//! * batch 1: every GEMM with at most 16 columns (2x2 and 4x4 images) is
+//!   computed into a column-major scratch, so that faer's 96 x 4 micro-
+//!   kernel runs along the channels instead of along the 4-16 pixels (was
+//!   done for the `gemm` calls only, not for the im2col products of the
+//!   transposed-conv VJP), and a batch-1 pass stays on one core (products
+//!   under 2^23 MACs, element-wise passes under 2^17 values). Whole-process
+//!   A/B, batch 1: 0.94 on one thread, 0.78 with two threads.
 //!
 //! A sample's bits never depend on its batch: no layer chooses its
 //! algorithm by batch size, and a one-column GEMM (batch 1 in the linear
@@ -64,7 +71,12 @@
 //! Tried and dropped: `#[target_feature]` on the norm loops alone (no
 //! measurable gain), a
 //! hand-written few-column GEMM for batch 1 (slower than faer), the phase
-//! forward below 16-pixel rows (slower: per-row overheads).
+//! forward below 16-pixel rows (slower: per-row overheads); larger im2col
+//! chunks (2^20 values instead of 2^18: A/B wall 1.05 at batch 256); rows
+//! of a batch-1 GEMM cut between the two cores (slower than one core);
+//! sub-chunks of 4 or 8 samples for the late blocks inside a whole-network
+//! chunk of 32, to keep their 4 MiB activations in L2 (A/B wall 0.98 and
+//! 1.03: no gain).
 
 use crate::chunked::{ChunkedDecoderWorkspace, DEFAULT_CHUNK};
 use crate::nets::{DecoderWorkspace, Vae};
