@@ -21,7 +21,7 @@ const SPEC: Spec = &[
     ("config", true, "experiment config TOML (see `cargo xtask config --print-default`)"),
     ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-quarter.bin with --fast)"),
     ("fast", false, "use the quarter-width VAE (fast mode)"),
-    ("other-trials", true, "trials per condition for the other convention's table (default: --trials with --fast, else 25; 0 skips it)"),
+    ("other-trials", true, "trials per condition for the other convention's table (default 25, or --trials if fewer; 0 skips it)"),
     ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in <out>/checkpoints"),
     ("resume", false, "reuse the finished chunks in <out>/checkpoints (same config, trials and weights) instead of running them again"),
 ];
@@ -120,7 +120,6 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         config.agent.convention = c.parse::<Convention>().map_err(|e| e.to_string())?;
     }
     config.validate().map_err(|e| e.to_string())?;
-    let fast = args.flag("fast");
     let weights = weights_path(&args);
     let out = PathBuf::from(args.get("out").unwrap_or("results"));
     std::fs::create_dir_all(&out)
@@ -173,14 +172,9 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     write_precision_figure(&fig.precision, fig.focus, fig.error, fig.mu_dot_u, &out)
         .map_err(|e| e.to_string())?;
     // The other convention.
-    let other_n: usize = args.parse_or(
-        "other-trials",
-        if fast {
-            config.trials_per_condition
-        } else {
-            25
-        },
-    )?;
+    // 25 per condition (or --trials if fewer), fast mode or not: at the
+    // paper's counts the fast mode's other table took 42 of its 62.5 min.
+    let other_n: usize = args.parse_or("other-trials", config.trials_per_condition.min(25))?;
     let mut other = None;
     if other_n > 0 {
         let mut oc = config.clone();
