@@ -173,7 +173,9 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     // The other convention.
     // 25 per condition (or --trials if fewer), fast mode or not: at the
-    // paper's counts the fast mode's other table took 42 of its 62.5 min.
+    // paper's counts (200) the fast mode's other table took 42 of its 62.5
+    // min (docs/results/fast-paper; part of it on cores shared with a
+    // training).
     let other_n: usize = args.parse_or("other-trials", config.trials_per_condition.min(25))?;
     let mut other = None;
     if other_n > 0 {

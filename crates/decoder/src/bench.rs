@@ -60,7 +60,9 @@
 //!   done for the `gemm` calls only, not for the im2col products of the
 //!   transposed-conv VJP), and a batch-1 pass stays on one core (products
 //!   under 2^23 MACs, element-wise passes under 2^17 values). Whole-process
-//!   A/B, batch 1: 0.94 on one thread, 0.78 with two threads.
+//!   A/B (`examples/profile_decoder 1 300 T 1 0`, 8 pairs, wall median),
+//!   both changes against the previous commit: 0.94 on one thread, 0.78
+//!   with two; the thresholds alone, two threads: 0.80.
 //!
 //! A sample's bits never depend on its batch: no layer chooses its
 //! algorithm by batch size, and a one-column GEMM (batch 1 in the linear

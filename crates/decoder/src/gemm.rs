@@ -7,8 +7,10 @@ use faer::{Accum, MatMut, MatRef, Par};
 /// Products with fewer multiply-accumulates run sequentially whatever `par`
 /// says. 2^23 keeps every product of a batch-1 paper decoder pass (at most
 /// 4.2 M) on one core: waking the second core for each of them made that
-/// pass slower, not faster (whole-process A/B on the project machine,
-/// batch 1 with two threads: 2^23 against 2^20, wall ratio 0.77).
+/// pass slower, not faster. Whole-process A/B on the project machine
+/// (`examples/profile_decoder 1 300 2 1 0`, 8 pairs): this threshold
+/// together with `par::for_each`'s 2^17 against the former 2^20 and 2^15,
+/// wall ratio 0.80 (0.76-0.83).
 const PAR_MIN_MACS: usize = 1 << 23;
 
 /// Column count up to which [`gemm_raw`] computes through a column-major scratch.
@@ -17,8 +19,11 @@ const SKINNY_N: usize = 16;
 /// faer 0.24.4 (pinned) hands products of at most 16^3 multiply-accumulates
 /// to its small-matrix kernels, whose sums depend on the orientation of the
 /// destination; the few-columns path of [`gemm_raw`] reorients only larger
-/// products, which go to faer's main kernels, whose sums do not (both
-/// checked bitwise by `tests/api.rs`, `batch_size_never_changes_a_samples_bits*`).
+/// products, which go to faer's main kernels, whose sums do not. The one
+/// exception is a single column, always computed as two (see `gemm_raw`).
+/// Both checked bitwise by `tests/api.rs`,
+/// `batch_size_never_changes_a_samples_bits*` (the first fails without the
+/// size condition).
 const FAER_NANO_MNK: usize = 16 * 16 * 16;
 
 /// A row-major operand: `data` holds `rows x cols` (before transposition)

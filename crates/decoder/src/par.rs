@@ -44,9 +44,9 @@ pub(crate) fn threads(par: Par) -> usize {
 }
 
 /// Runs `f(i)` for `i in 0..n`, in parallel when `par` has several threads
-/// and `work` (a rough element count, at least 2^17: the element-wise
-/// passes of a batch-1 decoder, up to 2^15 values, ran slower on two cores
-/// than on one) makes it worthwhile.
+/// and `work` (a rough element count, at least 2^17, so that the
+/// element-wise passes of a batch-1 decoder, up to 2^15 values, stay on one
+/// core; measured together with `gemm`'s `PAR_MIN_MACS`) makes it worthwhile.
 pub(crate) fn for_each(par: Par, n: usize, work: usize, f: impl Fn(usize) + Sync + Send) {
     let t = threads(par);
     if t <= 1 || n <= 1 || work < 1 << 17 {
