@@ -98,7 +98,8 @@ pub struct BenchConfig {
     pub batch: usize,
     /// Parallelism of the large-batch runs and of the GEMM reference.
     pub par_large: Par,
-    /// Parallelism of the batch-1 runs.
+    /// Parallelism of the batch-1 run (two threads, as PyTorch's figure;
+    /// a second batch-1 run on one thread is always reported beside it).
     pub par_small: Par,
     /// Minimum seconds spent per batch-1 measurement.
     pub min_seconds: f64,
@@ -119,7 +120,7 @@ impl Default for BenchConfig {
             arch: Architecture::paper(),
             batch: 256,
             par_large: Par::rayon(2),
-            par_small: Par::Seq,
+            par_small: Par::rayon(2),
             min_seconds: 1.0,
             reps: 3,
             train_steps: 3,
@@ -142,6 +143,10 @@ pub struct BenchReport {
     pub b1_forward_ms: f64,
     /// Batch 1: input VJP, ms.
     pub b1_vjp_ms: f64,
+    /// Threads of the batch-1 run.
+    pub b1_threads: usize,
+    /// Batch 1 on one thread (`Par::Seq`): forward + VJP, ms.
+    pub b1_seq_total_ms: f64,
     /// Large batch: forward, ms per sample.
     pub bn_forward_ms: f64,
     /// Large batch: input VJP, ms per sample.
@@ -212,7 +217,9 @@ impl fmt::Display for BenchReport {
         )?;
         writeln!(
             f,
-            "  batch 1:   forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
+            "  batch 1 ({} thread{}): forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
+            self.b1_threads,
+            if self.b1_threads == 1 { "" } else { "s" },
             self.b1_forward_ms,
             self.b1_vjp_ms,
             self.b1_total_ms(),
@@ -239,6 +246,12 @@ impl fmt::Display for BenchReport {
             self.bn_chunked_total_ms(),
             self.bn_chunked_gflops(),
             100.0 * self.bn_chunked_gflops() / g
+        )?;
+        writeln!(
+            f,
+            "  batch 1 on one thread: {:.3} ms/sample  ({:.1} GFLOP/s)",
+            self.b1_seq_total_ms,
+            self.gflops(self.b1_seq_total_ms)
         )?;
         writeln!(
             f,
@@ -359,6 +372,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let a = &cfg.arch;
     let vae = Vae::<f32>::random(a, &mut Rng::new(0))?;
     let (f1, v1) = time_decoder(&vae, 1, cfg.par_small, None, cfg.min_seconds, 5)?;
+    let (f1s, v1s) = time_decoder(&vae, 1, Par::Seq, None, cfg.min_seconds, 5)?;
     let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, None, 0.0, cfg.reps)?;
     let (fc, vc) = time_decoder(
         &vae,
@@ -391,6 +405,8 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         macs_per_sample: a.decoder_macs(),
         b1_forward_ms: f1 * 1e3,
         b1_vjp_ms: v1 * 1e3,
+        b1_threads: crate::par::threads(cfg.par_small),
+        b1_seq_total_ms: (f1s + v1s) * 1e3,
         bn_forward_ms: fnn * 1e3 / bn,
         bn_vjp_ms: vn * 1e3 / bn,
         chunk: cfg.chunk,

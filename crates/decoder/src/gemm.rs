@@ -1,5 +1,6 @@
 //! Thin wrapper over faer's matrix product for row-major, strided buffers.
 
+use crate::par::{join2, pair_active, threads, SyncPtr};
 use crate::Scalar;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -12,6 +13,11 @@ use faer::{Accum, MatMut, MatRef, Par};
 /// together with `par::for_each`'s 2^17 against the former 2^20 and 2^15,
 /// wall ratio 0.80 (0.76-0.83).
 const PAR_MIN_MACS: usize = 1 << 23;
+
+/// Products with at least this many multiply-accumulates split in two
+/// inside a batch-1 pass on two cores ([`crate::par::with_pair_helper`]);
+/// the halves (at least 2^14) stay past faer's small-matrix kernels.
+const PAIR_MIN_MACS: usize = 1 << 15;
 
 /// Column count up to which [`gemm_raw`] computes through a column-major scratch.
 const SKINNY_N: usize = 16;
@@ -121,6 +127,66 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
 ) {
     if m == 0 || n == 0 {
         return;
+    }
+    if k > 0 && m * n * k >= PAIR_MIN_MACS && threads(par) > 1 && pair_active() {
+        // Batch 1 on two cores: split the destination in two, along its
+        // rows (each half reads half of `lhs`) when it has at least as many
+        // rows as columns, else along its columns (half of `rhs`). Every
+        // element's sum is computed by the same faer kernel in the same
+        // order either way (the halves stay past `FAER_NANO_MNK`).
+        let sp = SyncPtr(dst);
+        if m >= n && m >= 4 {
+            let h = m / 2;
+            let lhs2 = Op {
+                data: &lhs.data[if lhs.trans { h } else { h * lhs.row_stride }..],
+                ..lhs
+            };
+            // SAFETY: the halves are disjoint row ranges of the caller's
+            // destination.
+            join2(
+                || unsafe { gemm_raw(sp.at(0), dst_rs, h, n, k, lhs, rhs, accumulate, Par::Seq) },
+                || unsafe {
+                    gemm_raw(
+                        sp.at(h * dst_rs),
+                        dst_rs,
+                        m - h,
+                        n,
+                        k,
+                        lhs2,
+                        rhs,
+                        accumulate,
+                        Par::Seq,
+                    )
+                },
+            );
+            return;
+        }
+        if n >= 4 {
+            let h = n / 2;
+            let rhs2 = Op {
+                data: &rhs.data[if rhs.trans { h * rhs.row_stride } else { h }..],
+                ..rhs
+            };
+            // SAFETY: the halves are disjoint column ranges of the caller's
+            // destination.
+            join2(
+                || unsafe { gemm_raw(sp.at(0), dst_rs, m, h, k, lhs, rhs, accumulate, Par::Seq) },
+                || unsafe {
+                    gemm_raw(
+                        sp.at(h),
+                        dst_rs,
+                        m,
+                        n - h,
+                        k,
+                        lhs,
+                        rhs2,
+                        accumulate,
+                        Par::Seq,
+                    )
+                },
+            );
+            return;
+        }
     }
     if k > 0 && (n == 1 || (n <= SKINNY_N && m >= 2 * n && m * n * k > FAER_NANO_MNK)) {
         // Few columns (batch 1, 2x2 images): a row-major destination makes

@@ -20,7 +20,7 @@
 
 use crate::error::check_len;
 use crate::gemm::{gemm, gemm_raw, Op};
-use crate::par::{for_each, for_sample_chunks, SyncPtr};
+use crate::par::{for_each, for_sample_chunks, threads, SyncPtr};
 use crate::{Result, Scalar};
 use faer::Par;
 
@@ -1742,6 +1742,18 @@ fn norm_block(c: usize) -> usize {
     (65536 / c.max(1)).clamp(16, 4096)
 }
 
+/// [`norm_block`], halved where needed so that a batch-1 pass on two cores
+/// ([`crate::par::with_pair_helper`]) has two blocks to share, when
+/// `may_split` (no per-block sums depend on the blocking).
+fn norm_block_for(c: usize, p: usize, par: Par, may_split: bool) -> usize {
+    let pb = norm_block(c);
+    if may_split && p >= 32 && threads(par) > 1 && crate::par::pair_active() {
+        pb.min(p.div_ceil(2))
+    } else {
+        pb
+    }
+}
+
 const MAX_BLOCK: usize = 4096;
 
 impl<T: Scalar> LayerNorm<T> {
@@ -1850,7 +1862,8 @@ impl<T: Scalar> LayerNorm<T> {
         }
         let inv_c = T::from_f64(1.0 / c as f64);
         let eps = T::from_f64(self.eps);
-        let pb = norm_block(c);
+        // (the blocking never changes a value: statistics are per pixel)
+        let pb = norm_block_for(c, p, par, true);
         let nb = p.div_ceil(pb);
         let (xp, rp) = (SyncPtr(xhat.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
         for_each(par, nb, c * p, |b| {
@@ -2026,7 +2039,9 @@ impl<T: Scalar> LayerNorm<T> {
             }
         }
         let inv_c = T::from_f64(1.0 / c as f64);
-        let pb = norm_block(c);
+        // The parameter gradients are summed per block, so only a pass
+        // without them may change the blocking.
+        let pb = norm_block_for(c, p, par, branches.iter().all(|b| b.grad.is_none()));
         let nb = p.div_ceil(pb);
         // Parameter gradients are summed while each block's rows are staged
         // (no second pass over dy and xhat): per block and channel a partial

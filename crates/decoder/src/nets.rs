@@ -7,6 +7,7 @@ use crate::layers::{
     cnhw_to_nchw, global_avg_pool, global_avg_pool_backward, grow, nchw_to_cnhw,
     relu_backward_inplace, relu_inplace, Conv2d, ConvTranspose2d, LayerNorm, Linear,
 };
+use crate::par::{threads, PairHelper};
 use crate::rng::Rng;
 use crate::{Error, Result, Scalar};
 use faer::Par;
@@ -204,9 +205,43 @@ pub struct DecoderWorkspace<T = f32> {
     g_a0: Vec<T>,
     g_zt: Vec<T>,
     cols: Vec<T>,
+    pair: PairSlot,
+}
+
+/// The workspace's [`PairHelper`] thread, started by the first batch-1 pass
+/// on several threads. A clone starts its own.
+#[derive(Default)]
+struct PairSlot(Option<std::sync::Arc<PairHelper>>);
+
+impl Clone for PairSlot {
+    fn clone(&self) -> Self {
+        PairSlot(None)
+    }
+}
+
+impl std::fmt::Debug for PairSlot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "PairHelper"
+        } else {
+            "none"
+        })
+    }
 }
 
 impl<T: Scalar> DecoderWorkspace<T> {
+    /// The helper thread for a batch-1 pass (`one`) on several threads,
+    /// started on first use; `None` otherwise.
+    fn pair_helper(&mut self, one: bool) -> Option<std::sync::Arc<PairHelper>> {
+        if !one || threads(self.par) < 2 {
+            return None;
+        }
+        if self.pair.0.is_none() {
+            self.pair.0 = PairHelper::start().map(std::sync::Arc::new);
+        }
+        self.pair.0.clone()
+    }
+
     /// An empty workspace whose GEMMs use `par` (e.g. `Par::Seq` or `Par::rayon(2)`).
     pub fn new(par: Par) -> Self {
         DecoderWorkspace {
@@ -231,6 +266,7 @@ impl<T: Scalar> DecoderWorkspace<T> {
             g_a0: vec![],
             g_zt: vec![],
             cols: vec![],
+            pair: PairSlot::default(),
         }
     }
 
@@ -362,6 +398,21 @@ impl<T: Scalar> Decoder<T> {
         ws: &mut DecoderWorkspace<T>,
         out: &mut [T],
     ) -> Result<()> {
+        // batch 1 on several threads: the second core takes half of every
+        // product and loop (bitwise the same result)
+        match ws.pair_helper(batch == 1) {
+            Some(helper) => helper.scope(|| self.forward_pass(z, batch, ws, out)),
+            None => self.forward_pass(z, batch, ws, out),
+        }
+    }
+
+    fn forward_pass(
+        &self,
+        z: &[T],
+        batch: usize,
+        ws: &mut DecoderWorkspace<T>,
+        out: &mut [T],
+    ) -> Result<()> {
         let a = &self.arch;
         self.check_forward_io(batch, z.len(), out.len())?;
         let (n, par, b) = (batch, ws.par, self.blocks.len());
@@ -483,6 +534,20 @@ impl<T: Scalar> Decoder<T> {
     }
 
     fn backward_impl(
+        &self,
+        ws: &mut DecoderWorkspace<T>,
+        upstream: &[T],
+        out_z: Option<&mut [T]>,
+        grads: Option<&mut Decoder<T>>,
+    ) -> Result<()> {
+        // as in `forward`: a batch-1 input VJP shares its work with a second core
+        match ws.pair_helper(ws.batch == 1 && grads.is_none()) {
+            Some(helper) => helper.scope(|| self.backward_pass(ws, upstream, out_z, grads)),
+            None => self.backward_pass(ws, upstream, out_z, grads),
+        }
+    }
+
+    fn backward_pass(
         &self,
         ws: &mut DecoderWorkspace<T>,
         upstream: &[T],

@@ -43,13 +43,22 @@ pub(crate) fn threads(par: Par) -> usize {
     }
 }
 
-/// Runs `f(i)` for `i in 0..n`, in parallel when `par` has several threads
+/// Element-wise loops of at least this many values split in two inside a
+/// [`with_pair_helper`] pass (2^11: the helper takes a half in well under a
+/// microsecond, so only loops of a microsecond or so stay whole).
+const PAIR_MIN_WORK: usize = 1 << 11;
+
+/// Runs `f(i)` for `i in 0..n`: in two halves on two cores inside a
+/// [`with_pair_helper`] pass; otherwise in parallel when `par` has several threads
 /// and `work` (a rough element count, at least 2^17, so that the
 /// element-wise passes of a batch-1 decoder, up to 2^15 values, stay on one
 /// core; measured together with `gemm`'s `PAR_MIN_MACS`) makes it worthwhile.
 pub(crate) fn for_each(par: Par, n: usize, work: usize, f: impl Fn(usize) + Sync + Send) {
     let t = threads(par);
-    if t <= 1 || n <= 1 || work < 1 << 17 {
+    if t > 1 && n > 1 && work >= PAIR_MIN_WORK && pair::active() {
+        let h = n / 2;
+        join2(|| (0..h).for_each(&f), || (h..n).for_each(&f));
+    } else if t <= 1 || n <= 1 || work < 1 << 17 {
         (0..n).for_each(f);
     } else {
         use rayon::prelude::*;
@@ -119,4 +128,310 @@ pub(crate) fn for_sample_chunks<T: Copy + Send + Sync>(
             let n0 = c * cn;
             f(n0, cn.min(n - n0), shared, part, Par::Seq);
         });
+}
+
+/// A second core for batch-1 passes.
+///
+/// At batch 1 there is no second sample to give the other core, and rayon
+/// (which faer's parallel GEMM also uses) puts idle workers to sleep within
+/// microseconds, so that every one of a pass's ~80 short products and
+/// element-wise loops paid a wake-up and the pass got slower on two threads
+/// than on one. A [`PairHelper`] (owned by a decoder workspace) is instead a
+/// thread that spins while passes run and parks after a short idle time;
+/// [`join2`] posts one half of a split product or loop to it and, if it has
+/// not picked the half up by the time the caller is done with its own half,
+/// runs it on the caller (so a parked or descheduled helper never costs a
+/// wait).
+///
+/// The split never changes a result: every call site computes disjoint
+/// outputs whose values do not depend on which half (or thread) computes
+/// them.
+mod pair {
+    use std::any::Any;
+    use std::cell::Cell;
+    use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::{Arc, Mutex, OnceLock};
+    use std::time::{Duration, Instant};
+
+    type Job = dyn Fn() + Sync;
+    type Payload = Box<dyn Any + Send>;
+
+    /// How long the helper spins for the next job before it parks.
+    const SPIN: Duration = Duration::from_micros(200);
+
+    pub(super) struct Shared {
+        /// Number of jobs posted.
+        posted: AtomicUsize,
+        /// Number of jobs claimed (by the helper or, when it was late, by
+        /// the caller); job `s` is claimed by moving this from `s - 1` to `s`.
+        claimed: AtomicUsize,
+        /// Number of jobs the helper has finished.
+        done: AtomicUsize,
+        parked: AtomicBool,
+        stop: AtomicBool,
+        /// The posted job: written by the caller before it bumps `posted`,
+        /// read by whoever claims it; the caller does not return before the
+        /// job has run.
+        job: Mutex<Option<&'static Job>>,
+        panic: Mutex<Option<Payload>>,
+        /// The helper thread (to unpark it).
+        me: OnceLock<std::thread::Thread>,
+    }
+
+    thread_local! {
+        /// The helper of the pass running on this thread, if any.
+        static CURRENT: Cell<Option<&'static Shared>> = const { Cell::new(None) };
+    }
+
+    /// The helper thread of one workspace; stopped and joined on drop.
+    pub(crate) struct PairHelper {
+        shared: Arc<Shared>,
+        thread: Option<std::thread::JoinHandle<()>>,
+    }
+
+    impl PairHelper {
+        /// Starts the helper thread (`None` if the system refuses a thread:
+        /// the passes then run on one core).
+        pub(crate) fn start() -> Option<Self> {
+            let shared = Arc::new(Shared {
+                posted: AtomicUsize::new(0),
+                claimed: AtomicUsize::new(0),
+                done: AtomicUsize::new(0),
+                parked: AtomicBool::new(false),
+                stop: AtomicBool::new(false),
+                job: Mutex::new(None),
+                panic: Mutex::new(None),
+                me: OnceLock::new(),
+            });
+            let theirs = Arc::clone(&shared);
+            let thread = std::thread::Builder::new()
+                .name("aif-decoder-pair".into())
+                .spawn(move || theirs.serve())
+                .ok()?;
+            Some(PairHelper {
+                shared,
+                thread: Some(thread),
+            })
+        }
+
+        /// Runs `f` with this helper serving [`join`] calls on this thread.
+        pub(crate) fn scope<R>(&self, f: impl FnOnce() -> R) -> R {
+            struct Reset(Option<&'static Shared>);
+            impl Drop for Reset {
+                fn drop(&mut self) {
+                    CURRENT.with(|c| c.set(self.0));
+                }
+            }
+            // SAFETY: `CURRENT` holds the reference only until `Reset`
+            // drops at the end of this call, while `self` (and its `Arc`)
+            // is borrowed.
+            let shared: &'static Shared =
+                unsafe { std::mem::transmute::<&Shared, &'static Shared>(&self.shared) };
+            let _reset = Reset(CURRENT.with(|c| c.replace(Some(shared))));
+            f()
+        }
+    }
+
+    impl Drop for PairHelper {
+        fn drop(&mut self) {
+            self.shared.stop.store(true, Ordering::SeqCst);
+            if let Some(t) = self.thread.take() {
+                t.thread().unpark();
+                let _ = t.join();
+            }
+        }
+    }
+
+    impl Shared {
+        fn serve(&self) {
+            let _ = self.me.set(std::thread::current());
+            let mut seen = 0;
+            let mut idle_since = Instant::now();
+            let mut spins = 0u32;
+            loop {
+                let s = self.posted.load(Ordering::Acquire);
+                if s != seen {
+                    seen = s;
+                    if self
+                        .claimed
+                        .compare_exchange(s - 1, s, Ordering::AcqRel, Ordering::Acquire)
+                        .is_ok()
+                    {
+                        let job = self.job.lock().map(|j| *j).unwrap_or(None);
+                        if let Some(job) = job {
+                            if let Err(p) = catch_unwind(AssertUnwindSafe(job)) {
+                                if let Ok(mut slot) = self.panic.lock() {
+                                    *slot = Some(p);
+                                }
+                            }
+                        }
+                        self.done.store(s, Ordering::Release);
+                    }
+                    idle_since = Instant::now();
+                    continue;
+                }
+                if self.stop.load(Ordering::Acquire) {
+                    return;
+                }
+                spins = spins.wrapping_add(1);
+                if spins % 256 != 0 {
+                    std::hint::spin_loop();
+                } else if idle_since.elapsed() < SPIN {
+                    // let another thread in if the cores are oversubscribed
+                    std::thread::yield_now();
+                } else {
+                    self.parked.store(true, Ordering::SeqCst);
+                    if self.posted.load(Ordering::SeqCst) == seen
+                        && !self.stop.load(Ordering::SeqCst)
+                    {
+                        std::thread::park();
+                    }
+                    self.parked.store(false, Ordering::SeqCst);
+                    idle_since = Instant::now();
+                }
+            }
+        }
+
+        /// Runs `a` here and `b` on the helper (or here, if the helper is
+        /// late); returns when both are done.
+        fn run<'a>(&self, a: impl FnOnce(), b: &'a (dyn Fn() + Sync + 'a)) {
+            // SAFETY: whoever claims the job calls it before this function
+            // returns (or unwinds: `a` is caught), so the borrow outlives
+            // every use.
+            let job: &'static Job =
+                unsafe { std::mem::transmute::<&'a (dyn Fn() + Sync + 'a), &'static Job>(b) };
+            match self.job.lock() {
+                Ok(mut slot) => *slot = Some(job),
+                Err(_) => {
+                    a();
+                    b();
+                    return;
+                }
+            }
+            let s = self.posted.load(Ordering::Relaxed) + 1;
+            self.posted.store(s, Ordering::SeqCst);
+            if self.parked.load(Ordering::SeqCst) {
+                if let Some(t) = self.me.get() {
+                    t.unpark();
+                }
+            }
+            let mine = catch_unwind(AssertUnwindSafe(a));
+            let late = self
+                .claimed
+                .compare_exchange(s - 1, s, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok();
+            let theirs = if late {
+                catch_unwind(AssertUnwindSafe(b)).err()
+            } else {
+                let mut spins = 0u32;
+                while self.done.load(Ordering::Acquire) != s {
+                    spins = spins.wrapping_add(1);
+                    if spins % 256 == 0 {
+                        std::thread::yield_now();
+                    } else {
+                        std::hint::spin_loop();
+                    }
+                }
+                self.panic.lock().ok().and_then(|mut p| p.take())
+            };
+            if let Ok(mut slot) = self.job.lock() {
+                *slot = None;
+            }
+            if let Err(p) = mine {
+                resume_unwind(p);
+            }
+            if let Some(p) = theirs {
+                resume_unwind(p);
+            }
+        }
+    }
+
+    pub(super) fn active() -> bool {
+        CURRENT.with(|c| c.get()).is_some()
+    }
+
+    pub(super) fn join(a: impl FnOnce(), b: impl Fn() + Sync) {
+        match CURRENT.with(|c| c.get()) {
+            Some(h) => h.run(a, &b),
+            None => {
+                a();
+                b();
+            }
+        }
+    }
+}
+
+pub(crate) use pair::PairHelper;
+
+/// Whether a batch-1 pass with a [`PairHelper`] is running on this thread
+/// (the GEMMs then split in two and the norms use at least two blocks).
+pub(crate) fn pair_active() -> bool {
+    pair::active()
+}
+
+/// Runs `a` and `b`: on two cores inside a [`PairHelper::scope`], else one
+/// after the other.
+pub(crate) fn join2(a: impl FnOnce(), b: impl Fn() + Sync) {
+    pair::join(a, b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::panic::{catch_unwind, AssertUnwindSafe};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// Every half runs exactly once, whoever runs it (the helper, or the
+    /// caller when the helper is late or parked: the pauses let it park).
+    #[test]
+    fn join2_runs_each_half_once() {
+        let helper = PairHelper::start().expect("a thread");
+        let (a, b) = (AtomicUsize::new(0), AtomicUsize::new(0));
+        helper.scope(|| {
+            assert!(pair_active());
+            for i in 0..2000 {
+                join2(
+                    || {
+                        a.fetch_add(1, Ordering::Relaxed);
+                    },
+                    || {
+                        b.fetch_add(1, Ordering::Relaxed);
+                    },
+                );
+                if i % 500 == 0 {
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                }
+            }
+        });
+        assert!(!pair_active());
+        assert_eq!(a.load(Ordering::Relaxed), 2000);
+        assert_eq!(b.load(Ordering::Relaxed), 2000);
+    }
+
+    /// A panic in either half reaches the caller after both halves ended,
+    /// and the helper serves the next pass.
+    #[test]
+    fn join2_propagates_panics_and_keeps_serving() {
+        let helper = PairHelper::start().expect("a thread");
+        for which in [0, 1] {
+            let r = catch_unwind(AssertUnwindSafe(|| {
+                helper.scope(|| {
+                    join2(
+                        || assert!(which != 0, "first half"),
+                        || assert!(which != 1, "second half"),
+                    )
+                })
+            }));
+            assert!(r.is_err(), "the panic of half {which} was lost");
+            assert!(!pair_active(), "the scope outlived its panic");
+        }
+        let sum = AtomicUsize::new(0);
+        helper.scope(|| {
+            for_each(Par::rayon(2), 64, 1 << 12, |i| {
+                sum.fetch_add(i, Ordering::Relaxed);
+            })
+        });
+        assert_eq!(sum.load(Ordering::Relaxed), 64 * 63 / 2);
+    }
 }

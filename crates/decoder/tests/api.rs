@@ -63,6 +63,16 @@ fn no_allocation_after_warm_up() {
             vae.decoder.forward(&z, batch, &mut ws, &mut out).unwrap();
             vae.decoder.vjp_input(&mut ws, &g, &mut gz).unwrap();
         });
+        if batch == 1 {
+            // two threads at batch 1: the workspace's own helper thread takes
+            // half of every product and loop. (Larger batches on two threads
+            // go through rayon, whose job queue allocates now and then.)
+            let mut ws = DecoderWorkspace::new(Par::rayon(2));
+            assert_warm_calls_allocate_nothing("decoder on two threads", &mut || {
+                vae.decoder.forward(&z, batch, &mut ws, &mut out).unwrap();
+                vae.decoder.vjp_input(&mut ws, &g, &mut gz).unwrap();
+            });
+        }
         // chunked, sequential: chunks of 2
         let mut cws = ChunkedDecoderWorkspace::new(Par::Seq, 2).unwrap();
         assert_warm_calls_allocate_nothing("chunked decoder", &mut || {
