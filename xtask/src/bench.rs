@@ -199,7 +199,7 @@ fn measure(
         name,
         source,
         macs: arch.decoder_macs(),
-        b1: time_steps(&vae, 1, 1, 1.0)?,
+        b1: time_steps(&vae, 1, threads, 1.0)?,
         bn: time_steps(&vae, batch, threads, 0.0)?,
     })
 }
@@ -274,7 +274,7 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
         println!("{}", serde_json::Value::Object(map));
         return Ok(());
     }
-    println!("agent benchmark ({threads} threads at batch {batch}; batch 1 on one thread)");
+    println!("agent benchmark ({threads} threads at batch 1 and at batch {batch})");
     for r in [&paper, &quarter] {
         println!(
             "  {} decoder ({}; {:.2} M MACs forward per sample, the VJP the same again)",

@@ -208,6 +208,13 @@ pub struct DecoderWorkspace<T = f32> {
     pair: PairSlot,
 }
 
+/// Batch-1 passes of decoders with at least this many forward MACs per
+/// sample share their work with a second core. The paper's decoder (26.2 M):
+/// 2.55 against 3.65 ms for forward + VJP (`examples/profile_decoder 1 500
+/// T`); the quarter-width one (1.8 M) got slower, 0.58 against 0.48 ms,
+/// even with no product split (the element-wise halves alone).
+const PAIR_MIN_PASS_MACS: u64 = 1 << 23;
+
 /// The workspace's [`PairHelper`] thread, started by the first batch-1 pass
 /// on several threads. A clone starts its own.
 #[derive(Default)]
@@ -400,7 +407,7 @@ impl<T: Scalar> Decoder<T> {
     ) -> Result<()> {
         // batch 1 on several threads: the second core takes half of every
         // product and loop (bitwise the same result)
-        match ws.pair_helper(batch == 1) {
+        match ws.pair_helper(batch == 1 && self.arch.decoder_macs() >= PAIR_MIN_PASS_MACS) {
             Some(helper) => helper.scope(|| self.forward_pass(z, batch, ws, out)),
             None => self.forward_pass(z, batch, ws, out),
         }
@@ -541,7 +548,8 @@ impl<T: Scalar> Decoder<T> {
         grads: Option<&mut Decoder<T>>,
     ) -> Result<()> {
         // as in `forward`: a batch-1 input VJP shares its work with a second core
-        match ws.pair_helper(ws.batch == 1 && grads.is_none()) {
+        let one = ws.batch == 1 && grads.is_none();
+        match ws.pair_helper(one && self.arch.decoder_macs() >= PAIR_MIN_PASS_MACS) {
             Some(helper) => helper.scope(|| self.backward_pass(ws, upstream, out_z, grads)),
             None => self.backward_pass(ws, upstream, out_z, grads),
         }

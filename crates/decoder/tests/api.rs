@@ -64,9 +64,10 @@ fn no_allocation_after_warm_up() {
             vae.decoder.vjp_input(&mut ws, &g, &mut gz).unwrap();
         });
         if batch == 1 {
-            // two threads at batch 1: the workspace's own helper thread takes
-            // half of every product and loop. (Larger batches on two threads
-            // go through rayon, whose job queue allocates now and then.)
+            // two threads at batch 1 (this small decoder stays on one core;
+            // the paper's shares its work with the workspace's helper
+            // thread, checked below). Larger batches on two threads go
+            // through rayon, whose job queue allocates now and then.
             let mut ws = DecoderWorkspace::new(Par::rayon(2));
             assert_warm_calls_allocate_nothing("decoder on two threads", &mut || {
                 vae.decoder.forward(&z, batch, &mut ws, &mut out).unwrap();
@@ -255,6 +256,54 @@ fn batch_size_never_changes_a_samples_bits() {
 #[test]
 fn batch_size_never_changes_a_samples_bits_with_deep_products() {
     assert_batch_invariant(&Architecture::new(vec![8, 16, 32, 64, 128], 16, 8).unwrap());
+}
+
+/// At the paper's widths a batch-1 pass on two threads shares every
+/// product with a helper thread (smaller decoders stay on one core); its
+/// output and VJP must be the same bits as on one thread and as in a batch.
+#[test]
+fn paper_width_batch_one_on_two_threads_has_the_same_bits() {
+    let arch = Architecture::paper();
+    let vae = Vae::<f32>::random(&arch, &mut Rng::new(7)).unwrap();
+    let mut rng = Rng::new(13);
+    let n = 2;
+    let z: Vec<f32> = (0..n * arch.latent).map(|_| rng.normal() as f32).collect();
+    let g: Vec<f32> = (0..n * arch.image_len())
+        .map(|_| rng.normal() as f32)
+        .collect();
+    let (o_ref, g_ref) = decode_in_batches(&vae, &z, &g, n, Par::Seq, None);
+    for (b, par) in [(1, Par::Seq), (1, Par::rayon(2))] {
+        // twice: the second pass finds the helper thread running
+        for pass in 0..2 {
+            let (o, gz) = decode_in_batches(&vae, &z, &g, b, par, None);
+            let same =
+                |a: &[f32], r: &[f32]| a.iter().zip(r).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(
+                same(&o, &o_ref),
+                "output bits differ, batch {b}, {par:?}, pass {pass}"
+            );
+            assert!(
+                same(&gz, &g_ref),
+                "VJP bits differ, batch {b}, {par:?}, pass {pass}"
+            );
+        }
+    }
+    // and a warm two-thread workspace allocates nothing per batch-1 pass
+    let mut ws = DecoderWorkspace::new(Par::rayon(2));
+    let (mut out, mut gz) = (vec![0.0f32; arch.image_len()], vec![0.0f32; arch.latent]);
+    let (z1, g1) = (&z[..arch.latent], &g[..arch.image_len()]);
+    vae.decoder.forward(z1, 1, &mut ws, &mut out).unwrap();
+    vae.decoder.vjp_input(&mut ws, g1, &mut gz).unwrap();
+    let before = allocs();
+    for _ in 0..3 {
+        vae.decoder.forward(z1, 1, &mut ws, &mut out).unwrap();
+        vae.decoder.vjp_input(&mut ws, g1, &mut gz).unwrap();
+    }
+    assert_eq!(
+        allocs() - before,
+        0,
+        "a warm batch-1 pass on two threads allocated"
+    );
 }
 
 fn assert_batch_invariant(arch: &Architecture) {
