@@ -64,6 +64,20 @@
 //!   both changes against the previous commit: 0.94 on one thread, 0.78
 //!   with two; the thresholds alone, two threads: 0.80.
 //!
+//! * batch 1 on two threads: each workspace owns a helper thread (started
+//!   by its first batch-1 pass, parked after 200 us idle) that takes half of
+//!   every product of at least 2^15 MACs (split along the destination's
+//!   longer side) and of every element-wise loop of at least 2^11 values,
+//!   the norms cut into two pixel blocks; a half the helper has not picked
+//!   up by the time the caller is done runs on the caller. Rayon could not
+//!   do this: its idle workers sleep within microseconds, and the ~80 wake-
+//!   ups per pass cost more than they gained (the "rows cut between the two
+//!   cores" below). Only decoders of at least 2^23 forward MACs per sample
+//!   use it (the quarter-width one got slower: 0.58 against 0.48 ms).
+//!   Whole-process A/B (`examples/profile_decoder 1 300 2 1 0`, 8 pairs,
+//!   wall median) against the previous commit: 0.70 (0.68-0.75); in-process
+//!   2.55 against 3.65 ms for forward + VJP on a quiet machine.
+//!
 //! A sample's bits never depend on its batch: no layer chooses its
 //! algorithm by batch size, and a one-column GEMM (batch 1 in the linear
 //! layers) is computed as two equal columns, since faer's matrix-vector
@@ -78,7 +92,15 @@
 //! of a batch-1 GEMM cut between the two cores (slower than one core);
 //! sub-chunks of 4 or 8 samples for the late blocks inside a whole-network
 //! chunk of 32, to keep their 4 MiB activations in L2 (A/B wall 0.98 and
-//! 1.03: no gain).
+//! 1.03: no gain); for batch 1 on two threads: column-major copies of the
+//! weights for the few-columns products, to spare faer's packing (A/B wall
+//! 0.94 on one thread, 1.00 on two: faer packs inside its micro-kernel
+//! anyway once a product has more than 4 columns), four or eight pieces per
+//! product or loop taken dynamically by the two threads instead of two
+//! fixed halves (slower: 3.2-3.3 against 3.0-3.1 ms), and a helper that
+//! spins without yielding (no change). Measured but not done: the norm
+//! forward without its `xhat` store (the backward would recompute it from
+//! the input) saves at most ~3% at batch 256 in chunks.
 
 use crate::chunked::{ChunkedDecoderWorkspace, DEFAULT_CHUNK};
 use crate::nets::{DecoderWorkspace, Vae};
