@@ -134,6 +134,10 @@ pub struct BenchConfig {
     pub chunk: usize,
     /// GEMM size for the reference figure.
     pub gemm_n: usize,
+    /// Rounds of (GEMM reference, chunked large batch) measured in turn;
+    /// the report gives the round with the median ratio (the machines are
+    /// noisy: a ratio from one round compares figures taken seconds apart).
+    pub rounds: usize,
 }
 
 impl Default for BenchConfig {
@@ -148,6 +152,7 @@ impl Default for BenchConfig {
             train_steps: 3,
             chunk: DEFAULT_CHUNK,
             gemm_n: 2048,
+            rounds: 3,
         }
     }
 }
@@ -185,8 +190,10 @@ pub struct BenchReport {
     pub bn_seq_total_ms: f64,
     /// Training images per second at the large batch.
     pub train_images_per_s: f64,
-    /// faer f32 GEMM GFLOP/s (n x n x n).
+    /// faer f32 GEMM GFLOP/s (n x n x n), of the median round.
     pub gemm_gflops: f64,
+    /// Every round's (GEMM GFLOP/s, chunked forward + VJP ms per sample).
+    pub rounds: Vec<(f64, f64)>,
 }
 
 impl BenchReport {
@@ -269,6 +276,19 @@ impl fmt::Display for BenchReport {
             self.bn_chunked_gflops(),
             100.0 * self.bn_chunked_gflops() / g
         )?;
+        if self.rounds.len() > 1 {
+            let each: Vec<String> = self
+                .rounds
+                .iter()
+                .map(|&(gr, ms)| format!("{:.0}%", 100.0 * self.gflops(ms) / gr))
+                .collect();
+            writeln!(
+                f,
+                "    (median of {} rounds, each against its own GEMM figure: {})",
+                self.rounds.len(),
+                each.join(", ")
+            )?;
+        }
         writeln!(
             f,
             "  batch 1 on one thread: {:.3} ms/sample  ({:.1} GFLOP/s)",
@@ -396,14 +416,28 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let (f1, v1) = time_decoder(&vae, 1, cfg.par_small, None, cfg.min_seconds, 5)?;
     let (f1s, v1s) = time_decoder(&vae, 1, Par::Seq, None, cfg.min_seconds, 5)?;
     let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, None, 0.0, cfg.reps)?;
-    let (fc, vc) = time_decoder(
-        &vae,
-        cfg.batch,
-        cfg.par_large,
-        Some(cfg.chunk),
-        0.0,
-        cfg.reps,
-    )?;
+    let bn = cfg.batch as f64;
+    // (GEMM GFLOP/s, chunked forward s, chunked VJP s) per round
+    let mut rounds = Vec::with_capacity(cfg.rounds.max(1));
+    for _ in 0..cfg.rounds.max(1) {
+        let g = gemm_gflops(cfg.gemm_n, cfg.par_large, cfg.reps);
+        let (fc, vc) = time_decoder(
+            &vae,
+            cfg.batch,
+            cfg.par_large,
+            Some(cfg.chunk),
+            0.0,
+            cfg.reps,
+        )?;
+        rounds.push((g, fc, vc));
+    }
+    // the round whose decoder-to-GEMM ratio is the median
+    let mut order: Vec<usize> = (0..rounds.len()).collect();
+    order.sort_by(|&i, &j| {
+        let ratio = |k: usize| 1.0 / ((rounds[k].1 + rounds[k].2) * rounds[k].0);
+        ratio(i).total_cmp(&ratio(j))
+    });
+    let (gemm, fc, vc) = rounds[order[order.len() / 2]];
     let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, None, 0.0, cfg.reps.min(2))?;
     // training
     let mut tc = TrainConfig::reference(a.latent);
@@ -419,8 +453,6 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let tt = time(0.0, cfg.train_steps.max(1), || {
         trainer.step(&images, &labels).map(|_| ())
     })?;
-    let gemm = gemm_gflops(cfg.gemm_n, cfg.par_large, cfg.reps);
-    let bn = cfg.batch as f64;
     Ok(BenchReport {
         arch: a.clone(),
         batch: cfg.batch,
@@ -437,5 +469,9 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         bn_seq_total_ms: (fs + vs) * 1e3 / bn,
         train_images_per_s: bn / tt,
         gemm_gflops: gemm,
+        rounds: rounds
+            .iter()
+            .map(|&(g, f, v)| (g, (f + v) * 1e3 / bn))
+            .collect(),
     })
 }
