@@ -475,3 +475,42 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
             .collect(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tiny bench run: every figure positive and finite, the reported
+    /// GEMM figure one of the rounds', and the rounds listed.
+    #[test]
+    fn bench_report_of_a_small_decoder() {
+        let cfg = BenchConfig {
+            arch: Architecture::new(vec![4, 4, 8], 8, 8).unwrap(),
+            batch: 4,
+            min_seconds: 0.0,
+            reps: 1,
+            train_steps: 1,
+            chunk: 2,
+            gemm_n: 64,
+            rounds: 2,
+            ..BenchConfig::default()
+        };
+        let r = run(&cfg).unwrap();
+        for v in [
+            r.b1_total_ms(),
+            r.b1_seq_total_ms,
+            r.bn_total_ms(),
+            r.bn_chunked_total_ms(),
+            r.bn_seq_total_ms,
+            r.train_images_per_s,
+            r.gemm_gflops,
+        ] {
+            assert!(v.is_finite() && v > 0.0, "figure {v}");
+        }
+        assert_eq!(r.rounds.len(), 2);
+        assert!(r.rounds.iter().any(|&(g, _)| g == r.gemm_gflops));
+        let text = r.to_string();
+        assert!(text.contains("median of 2 rounds"), "{text}");
+        assert!(text.contains("batch 1 (2 threads)"), "{text}");
+    }
+}
