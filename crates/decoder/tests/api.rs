@@ -158,12 +158,8 @@ fn errors_not_panics() {
 #[test]
 fn batch_sizes_and_parallelism_agree() {
     let (vae, arch) = setup();
-    let mut rng = Rng::new(9);
     let n = 6;
-    let z: Vec<f32> = (0..n * arch.latent).map(|_| rng.normal() as f32).collect();
-    let g: Vec<f32> = (0..n * arch.image_len())
-        .map(|_| rng.normal() as f32)
-        .collect();
+    let (z, g) = random_inputs(&arch, n, 9);
     let run = |par: Par, zs: &[f32], gs: &[f32], b: usize| {
         let mut ws = DecoderWorkspace::new(par);
         let (mut out, mut gz) = (vec![0.0f32; gs.len()], vec![0.0f32; zs.len()]);
@@ -198,6 +194,26 @@ fn batch_sizes_and_parallelism_agree() {
             .unwrap();
         assert!(close(&out, &o_seq[..b * arch.image_len()]));
     }
+}
+
+/// Random latents (`n x latent`) and upstream gradients (`n x image`).
+fn random_inputs(arch: &Architecture, n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = Rng::new(seed);
+    let z = (0..n * arch.latent).map(|_| rng.normal() as f32).collect();
+    let g = (0..n * arch.image_len())
+        .map(|_| rng.normal() as f32)
+        .collect();
+    (z, g)
+}
+
+/// Number of elements whose bits differ (0 asserted; a count, not the
+/// vectors, on failure).
+fn differing_bits(a: &[f32], b: &[f32]) -> usize {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .filter(|(x, y)| x.to_bits() != y.to_bits())
+        .count()
 }
 
 /// Forward output and input VJP of every sample, decoded in batches of
@@ -265,27 +281,16 @@ fn batch_size_never_changes_a_samples_bits_with_deep_products() {
 fn paper_width_batch_one_on_two_threads_has_the_same_bits() {
     let arch = Architecture::paper();
     let vae = Vae::<f32>::random(&arch, &mut Rng::new(7)).unwrap();
-    let mut rng = Rng::new(13);
     let n = 2;
-    let z: Vec<f32> = (0..n * arch.latent).map(|_| rng.normal() as f32).collect();
-    let g: Vec<f32> = (0..n * arch.image_len())
-        .map(|_| rng.normal() as f32)
-        .collect();
+    let (z, g) = random_inputs(&arch, n, 13);
     let (o_ref, g_ref) = decode_in_batches(&vae, &z, &g, n, Par::Seq, None);
     for (b, par) in [(1, Par::Seq), (1, Par::rayon(2))] {
         // twice: the second pass finds the helper thread running
         for pass in 0..2 {
             let (o, gz) = decode_in_batches(&vae, &z, &g, b, par, None);
-            let same =
-                |a: &[f32], r: &[f32]| a.iter().zip(r).all(|(x, y)| x.to_bits() == y.to_bits());
-            assert!(
-                same(&o, &o_ref),
-                "output bits differ, batch {b}, {par:?}, pass {pass}"
-            );
-            assert!(
-                same(&gz, &g_ref),
-                "VJP bits differ, batch {b}, {par:?}, pass {pass}"
-            );
+            let what = format!("batch {b}, {par:?}, pass {pass}");
+            assert_eq!(differing_bits(&o, &o_ref), 0, "output bits differ, {what}");
+            assert_eq!(differing_bits(&gz, &g_ref), 0, "VJP bits differ, {what}");
         }
     }
     // and a warm two-thread workspace allocates nothing per batch-1 pass
@@ -308,20 +313,8 @@ fn paper_width_batch_one_on_two_threads_has_the_same_bits() {
 
 fn assert_batch_invariant(arch: &Architecture) {
     let vae = Vae::<f32>::random(arch, &mut Rng::new(5)).unwrap();
-    let mut rng = Rng::new(11);
     let n = 9;
-    let z: Vec<f32> = (0..n * arch.latent).map(|_| rng.normal() as f32).collect();
-    let g: Vec<f32> = (0..n * arch.image_len())
-        .map(|_| rng.normal() as f32)
-        .collect();
-    // number of elements whose bits differ (0 asserted; a count, not the vectors, on failure)
-    let differing = |a: &[f32], b: &[f32]| {
-        assert_eq!(a.len(), b.len());
-        a.iter()
-            .zip(b)
-            .filter(|(x, y)| x.to_bits() != y.to_bits())
-            .count()
-    };
+    let (z, g) = random_inputs(arch, n, 11);
     let (o_ref, g_ref) = decode_in_batches(&vae, &z, &g, n, Par::Seq, None);
     let runs = [
         (1, Par::Seq, None),
@@ -338,8 +331,8 @@ fn assert_batch_invariant(arch: &Architecture) {
     for (b, par, chunk) in runs {
         let (o, gz) = decode_in_batches(&vae, &z, &g, b, par, chunk);
         let what = format!("batches of {b}, {par:?}, chunks {chunk:?}");
-        assert_eq!(differing(&o, &o_ref), 0, "output bits differ, {what}");
-        assert_eq!(differing(&gz, &g_ref), 0, "VJP bits differ, {what}");
+        assert_eq!(differing_bits(&o, &o_ref), 0, "output bits differ, {what}");
+        assert_eq!(differing_bits(&gz, &g_ref), 0, "VJP bits differ, {what}");
     }
 }
 
