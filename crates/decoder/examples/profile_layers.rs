@@ -44,14 +44,14 @@ fn main() {
         let mut tot = 0.0;
         let x: Vec<f32> = (0..cin * p).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
         let ln = LayerNorm::<f32>::new(cin);
-        let (mut y, mut xh, mut rs) = (vec![0.0; cin * p], vec![0.0; cin * p], vec![0.0; p]);
+        let (mut y, mut mean, mut rs) = (vec![0.0; cin * p], vec![0.0; p], vec![0.0; p]);
         t("LN+relu fwd cin", n, &mut tot, || {
-            ln.forward_fused(&x, p, &mut y, &mut xh, &mut rs, true, par)
+            ln.forward_fused(&x, p, &mut y, &mut mean, &mut rs, true, par)
                 .unwrap()
         });
         let mut dx = vec![0.0; cin * p];
         t("LN+relu bwd cin", n, &mut tot, || {
-            ln.backward_fused(&x, Some(&y), &xh, &rs, p, &mut dx, false, None, par)
+            ln.backward_fused(&x, Some(&y), &x, &mean, &rs, p, &mut dx, false, None, par)
                 .unwrap()
         });
         let c2 = Conv2d::<f32>::new(cin, mid, 1, 1, 0);
@@ -75,15 +75,26 @@ fn main() {
                 .unwrap()
         });
         let ln6 = LayerNorm::<f32>::new(mid);
-        let (mut y6, mut xh6, mut rs6) = (vec![0.0; mid * p2], vec![0.0; mid * p2], vec![0.0; p2]);
+        let (mut y6, mut mean6, mut rs6) = (vec![0.0; mid * p2], vec![0.0; p2], vec![0.0; p2]);
         t("LN+relu fwd mid (x4 px)", n, &mut tot, || {
-            ln6.forward_fused(&h4, p2, &mut y6, &mut xh6, &mut rs6, true, par)
+            ln6.forward_fused(&h4, p2, &mut y6, &mut mean6, &mut rs6, true, par)
                 .unwrap()
         });
         let mut d6 = vec![0.0; mid * p2];
         t("LN+relu bwd mid (x4 px)", n, &mut tot, || {
-            ln6.backward_fused(&h4, Some(&y6), &xh6, &rs6, p2, &mut d6, false, None, par)
-                .unwrap()
+            ln6.backward_fused(
+                &h4,
+                Some(&y6),
+                &h4,
+                &mean6,
+                &rs6,
+                p2,
+                &mut d6,
+                false,
+                None,
+                par,
+            )
+            .unwrap()
         });
         let c8 = Conv2d::<f32>::new(mid, cout, 1, 1, 0);
         let mut o = vec![0.0; cout * p2];
@@ -123,14 +134,14 @@ fn main() {
     let mut tot = 0.0;
     let x: Vec<f32> = (0..32 * p).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
     let ln = LayerNorm::<f32>::new(32);
-    let (mut y, mut xh, mut rs) = (vec![0.0; 32 * p], vec![0.0; 32 * p], vec![0.0; p]);
+    let (mut y, mut mean, mut rs) = (vec![0.0; 32 * p], vec![0.0; p], vec![0.0; p]);
     t("LN+relu fwd", n, &mut tot, || {
-        ln.forward_fused(&x, p, &mut y, &mut xh, &mut rs, true, par)
+        ln.forward_fused(&x, p, &mut y, &mut mean, &mut rs, true, par)
             .unwrap()
     });
     let mut dx = vec![0.0; 32 * p];
     t("LN+relu bwd", n, &mut tot, || {
-        ln.backward_fused(&x, Some(&y), &xh, &rs, p, &mut dx, false, None, par)
+        ln.backward_fused(&x, Some(&y), &x, &mean, &rs, p, &mut dx, false, None, par)
             .unwrap()
     });
     let cf = Conv2d::<f32>::new(32, 3, 3, 1, 1);

@@ -78,6 +78,14 @@
 //!   wall median) against the previous commit: 0.70 (0.68-0.75); in-process
 //!   2.55 against 3.65 ms for forward + VJP on a quiet machine.
 //!
+//! * the norms keep their input and per-pixel `mean`, `rstd` instead of
+//!   writing the normalised input `xhat` (a store of every activation the
+//!   forward made and the backward read): the backward recomputes `xhat`
+//!   with the forward's own expression, so every bit is unchanged (a probe
+//!   reproduction's trials.csv is identical). Whole-process A/B at batch 256
+//!   in chunks of 32 (`examples/profile_decoder 256 4 2 1 32`, 8 pairs, wall
+//!   median): 0.93 and 0.89 in two runs; batch 1: 1.01 (no change).
+//!
 //! A sample's bits never depend on its batch: no layer chooses its
 //! algorithm by batch size, and a one-column GEMM (batch 1 in the linear
 //! layers) is computed as two equal columns, since faer's matrix-vector
@@ -98,9 +106,7 @@
 //! anyway once a product has more than 4 columns), four or eight pieces per
 //! product or loop taken dynamically by the two threads instead of two
 //! fixed halves (slower: 3.2-3.3 against 3.0-3.1 ms), and a helper that
-//! spins without yielding (no change). Measured but not done: the norm
-//! forward without its `xhat` store (the backward would recompute it from
-//! the input) saves at most ~3% at batch 256 in chunks.
+//! spins without yielding (no change).
 
 use crate::chunked::{ChunkedDecoderWorkspace, DEFAULT_CHUNK};
 use crate::nets::{DecoderWorkspace, Vae};

@@ -73,13 +73,17 @@ pub struct ResBlockCache<T> {
     h: usize,
     w: usize,
     ready: bool,
-    xhat0: Vec<T>,
+    mean0: Vec<T>,
     rstd0: Vec<T>,
     r0: Vec<T>,
-    xhat3: Vec<T>,
+    /// conv2's output (norm3's input)
+    h1: Vec<T>,
+    mean3: Vec<T>,
     rstd3: Vec<T>,
     r3: Vec<T>,
-    xhat6: Vec<T>,
+    /// the middle conv's output (norm6's input)
+    h4: Vec<T>,
+    mean6: Vec<T>,
     rstd6: Vec<T>,
     r6: Vec<T>,
     rs: Vec<T>,
@@ -161,29 +165,29 @@ impl<T: Scalar> ResBlock<T> {
                 p,
                 r0,
                 rs,
-                sized(&mut c.xhat0, cin * p),
+                sized(&mut c.mean0, p),
                 sized(&mut c.rstd0, p),
                 true,
                 par,
             )?;
         }
         // main path
-        let h1 = sized(&mut c.tmp, mid * p);
+        let h1 = sized(&mut c.h1, mid * p);
         self.conv2
             .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
         {
             let r3 = sized(&mut c.r3, mid * p);
             self.norm3.forward_fused(
-                &c.tmp[..mid * p],
+                &c.h1[..mid * p],
                 p,
                 r3,
-                sized(&mut c.xhat3, mid * p),
+                sized(&mut c.mean3, p),
                 sized(&mut c.rstd3, p),
                 true,
                 par,
             )?;
         }
-        let h4 = sized(&mut c.tmp, mid * p2);
+        let h4 = sized(&mut c.h4, mid * p2);
         match &self.mid_conv {
             MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
             MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
@@ -191,10 +195,10 @@ impl<T: Scalar> ResBlock<T> {
         {
             let r6 = sized(&mut c.r6, mid * p2);
             self.norm6.forward_fused(
-                &c.tmp[..mid * p2],
+                &c.h4[..mid * p2],
                 p2,
                 r6,
-                sized(&mut c.xhat6, mid * p2),
+                sized(&mut c.mean6, p2),
                 sized(&mut c.rstd6, p2),
                 true,
                 par,
@@ -227,10 +231,14 @@ impl<T: Scalar> ResBlock<T> {
     }
 
     /// Backward pass from `dout [cout][n*ho*wo]` to `dx [cin][n*h*w]`
-    /// (overwritten), using the activations of the last `forward` on `cache`.
-    /// With `grads`, parameter gradients are *accumulated* into it.
+    /// (overwritten), using the activations of the last `forward` on `cache`
+    /// and that forward's input `x` (the first norm's input, which the cache
+    /// does not copy). With `grads`, parameter gradients are *accumulated*
+    /// into it.
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
+        x: &[T],
         dout: &[T],
         dx: &mut [T],
         cache: &mut ResBlockCache<T>,
@@ -248,6 +256,7 @@ impl<T: Scalar> ResBlock<T> {
         let (p, p2) = (n * h * w, n * ho * wo);
         let (cin, mid, cout) = (self.cin, self.mid, self.cout);
         check_len("res-block output grad", cout * p2, dout.len())?;
+        check_len("res-block input", cin * p, x.len())?;
         check_len("res-block input grad", cin * p, dx.len())?;
         // conv8
         let g1 = sized(&mut c.g1, mid * p2);
@@ -271,7 +280,8 @@ impl<T: Scalar> ResBlock<T> {
         self.norm6.backward_fused(
             &c.g1[..mid * p2],
             Some(&c.r6[..mid * p2]),
-            &c.xhat6[..mid * p2],
+            &c.h4[..mid * p2],
+            &c.mean6[..p2],
             &c.rstd6[..p2],
             p2,
             g2,
@@ -311,7 +321,8 @@ impl<T: Scalar> ResBlock<T> {
         self.norm3.backward_fused(
             &c.g1[..mid * p],
             Some(&c.r3[..mid * p]),
-            &c.xhat3[..mid * p],
+            &c.h1[..mid * p],
+            &c.mean3[..p],
             &c.rstd3[..p],
             p,
             g2,
@@ -370,7 +381,8 @@ impl<T: Scalar> ResBlock<T> {
             Some(&c.r0[..cin * p]),
             &c.g2[..cin * p],
             Some(&c.rs[..cin * p]),
-            &c.xhat0[..cin * p],
+            x,
+            &c.mean0[..p],
             &c.rstd0[..p],
             p,
             dx,

@@ -1767,18 +1767,19 @@ impl<T: Scalar> LayerNorm<T> {
         }
     }
 
-    /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y`, the
-    /// normalised input `xhat [c][p]` and `rstd [p] = 1/sqrt(var + eps)`
-    /// (both cached for the backward pass).
+    /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y` and the
+    /// statistics the backward pass needs with `x`, `mean [p]` and
+    /// `rstd [p] = 1/sqrt(var + eps)` (the normalised input is recomputed
+    /// from them, bitwise as here: one array fewer to write and keep).
     pub fn forward(
         &self,
         x: &[T],
         p: usize,
         y: &mut [T],
-        xhat: &mut [T],
+        mean: &mut [T],
         rstd: &mut [T],
     ) -> Result<()> {
-        self.forward_fused(x, p, y, xhat, rstd, false, Par::Seq)
+        self.forward_fused(x, p, y, mean, rstd, false, Par::Seq)
     }
 
     /// [`LayerNorm::forward`], optionally followed by a ReLU (`y = max(., 0)`),
@@ -1789,18 +1790,18 @@ impl<T: Scalar> LayerNorm<T> {
         x: &[T],
         p: usize,
         y: &mut [T],
-        xhat: &mut [T],
+        mean: &mut [T],
         rstd: &mut [T],
         relu: bool,
         par: Par,
     ) -> Result<()> {
         check_len("layer-norm output", self.c * p, y.len())?;
         let outs = [(self, SyncPtr(y.as_mut_ptr()))];
-        self.forward_impl(x, p, &outs, xhat, rstd, relu, par)
+        self.forward_impl(x, p, &outs, mean, rstd, relu, par)
     }
 
     /// Two norms of the same input in one pass (the two branches of a
-    /// residual block): the statistics, `xhat` and `rstd` are shared, `y`
+    /// residual block): the statistics `mean` and `rstd` are shared, `y`
     /// gets `self`'s scale and shift and `y2` those of `other` (which must
     /// have the same channels and `eps`), each optionally through a ReLU.
     #[allow(clippy::too_many_arguments)]
@@ -1811,7 +1812,7 @@ impl<T: Scalar> LayerNorm<T> {
         p: usize,
         y: &mut [T],
         y2: &mut [T],
-        xhat: &mut [T],
+        mean: &mut [T],
         rstd: &mut [T],
         relu: bool,
         par: Par,
@@ -1823,7 +1824,7 @@ impl<T: Scalar> LayerNorm<T> {
             (self, SyncPtr(y.as_mut_ptr())),
             (other, SyncPtr(y2.as_mut_ptr())),
         ];
-        self.forward_impl(x, p, &outs, xhat, rstd, relu, par)
+        self.forward_impl(x, p, &outs, mean, rstd, relu, par)
     }
 
     fn check_pair(&self, other: &LayerNorm<T>) -> Result<()> {
@@ -1847,14 +1848,14 @@ impl<T: Scalar> LayerNorm<T> {
         x: &[T],
         p: usize,
         outs: &[(&LayerNorm<T>, SyncPtr<T>)],
-        xhat: &mut [T],
+        mean_out: &mut [T],
         rstd: &mut [T],
         relu: bool,
         par: Par,
     ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm input", c * p, x.len())?;
-        check_len("layer-norm xhat cache", c * p, xhat.len())?;
+        check_len("layer-norm mean cache", p, mean_out.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
         for (m, _) in outs {
             check_len("layer-norm gamma", c, m.gamma.len())?;
@@ -1865,7 +1866,7 @@ impl<T: Scalar> LayerNorm<T> {
         // (the blocking never changes a value: statistics are per pixel)
         let pb = norm_block_for(c, p, par, true);
         let nb = p.div_ceil(pb);
-        let (xp, rp) = (SyncPtr(xhat.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
+        let (mp, rp) = (SyncPtr(mean_out.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
         for_each(par, nb, c * p, |b| {
             let p0 = b * pb;
             let len = pb.min(p - p0);
@@ -1897,14 +1898,12 @@ impl<T: Scalar> LayerNorm<T> {
                 for s in rs.iter_mut() {
                     *s = T::ONE / (*s * inv_c + eps).sqrt_s();
                 }
+                // SAFETY: block b owns entries [p0, p0 + len) of `mean_out`.
+                unsafe { mp.slice(p0, len) }.copy_from_slice(mean);
+                let mut xh = [T::ZERO; MAX_BLOCK];
+                let xh = &mut xh[..len];
                 for (ci, row) in buf.chunks_exact(len).enumerate() {
-                    // SAFETY: block b owns columns [p0, p0 + len) of every row.
-                    let xh = unsafe { xp.slice(ci * p + p0, len) };
-                    for ((d, &v), (&m, &r)) in
-                        xh.iter_mut().zip(row).zip(mean.iter().zip(rs.iter()))
-                    {
-                        *d = (v - m) * r;
-                    }
+                    normalize_row(xh, row, mean, rs);
                     for (norm, yp) in outs {
                         let (g, bt) = (norm.gamma[ci], norm.beta[ci]);
                         // SAFETY: as above (every output holds c * p elements).
@@ -1926,12 +1925,14 @@ impl<T: Scalar> LayerNorm<T> {
     }
 
     /// Input VJP: `dx = rstd * (g - mean_c g - xhat * mean_c(g * xhat))`
-    /// with `g = gamma * dy`. `s1`, `s2` are scratch of length `p`.
+    /// with `g = gamma * dy`, `xhat` recomputed from the forward's input
+    /// `x` and its `mean`, `rstd`. `s1`, `s2` are scratch of length `p`.
     #[allow(clippy::too_many_arguments)]
     pub fn backward_input(
         &self,
         dy: &[T],
-        xhat: &[T],
+        x: &[T],
+        mean: &[T],
         rstd: &[T],
         p: usize,
         dx: &mut [T],
@@ -1939,13 +1940,14 @@ impl<T: Scalar> LayerNorm<T> {
         s2: &mut [T],
     ) -> Result<()> {
         check_len("layer-norm scratch", 2 * p, s1.len() + s2.len())?;
-        self.backward_fused(dy, None, xhat, rstd, p, dx, false, None, Par::Seq)
+        self.backward_fused(dy, None, x, mean, rstd, p, dx, false, None, Par::Seq)
     }
 
     /// Fused backward of `[ReLU o] LayerNorm`: with `relu_out = Some(r)` (the
     /// ReLU's output in the forward pass with these `gamma`, `beta`) the
     /// upstream `dy` is first masked by `r > 0`; the mask is recomputed from
-    /// `xhat` exactly as the forward computed `r` (bitwise the same, one
+    /// `xhat` (itself recomputed from the forward's input `x`, `mean` and
+    /// `rstd`) exactly as the forward computed `r` (bitwise the same, one
     /// array less to read), so only the length of `r` is used. Writes
     /// (or with `accumulate` adds) the input gradient to `dx`, and with
     /// `grad` accumulates the gamma/beta gradients.
@@ -1954,7 +1956,8 @@ impl<T: Scalar> LayerNorm<T> {
         &self,
         dy: &[T],
         relu_out: Option<&[T]>,
-        xhat: &[T],
+        x: &[T],
+        mean: &[T],
         rstd: &[T],
         p: usize,
         dx: &mut [T],
@@ -1968,7 +1971,8 @@ impl<T: Scalar> LayerNorm<T> {
             relu_out,
             grad,
         };
-        self.backward_impl(&mut [branch], xhat, rstd, p, dx, accumulate, par)
+        let stats = NormStats { x, mean, rstd };
+        self.backward_impl(&mut [branch], stats, p, dx, accumulate, par)
     }
 
     /// Backward of [`LayerNorm::forward_fused_pair`]: the input gradient of
@@ -1984,7 +1988,8 @@ impl<T: Scalar> LayerNorm<T> {
         relu_out: Option<&[T]>,
         dy2: &[T],
         relu_out2: Option<&[T]>,
-        xhat: &[T],
+        x: &[T],
+        mean: &[T],
         rstd: &[T],
         p: usize,
         dx: &mut [T],
@@ -2008,22 +2013,24 @@ impl<T: Scalar> LayerNorm<T> {
                 grad: grad2,
             },
         ];
-        self.backward_impl(&mut branches, xhat, rstd, p, dx, accumulate, par)
+        let stats = NormStats { x, mean, rstd };
+        self.backward_impl(&mut branches, stats, p, dx, accumulate, par)
     }
 
     #[allow(clippy::too_many_arguments)]
     fn backward_impl(
         &self,
         branches: &mut [LnBranch<'_, T>],
-        xhat: &[T],
-        rstd: &[T],
+        stats: NormStats<'_, T>,
         p: usize,
         dx: &mut [T],
         accumulate: bool,
         par: Par,
     ) -> Result<()> {
         let c = self.c;
-        check_len("layer-norm xhat cache", c * p, xhat.len())?;
+        let NormStats { x, mean, rstd } = stats;
+        check_len("layer-norm input", c * p, x.len())?;
+        check_len("layer-norm mean cache", p, mean.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
         check_len("layer-norm input grad", c * p, dx.len())?;
         for br in branches.iter_mut() {
@@ -2076,7 +2083,12 @@ impl<T: Scalar> LayerNorm<T> {
                     .zip(xbuf.chunks_exact_mut(len))
                     .enumerate()
                 {
-                    copy_row(xrow, &xhat[ci * p + p0..ci * p + p0 + len]);
+                    normalize_row(
+                        xrow,
+                        &x[ci * p + p0..ci * p + p0 + len],
+                        &mean[p0..p0 + len],
+                        &rstd[p0..p0 + len],
+                    );
                     let xrow = &*xrow;
                     for (k, br) in branches.iter().enumerate() {
                         let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
@@ -2180,6 +2192,23 @@ impl<T: Scalar> LayerNorm<T> {
         Ok(())
     }
 
+    /// The normalised input `xhat [c][p] = (x - mean) * rstd` of a forward
+    /// pass with these statistics (bitwise what the passes use).
+    pub fn normalized(&self, x: &[T], mean: &[T], rstd: &[T], p: usize) -> Result<Vec<T>> {
+        let c = self.c;
+        check_len("layer-norm input", c * p, x.len())?;
+        check_len("layer-norm mean cache", p, mean.len())?;
+        check_len("layer-norm rstd cache", p, rstd.len())?;
+        let mut xhat = vec![T::ZERO; c * p];
+        for (row, xr) in xhat
+            .chunks_exact_mut(p.max(1))
+            .zip(x.chunks_exact(p.max(1)))
+        {
+            normalize_row(row, xr, mean, rstd);
+        }
+        Ok(xhat)
+    }
+
     /// Accumulates `grad.gamma += sum_p dy * xhat`, `grad.beta += sum_p dy`.
     pub fn backward_params(
         &self,
@@ -2202,6 +2231,24 @@ impl<T: Scalar> LayerNorm<T> {
             grad.beta[ci] += T::from_f64(sb);
         }
         Ok(())
+    }
+}
+
+/// What a norm's backward needs of its forward: the input and the per-pixel
+/// statistics (`xhat` is recomputed from them).
+#[derive(Clone, Copy)]
+struct NormStats<'a, T> {
+    x: &'a [T],
+    mean: &'a [T],
+    rstd: &'a [T],
+}
+
+/// `xhat = (x - mean) * rstd` over one row segment: the forward's and the
+/// backward's one expression, so that both see the same bits.
+#[inline(always)]
+fn normalize_row<T: Scalar>(xhat: &mut [T], x: &[T], mean: &[T], rstd: &[T]) {
+    for ((d, &v), (&m, &r)) in xhat.iter_mut().zip(x).zip(mean.iter().zip(rstd)) {
+        *d = (v - m) * r;
     }
 }
 

@@ -193,7 +193,7 @@ pub struct DecoderWorkspace<T = f32> {
     v: Vec<T>,
     xs: Vec<Vec<T>>,
     caches: Vec<ResBlockCache<T>>,
-    xhat_n: Vec<T>,
+    mean_n: Vec<T>,
     rstd_n: Vec<T>,
     r_n: Vec<T>,
     img: Vec<T>,
@@ -261,7 +261,7 @@ impl<T: Scalar> DecoderWorkspace<T> {
             v: vec![],
             xs: vec![],
             caches: vec![],
-            xhat_n: vec![],
+            mean_n: vec![],
             rstd_n: vec![],
             r_n: vec![],
             img: vec![],
@@ -470,7 +470,7 @@ impl<T: Scalar> Decoder<T> {
                 &ws.xs[b][..w0 * p],
                 p,
                 rn,
-                sized(&mut ws.xhat_n, w0 * p),
+                sized(&mut ws.mean_n, p),
                 sized(&mut ws.rstd_n, p),
                 true,
                 par,
@@ -601,7 +601,8 @@ impl<T: Scalar> Decoder<T> {
         self.norm.backward_fused(
             &ws.g_rn[..w0 * p],
             Some(&ws.r_n[..w0 * p]),
-            &ws.xhat_n[..w0 * p],
+            &ws.xs[b][..w0 * p],
+            &ws.mean_n[..p],
             &ws.rstd_n[..p],
             p,
             gx,
@@ -616,6 +617,7 @@ impl<T: Scalar> Decoder<T> {
             let dout = &hi[0][..blk.cout * n * 4 * s * s];
             let dx = sized(&mut lo[j], blk.cin * n * s * s);
             blk.backward(
+                &ws.xs[j][..blk.cin * n * s * s],
                 dout,
                 dx,
                 &mut ws.caches[j],
@@ -705,7 +707,7 @@ pub struct EncoderWorkspace<T = f32> {
     x_in: Vec<T>,
     xs: Vec<Vec<T>>,
     caches: Vec<ResBlockCache<T>>,
-    xhat_n: Vec<T>,
+    mean_n: Vec<T>,
     rstd_n: Vec<T>,
     r_n: Vec<T>,
     pooled: Vec<T>,
@@ -732,7 +734,7 @@ impl<T: Scalar> EncoderWorkspace<T> {
             x_in: vec![],
             xs: vec![],
             caches: vec![],
-            xhat_n: vec![],
+            mean_n: vec![],
             rstd_n: vec![],
             r_n: vec![],
             pooled: vec![],
@@ -913,7 +915,7 @@ impl<T: Scalar> Encoder<T> {
                 &ws.xs[b][..wb * p],
                 p,
                 rn,
-                sized(&mut ws.xhat_n, wb * p),
+                sized(&mut ws.mean_n, p),
                 sized(&mut ws.rstd_n, p),
                 true,
                 par,
@@ -1040,7 +1042,8 @@ impl<T: Scalar> Encoder<T> {
         self.norm.backward_fused(
             &ws.g_rn[..wb * p],
             Some(&ws.r_n[..wb * p]),
-            &ws.xhat_n[..wb * p],
+            &ws.xs[b][..wb * p],
+            &ws.mean_n[..p],
             &ws.rstd_n[..p],
             p,
             gx,
@@ -1056,6 +1059,7 @@ impl<T: Scalar> Encoder<T> {
             let dout = &hi[0][..blk.cout * n * side * side];
             let dx = sized(&mut lo[i], blk.cin * n * sin * sin);
             blk.backward(
+                &ws.xs[i][..blk.cin * n * sin * sin],
                 dout,
                 dx,
                 &mut ws.caches[i],

@@ -340,16 +340,18 @@ fn fd_layer_norm() {
         let x = randv(rng, c * p, 1.5);
         let g = randv(rng, c * p, 1.0);
         let fwd = |m: &LayerNorm<f64>, x: &[f64]| {
-            let (mut y, mut xh, mut r) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
-            m.forward(x, p, &mut y, &mut xh, &mut r).unwrap();
-            (y, xh, r)
+            let (mut y, mut mean, mut r) = (vec![0.0; c * p], vec![0.0; p], vec![0.0; p]);
+            m.forward(x, p, &mut y, &mut mean, &mut r).unwrap();
+            (y, mean, r)
         };
         let loss = |m: &LayerNorm<f64>, x: &[f64]| dot(&fwd(m, x).0, &g);
-        let (_, xh, r) = fwd(&m, &x);
+        let (_, mean, r) = fwd(&m, &x);
+        let xh = m.normalized(&x, &mean, &r, p).unwrap();
         let mut dx = vec![0.0; c * p];
         m.backward_input(
             &g,
-            &xh,
+            &x,
+            &mean,
             &r,
             p,
             &mut dx,
@@ -378,9 +380,10 @@ fn fused_norm_parameter_gradients_equal_the_plain_sums_over_many_pixel_blocks() 
         m.randomize(&mut rng);
         let x = randv(&mut rng, c * p, 1.5);
         let g = randv(&mut rng, c * p, 1.0);
-        let (mut y, mut xh, mut r) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
-        m.forward_fused(&x, p, &mut y, &mut xh, &mut r, true, Par::Seq)
+        let (mut y, mut mean, mut r) = (vec![0.0; c * p], vec![0.0; p], vec![0.0; p]);
+        m.forward_fused(&x, p, &mut y, &mut mean, &mut r, true, Par::Seq)
             .unwrap();
+        let xh = m.normalized(&x, &mean, &r, p).unwrap();
         for relu in [false, true] {
             let masked: Vec<f64> = g
                 .iter()
@@ -398,7 +401,8 @@ fn fused_norm_parameter_gradients_equal_the_plain_sums_over_many_pixel_blocks() 
                 m.backward_fused(
                     &g,
                     relu.then_some(&y[..]),
-                    &xh,
+                    &x,
+                    &mean,
                     &r,
                     p,
                     &mut dx,
@@ -450,32 +454,32 @@ fn fd_layer_norm_pair() {
         let (g1, g2) = (randv(rng, c * p, 1.0), randv(rng, c * p, 1.0));
         let fwd = |m: &LnPair, x: &[f64]| {
             let (mut y1, mut y2) = (vec![0.0; c * p], vec![0.0; c * p]);
-            let (mut xh, mut r) = (vec![0.0; c * p], vec![0.0; p]);
+            let (mut mean, mut r) = (vec![0.0; p], vec![0.0; p]);
             m.0.forward_fused_pair(
                 &m.1,
                 x,
                 p,
                 &mut y1,
                 &mut y2,
-                &mut xh,
+                &mut mean,
                 &mut r,
                 true,
                 Par::Seq,
             )
             .unwrap();
-            (y1, y2, xh, r)
+            (y1, y2, mean, r)
         };
         let loss = |m: &LnPair, x: &[f64]| {
             let (y1, y2, _, _) = fwd(m, x);
             dot(&y1, &g1) + dot(&y2, &g2)
         };
-        let (y1, y2, xh, r) = fwd(&m, &x);
+        let (y1, y2, mean, r) = fwd(&m, &x);
         // the pair is the two single norms
         for (norm, y) in [(&m.0, &y1), (&m.1, &y2)] {
-            let (mut ys, mut xs, mut rs) = (vec![0.0; c * p], vec![0.0; c * p], vec![0.0; p]);
-            norm.forward_fused(&x, p, &mut ys, &mut xs, &mut rs, true, Par::Seq)
+            let (mut ys, mut ms, mut rs) = (vec![0.0; c * p], vec![0.0; p], vec![0.0; p]);
+            norm.forward_fused(&x, p, &mut ys, &mut ms, &mut rs, true, Par::Seq)
                 .unwrap();
-            assert_eq!((&ys, &xs, &rs), (y, &xh, &r));
+            assert_eq!((&ys, &ms, &rs), (y, &mean, &r));
         }
         let mut dx = vec![0.0; c * p];
         let mut gm = zeros_like(&m);
@@ -487,7 +491,8 @@ fn fd_layer_norm_pair() {
                 Some(&y1),
                 &g2,
                 Some(&y2),
-                &xh,
+                &x,
+                &mean,
                 &r,
                 p,
                 &mut dx,
@@ -557,11 +562,11 @@ fn fd_res_blocks() {
                 .unwrap();
             let mut dx = vec![0.0; x.len()];
             let mut gm = zeros_like(&m);
-            m.backward(&g, &mut dx, &mut cache, Some(&mut gm), Par::Seq)
+            m.backward(&x, &g, &mut dx, &mut cache, Some(&mut gm), Par::Seq)
                 .unwrap();
             // the VJP-only path must give the same input gradient
             let mut dx2 = vec![0.0; x.len()];
-            m.backward(&g, &mut dx2, &mut cache, None, Par::Seq)
+            m.backward(&x, &g, &mut dx2, &mut cache, None, Par::Seq)
                 .unwrap();
             assert_eq!(dx, dx2);
             check(&m, &x, rng, &loss, &(dx, Some(gm)))
