@@ -8,14 +8,15 @@ use faer::{Accum, MatMut, MatRef, Par};
 /// Products with fewer multiply-accumulates run sequentially whatever `par`
 /// says. 2^23 keeps every product of a batch-1 paper decoder pass (at most
 /// 4.2 M) on one core: waking the second core for each of them made that
-/// pass slower, not faster. Whole-process A/B on the project machine
+/// pass slower, not faster (batch-1 passes share their products through a
+/// [`crate::par::PairHelper`] instead, below). Whole-process A/B on the project machine
 /// (`examples/profile_decoder 1 300 2 1 0`, 8 pairs): this threshold
 /// together with `par::for_each`'s 2^17 against the former 2^20 and 2^15,
 /// wall ratio 0.80 (0.76-0.83).
 const PAR_MIN_MACS: usize = 1 << 23;
 
 /// Products with at least this many multiply-accumulates split in two
-/// inside a batch-1 pass on two cores ([`crate::par::with_pair_helper`]);
+/// inside a batch-1 pass on two cores ([`crate::par::PairHelper`]);
 /// the halves (at least 2^14) stay past faer's small-matrix kernels.
 const PAIR_MIN_MACS: usize = 1 << 15;
 
@@ -55,6 +56,25 @@ impl<'a, T> Op<'a, T> {
             data,
             row_stride,
             trans: true,
+        }
+    }
+}
+
+impl<'a, T> Op<'a, T> {
+    /// The operand without its first `h` rows (of `op(stored)`).
+    fn rows_from(self, h: usize) -> Self {
+        let off = if self.trans { h } else { h * self.row_stride };
+        Op {
+            data: &self.data[off..],
+            ..self
+        }
+    }
+    /// The operand without its first `h` columns (of `op(stored)`).
+    fn cols_from(self, h: usize) -> Self {
+        let off = if self.trans { h * self.row_stride } else { h };
+        Op {
+            data: &self.data[off..],
+            ..self
         }
     }
 }
@@ -134,51 +154,30 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
         // rows as columns, else along its columns (half of `rhs`). Every
         // element's sum is computed by the same faer kernel in the same
         // order either way (the halves stay past `FAER_NANO_MNK`).
-        let sp = SyncPtr(dst);
-        if m >= n && m >= 4 {
-            let h = m / 2;
-            let lhs2 = Op {
-                data: &lhs.data[if lhs.trans { h } else { h * lhs.row_stride }..],
-                ..lhs
+        let along_rows = m >= n;
+        let len = if along_rows { m } else { n };
+        if len >= 4 {
+            let h = len / 2;
+            // the second half: its destination offset, operands and shape
+            let (offset, lhs2, rhs2, (m2, n2)) = if along_rows {
+                (h * dst_rs, lhs.rows_from(h), rhs, (m - h, n))
+            } else {
+                (h, lhs, rhs.cols_from(h), (m, n - h))
             };
-            // SAFETY: the halves are disjoint row ranges of the caller's
-            // destination.
+            let (m1, n1) = if along_rows { (h, n) } else { (m, h) };
+            let sp = SyncPtr(dst);
+            // SAFETY: the halves are disjoint row (or column) ranges of the
+            // caller's destination.
             join2(
-                || unsafe { gemm_raw(sp.at(0), dst_rs, h, n, k, lhs, rhs, accumulate, Par::Seq) },
+                || unsafe { gemm_raw(sp.at(0), dst_rs, m1, n1, k, lhs, rhs, accumulate, Par::Seq) },
                 || unsafe {
                     gemm_raw(
-                        sp.at(h * dst_rs),
+                        sp.at(offset),
                         dst_rs,
-                        m - h,
-                        n,
+                        m2,
+                        n2,
                         k,
                         lhs2,
-                        rhs,
-                        accumulate,
-                        Par::Seq,
-                    )
-                },
-            );
-            return;
-        }
-        if n >= 4 {
-            let h = n / 2;
-            let rhs2 = Op {
-                data: &rhs.data[if rhs.trans { h * rhs.row_stride } else { h }..],
-                ..rhs
-            };
-            // SAFETY: the halves are disjoint column ranges of the caller's
-            // destination.
-            join2(
-                || unsafe { gemm_raw(sp.at(0), dst_rs, m, h, k, lhs, rhs, accumulate, Par::Seq) },
-                || unsafe {
-                    gemm_raw(
-                        sp.at(h),
-                        dst_rs,
-                        m,
-                        n - h,
-                        k,
-                        lhs,
                         rhs2,
                         accumulate,
                         Par::Seq,

@@ -1743,7 +1743,7 @@ fn norm_block(c: usize) -> usize {
 }
 
 /// [`norm_block`], halved where needed so that a batch-1 pass on two cores
-/// ([`crate::par::with_pair_helper`]) has two blocks to share, when
+/// (with a [`crate::par::PairHelper`]) has two blocks to share, when
 /// `may_split` (no per-block sums depend on the blocking).
 fn norm_block_for(c: usize, p: usize, par: Par, may_split: bool) -> usize {
     let pb = norm_block(c);
@@ -1874,8 +1874,9 @@ impl<T: Scalar> LayerNorm<T> {
             let rs = unsafe { rp.slice(p0, len) };
             // Stage the block's rows in a contiguous buffer: the rows of the
             // CNHW buffer are a power-of-two stride apart and would thrash
-            // the caches across the passes below.
-            T::with_scratch(c * len, |buf| {
+            // the caches across the passes below (one row of xhat after them).
+            T::with_scratch((c + 1) * len, |scratch| {
+                let (buf, xh) = scratch.split_at_mut(c * len);
                 let mut mean = [T::ZERO; MAX_BLOCK];
                 let mean = &mut mean[..len];
                 for (ci, row) in buf.chunks_exact_mut(len).enumerate() {
@@ -1900,8 +1901,6 @@ impl<T: Scalar> LayerNorm<T> {
                 }
                 // SAFETY: block b owns entries [p0, p0 + len) of `mean_out`.
                 unsafe { mp.slice(p0, len) }.copy_from_slice(mean);
-                let mut xh = [T::ZERO; MAX_BLOCK];
-                let xh = &mut xh[..len];
                 for (ci, row) in buf.chunks_exact(len).enumerate() {
                     normalize_row(xh, row, mean, rs);
                     for (norm, yp) in outs {

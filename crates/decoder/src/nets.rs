@@ -237,10 +237,15 @@ impl std::fmt::Debug for PairSlot {
 }
 
 impl<T: Scalar> DecoderWorkspace<T> {
-    /// The helper thread for a batch-1 pass (`one`) on several threads,
-    /// started on first use; `None` otherwise.
-    fn pair_helper(&mut self, one: bool) -> Option<std::sync::Arc<PairHelper>> {
-        if !one || threads(self.par) < 2 {
+    /// The helper thread for a batch-1 pass (`one`) of a decoder of `arch`
+    /// (if at least `PAIR_MIN_PASS_MACS`) on several threads, started on
+    /// first use; `None` otherwise.
+    fn pair_helper(
+        &mut self,
+        one: bool,
+        arch: &Architecture,
+    ) -> Option<std::sync::Arc<PairHelper>> {
+        if !one || threads(self.par) < 2 || arch.decoder_macs() < PAIR_MIN_PASS_MACS {
             return None;
         }
         if self.pair.0.is_none() {
@@ -407,7 +412,7 @@ impl<T: Scalar> Decoder<T> {
     ) -> Result<()> {
         // batch 1 on several threads: the second core takes half of every
         // product and loop (bitwise the same result)
-        match ws.pair_helper(batch == 1 && self.arch.decoder_macs() >= PAIR_MIN_PASS_MACS) {
+        match ws.pair_helper(batch == 1, &self.arch) {
             Some(helper) => helper.scope(|| self.forward_pass(z, batch, ws, out)),
             None => self.forward_pass(z, batch, ws, out),
         }
@@ -549,7 +554,7 @@ impl<T: Scalar> Decoder<T> {
     ) -> Result<()> {
         // as in `forward`: a batch-1 input VJP shares its work with a second core
         let one = ws.batch == 1 && grads.is_none();
-        match ws.pair_helper(one && self.arch.decoder_macs() >= PAIR_MIN_PASS_MACS) {
+        match ws.pair_helper(one, &self.arch) {
             Some(helper) => helper.scope(|| self.backward_pass(ws, upstream, out_z, grads)),
             None => self.backward_pass(ws, upstream, out_z, grads),
         }

@@ -44,13 +44,13 @@ pub(crate) fn threads(par: Par) -> usize {
 }
 
 /// Element-wise loops of at least this many values split in two inside a
-/// [`with_pair_helper`] pass (2^11: the helper takes a half in well under a
+/// [`PairHelper::scope`] (2^11: the helper takes a half in well under a
 /// microsecond, so only loops of a microsecond or so stay whole).
 const PAIR_MIN_WORK: usize = 1 << 11;
 
 /// Runs `f(i)` for `i in 0..n`: in two halves on two cores inside a
-/// [`with_pair_helper`] pass; otherwise in parallel when `par` has several threads
-/// and `work` (a rough element count, at least 2^17, so that the
+/// [`PairHelper::scope`]; otherwise in parallel when `par` has several
+/// threads and `work` (a rough element count, at least 2^17, so that the
 /// element-wise passes of a batch-1 decoder, up to 2^15 values, stay on one
 /// core; measured together with `gemm`'s `PAR_MIN_MACS`) makes it worthwhile.
 pub(crate) fn for_each(par: Par, n: usize, work: usize, f: impl Fn(usize) + Sync + Send) {
