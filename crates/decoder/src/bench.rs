@@ -222,6 +222,14 @@ impl BenchReport {
     pub fn bn_chunked_gflops(&self) -> f64 {
         self.gflops(self.bn_chunked_total_ms())
     }
+    /// Every round's chunked large-batch GFLOP/s over that round's GEMM
+    /// GFLOP/s (the reported figures are the median round's).
+    pub fn round_ratios(&self) -> Vec<f64> {
+        self.rounds
+            .iter()
+            .map(|&(g, ms)| self.gflops(ms) / g)
+            .collect()
+    }
     /// Batch-1 forward + VJP GFLOP/s.
     pub fn b1_gflops(&self) -> f64 {
         self.gflops(self.b1_total_ms())
@@ -284,9 +292,9 @@ impl fmt::Display for BenchReport {
         )?;
         if self.rounds.len() > 1 {
             let each: Vec<String> = self
-                .rounds
+                .round_ratios()
                 .iter()
-                .map(|&(gr, ms)| format!("{:.0}%", 100.0 * self.gflops(ms) / gr))
+                .map(|r| format!("{:.0}%", 100.0 * r))
                 .collect();
             writeln!(
                 f,
@@ -437,11 +445,12 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         )?;
         rounds.push((g, fc, vc));
     }
-    // the round whose decoder-to-GEMM ratio is the median
+    // the round whose decoder-to-GEMM ratio is the median (the ratio is
+    // proportional to 1 / (decoder seconds x GEMM GFLOP/s))
     let mut order: Vec<usize> = (0..rounds.len()).collect();
     order.sort_by(|&i, &j| {
-        let ratio = |k: usize| 1.0 / ((rounds[k].1 + rounds[k].2) * rounds[k].0);
-        ratio(i).total_cmp(&ratio(j))
+        let cost = |k: usize| (rounds[k].1 + rounds[k].2) * rounds[k].0;
+        cost(j).total_cmp(&cost(i))
     });
     let (gemm, fc, vc) = rounds[order[order.len() / 2]];
     let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, None, 0.0, cfg.reps.min(2))?;
@@ -498,7 +507,7 @@ mod tests {
             train_steps: 1,
             chunk: 2,
             gemm_n: 64,
-            rounds: 2,
+            rounds: 3,
             ..BenchConfig::default()
         };
         let r = run(&cfg).unwrap();
@@ -513,10 +522,18 @@ mod tests {
         ] {
             assert!(v.is_finite() && v > 0.0, "figure {v}");
         }
-        assert_eq!(r.rounds.len(), 2);
+        assert_eq!(r.rounds.len(), 3);
         assert!(r.rounds.iter().any(|&(g, _)| g == r.gemm_gflops));
+        // the reported ratio is the median of the rounds' ratios
+        let mut ratios = r.round_ratios();
+        ratios.sort_by(f64::total_cmp);
+        let reported = r.bn_chunked_gflops() / r.gemm_gflops;
+        assert!(
+            (reported - ratios[1]).abs() <= 1e-12 * ratios[1],
+            "reported {reported}, rounds {ratios:?}"
+        );
         let text = r.to_string();
-        assert!(text.contains("median of 2 rounds"), "{text}");
+        assert!(text.contains("median of 3 rounds"), "{text}");
         assert!(text.contains("batch 1 (2 threads)"), "{text}");
     }
 }
