@@ -222,7 +222,7 @@ impl DecoderChannel {
                 decoder.latent_dim()
             ));
         }
-        if decoder.image_len() % 3 != 0 {
+        if !decoder.image_len().is_multiple_of(3) {
             return Err(format!(
                 "decoder image length {} is not 3 colour planes",
                 decoder.image_len()

@@ -86,6 +86,20 @@
 //!   in chunks of 32 (`examples/profile_decoder 256 4 2 1 32`, 8 pairs, wall
 //!   median): 0.93 and 0.89 in two runs; batch 1: 1.01 (no change).
 //!
+//! * the last block's transposed conv (4x4 / stride 2 on 16x16 inputs,
+//!   32 channels) by direct AVX-512 kernels (`direct`): each image row is
+//!   one vector, so the columns of the im2col matrix are shifted loads from
+//!   a zero-padded input copy instead of a buffer sixteen times the input,
+//!   whose building took 43% of the layer (perf, one thread, batch 32). The
+//!   layer alone (one thread, batch 32): forward 7.05 -> 3.32 ms, VJP
+//!   7.23 -> 3.73 ms. Every output is summed in faer's order (one fused
+//!   multiply-add per depth index from zero, checked for depths up to 512),
+//!   so the bits are those of the GEMM path (unit test; the probe
+//!   reproduction's trials.csv is identical). `cargo xtask bench decoder`:
+//!   batch 256 in chunks 51% -> 55% of GEMM (rounds 55/55/55), batch 1 2.29
+//!   ms. Whole-process A/B (`examples/profile_decoder 256 4 2 1 32`, 8
+//!   pairs, wall median, ~1 s of setup included): 0.94 (0.90-0.99).
+//!
 //! A sample's bits never depend on its batch: no layer chooses its
 //! algorithm by batch size, and a one-column GEMM (batch 1 in the linear
 //! layers) is computed as two equal columns, since faer's matrix-vector

@@ -499,7 +499,7 @@ unsafe fn col2im_s2<T: Scalar>(
 /// `(kernel index, input offset)` pairs of a 4x4 / stride 2 / pad 1
 /// transposed convolution feeding output phase 0 and 1 (along one axis):
 /// output `2m + a` receives input `m + offset` through kernel index `k`.
-const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
+pub(crate) const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (0, 1)]];
 
 /// The 4x4/s2/p1 transposed conv forward runs by phases
 /// ([`ConvTranspose2d`]) on input rows of at least `PHASE_MIN_WIDTH`
@@ -1450,7 +1450,9 @@ impl<T: Scalar> ConvTranspose2d<T> {
         let fast = self.k == 4 && self.stride == 2 && self.pad == 1 && w <= MAX_ROW;
         let okk = self.cout * self.k * self.k;
         if fast && w >= PHASE_MIN_WIDTH {
-            self.forward_phases(x, n, h, w, y, cols, par);
+            if !self.forward_direct(x, n, h, w, y, cols, par) {
+                self.forward_phases(x, n, h, w, y, cols, par);
+            }
             return Ok(());
         }
         let yp = SyncPtr(y.as_mut_ptr());
@@ -1478,6 +1480,38 @@ impl<T: Scalar> ConvTranspose2d<T> {
             add_bias(y, &self.bias, n * g.h * g.w);
         }
         Ok(())
+    }
+
+    /// The forward by [`crate::direct`]'s kernel where it applies (`f32`,
+    /// 16-pixel rows, AVX-512): the same bits as [`Self::forward_phases`].
+    /// Returns whether it ran. Shapes are checked by the caller.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_direct(
+        &self,
+        x: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        y: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) -> bool {
+        if !crate::direct::forward_applies(self.cin, self.cout, w) {
+            return false;
+        }
+        match (
+            T::as_f32(x),
+            T::as_f32(&self.weight),
+            T::as_f32(&self.bias),
+            T::as_f32_mut(y),
+            T::as_f32_vec(cols),
+        ) {
+            (Some(x), Some(wt), Some(b), Some(y), Some(cols)) => {
+                crate::direct::tconv_forward(x, self.cin, self.cout, n, h, wt, b, y, cols, par);
+                true
+            }
+            _ => false,
+        }
     }
 
     /// Forward of the 4x4 / stride 2 / pad 1 case by output phases: output
@@ -1572,6 +1606,35 @@ impl<T: Scalar> ConvTranspose2d<T> {
                 "conv_transpose2d output grad",
             ),
         )?;
+        if self.k == 4 && self.stride == 2 && self.pad == 1 {
+            if let (true, Some(dy), Some(wt), Some(dx), Some(cols)) = (
+                crate::direct::vjp_applies(self.cin, self.cout, w),
+                T::as_f32(dy),
+                T::as_f32(&self.weight),
+                T::as_f32_mut(dx),
+                T::as_f32_vec(cols),
+            ) {
+                crate::direct::tconv_vjp(dy, self.cin, self.cout, n, h, wt, dx, cols, par);
+                return Ok(());
+            }
+        }
+        self.backward_input_im2col(dy, n, h, w, dx, cols, par);
+        Ok(())
+    }
+
+    /// [`Self::backward_input`] through an im2col of `dy` and one GEMM
+    /// per chunk of samples (shapes checked by the caller).
+    #[allow(clippy::too_many_arguments)]
+    fn backward_input_im2col(
+        &self,
+        dy: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        dx: &mut [T],
+        cols: &mut Vec<T>,
+        par: Par,
+    ) {
         let g = self.geom(n, h, w);
         let okk = self.cout * self.k * self.k;
         gemm_im2col(
@@ -1586,7 +1649,6 @@ impl<T: Scalar> ConvTranspose2d<T> {
             cols,
             par,
         );
-        Ok(())
     }
 
     /// [`ConvTranspose2d::backward_input`] and
@@ -2514,5 +2576,74 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A transposed conv 4x4/s2/p1 with random `f32` weights, a random
+    /// input of `n` samples of `h x 16` and a random output gradient.
+    fn random_tconv_case(
+        rng: &mut Rng,
+        ci: usize,
+        co: usize,
+        n: usize,
+        h: usize,
+    ) -> (ConvTranspose2d<f32>, Vec<f32>, Vec<f32>) {
+        let mut m = ConvTranspose2d::<f32>::new(ci, co, 4, 2, 1);
+        for v in m.weight.iter_mut().chain(m.bias.iter_mut()) {
+            *v = rng.normal() as f32;
+        }
+        let x = (0..ci * n * h * 16).map(|_| rng.normal() as f32).collect();
+        let dy = (0..co * n * 4 * h * 16)
+            .map(|_| rng.normal() as f32)
+            .collect();
+        (m, x, dy)
+    }
+
+    fn differing(a: &[f32], b: &[f32]) -> usize {
+        a.iter()
+            .zip(b)
+            .filter(|(u, v)| u.to_bits() != v.to_bits())
+            .count()
+    }
+
+    /// The direct AVX-512 kernels give the bits of the im2col + faer GEMM
+    /// paths (forward by phases, VJP by the stride-2 im2col), including
+    /// the paper's 32 channels at depth 512 (the VJP's 16 cout), on one
+    /// and two threads. Without AVX-512 there is nothing to compare.
+    #[test]
+    fn direct_tconv_kernels_have_the_bits_of_the_gemm_paths() {
+        if !crate::direct::available() {
+            eprintln!("skipped: this CPU has no AVX-512F, the direct kernels never run");
+            return;
+        }
+        let mut rng = Rng::new(11);
+        let shapes = [
+            (32, 32, 1, 16),
+            (32, 32, 3, 16),
+            (8, 4, 2, 5),
+            (16, 8, 1, 7),
+            (4, 8, 5, 16),
+        ];
+        for (case, &(ci, co, n, h)) in shapes.iter().enumerate() {
+            let (m, x, dy) = random_tconv_case(&mut rng, ci, co, n, h);
+            for par in [Par::Seq, Par::rayon(2)] {
+                let mut want = vec![f32::NAN; dy.len()];
+                m.forward_phases(&x, n, h, 16, &mut want, &mut vec![], par);
+                let mut got = vec![f32::NAN; dy.len()];
+                assert!(crate::direct::forward_applies(ci, co, 16));
+                assert!(m.forward_direct(&x, n, h, 16, &mut got, &mut vec![], par));
+                assert_eq!(differing(&got, &want), 0, "forward, case {case}");
+                let mut want = vec![f32::NAN; x.len()];
+                m.backward_input_im2col(&dy, n, h, 16, &mut want, &mut vec![], par);
+                let mut got = vec![f32::NAN; x.len()];
+                if crate::direct::vjp_applies(ci, co, 16) {
+                    m.backward_input(&dy, n, h, 16, &mut got, &mut vec![], par)
+                        .unwrap();
+                    assert_eq!(differing(&got, &want), 0, "VJP, case {case}");
+                }
+            }
+        }
+        // (ci 4 has too few channels for the VJP kernel's groups of 8)
+        assert!(!crate::direct::vjp_applies(4, 8, 16));
+        assert!(crate::direct::vjp_applies(8, 4, 16));
     }
 }

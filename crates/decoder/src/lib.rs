@@ -74,6 +74,7 @@ pub mod arch;
 pub mod bench;
 pub mod block;
 pub mod chunked;
+mod direct;
 pub mod error;
 mod gemm;
 pub mod import;

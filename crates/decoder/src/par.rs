@@ -275,7 +275,7 @@ mod pair {
                     return;
                 }
                 spins = spins.wrapping_add(1);
-                if spins % 256 != 0 {
+                if !spins.is_multiple_of(256) {
                     std::hint::spin_loop();
                 } else if idle_since.elapsed() < SPIN {
                     // let another thread in if the cores are oversubscribed
@@ -327,7 +327,7 @@ mod pair {
                 let mut spins = 0u32;
                 while self.done.load(Ordering::Acquire) != s {
                     spins = spins.wrapping_add(1);
-                    if spins % 256 == 0 {
+                    if spins.is_multiple_of(256) {
                         std::thread::yield_now();
                     } else {
                         std::hint::spin_loop();

@@ -30,10 +30,26 @@ pub trait Scalar:
     /// Runs `f` on a thread-local scratch buffer of at least `len` values
     /// (grown on demand, kept for later calls: no allocation once warm).
     fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R;
+    /// The slice as `f32`, when `Self` is `f32` (for the `f32`-only
+    /// kernels of `direct`; `None` otherwise).
+    fn as_f32(s: &[Self]) -> Option<&[f32]> {
+        let _ = s;
+        None
+    }
+    /// [`Scalar::as_f32`] for a mutable slice.
+    fn as_f32_mut(s: &mut [Self]) -> Option<&mut [f32]> {
+        let _ = s;
+        None
+    }
+    /// [`Scalar::as_f32`] for a growable buffer.
+    fn as_f32_vec(v: &mut Vec<Self>) -> Option<&mut Vec<f32>> {
+        let _ = v;
+        None
+    }
 }
 
 macro_rules! impl_scalar {
-    ($t:ty, $tls:ident) => {
+    ($t:ty, $tls:ident $(, $views:item)*) => {
         thread_local! {
             static $tls: std::cell::RefCell<Vec<$t>> = const { std::cell::RefCell::new(Vec::new()) };
         }
@@ -84,8 +100,24 @@ macro_rules! impl_scalar {
                     Err(_) => f(&mut vec![0.0; len]),
                 })
             }
+            $($views)*
         }
     };
 }
-impl_scalar!(f32, SCRATCH_F32);
+impl_scalar!(
+    f32,
+    SCRATCH_F32,
+    #[inline(always)]
+    fn as_f32(s: &[f32]) -> Option<&[f32]> {
+        Some(s)
+    },
+    #[inline(always)]
+    fn as_f32_mut(s: &mut [f32]) -> Option<&mut [f32]> {
+        Some(s)
+    },
+    #[inline(always)]
+    fn as_f32_vec(v: &mut Vec<f32>) -> Option<&mut Vec<f32>> {
+        Some(v)
+    }
+);
 impl_scalar!(f64, SCRATCH_F64);

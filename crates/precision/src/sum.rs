@@ -150,7 +150,7 @@ impl FlooredSum {
     /// (`rows * cells`) is multiplied by `d pi / d raw-sum`. No allocation.
     pub fn gate_by_precision(&self, pi: &[f64], weights: &mut [f64]) -> Result<()> {
         check_len("precision", self.cells, pi.len())?;
-        if weights.len() % self.cells.max(1) != 0 {
+        if !weights.len().is_multiple_of(self.cells.max(1)) {
             return Err(PrecisionError::DimensionMismatch {
                 what: "precision weights (rows x cells)".into(),
                 expected: self.cells,
