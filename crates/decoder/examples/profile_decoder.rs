@@ -42,6 +42,7 @@ fn main() -> aif_decoder::Result<()> {
     );
     let chunk = *args.get(4).unwrap_or(&0);
     let mut ws = DecoderWorkspace::new(par);
+    ws.set_input_vjp_only(true);
     let mut cws = ChunkedDecoderWorkspace::new(par, chunk.max(1))?;
     let (mut tf, mut tv) = (0.0, 0.0);
     for r in 0..=reps {

@@ -100,6 +100,21 @@
 //!   ms. Whole-process A/B (`examples/profile_decoder 256 4 2 1 32`, 8
 //!   pairs, wall median, ~1 s of setup included): 0.94 (0.90-0.99).
 //!
+//! * workspaces that serve only the input VJP (the chunked ones, the
+//!   agent's) run each norm of an upscaling block fused with the 1x1
+//!   convolutions it feeds, by pixel blocks of whole samples: the forward
+//!   hands each block's ReLU outputs to the GEMMs from cache (never written
+//!   out; the norm forward was bound by those stores), adds the bias and the
+//!   side path's upsampled sum per block, and the VJP computes the 1x1
+//!   convolutions' VJPs per block inside the norms' backward (the norms'
+//!   upstream never goes to memory). Same sums in the same order (the GEMM
+//!   sums do not depend on the number of columns), so the same bits (tests
+//!   in `tests/api.rs`; probe trials.csv identical). Parameter gradients
+//!   after such a forward are an error. `cargo xtask bench decoder`: batch
+//!   256 in chunks 55% -> 62% of GEMM (rounds 59/62/62), 1.244 -> 1.067
+//!   ms/sample; batch 1 on two threads keeps the unfused, halved schedule
+//!   (2.32 ms). Whole-process A/B as above: 0.97 (0.94-0.99).
+//!
 //! A sample's bits never depend on its batch: no layer chooses its
 //! algorithm by batch size, and a one-column GEMM (batch 1 in the linear
 //! layers) is computed as two equal columns, since faer's matrix-vector
@@ -402,6 +417,8 @@ fn time_decoder(
         return Ok((tf, tv));
     }
     let mut ws = DecoderWorkspace::new(par);
+    // (forward + input VJP only, as the agent runs it)
+    ws.set_input_vjp_only(true);
     let tf = time(min_seconds, reps, || {
         d.forward(&z, batch, &mut ws, &mut out)
     })?;

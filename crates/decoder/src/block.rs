@@ -13,6 +13,7 @@ use crate::error::check_len;
 use crate::layers::{
     grow, upsample2_nearest, upsample2_nearest_backward, Conv2d, ConvTranspose2d, LayerNorm,
 };
+use crate::par::SyncPtr;
 use crate::{Error, Result, Scalar};
 use faer::Par;
 
@@ -91,6 +92,64 @@ pub struct ResBlockCache<T> {
     g1: Vec<T>,
     g2: Vec<T>,
     cols: Vec<T>,
+    /// Forward passes may skip what only parameter gradients need (the
+    /// ReLU outputs feeding the 1x1 convs): see [`ResBlockCache::set_input_vjp_only`].
+    input_vjp_only: bool,
+    /// The last forward kept the ReLU outputs (r0, rs, r6).
+    relu_outputs_kept: bool,
+}
+
+impl<T> ResBlockCache<T> {
+    /// With `true`, the forward passes of upscaling blocks keep only what
+    /// the input VJP needs and run each norm together with the 1x1
+    /// convolutions it feeds, pixel block by pixel block (same bits, less
+    /// memory traffic); a backward with parameter gradients after such a
+    /// forward is an error. Default `false`.
+    pub fn set_input_vjp_only(&mut self, yes: bool) {
+        self.input_vjp_only = yes;
+    }
+}
+
+/// Whether a pass may run the norms fused with their 1x1 convolutions by
+/// pixel blocks of whole samples: not inside a batch-1 pass shared by two
+/// cores, whose norms and products are split in halves instead (a block of
+/// whole samples there is one block).
+fn fused_schedule(par: Par) -> bool {
+    !(crate::par::threads(par) > 1 && crate::par::pair_active())
+}
+
+/// `out[o][s] += nearest x2 of side[o][s]` for samples `s0..s0 + ns` of
+/// every channel (`side [c][n][h][w]`, `out [c][n][2h][2w]`).
+///
+/// # Safety
+/// `outp` must be valid for `c * n * 4hw` values whose samples
+/// `s0..s0 + ns` are the caller's own during the call.
+#[allow(clippy::too_many_arguments)]
+unsafe fn upsample_add_samples<T: Scalar>(
+    side: &[T],
+    c: usize,
+    n: usize,
+    h: usize,
+    w: usize,
+    s0: usize,
+    ns: usize,
+    outp: crate::par::SyncPtr<T>,
+) {
+    let (hw, w2) = (h * w, 2 * w);
+    for o in 0..c {
+        for s in s0..s0 + ns {
+            let src = &side[(o * n + s) * hw..][..hw];
+            // SAFETY: as documented.
+            let dst = unsafe { outp.slice((o * n + s) * 4 * hw, 4 * hw) };
+            for yy in 0..2 * h {
+                let srow = &src[(yy / 2) * w..][..w];
+                for (pair, &v) in dst[yy * w2..][..w2].chunks_exact_mut(2).zip(srow) {
+                    pair[0] += v;
+                    pair[1] += v;
+                }
+            }
+        }
+    }
 }
 
 fn sized<T: Scalar>(v: &mut Vec<T>, len: usize) -> &mut [T] {
@@ -154,6 +213,16 @@ impl<T: Scalar> ResBlock<T> {
         check_len("res-block output", self.cout * p2, out.len())?;
         let c = cache;
         c.ready = false;
+        if self.kind == BlockKind::Up && c.input_vjp_only && fused_schedule(par) {
+            self.forward_up_fused(x, n, h, w, out, c, par)?;
+            c.relu_outputs_kept = false;
+            c.n = n;
+            c.h = h;
+            c.w = w;
+            c.ready = true;
+            return Ok(());
+        }
+        c.relu_outputs_kept = true;
         let (cin, mid, cout) = (self.cin, self.mid, self.cout);
         // the two branches' input norms in one pass (same input, shared statistics)
         {
@@ -230,6 +299,92 @@ impl<T: Scalar> ResBlock<T> {
         Ok(())
     }
 
+    /// The forward of an upscaling block with each norm run together with
+    /// the 1x1 convolutions it feeds, by pixel blocks of whole samples (the
+    /// ReLU outputs stay in cache and are not kept), and the side path's
+    /// upsampled sum added per block: every value as in the unfused
+    /// forward (same sums, same order of the bias and side additions).
+    #[allow(clippy::too_many_arguments)]
+    fn forward_up_fused(
+        &self,
+        x: &[T],
+        n: usize,
+        h: usize,
+        w: usize,
+        out: &mut [T],
+        c: &mut ResBlockCache<T>,
+        par: Par,
+    ) -> Result<()> {
+        let (ho, wo) = self.out_hw(h, w);
+        let (hw, ohw) = (h * w, ho * wo);
+        let (p, p2) = (n * hw, n * ohw);
+        let (cin, mid, cout) = (self.cin, self.mid, self.cout);
+        if !(self.conv2.pointwise() && self.conv8.pointwise() && self.id_conv.pointwise()) {
+            return Err(Error::Config(
+                "fused res-block forward needs 1x1 stride-1 convolutions".into(),
+            ));
+        }
+        // (sized but not written: the unfused backward checks their lengths)
+        sized(&mut c.r0, cin * p);
+        sized(&mut c.rs, cin * p);
+        sized(&mut c.r6, mid * p2);
+        let h1p = SyncPtr(sized(&mut c.h1, mid * p).as_mut_ptr());
+        let sp = SyncPtr(sized(&mut c.tmp, cout * p).as_mut_ptr());
+        let (conv2, id_conv, conv8) = (&self.conv2, &self.id_conv, &self.conv8);
+        self.norm0.forward_blocks(
+            &[&self.norm0, &self.id_norm],
+            x,
+            p,
+            hw,
+            sized(&mut c.mean0, p),
+            sized(&mut c.rstd0, p),
+            true,
+            par,
+            // SAFETY: h1 (mid x p) and tmp (cout x p) were sized above; each
+            // block writes its own pixel columns.
+            |p0, len, ys| unsafe {
+                conv2.pointwise_block_forward(ys[0], len, h1p, p, p0);
+                id_conv.pointwise_block_forward(ys[1], len, sp, p, p0);
+            },
+        )?;
+        {
+            let r3 = sized(&mut c.r3, mid * p);
+            self.norm3.forward_fused(
+                &c.h1[..mid * p],
+                p,
+                r3,
+                sized(&mut c.mean3, p),
+                sized(&mut c.rstd3, p),
+                true,
+                par,
+            )?;
+        }
+        let h4 = sized(&mut c.h4, mid * p2);
+        match &self.mid_conv {
+            MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
+            MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
+        }
+        let outp = SyncPtr(out.as_mut_ptr());
+        let side = &c.tmp[..cout * p];
+        self.norm6.forward_blocks(
+            &[&self.norm6],
+            &c.h4[..mid * p2],
+            p2,
+            ohw,
+            sized(&mut c.mean6, p2),
+            sized(&mut c.rstd6, p2),
+            true,
+            par,
+            // SAFETY: `out` holds cout x p2 (checked by the caller); each
+            // block (whole samples) writes its own pixel columns.
+            |p0, len, ys| unsafe {
+                conv8.pointwise_block_forward(ys[0], len, outp, p2, p0);
+                upsample_add_samples(side, cout, n, h, w, p0 / ohw, len / ohw, outp);
+            },
+        )?;
+        Ok(())
+    }
+
     /// Backward pass from `dout [cout][n*ho*wo]` to `dx [cin][n*h*w]`
     /// (overwritten), using the activations of the last `forward` on `cache`
     /// and that forward's input `x` (the first norm's input, which the cache
@@ -258,6 +413,16 @@ impl<T: Scalar> ResBlock<T> {
         check_len("res-block output grad", cout * p2, dout.len())?;
         check_len("res-block input", cin * p, x.len())?;
         check_len("res-block input grad", cin * p, dx.len())?;
+        if grads.is_some() && !c.relu_outputs_kept {
+            return Err(Error::Workspace(
+                "res-block parameter gradients after a forward that kept only what the input \
+                 VJP needs (set_input_vjp_only(false) on the workspace for training)"
+                    .into(),
+            ));
+        }
+        if grads.is_none() && self.kind == BlockKind::Up && fused_schedule(par) {
+            return self.input_vjp_up_fused(x, dout, dx, c, par);
+        }
         // conv8
         let g1 = sized(&mut c.g1, mid * p2);
         self.conv8
@@ -390,6 +555,81 @@ impl<T: Scalar> ResBlock<T> {
             gn0,
             gns,
             par,
+        )?;
+        Ok(())
+    }
+
+    /// The input VJP of an upscaling block with the 1x1 convolutions' VJPs
+    /// computed per pixel block inside the norms' backward passes (the
+    /// upstream of the norms never goes to memory): every value as in the
+    /// unfused backward.
+    fn input_vjp_up_fused(
+        &self,
+        x: &[T],
+        dout: &[T],
+        dx: &mut [T],
+        c: &mut ResBlockCache<T>,
+        par: Par,
+    ) -> Result<()> {
+        let (n, h, w) = (c.n, c.h, c.w);
+        let (ho, wo) = self.out_hw(h, w);
+        let (hw, ohw) = (h * w, ho * wo);
+        let (p, p2) = (n * hw, n * ohw);
+        let (cin, mid, cout) = (self.cin, self.mid, self.cout);
+        let (conv2, id_conv, conv8) = (&self.conv2, &self.id_conv, &self.conv8);
+        // conv8 + ReLU + norm6
+        let g2 = sized(&mut c.g2, mid * p2);
+        self.norm6.backward_blocks(
+            &[(&self.norm6, true)],
+            &c.h4[..mid * p2],
+            &c.mean6[..p2],
+            &c.rstd6[..p2],
+            p2,
+            ohw,
+            g2,
+            par,
+            &|p0, len, dys| conv8.pointwise_block_vjp(dout, p2, p0, len, &mut dys[..mid * len]),
+        )?;
+        // middle conv
+        let g1 = sized(&mut c.g1, mid * p);
+        let g2 = &c.g2[..mid * p2];
+        match &self.mid_conv {
+            MidConv::Conv(m) => m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?,
+            MidConv::Transposed(m) => m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?,
+        }
+        // ReLU + norm3
+        let g2 = sized(&mut c.g2, mid * p);
+        self.norm3.backward_fused(
+            &c.g1[..mid * p],
+            Some(&c.r3[..mid * p]),
+            &c.h1[..mid * p],
+            &c.mean3[..p],
+            &c.rstd3[..p],
+            p,
+            g2,
+            false,
+            None,
+            par,
+        )?;
+        // side path gradient at the skip conv's output
+        let ds = sized(&mut c.tmp, cout * p);
+        upsample2_nearest_backward(dout, cout * n, h, w, ds)?;
+        // conv2 and the skip conv + ReLUs + norm0 and the id norm -> dx
+        let (dh1, ds) = (&c.g2[..mid * p], &c.tmp[..cout * p]);
+        self.norm0.backward_blocks(
+            &[(&self.norm0, true), (&self.id_norm, true)],
+            x,
+            &c.mean0[..p],
+            &c.rstd0[..p],
+            p,
+            hw,
+            dx,
+            par,
+            &|p0, len, dys| {
+                let (a, b) = dys.split_at_mut(cin * len);
+                conv2.pointwise_block_vjp(dh1, p, p0, len, a);
+                id_conv.pointwise_block_vjp(ds, p, p0, len, &mut b[..cin * len]);
+            },
         )?;
         Ok(())
     }

@@ -105,8 +105,12 @@ impl<T: Scalar> Decoder<T> {
         let chunks = batch.div_ceil(c);
         let inner = inner_par(ws.par, chunks);
         if ws.parts.len() < chunks {
-            ws.parts
-                .resize_with(chunks, || DecoderWorkspace::new(inner));
+            ws.parts.resize_with(chunks, || {
+                let mut p = DecoderWorkspace::new(inner);
+                // (these workspaces never compute parameter gradients)
+                p.set_input_vjp_only(true);
+                p
+            });
         }
         let parts = &mut ws.parts[..chunks];
         for p in parts.iter_mut() {

@@ -202,7 +202,7 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
         // (`batch_size_never_changes_a_samples_bits` in tests/api.rs).
         let cols = n.max(2);
         let rhs_len = if n == 1 { 2 * k } else { 0 };
-        T::with_scratch(m * cols + rhs_len, |scratch| {
+        T::with_gemm_scratch(m * cols + rhs_len, |scratch| {
             let (tmp, rhs_copy) = scratch.split_at_mut(m * cols);
             let b = if n == 1 {
                 let column = view(rhs, k, 1);

@@ -923,7 +923,7 @@ impl<T: Scalar> Conv2d<T> {
         self.k > 1 && self.stride == 1 && 2 * self.pad + 1 == self.k && self.cout < self.cin
     }
 
-    fn pointwise(&self) -> bool {
+    pub(crate) fn pointwise(&self) -> bool {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }
 
@@ -1011,6 +1011,70 @@ impl<T: Scalar> Conv2d<T> {
         }
         add_bias(y, &self.bias, n * ohw);
         Ok(())
+    }
+
+    /// A 1x1 stride-1 forward on one block of pixels: `y[o][p0 + j] =
+    /// sum_i W[o][i] xb[i][j] + bias[o]` for `j < len`, with `xb [cin][len]`
+    /// and `y` of row stride `p`: the sums and the bias of
+    /// [`Conv2d::forward`] for those pixels, bit for bit.
+    ///
+    /// # Safety
+    /// `yp` must be valid for `cout` rows of stride `p`, of which columns
+    /// `p0..p0 + len` are the caller's own during the call; the layer must
+    /// be pointwise and `xb` hold `cin * len` values.
+    pub(crate) unsafe fn pointwise_block_forward(
+        &self,
+        xb: &[T],
+        len: usize,
+        yp: SyncPtr<T>,
+        p: usize,
+        p0: usize,
+    ) {
+        debug_assert!(self.pointwise() && xb.len() >= self.cin * len);
+        // SAFETY: as documented.
+        unsafe {
+            gemm_raw(
+                yp.at(p0),
+                p,
+                self.cout,
+                len,
+                self.cin,
+                Op::n(&self.weight, self.cin),
+                Op::n(xb, len),
+                false,
+                Par::Seq,
+            );
+            for (o, &b) in self.bias.iter().enumerate() {
+                for v in yp.slice(o * p + p0, len) {
+                    *v += b;
+                }
+            }
+        }
+    }
+
+    /// The input VJP of a 1x1 stride-1 conv for one block of pixels:
+    /// `out[i][j] = sum_o W[o][i] dy[o][p0 + j]` (`out [cin][len]`, `dy`
+    /// of row stride `p`), bit for bit [`Conv2d::backward_input`]'s.
+    pub(crate) fn pointwise_block_vjp(
+        &self,
+        dy: &[T],
+        p: usize,
+        p0: usize,
+        len: usize,
+        out: &mut [T],
+    ) {
+        debug_assert!(self.pointwise());
+        gemm(
+            out,
+            len,
+            self.cin,
+            len,
+            self.cout,
+            Op::t(&self.weight, self.cin),
+            Op::n(&dy[p0..], p),
+            false,
+            Par::Seq,
+        );
     }
 
     /// Input VJP: `dx = conv(.)^T dy` (overwrites `dx`).
@@ -1915,18 +1979,113 @@ impl<T: Scalar> LayerNorm<T> {
         relu: bool,
         par: Par,
     ) -> Result<()> {
+        for (m, _) in outs {
+            self.check_affine(m)?;
+        }
+        // (the blocking never changes a value: statistics are per pixel)
+        let pb = norm_block_for(self.c, p, par, true);
+        self.forward_core(
+            x,
+            p,
+            pb,
+            mean_out,
+            rstd,
+            par,
+            0,
+            |p0, len, ci, xh, _| {
+                for (norm, yp) in outs {
+                    // SAFETY: block p0 owns columns [p0, p0 + len) of every row
+                    // (every output holds c * p elements).
+                    let yy = unsafe { yp.slice(ci * p + p0, len) };
+                    affine_row(yy, xh, norm.gamma[ci], norm.beta[ci], relu);
+                }
+            },
+            |_, _, _| {},
+        )
+    }
+
+    fn check_affine(&self, m: &LayerNorm<T>) -> Result<()> {
+        check_len("layer-norm gamma", self.c, m.gamma.len())?;
+        check_len("layer-norm beta", self.c, m.beta.len())
+    }
+
+    /// The forward by pixel blocks of whole samples (`sample_px` pixels
+    /// each), handing every block's outputs to `consume(p0, len, ys)`,
+    /// where `ys[k]` is the output of `norms[k]` (`[c][len]`, row stride
+    /// `len`) for pixels `p0..p0 + len`: the outputs never go to memory, so
+    /// a consumer that works on pixel columns (a 1x1 convolution) reads
+    /// them from cache. Same statistics, same bits as [`Self::forward_fused`].
+    /// The blocks run in parallel as `par` says; `consume` runs on the
+    /// block's thread.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward_blocks(
+        &self,
+        norms: &[&LayerNorm<T>],
+        x: &[T],
+        p: usize,
+        sample_px: usize,
+        mean_out: &mut [T],
+        rstd: &mut [T],
+        relu: bool,
+        par: Par,
+        consume: impl Fn(usize, usize, &[&[T]]) + Sync,
+    ) -> Result<()> {
+        for m in norms {
+            self.check_pair(m)?;
+        }
+        let c = self.c;
+        let k = norms.len();
+        debug_assert!(k <= 2);
+        let pb = whole_samples(norm_block(c), sample_px);
+        self.forward_core(
+            x,
+            p,
+            pb,
+            mean_out,
+            rstd,
+            par,
+            k * c,
+            |_, len, ci, xh, extra| {
+                for (j, norm) in norms.iter().enumerate() {
+                    let yy = &mut extra[(j * c + ci) * len..][..len];
+                    affine_row(yy, xh, norm.gamma[ci], norm.beta[ci], relu);
+                }
+            },
+            |p0, len, extra| {
+                let (a, b) = extra.split_at(c * len);
+                match k {
+                    0 => consume(p0, len, &[]),
+                    1 => consume(p0, len, &[a]),
+                    _ => consume(p0, len, &[a, &b[..c * len]]),
+                }
+            },
+        )
+    }
+
+    /// The blocked forward: per block of `pb` pixels (in parallel as `par`
+    /// says), the statistics, then `row(p0, len, ci, xhat_row, extra)` for
+    /// every channel in order, then `done(p0, len, extra)`, with `extra`
+    /// a scratch of `extra_per_px * len` values.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_core(
+        &self,
+        x: &[T],
+        p: usize,
+        pb: usize,
+        mean_out: &mut [T],
+        rstd: &mut [T],
+        par: Par,
+        extra_per_px: usize,
+        row: impl Fn(usize, usize, usize, &[T], &mut [T]) + Sync,
+        done: impl Fn(usize, usize, &mut [T]) + Sync,
+    ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm input", c * p, x.len())?;
         check_len("layer-norm mean cache", p, mean_out.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
-        for (m, _) in outs {
-            check_len("layer-norm gamma", c, m.gamma.len())?;
-            check_len("layer-norm beta", c, m.beta.len())?;
-        }
         let inv_c = T::from_f64(1.0 / c as f64);
         let eps = T::from_f64(self.eps);
-        // (the blocking never changes a value: statistics are per pixel)
-        let pb = norm_block_for(c, p, par, true);
+        let pb = pb.clamp(1, MAX_BLOCK);
         let nb = p.div_ceil(pb);
         let (mp, rp) = (SyncPtr(mean_out.as_mut_ptr()), SyncPtr(rstd.as_mut_ptr()));
         for_each(par, nb, c * p, |b| {
@@ -1937,8 +2096,9 @@ impl<T: Scalar> LayerNorm<T> {
             // Stage the block's rows in a contiguous buffer: the rows of the
             // CNHW buffer are a power-of-two stride apart and would thrash
             // the caches across the passes below (one row of xhat after them).
-            T::with_scratch((c + 1) * len, |scratch| {
-                let (buf, xh) = scratch.split_at_mut(c * len);
+            T::with_scratch((c + 1 + extra_per_px) * len, |scratch| {
+                let (buf, rest) = scratch.split_at_mut(c * len);
+                let (xh, extra) = rest.split_at_mut(len);
                 let mut mean = [T::ZERO; MAX_BLOCK];
                 let mean = &mut mean[..len];
                 for (ci, row) in buf.chunks_exact_mut(len).enumerate() {
@@ -1963,23 +2123,11 @@ impl<T: Scalar> LayerNorm<T> {
                 }
                 // SAFETY: block b owns entries [p0, p0 + len) of `mean_out`.
                 unsafe { mp.slice(p0, len) }.copy_from_slice(mean);
-                for (ci, row) in buf.chunks_exact(len).enumerate() {
-                    normalize_row(xh, row, mean, rs);
-                    for (norm, yp) in outs {
-                        let (g, bt) = (norm.gamma[ci], norm.beta[ci]);
-                        // SAFETY: as above (every output holds c * p elements).
-                        let yy = unsafe { yp.slice(ci * p + p0, len) };
-                        if relu {
-                            for (o, &xv) in yy.iter_mut().zip(xh.iter()) {
-                                *o = (xv * g + bt).max_s(T::ZERO);
-                            }
-                        } else {
-                            for (o, &xv) in yy.iter_mut().zip(xh.iter()) {
-                                *o = xv * g + bt;
-                            }
-                        }
-                    }
+                for (ci, r) in buf.chunks_exact(len).enumerate() {
+                    normalize_row(xh, r, mean, rs);
+                    row(p0, len, ci, xh, extra);
                 }
+                done(p0, len, extra);
             });
         });
         Ok(())
@@ -2026,10 +2174,13 @@ impl<T: Scalar> LayerNorm<T> {
         grad: Option<&mut LayerNorm<T>>,
         par: Par,
     ) -> Result<()> {
+        if let Some(r) = relu_out {
+            check_len("relu output cache", self.c * p, r.len())?;
+        }
         let branch = LnBranch {
             norm: self,
             dy,
-            relu_out,
+            relu: relu_out.is_some(),
             grad,
         };
         let stats = NormStats { x, mean, rstd };
@@ -2060,17 +2211,20 @@ impl<T: Scalar> LayerNorm<T> {
         par: Par,
     ) -> Result<()> {
         self.check_pair(other)?;
+        for r in [relu_out, relu_out2].into_iter().flatten() {
+            check_len("relu output cache", self.c * p, r.len())?;
+        }
         let mut branches = [
             LnBranch {
                 norm: self,
                 dy,
-                relu_out,
+                relu: relu_out.is_some(),
                 grad,
             },
             LnBranch {
                 norm: other,
                 dy: dy2,
-                relu_out: relu_out2,
+                relu: relu_out2.is_some(),
                 grad: grad2,
             },
         ];
@@ -2088,6 +2242,71 @@ impl<T: Scalar> LayerNorm<T> {
         accumulate: bool,
         par: Par,
     ) -> Result<()> {
+        for br in branches.iter() {
+            check_len("layer-norm output grad", self.c * p, br.dy.len())?;
+        }
+        // The parameter gradients are summed per block, so only a pass
+        // without them may change the blocking.
+        let may_split = branches.iter().all(|b| b.grad.is_none());
+        let pb = norm_block_for(self.c, p, par, may_split);
+        self.backward_core(branches, stats, p, pb, dx, accumulate, par, None)
+    }
+
+    /// The input VJP by pixel blocks of whole samples (`sample_px` pixels
+    /// each) whose upstream gradients come from `produce(p0, len, dys)`,
+    /// which fills `dys [branch][c][len]` (row stride `len`) for pixels
+    /// `p0..p0 + len` on the block's thread: the upstream never goes to
+    /// memory. Same bits as [`Self::backward_fused`] (pair) given the
+    /// same upstream. `relus[k]`: whether branch `k` had a ReLU after it.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn backward_blocks(
+        &self,
+        norms: &[(&LayerNorm<T>, bool)],
+        x: &[T],
+        mean: &[T],
+        rstd: &[T],
+        p: usize,
+        sample_px: usize,
+        dx: &mut [T],
+        par: Par,
+        produce: &UpstreamBlocks<'_, T>,
+    ) -> Result<()> {
+        if norms.is_empty() || norms.len() > 2 {
+            return Err(crate::Error::Config(format!(
+                "blocked layer-norm backward with {} branches (1 or 2)",
+                norms.len()
+            )));
+        }
+        for &(norm, _) in norms {
+            self.check_pair(norm)?;
+        }
+        let last = norms.len() - 1;
+        let mut list = [0, last].map(|i| LnBranch {
+            norm: norms[i].0,
+            dy: &[],
+            relu: norms[i].1,
+            grad: None,
+        });
+        let n = norms.len();
+        let pb = whole_samples(norm_block(self.c), sample_px);
+        let stats = NormStats { x, mean, rstd };
+        self.backward_core(&mut list[..n], stats, p, pb, dx, false, par, Some(produce))
+    }
+
+    /// The blocked backward (see [`Self::backward_impl`]); with `produce`,
+    /// each block's upstream comes from it instead of the branches' `dy`.
+    #[allow(clippy::too_many_arguments)]
+    fn backward_core(
+        &self,
+        branches: &mut [LnBranch<'_, T>],
+        stats: NormStats<'_, T>,
+        p: usize,
+        pb: usize,
+        dx: &mut [T],
+        accumulate: bool,
+        par: Par,
+        produce: Option<&UpstreamBlocks<'_, T>>,
+    ) -> Result<()> {
         let c = self.c;
         let NormStats { x, mean, rstd } = stats;
         check_len("layer-norm input", c * p, x.len())?;
@@ -2095,22 +2314,17 @@ impl<T: Scalar> LayerNorm<T> {
         check_len("layer-norm rstd cache", p, rstd.len())?;
         check_len("layer-norm input grad", c * p, dx.len())?;
         for br in branches.iter_mut() {
-            check_len("layer-norm output grad", c * p, br.dy.len())?;
             check_len("layer-norm gamma", c, br.norm.gamma.len())?;
             check_len("layer-norm beta", c, br.norm.beta.len())?;
-            if let Some(r) = br.relu_out {
-                check_len("relu output cache", c * p, r.len())?;
-            }
             if let Some(g) = br.grad.as_deref() {
                 check_len("layer-norm gamma grad", c, g.gamma.len())?;
                 check_len("layer-norm beta grad", c, g.beta.len())?;
             }
         }
         let inv_c = T::from_f64(1.0 / c as f64);
-        // The parameter gradients are summed per block, so only a pass
-        // without them may change the blocking.
-        let pb = norm_block_for(c, p, par, branches.iter().all(|b| b.grad.is_none()));
+        let pb = pb.clamp(1, MAX_BLOCK);
         let nb = p.div_ceil(pb);
+        let nbr = branches.len();
         // Parameter gradients are summed while each block's rows are staged
         // (no second pass over dy and xhat): per block and channel a partial
         // (sum dy' xhat, sum dy') in f64, added over the blocks in order
@@ -2137,8 +2351,14 @@ impl<T: Scalar> LayerNorm<T> {
             // Stage gamma * masked upstream (summed over the branches) and
             // xhat of the block contiguously (see forward_impl), reading
             // every global row once.
-            T::with_scratch(2 * c * len, |buf| {
-                let (gbuf, xbuf) = buf.split_at_mut(c * len);
+            let extra = if produce.is_some() { nbr * c * len } else { 0 };
+            T::with_scratch(2 * c * len + extra, |buf| {
+                let (gbuf, rest) = buf.split_at_mut(c * len);
+                let (xbuf, dyblk) = rest.split_at_mut(c * len);
+                if let Some(f) = produce {
+                    f(p0, len, dyblk);
+                }
+                let dyblk = &*dyblk;
                 for (ci, (grow_, xrow)) in gbuf
                     .chunks_exact_mut(len)
                     .zip(xbuf.chunks_exact_mut(len))
@@ -2153,9 +2373,13 @@ impl<T: Scalar> LayerNorm<T> {
                     let xrow = &*xrow;
                     for (k, br) in branches.iter().enumerate() {
                         let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
-                        let d = &br.dy[ci * p + p0..ci * p + p0 + len];
+                        let d = if produce.is_some() {
+                            &dyblk[(k * c + ci) * len..][..len]
+                        } else {
+                            &br.dy[ci * p + p0..ci * p + p0 + len]
+                        };
                         if br.grad.is_some() {
-                            let relu = br.relu_out.map(|_| (g, bt));
+                            let relu = br.relu.then_some((g, bt));
                             let (sg, sb) = param_partial(d, xrow, relu);
                             // SAFETY: block b owns entries [2 (b c + ci), +2)
                             // of the partials (2 nb c of them).
@@ -2165,7 +2389,7 @@ impl<T: Scalar> LayerNorm<T> {
                         }
                         // ReLU mask `r > 0` recomputed from xhat exactly as
                         // the forward computed r (no read of r)
-                        match (br.relu_out.is_some(), k) {
+                        match (br.relu, k) {
                             (true, 0) => {
                                 for ((o, &dv), &xv) in grow_.iter_mut().zip(d).zip(xrow) {
                                     *o = if xv * g + bt > T::ZERO {
@@ -2313,11 +2537,41 @@ fn normalize_row<T: Scalar>(xhat: &mut [T], x: &[T], mean: &[T], rstd: &[T]) {
     }
 }
 
+/// `y = xhat * gamma + beta`, through a ReLU when `relu`.
+#[inline(always)]
+fn affine_row<T: Scalar>(y: &mut [T], xh: &[T], g: T, bt: T, relu: bool) {
+    if relu {
+        for (o, &xv) in y.iter_mut().zip(xh.iter()) {
+            *o = (xv * g + bt).max_s(T::ZERO);
+        }
+    } else {
+        for (o, &xv) in y.iter_mut().zip(xh.iter()) {
+            *o = xv * g + bt;
+        }
+    }
+}
+
+/// `pb` rounded down to whole samples of `sample_px` pixels (at least one
+/// sample, at most [`MAX_BLOCK`] pixels where a sample fits).
+fn whole_samples(pb: usize, sample_px: usize) -> usize {
+    let sp = sample_px.max(1);
+    if sp > MAX_BLOCK {
+        MAX_BLOCK
+    } else {
+        (pb.min(MAX_BLOCK) / sp).max(1) * sp
+    }
+}
+
+/// Fills the upstream gradients `[branch][c][len]` of the pixel block
+/// `p0..p0 + len` (arguments `p0, len, dys`) for [`LayerNorm::backward_blocks`].
+pub(crate) type UpstreamBlocks<'a, T> = dyn Fn(usize, usize, &mut [T]) + Sync + 'a;
+
 /// One branch of a (paired) layer-norm backward.
 struct LnBranch<'a, T> {
     norm: &'a LayerNorm<T>,
     dy: &'a [T],
-    relu_out: Option<&'a [T]>,
+    /// a ReLU followed the norm (its mask is recomputed from xhat)
+    relu: bool,
     grad: Option<&'a mut LayerNorm<T>>,
 }
 

@@ -206,6 +206,7 @@ pub struct DecoderWorkspace<T = f32> {
     g_zt: Vec<T>,
     cols: Vec<T>,
     pair: PairSlot,
+    input_vjp_only: bool,
 }
 
 /// Batch-1 passes of decoders with at least this many forward MACs per
@@ -279,7 +280,17 @@ impl<T: Scalar> DecoderWorkspace<T> {
             g_zt: vec![],
             cols: vec![],
             pair: PairSlot::default(),
+            input_vjp_only: false,
         }
+    }
+
+    /// With `true`, forward passes keep only what [`Decoder::vjp_input`]
+    /// needs and run the blocks' norms fused with the 1x1 convolutions
+    /// they feed (same bits, less memory traffic); [`Decoder::backward`]
+    /// with parameter gradients then returns an error. For workspaces that
+    /// never train (the agent's). Default `false`.
+    pub fn set_input_vjp_only(&mut self, yes: bool) {
+        self.input_vjp_only = yes;
     }
 
     /// Parallelism used by this workspace's GEMMs.
@@ -447,6 +458,9 @@ impl<T: Scalar> Decoder<T> {
         }
         if ws.caches.len() != b {
             ws.caches.resize_with(b, ResBlockCache::default);
+        }
+        for c in &mut ws.caches {
+            c.set_input_vjp_only(ws.input_vjp_only);
         }
         {
             // reshape: x0[c][n][s] = v[c*4 + s][n]

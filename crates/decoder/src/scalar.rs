@@ -30,6 +30,9 @@ pub trait Scalar:
     /// Runs `f` on a thread-local scratch buffer of at least `len` values
     /// (grown on demand, kept for later calls: no allocation once warm).
     fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R;
+    /// A second thread-local scratch, for the GEMM wrapper, which may run
+    /// inside a loop that holds the first (the fused norm + 1x1 blocks).
+    fn with_gemm_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R;
     /// The slice as `f32`, when `Self` is `f32` (for the `f32`-only
     /// kernels of `direct`; `None` otherwise).
     fn as_f32(s: &[Self]) -> Option<&[f32]> {
@@ -49,9 +52,10 @@ pub trait Scalar:
 }
 
 macro_rules! impl_scalar {
-    ($t:ty, $tls:ident $(, $views:item)*) => {
+    ($t:ty, $tls:ident, $gemm_tls:ident $(, $views:item)*) => {
         thread_local! {
             static $tls: std::cell::RefCell<Vec<$t>> = const { std::cell::RefCell::new(Vec::new()) };
+            static $gemm_tls: std::cell::RefCell<Vec<$t>> = const { std::cell::RefCell::new(Vec::new()) };
         }
         impl Scalar for $t {
             const ZERO: Self = 0.0;
@@ -89,24 +93,37 @@ macro_rules! impl_scalar {
                 }
             }
             fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R {
-                $tls.with(|cell| match cell.try_borrow_mut() {
-                    Ok(mut v) => {
-                        if v.len() < len {
-                            v.resize(len, 0.0);
-                        }
-                        f(&mut v[..len])
-                    }
-                    // re-entrant use (not expected): fall back to a fresh buffer
-                    Err(_) => f(&mut vec![0.0; len]),
-                })
+                scratch_from(&$tls, len, f)
+            }
+            fn with_gemm_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R {
+                scratch_from(&$gemm_tls, len, f)
             }
             $($views)*
         }
     };
 }
+
+/// Runs `f` on at least `len` values of a thread-local buffer.
+fn scratch_from<T: Copy + Default + 'static, R>(
+    key: &'static std::thread::LocalKey<std::cell::RefCell<Vec<T>>>,
+    len: usize,
+    f: impl FnOnce(&mut [T]) -> R,
+) -> R {
+    key.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut v) => {
+            if v.len() < len {
+                v.resize(len, T::default());
+            }
+            f(&mut v[..len])
+        }
+        // re-entrant use (not expected): fall back to a fresh buffer
+        Err(_) => f(&mut vec![T::default(); len]),
+    })
+}
 impl_scalar!(
     f32,
     SCRATCH_F32,
+    GEMM_SCRATCH_F32,
     #[inline(always)]
     fn as_f32(s: &[f32]) -> Option<&[f32]> {
         Some(s)
@@ -120,4 +137,4 @@ impl_scalar!(
         Some(v)
     }
 );
-impl_scalar!(f64, SCRATCH_F64);
+impl_scalar!(f64, SCRATCH_F64, GEMM_SCRATCH_F64);

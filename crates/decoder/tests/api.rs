@@ -284,11 +284,17 @@ fn paper_width_batch_one_on_two_threads_has_the_same_bits() {
     let n = 2;
     let (z, g) = random_inputs(&arch, n, 13);
     let (o_ref, g_ref) = decode_in_batches(&vae, &z, &g, n, Par::Seq, None);
-    for (b, par) in [(1, Par::Seq), (1, Par::rayon(2))] {
+    for (b, par, chunk) in [
+        (1, Par::Seq, None),
+        (1, Par::rayon(2), None),
+        // the agent's chunked workspaces (fused norms and 1x1 convs)
+        (2, Par::rayon(2), Some(1)),
+        (1, Par::Seq, Some(1)),
+    ] {
         // twice: the second pass finds the helper thread running
         for pass in 0..2 {
-            let (o, gz) = decode_in_batches(&vae, &z, &g, b, par, None);
-            let what = format!("batch {b}, {par:?}, pass {pass}");
+            let (o, gz) = decode_in_batches(&vae, &z, &g, b, par, chunk);
+            let what = format!("batch {b}, {par:?}, chunks {chunk:?}, pass {pass}");
             assert_eq!(differing_bits(&o, &o_ref), 0, "output bits differ, {what}");
             assert_eq!(differing_bits(&gz, &g_ref), 0, "VJP bits differ, {what}");
         }
@@ -309,6 +315,42 @@ fn paper_width_batch_one_on_two_threads_has_the_same_bits() {
         0,
         "a warm batch-1 pass on two threads allocated"
     );
+}
+
+/// Workspaces that only serve input VJPs (the agent's) run each norm of
+/// the upscaling blocks fused with the 1x1 convolutions it feeds, by pixel
+/// blocks of whole samples (here three blocks per norm of the last block);
+/// outputs and VJPs must be the bits of the unfused passes, on one and two
+/// threads, and parameter gradients after such a forward are refused.
+#[test]
+fn input_vjp_only_workspaces_have_the_same_bits_and_refuse_param_grads() {
+    let arch = Architecture::new(vec![4, 4, 8, 8, 16], 16, 8).unwrap();
+    let vae = Vae::<f32>::random(&arch, &mut Rng::new(21)).unwrap();
+    let n = 9;
+    let (z, g) = random_inputs(&arch, n, 23);
+    let (il, l) = (arch.image_len(), arch.latent);
+    let run = |par: Par, vjp_only: bool| {
+        let mut ws = DecoderWorkspace::new(par);
+        ws.set_input_vjp_only(vjp_only);
+        let (mut out, mut gz) = (vec![0.0f32; n * il], vec![0.0f32; n * l]);
+        // twice: the second pass reuses the warm workspace
+        for _ in 0..2 {
+            vae.decoder.forward(&z, n, &mut ws, &mut out).unwrap();
+            vae.decoder.vjp_input(&mut ws, &g, &mut gz).unwrap();
+        }
+        (out, gz, ws)
+    };
+    let (o_ref, g_ref, _) = run(Par::Seq, false);
+    for par in [Par::Seq, Par::rayon(2)] {
+        let (o, gz, mut ws) = run(par, true);
+        assert_eq!(differing_bits(&o, &o_ref), 0, "output bits differ, {par:?}");
+        assert_eq!(differing_bits(&gz, &g_ref), 0, "VJP bits differ, {par:?}");
+        let mut grads = Vae::<f32>::zeros(&arch).unwrap();
+        match vae.decoder.backward(&mut ws, &g, None, &mut grads.decoder) {
+            Err(Error::Workspace(msg)) => assert!(msg.contains("input"), "{msg}"),
+            other => panic!("parameter gradients after a VJP-only forward: {other:?}"),
+        }
+    }
 }
 
 fn assert_batch_invariant(arch: &Architecture) {
