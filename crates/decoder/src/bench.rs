@@ -113,7 +113,18 @@
 //!   after such a forward are an error. `cargo xtask bench decoder`: batch
 //!   256 in chunks 55% -> 62% of GEMM (rounds 59/62/62), 1.244 -> 1.067
 //!   ms/sample; batch 1 on two threads keeps the unfused, halved schedule
-//!   (2.32 ms). Whole-process A/B as above: 0.97 (0.94-0.99).
+//!   (2.32 ms). Whole-process A/B as above: 0.97 (0.94-0.99). The same for
+//!   the head (its norm with the output-side 3x3 conv, by whole samples):
+//!   A/B 0.97 (0.96-1.07). On a machine whose memory is shared, the ratio
+//!   to GEMM moves with the neighbours: 62% and 58% in two runs of the
+//!   first, 58% (rounds 58/58/57, GEMM 150 GFLOP/s) after the second.
+//!
+//! Tried and dropped: the direct VJP kernel generalised to 4- and 8-pixel
+//! rows (blocks 1-2; phase planes of the gradient, masked vector loads,
+//! faer's depth blocks of 512 summed in order, which it reproduces bit for
+//! bit): no faster than im2col + GEMM there (one thread, batch 32: 4.73
+//! against 4.42 ms at 8 wide, 4.30 against 4.15 at 4), and its 16-wide form
+//! was 15% slower than the kernel kept.
 //!
 //! A sample's bits never depend on its batch: no layer chooses its
 //! algorithm by batch size, and a one-column GEMM (batch 1 in the linear

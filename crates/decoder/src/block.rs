@@ -114,7 +114,7 @@ impl<T> ResBlockCache<T> {
 /// pixel blocks of whole samples: not inside a batch-1 pass shared by two
 /// cores, whose norms and products are split in halves instead (a block of
 /// whole samples there is one block).
-fn fused_schedule(par: Par) -> bool {
+pub(crate) fn fused_schedule(par: Par) -> bool {
     !(crate::par::threads(par) > 1 && crate::par::pair_active())
 }
 
@@ -340,9 +340,10 @@ impl<T: Scalar> ResBlock<T> {
             sized(&mut c.rstd0, p),
             true,
             par,
+            0,
             // SAFETY: h1 (mid x p) and tmp (cout x p) were sized above; each
             // block writes its own pixel columns.
-            |p0, len, ys| unsafe {
+            |p0, len, ys, _| unsafe {
                 conv2.pointwise_block_forward(ys[0], len, h1p, p, p0);
                 id_conv.pointwise_block_forward(ys[1], len, sp, p, p0);
             },
@@ -375,9 +376,10 @@ impl<T: Scalar> ResBlock<T> {
             sized(&mut c.rstd6, p2),
             true,
             par,
+            0,
             // SAFETY: `out` holds cout x p2 (checked by the caller); each
             // block (whole samples) writes its own pixel columns.
-            |p0, len, ys| unsafe {
+            |p0, len, ys, _| unsafe {
                 conv8.pointwise_block_forward(ys[0], len, outp, p2, p0);
                 upsample_add_samples(side, cout, n, h, w, p0 / ohw, len / ohw, outp);
             },
@@ -588,7 +590,8 @@ impl<T: Scalar> ResBlock<T> {
             ohw,
             g2,
             par,
-            &|p0, len, dys| conv8.pointwise_block_vjp(dout, p2, p0, len, &mut dys[..mid * len]),
+            0,
+            &|p0, len, dys, _| conv8.pointwise_block_vjp(dout, p2, p0, len, &mut dys[..mid * len]),
         )?;
         // middle conv
         let g1 = sized(&mut c.g1, mid * p);
@@ -625,7 +628,8 @@ impl<T: Scalar> ResBlock<T> {
             hw,
             dx,
             par,
-            &|p0, len, dys| {
+            0,
+            &|p0, len, dys, _| {
                 let (a, b) = dys.split_at_mut(cin * len);
                 conv2.pointwise_block_vjp(dh1, p, p0, len, a);
                 id_conv.pointwise_block_vjp(ds, p, p0, len, &mut b[..cin * len]);

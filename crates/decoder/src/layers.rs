@@ -1077,6 +1077,109 @@ impl<T: Scalar> Conv2d<T> {
         );
     }
 
+    /// Whether the forward runs on the output side (see `output_side`):
+    /// the head conv of the decoder, whose norm may then be fused with it.
+    pub(crate) fn is_output_side(&self) -> bool {
+        self.output_side()
+    }
+
+    /// The permuted weights of the output-side forward (`flip` false) or
+    /// input VJP (`flip` true), in `out` (grown as needed).
+    pub(crate) fn output_side_weights(&self, flip: bool, out: &mut Vec<T>) -> usize {
+        let wlen = self.cout * self.k * self.k * self.cin;
+        grow(out, wlen);
+        self.permuted_weights(flip, &mut out[..wlen]);
+        wlen
+    }
+
+    /// The output-side forward of samples `s0..s0 + ns` (of `n`, images
+    /// `h x w`) from their input `xb [cin][ns*hw]`, with the weights of
+    /// [`Conv2d::output_side_weights`]`(false)` and a scratch `t` of
+    /// `cout k k ns hw` values: bit for bit [`Conv2d::forward`]'s output
+    /// for those samples.
+    ///
+    /// # Safety
+    /// `yp` must be valid for the `cout x n x hw` output, whose samples
+    /// `s0..s0 + ns` are the caller's own during the call.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) unsafe fn output_side_block_forward(
+        &self,
+        wperm: &[T],
+        xb: &[T],
+        (n, h, w): (usize, usize, usize),
+        s0: usize,
+        ns: usize,
+        yp: SyncPtr<T>,
+        t: &mut [T],
+    ) {
+        let (k, hw) = (self.k, h * w);
+        let okk = self.cout * k * k;
+        let m = ns * hw;
+        let t = &mut t[..okk * m];
+        gemm(
+            t,
+            m,
+            okk,
+            m,
+            self.cin,
+            Op::n(wperm, self.cin),
+            Op::n(xb, m),
+            false,
+            Par::Seq,
+        );
+        for o in 0..self.cout {
+            // SAFETY: as documented.
+            let dst = unsafe { yp.slice((o * n + s0) * hw, m) };
+            dst.fill(self.bias[o]);
+            for s in 0..ns {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let row = &t[((o * k + ky) * k + kx) * m + s * hw..][..hw];
+                        let (dy, dx) = (
+                            ky as isize - self.pad as isize,
+                            kx as isize - self.pad as isize,
+                        );
+                        shift_add(row, &mut dst[s * hw..(s + 1) * hw], h, w, dy, dx);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The output-side input VJP of samples `s0..s0 + ns` into `out
+    /// [cin][ns*hw]`, with the weights of
+    /// [`Conv2d::output_side_weights`]`(true)` and a scratch `cols` of
+    /// `cout k k ns hw` values: bit for bit [`Conv2d::backward_input`]'s.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn output_side_block_vjp(
+        &self,
+        wperm_t: &[T],
+        dy: &[T],
+        (n, h, w): (usize, usize, usize),
+        s0: usize,
+        ns: usize,
+        out: &mut [T],
+        cols: &mut [T],
+    ) {
+        let hw = h * w;
+        let okk = self.cout * self.k * self.k;
+        let m = ns * hw;
+        let g = self.grad_geom(n, h, w);
+        let cols = &mut cols[..okk * m];
+        im2col(dy, &g, s0, ns, cols, Par::Seq);
+        gemm(
+            out,
+            m,
+            self.cin,
+            m,
+            okk,
+            Op::n(wperm_t, okk),
+            Op::n(cols, m),
+            false,
+            Par::Seq,
+        );
+    }
+
     /// Input VJP: `dx = conv(.)^T dy` (overwrites `dx`).
     #[allow(clippy::too_many_arguments)]
     pub fn backward_input(
@@ -2012,9 +2115,11 @@ impl<T: Scalar> LayerNorm<T> {
     /// The forward by pixel blocks of whole samples (`sample_px` pixels
     /// each), handing every block's outputs to `consume(p0, len, ys)`,
     /// where `ys[k]` is the output of `norms[k]` (`[c][len]`, row stride
-    /// `len`) for pixels `p0..p0 + len`: the outputs never go to memory, so
-    /// a consumer that works on pixel columns (a 1x1 convolution) reads
-    /// them from cache. Same statistics, same bits as [`Self::forward_fused`].
+    /// `len`) for pixels `p0..p0 + len`, and a scratch of `scratch_per_px *
+    /// len` values: the outputs never go to memory, so a consumer that
+    /// works on pixel columns or whole samples (a 1x1 convolution, the
+    /// head's 3x3) reads them from cache. Same statistics, same bits as
+    /// [`Self::forward_fused`].
     /// The blocks run in parallel as `par` says; `consume` runs on the
     /// block's thread.
     #[allow(clippy::too_many_arguments)]
@@ -2028,7 +2133,8 @@ impl<T: Scalar> LayerNorm<T> {
         rstd: &mut [T],
         relu: bool,
         par: Par,
-        consume: impl Fn(usize, usize, &[&[T]]) + Sync,
+        scratch_per_px: usize,
+        consume: impl Fn(usize, usize, &[&[T]], &mut [T]) + Sync,
     ) -> Result<()> {
         for m in norms {
             self.check_pair(m)?;
@@ -2044,7 +2150,7 @@ impl<T: Scalar> LayerNorm<T> {
             mean_out,
             rstd,
             par,
-            k * c,
+            k * c + scratch_per_px,
             |_, len, ci, xh, extra| {
                 for (j, norm) in norms.iter().enumerate() {
                     let yy = &mut extra[(j * c + ci) * len..][..len];
@@ -2052,11 +2158,12 @@ impl<T: Scalar> LayerNorm<T> {
                 }
             },
             |p0, len, extra| {
-                let (a, b) = extra.split_at(c * len);
+                let (ys, scratch) = extra.split_at_mut(k * c * len);
+                let (a, b) = ys.split_at(c * len.min(ys.len() / c.max(1)));
                 match k {
-                    0 => consume(p0, len, &[]),
-                    1 => consume(p0, len, &[a]),
-                    _ => consume(p0, len, &[a, &b[..c * len]]),
+                    0 => consume(p0, len, &[], scratch),
+                    1 => consume(p0, len, &[a], scratch),
+                    _ => consume(p0, len, &[a, b], scratch),
                 }
             },
         )
@@ -2255,7 +2362,8 @@ impl<T: Scalar> LayerNorm<T> {
     /// The input VJP by pixel blocks of whole samples (`sample_px` pixels
     /// each) whose upstream gradients come from `produce(p0, len, dys)`,
     /// which fills `dys [branch][c][len]` (row stride `len`) for pixels
-    /// `p0..p0 + len` on the block's thread: the upstream never goes to
+    /// `p0..p0 + len` on the block's thread, given a scratch of
+    /// `scratch_per_px * len` values: the upstream never goes to
     /// memory. Same bits as [`Self::backward_fused`] (pair) given the
     /// same upstream. `relus[k]`: whether branch `k` had a ReLU after it.
     #[allow(clippy::too_many_arguments)]
@@ -2269,6 +2377,7 @@ impl<T: Scalar> LayerNorm<T> {
         sample_px: usize,
         dx: &mut [T],
         par: Par,
+        scratch_per_px: usize,
         produce: &UpstreamBlocks<'_, T>,
     ) -> Result<()> {
         if norms.is_empty() || norms.len() > 2 {
@@ -2290,7 +2399,16 @@ impl<T: Scalar> LayerNorm<T> {
         let n = norms.len();
         let pb = whole_samples(norm_block(self.c), sample_px);
         let stats = NormStats { x, mean, rstd };
-        self.backward_core(&mut list[..n], stats, p, pb, dx, false, par, Some(produce))
+        self.backward_core(
+            &mut list[..n],
+            stats,
+            p,
+            pb,
+            dx,
+            false,
+            par,
+            Some((produce, scratch_per_px)),
+        )
     }
 
     /// The blocked backward (see [`Self::backward_impl`]); with `produce`,
@@ -2305,7 +2423,7 @@ impl<T: Scalar> LayerNorm<T> {
         dx: &mut [T],
         accumulate: bool,
         par: Par,
-        produce: Option<&UpstreamBlocks<'_, T>>,
+        produce: Option<(&UpstreamBlocks<'_, T>, usize)>,
     ) -> Result<()> {
         let c = self.c;
         let NormStats { x, mean, rstd } = stats;
@@ -2351,12 +2469,13 @@ impl<T: Scalar> LayerNorm<T> {
             // Stage gamma * masked upstream (summed over the branches) and
             // xhat of the block contiguously (see forward_impl), reading
             // every global row once.
-            let extra = if produce.is_some() { nbr * c * len } else { 0 };
+            let extra = produce.map_or(0, |(_, sp)| (nbr * c + sp) * len);
             T::with_scratch(2 * c * len + extra, |buf| {
                 let (gbuf, rest) = buf.split_at_mut(c * len);
-                let (xbuf, dyblk) = rest.split_at_mut(c * len);
-                if let Some(f) = produce {
-                    f(p0, len, dyblk);
+                let (xbuf, rest) = rest.split_at_mut(c * len);
+                let (dyblk, pscratch) = rest.split_at_mut(extra.min(nbr * c * len));
+                if let Some((f, _)) = produce {
+                    f(p0, len, dyblk, pscratch);
                 }
                 let dyblk = &*dyblk;
                 for (ci, (grow_, xrow)) in gbuf
@@ -2563,8 +2682,9 @@ fn whole_samples(pb: usize, sample_px: usize) -> usize {
 }
 
 /// Fills the upstream gradients `[branch][c][len]` of the pixel block
-/// `p0..p0 + len` (arguments `p0, len, dys`) for [`LayerNorm::backward_blocks`].
-pub(crate) type UpstreamBlocks<'a, T> = dyn Fn(usize, usize, &mut [T]) + Sync + 'a;
+/// `p0..p0 + len` (arguments `p0, len, dys, scratch`) for
+/// [`LayerNorm::backward_blocks`].
+pub(crate) type UpstreamBlocks<'a, T> = dyn Fn(usize, usize, &mut [T], &mut [T]) + Sync + 'a;
 
 /// One branch of a (paired) layer-norm backward.
 struct LnBranch<'a, T> {

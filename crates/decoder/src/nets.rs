@@ -7,7 +7,7 @@ use crate::layers::{
     cnhw_to_nchw, global_avg_pool, global_avg_pool_backward, grow, nchw_to_cnhw,
     relu_backward_inplace, relu_inplace, Conv2d, ConvTranspose2d, LayerNorm, Linear,
 };
-use crate::par::{threads, PairHelper};
+use crate::par::{threads, PairHelper, SyncPtr};
 use crate::rng::Rng;
 use crate::{Error, Result, Scalar};
 use faer::Par;
@@ -207,6 +207,9 @@ pub struct DecoderWorkspace<T = f32> {
     cols: Vec<T>,
     pair: PairSlot,
     input_vjp_only: bool,
+    /// The last forward ran the head's norm fused with its conv (and did
+    /// not keep the norm's ReLU output).
+    head_fused: bool,
 }
 
 /// Batch-1 passes of decoders with at least this many forward MACs per
@@ -281,6 +284,7 @@ impl<T: Scalar> DecoderWorkspace<T> {
             cols: vec![],
             pair: PairSlot::default(),
             input_vjp_only: false,
+            head_fused: false,
         }
     }
 
@@ -482,22 +486,60 @@ impl<T: Scalar> Decoder<T> {
             blk.forward(x_in, n, side, side, out_b, &mut ws.caches[j], par)?;
             side *= 2;
         }
-        let (w0, p) = (a.widths[0], n * side * side);
-        {
-            let rn = sized(&mut ws.r_n, w0 * p);
-            self.norm.forward_fused(
+        let (w0, p, hw) = (a.widths[0], n * side * side, side * side);
+        ws.head_fused = self.head_fuses(ws);
+        if ws.head_fused {
+            // the head's norm and conv by pixel blocks of whole samples (the
+            // norm's output stays in cache): the same bits
+            // (sized but not written: an unfused backward checks its length)
+            sized(&mut ws.r_n, w0 * p);
+            let wlen = self.conv.output_side_weights(false, &mut ws.cols);
+            let wperm = &ws.cols[..wlen];
+            let ip = SyncPtr(sized(&mut ws.img, a.image_channels * p).as_mut_ptr());
+            let conv = &self.conv;
+            let okk = conv.cout * conv.k * conv.k;
+            self.norm.forward_blocks(
+                &[&self.norm],
                 &ws.xs[b][..w0 * p],
                 p,
-                rn,
+                hw,
                 sized(&mut ws.mean_n, p),
                 sized(&mut ws.rstd_n, p),
                 true,
                 par,
+                okk,
+                // SAFETY: `img` holds cout x p values (sized above); each
+                // block owns its samples.
+                |p0, len, ys, t| unsafe {
+                    conv.output_side_block_forward(
+                        wperm,
+                        ys[0],
+                        (n, side, side),
+                        p0 / hw,
+                        len / hw,
+                        ip,
+                        t,
+                    )
+                },
             )?;
+        } else {
+            {
+                let rn = sized(&mut ws.r_n, w0 * p);
+                self.norm.forward_fused(
+                    &ws.xs[b][..w0 * p],
+                    p,
+                    rn,
+                    sized(&mut ws.mean_n, p),
+                    sized(&mut ws.rstd_n, p),
+                    true,
+                    par,
+                )?;
+            }
+            let img = sized(&mut ws.img, a.image_channels * p);
+            self.conv
+                .forward(&ws.r_n[..w0 * p], n, side, side, img, &mut ws.cols, par)?;
         }
-        let img = sized(&mut ws.img, a.image_channels * p);
-        self.conv
-            .forward(&ws.r_n[..w0 * p], n, side, side, img, &mut ws.cols, par)?;
+        let img = &ws.img[..a.image_channels * p];
         cnhw_to_nchw(img, n, a.image_channels, side * side, out);
         ws.batch = n;
         if ws.arch.as_ref() != Some(a) {
@@ -505,6 +547,11 @@ impl<T: Scalar> Decoder<T> {
         }
         ws.ready = true;
         Ok(())
+    }
+
+    /// Whether passes on `ws` run the head's norm fused with its conv.
+    fn head_fuses(&self, ws: &DecoderWorkspace<T>) -> bool {
+        ws.input_vjp_only && crate::block::fused_schedule(ws.par) && self.conv.is_output_side()
     }
 
     /// Shapes of a forward pass: `batch > 0`, `z` of `batch x latent` and
@@ -574,6 +621,49 @@ impl<T: Scalar> Decoder<T> {
         }
     }
 
+    /// The head's backward (conv, then ReLU + norm into `ws.g_xs[last]`)
+    /// after an unfused forward, with `ws.g_img` holding the upstream.
+    fn head_backward(
+        &self,
+        ws: &mut DecoderWorkspace<T>,
+        mut grads: Option<&mut Decoder<T>>,
+    ) -> Result<()> {
+        let a = &self.arch;
+        let (n, par, b) = (ws.batch, ws.par, self.blocks.len());
+        let side = a.image_size();
+        let (w0, p, ic) = (a.widths[0], n * side * side, a.image_channels);
+        let g_rn = sized(&mut ws.g_rn, w0 * p);
+        self.conv
+            .backward_input(&ws.g_img[..ic * p], n, side, side, g_rn, &mut ws.cols, par)?;
+        if let Some(g) = grads.as_deref_mut() {
+            self.conv.backward_params(
+                &ws.r_n[..w0 * p],
+                &ws.g_img[..ic * p],
+                n,
+                side,
+                side,
+                &mut g.conv,
+                &mut ws.cols,
+                par,
+            )?;
+        }
+        let gx = sized(&mut ws.g_xs[b], w0 * p);
+        let gn = grads.map(|g| &mut g.norm);
+        self.norm.backward_fused(
+            &ws.g_rn[..w0 * p],
+            Some(&ws.r_n[..w0 * p]),
+            &ws.xs[b][..w0 * p],
+            &ws.mean_n[..p],
+            &ws.rstd_n[..p],
+            p,
+            gx,
+            false,
+            gn,
+            par,
+        )?;
+        Ok(())
+    }
+
     fn backward_pass(
         &self,
         ws: &mut DecoderWorkspace<T>,
@@ -598,37 +688,48 @@ impl<T: Scalar> Decoder<T> {
         }
         let side = a.image_size();
         let (w0, p, ic) = (a.widths[0], n * side * side, a.image_channels);
+        if grads.is_some() && ws.head_fused {
+            return Err(Error::Workspace(
+                "decoder parameter gradients after a forward that kept only what the input VJP \
+                 needs (set_input_vjp_only(false) on the workspace for training)"
+                    .into(),
+            ));
+        }
         let g_img = sized(&mut ws.g_img, ic * p);
         nchw_to_cnhw(upstream, n, ic, side * side, g_img);
-        let g_rn = sized(&mut ws.g_rn, w0 * p);
-        self.conv
-            .backward_input(&ws.g_img[..ic * p], n, side, side, g_rn, &mut ws.cols, par)?;
-        if let Some(g) = grads.as_deref_mut() {
-            self.conv.backward_params(
-                &ws.r_n[..w0 * p],
-                &ws.g_img[..ic * p],
-                n,
-                side,
-                side,
-                &mut g.conv,
-                &mut ws.cols,
+        if grads.is_none() && ws.head_fused && self.head_fuses(ws) {
+            let hw = side * side;
+            let wlen = self.conv.output_side_weights(true, &mut ws.cols);
+            let wperm_t = &ws.cols[..wlen];
+            let g_img = &ws.g_img[..ic * p];
+            let conv = &self.conv;
+            let okk = conv.cout * conv.k * conv.k;
+            let gx = sized(&mut ws.g_xs[b], w0 * p);
+            self.norm.backward_blocks(
+                &[(&self.norm, true)],
+                &ws.xs[b][..w0 * p],
+                &ws.mean_n[..p],
+                &ws.rstd_n[..p],
+                p,
+                hw,
+                gx,
                 par,
+                okk,
+                &|p0, len, dys, cols| {
+                    conv.output_side_block_vjp(
+                        wperm_t,
+                        g_img,
+                        (n, side, side),
+                        p0 / hw,
+                        len / hw,
+                        &mut dys[..w0 * len],
+                        cols,
+                    )
+                },
             )?;
+        } else {
+            self.head_backward(ws, grads.as_deref_mut())?;
         }
-        let gx = sized(&mut ws.g_xs[b], w0 * p);
-        let gn = grads.as_deref_mut().map(|g| &mut g.norm);
-        self.norm.backward_fused(
-            &ws.g_rn[..w0 * p],
-            Some(&ws.r_n[..w0 * p]),
-            &ws.xs[b][..w0 * p],
-            &ws.mean_n[..p],
-            &ws.rstd_n[..p],
-            p,
-            gx,
-            false,
-            gn,
-            par,
-        )?;
         let mut s = side / 2;
         for j in (0..b).rev() {
             let blk = &self.blocks[j];
