@@ -244,23 +244,7 @@ impl<T: Scalar> ResBlock<T> {
         let h1 = sized(&mut c.h1, mid * p);
         self.conv2
             .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
-        {
-            let r3 = sized(&mut c.r3, mid * p);
-            self.norm3.forward_fused(
-                &c.h1[..mid * p],
-                p,
-                r3,
-                sized(&mut c.mean3, p),
-                sized(&mut c.rstd3, p),
-                true,
-                par,
-            )?;
-        }
-        let h4 = sized(&mut c.h4, mid * p2);
-        match &self.mid_conv {
-            MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
-            MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
-        }
+        self.forward_middle(n, h, w, c, par)?;
         {
             let r6 = sized(&mut c.r6, mid * p2);
             self.norm6.forward_fused(
@@ -296,6 +280,38 @@ impl<T: Scalar> ResBlock<T> {
         c.h = h;
         c.w = w;
         c.ready = true;
+        Ok(())
+    }
+
+    /// The middle of the main path: norm3 + ReLU of `h1` into `r3`, then
+    /// the middle conv into `h4`.
+    fn forward_middle(
+        &self,
+        n: usize,
+        h: usize,
+        w: usize,
+        c: &mut ResBlockCache<T>,
+        par: Par,
+    ) -> Result<()> {
+        let (ho, wo) = self.out_hw(h, w);
+        let (p, p2, mid) = (n * h * w, n * ho * wo, self.mid);
+        {
+            let r3 = sized(&mut c.r3, mid * p);
+            self.norm3.forward_fused(
+                &c.h1[..mid * p],
+                p,
+                r3,
+                sized(&mut c.mean3, p),
+                sized(&mut c.rstd3, p),
+                true,
+                par,
+            )?;
+        }
+        let h4 = sized(&mut c.h4, mid * p2);
+        match &self.mid_conv {
+            MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
+            MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
+        }
         Ok(())
     }
 
@@ -348,23 +364,7 @@ impl<T: Scalar> ResBlock<T> {
                 id_conv.pointwise_block_forward(ys[1], len, sp, p, p0);
             },
         )?;
-        {
-            let r3 = sized(&mut c.r3, mid * p);
-            self.norm3.forward_fused(
-                &c.h1[..mid * p],
-                p,
-                r3,
-                sized(&mut c.mean3, p),
-                sized(&mut c.rstd3, p),
-                true,
-                par,
-            )?;
-        }
-        let h4 = sized(&mut c.h4, mid * p2);
-        match &self.mid_conv {
-            MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
-            MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
-        }
+        self.forward_middle(n, h, w, c, par)?;
         let outp = SyncPtr(out.as_mut_ptr());
         let side = &c.tmp[..cout * p];
         self.norm6.forward_blocks(
