@@ -315,6 +315,31 @@ impl<T: Scalar> ResBlock<T> {
         Ok(())
     }
 
+    /// ReLU + norm3 backward over `p` pixels: `g2 = d h1` from `g1 = d r3`
+    /// (accumulating norm3's parameter gradients into `grad` if given).
+    fn norm3_backward(
+        &self,
+        p: usize,
+        c: &mut ResBlockCache<T>,
+        grad: Option<&mut LayerNorm<T>>,
+        par: Par,
+    ) -> Result<()> {
+        let mid = self.mid;
+        let g2 = sized(&mut c.g2, mid * p);
+        self.norm3.backward_fused(
+            &c.g1[..mid * p],
+            Some(&c.r3[..mid * p]),
+            &c.h1[..mid * p],
+            &c.mean3[..p],
+            &c.rstd3[..p],
+            p,
+            g2,
+            false,
+            grad,
+            par,
+        )
+    }
+
     /// The forward of an upscaling block with each norm run together with
     /// the 1x1 convolutions it feeds, by pixel blocks of whole samples (the
     /// ReLU outputs stay in cache and are not kept), and the side path's
@@ -483,20 +508,7 @@ impl<T: Scalar> ResBlock<T> {
             }
         }
         // ReLU + norm3
-        let g2 = sized(&mut c.g2, mid * p);
-        let gn = grads.as_deref_mut().map(|g| &mut g.norm3);
-        self.norm3.backward_fused(
-            &c.g1[..mid * p],
-            Some(&c.r3[..mid * p]),
-            &c.h1[..mid * p],
-            &c.mean3[..p],
-            &c.rstd3[..p],
-            p,
-            g2,
-            false,
-            gn,
-            par,
-        )?;
+        self.norm3_backward(p, c, grads.as_deref_mut().map(|g| &mut g.norm3), par)?;
         // conv2
         let g1 = sized(&mut c.g1, cin * p);
         self.conv2
@@ -601,19 +613,7 @@ impl<T: Scalar> ResBlock<T> {
             MidConv::Transposed(m) => m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?,
         }
         // ReLU + norm3
-        let g2 = sized(&mut c.g2, mid * p);
-        self.norm3.backward_fused(
-            &c.g1[..mid * p],
-            Some(&c.r3[..mid * p]),
-            &c.h1[..mid * p],
-            &c.mean3[..p],
-            &c.rstd3[..p],
-            p,
-            g2,
-            false,
-            None,
-            par,
-        )?;
+        self.norm3_backward(p, c, None, par)?;
         // side path gradient at the skip conv's output
         let ds = sized(&mut c.tmp, cout * p);
         upsample2_nearest_backward(dout, cout * n, h, w, ds)?;

@@ -2159,11 +2159,11 @@ impl<T: Scalar> LayerNorm<T> {
             },
             |p0, len, extra| {
                 let (ys, scratch) = extra.split_at_mut(k * c * len);
-                let (a, b) = ys.split_at(c * len.min(ys.len() / c.max(1)));
+                let rows = c * len;
                 match k {
                     0 => consume(p0, len, &[], scratch),
-                    1 => consume(p0, len, &[a], scratch),
-                    _ => consume(p0, len, &[a, b], scratch),
+                    1 => consume(p0, len, &[&ys[..rows]], scratch),
+                    _ => consume(p0, len, &[&ys[..rows], &ys[rows..2 * rows]], scratch),
                 }
             },
         )
@@ -2473,7 +2473,8 @@ impl<T: Scalar> LayerNorm<T> {
             T::with_scratch(2 * c * len + extra, |buf| {
                 let (gbuf, rest) = buf.split_at_mut(c * len);
                 let (xbuf, rest) = rest.split_at_mut(c * len);
-                let (dyblk, pscratch) = rest.split_at_mut(extra.min(nbr * c * len));
+                let dy_len = if produce.is_some() { nbr * c * len } else { 0 };
+                let (dyblk, pscratch) = rest.split_at_mut(dy_len);
                 if let Some((f, _)) = produce {
                     f(p0, len, dyblk, pscratch);
                 }
