@@ -118,6 +118,10 @@
 //!   A/B 0.97 (0.96-1.07). On a machine whose memory is shared, the ratio
 //!   to GEMM moves with the neighbours: 62% and 58% in two runs of the
 //!   first, 58% (rounds 58/58/57, GEMM 150 GFLOP/s) after the second.
+//!   With no code change, on a later machine of the same kind (GEMM
+//!   179-230 GFLOP/s): 55%, 51%, 46% in three runs while it was busy,
+//!   then 61%, 63%, 60%, 59%, 57%, 60%, 56% on an idle one (0.77-0.96
+//!   ms/sample); the agent's batch 512 in `cargo xtask bench`: 64-69%.
 //!
 //! Tried and dropped: the direct VJP kernel generalised to 4- and 8-pixel
 //! rows (blocks 1-2; phase planes of the gradient, masked vector loads,
@@ -133,7 +137,11 @@
 //! as trials end, gives a trial the same numbers whatever runs beside it.
 //!
 //! Tried and dropped: `#[target_feature]` on the norm loops alone (no
-//! measurable gain), a
+//! measurable gain); 512-bit vectors for our own loops (LLVM keeps them
+//! at 256 bits on this CPU; `-C target-feature=-prefer-256-bit`, an
+//! unstable flag): whole-process A/B at batch 256 in chunks of 32, 8 pairs,
+//! wall median 1.04 (0.88-1.13), no gain, the norms being bound by memory,
+//! not by vector width; a
 //! hand-written few-column GEMM for batch 1 (slower than faer), the phase
 //! forward below 16-pixel rows (slower: per-row overheads); larger im2col
 //! chunks (2^20 values instead of 2^18: A/B wall 1.05 at batch 256); rows
