@@ -141,7 +141,9 @@
 //! at 256 bits on this CPU; `-C target-feature=-prefer-256-bit`, an
 //! unstable flag): whole-process A/B at batch 256 in chunks of 32, 8 pairs,
 //! wall median 1.04 (0.88-1.13), no gain, the norms being bound by memory,
-//! not by vector width; a
+//! not by vector width; the norm backward's first pass (normalise, mask
+//! and combine the upstreams, per-pixel sums) as one loop per channel row
+//! instead of three: A/B as above, 10 pairs, 1.00 (0.86-1.16); a
 //! hand-written few-column GEMM for batch 1 (slower than faer), the phase
 //! forward below 16-pixel rows (slower: per-row overheads); larger im2col
 //! chunks (2^20 values instead of 2^18: A/B wall 1.05 at batch 256); rows
