@@ -157,6 +157,16 @@
 //! product or loop taken dynamically by the two threads instead of two
 //! fixed halves (slower: 3.2-3.3 against 3.0-3.1 ms), and a helper that
 //! spins without yielding (no change).
+//!
+//! Where the quarter-width decoder (fast mode) spends its time (perf, batch
+//! 512 in chunks of 32, two threads): the norms' backward 20% and forward
+//! 14%, faer's micro-kernels 26%, the im2col/col2im and element-wise loops
+//! (`par::for_each`) about 16%, upsampling 4%. With 8-32 channels a pixel's
+//! norm touches a few values spread over as many rows, so the decoder is
+//! bound by memory traffic (24-27% of GEMM in `cargo xtask bench`); a
+//! five-minute fast mode at the paper's trial counts (about 11,700 agent
+//! steps/s against the 5,700-6,200 measured) needs it about three times
+//! faster, which these layers' layout does not offer.
 
 use crate::chunked::{ChunkedDecoderWorkspace, DEFAULT_CHUNK};
 use crate::nets::{DecoderWorkspace, Vae};
