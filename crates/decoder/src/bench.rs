@@ -160,7 +160,7 @@
 //!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
-//! 14%, faer's micro-kernels 26%, the im2col/col2im and element-wise loops
+//! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops
 //! (`par::for_each`) about 16%, upsampling 4%. With 8-32 channels a pixel's
 //! norm touches a few values spread over as many rows, so the decoder is
 //! bound by memory traffic (24-27% of GEMM in `cargo xtask bench`); a

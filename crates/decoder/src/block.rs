@@ -11,7 +11,7 @@
 
 use crate::error::check_len;
 use crate::layers::{
-    grow, upsample2_nearest, upsample2_nearest_backward, Conv2d, ConvTranspose2d, LayerNorm,
+    sized, upsample2_nearest, upsample2_nearest_backward, Conv2d, ConvTranspose2d, LayerNorm,
 };
 use crate::par::SyncPtr;
 use crate::{Error, Result, Scalar};
@@ -152,11 +152,6 @@ unsafe fn upsample_add_samples<T: Scalar>(
     }
 }
 
-fn sized<T: Scalar>(v: &mut Vec<T>, len: usize) -> &mut [T] {
-    grow(v, len);
-    &mut v[..len]
-}
-
 impl<T: Scalar> ResBlock<T> {
     /// A block with zero convolution weights and identity norms.
     pub fn new(kind: BlockKind, cin: usize, cout: usize) -> Self {
@@ -245,18 +240,14 @@ impl<T: Scalar> ResBlock<T> {
         self.conv2
             .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
         self.forward_middle(n, h, w, c, par)?;
-        {
-            let r6 = sized(&mut c.r6, mid * p2);
-            self.norm6.forward_fused(
-                &c.h4[..mid * p2],
-                p2,
-                r6,
-                sized(&mut c.mean6, p2),
-                sized(&mut c.rstd6, p2),
-                true,
-                par,
-            )?;
-        }
+        self.norm6.forward_relu_into(
+            &c.h4[..mid * p2],
+            p2,
+            &mut c.r6,
+            &mut c.mean6,
+            &mut c.rstd6,
+            par,
+        )?;
         self.conv8
             .forward(&c.r6[..mid * p2], n, ho, wo, out, &mut c.cols, par)?;
         // side path
@@ -295,18 +286,14 @@ impl<T: Scalar> ResBlock<T> {
     ) -> Result<()> {
         let (ho, wo) = self.out_hw(h, w);
         let (p, p2, mid) = (n * h * w, n * ho * wo, self.mid);
-        {
-            let r3 = sized(&mut c.r3, mid * p);
-            self.norm3.forward_fused(
-                &c.h1[..mid * p],
-                p,
-                r3,
-                sized(&mut c.mean3, p),
-                sized(&mut c.rstd3, p),
-                true,
-                par,
-            )?;
-        }
+        self.norm3.forward_relu_into(
+            &c.h1[..mid * p],
+            p,
+            &mut c.r3,
+            &mut c.mean3,
+            &mut c.rstd3,
+            par,
+        )?;
         let h4 = sized(&mut c.h4, mid * p2);
         match &self.mid_conv {
             MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
@@ -447,7 +434,11 @@ impl<T: Scalar> ResBlock<T> {
                     .into(),
             ));
         }
-        if grads.is_none() && self.kind == BlockKind::Up && fused_schedule(par) {
+        // A forward that kept no ReLU outputs leaves only the fused VJP
+        // possible (the check above excludes parameter gradients then).
+        if !c.relu_outputs_kept
+            || (grads.is_none() && self.kind == BlockKind::Up && fused_schedule(par))
+        {
             return self.input_vjp_up_fused(x, dout, dx, c, par);
         }
         // conv8

@@ -37,6 +37,12 @@ pub(crate) fn grow<T: Scalar>(v: &mut Vec<T>, len: usize) {
     }
 }
 
+/// The first `len` values of a workspace buffer, grown to hold them.
+pub(crate) fn sized<T: Scalar>(v: &mut Vec<T>, len: usize) -> &mut [T] {
+    grow(v, len);
+    &mut v[..len]
+}
+
 /// `dst.copy_from_slice(src)`, with the short lengths of small images
 /// (1, 2, 4, 8, 16) copied inline instead of through a `memmove` call.
 #[inline(always)]
@@ -919,7 +925,7 @@ impl<T: Scalar> Conv2d<T> {
     /// last 3x3 conv, 32 -> 3) are cheaper computed on the output side: one
     /// GEMM to `cout*k*k` rows, then shifted adds (forward), and im2col of
     /// the narrow gradient (backward), instead of an im2col of `cin*k*k` rows.
-    fn output_side(&self) -> bool {
+    pub(crate) fn output_side(&self) -> bool {
         self.k > 1 && self.stride == 1 && 2 * self.pad + 1 == self.k && self.cout < self.cin
     }
 
@@ -1075,12 +1081,6 @@ impl<T: Scalar> Conv2d<T> {
             false,
             Par::Seq,
         );
-    }
-
-    /// Whether the forward runs on the output side (see `output_side`):
-    /// the head conv of the decoder, whose norm may then be fused with it.
-    pub(crate) fn is_output_side(&self) -> bool {
-        self.output_side()
     }
 
     /// The permuted weights of the output-side forward (`flip` false) or
@@ -2027,6 +2027,21 @@ impl<T: Scalar> LayerNorm<T> {
         check_len("layer-norm output", self.c * p, y.len())?;
         let outs = [(self, SyncPtr(y.as_mut_ptr()))];
         self.forward_impl(x, p, &outs, mean, rstd, relu, par)
+    }
+
+    /// [`Self::forward_fused`] with a ReLU, into workspace buffers: `y`
+    /// (`c x p`), `mean` and `rstd` (`p`) are grown to fit first.
+    pub(crate) fn forward_relu_into(
+        &self,
+        x: &[T],
+        p: usize,
+        y: &mut Vec<T>,
+        mean: &mut Vec<T>,
+        rstd: &mut Vec<T>,
+        par: Par,
+    ) -> Result<()> {
+        let y = sized(y, self.c * p);
+        self.forward_fused(x, p, y, sized(mean, p), sized(rstd, p), true, par)
     }
 
     /// Two norms of the same input in one pass (the two branches of a

@@ -4,8 +4,8 @@ use crate::arch::Architecture;
 use crate::block::{BlockKind, MidConv, ResBlock, ResBlockCache};
 use crate::error::check_len;
 use crate::layers::{
-    cnhw_to_nchw, global_avg_pool, global_avg_pool_backward, grow, nchw_to_cnhw,
-    relu_backward_inplace, relu_inplace, Conv2d, ConvTranspose2d, LayerNorm, Linear,
+    cnhw_to_nchw, global_avg_pool, global_avg_pool_backward, nchw_to_cnhw, relu_backward_inplace,
+    relu_inplace, sized, Conv2d, ConvTranspose2d, LayerNorm, Linear,
 };
 use crate::par::{threads, PairHelper, SyncPtr};
 use crate::rng::Rng;
@@ -99,11 +99,6 @@ impl<T: Scalar> ResBlock<T> {
         self.id_conv
             .push_tensors_mut(&format!("{prefix}id.2."), out);
     }
-}
-
-fn sized<T: Scalar>(v: &mut Vec<T>, len: usize) -> &mut [T] {
-    grow(v, len);
-    &mut v[..len]
 }
 
 /// PyTorch's default initialisation: weights and biases uniform in
@@ -523,18 +518,14 @@ impl<T: Scalar> Decoder<T> {
                 },
             )?;
         } else {
-            {
-                let rn = sized(&mut ws.r_n, w0 * p);
-                self.norm.forward_fused(
-                    &ws.xs[b][..w0 * p],
-                    p,
-                    rn,
-                    sized(&mut ws.mean_n, p),
-                    sized(&mut ws.rstd_n, p),
-                    true,
-                    par,
-                )?;
-            }
+            self.norm.forward_relu_into(
+                &ws.xs[b][..w0 * p],
+                p,
+                &mut ws.r_n,
+                &mut ws.mean_n,
+                &mut ws.rstd_n,
+                par,
+            )?;
             let img = sized(&mut ws.img, a.image_channels * p);
             self.conv
                 .forward(&ws.r_n[..w0 * p], n, side, side, img, &mut ws.cols, par)?;
@@ -551,7 +542,7 @@ impl<T: Scalar> Decoder<T> {
 
     /// Whether passes on `ws` run the head's norm fused with its conv.
     fn head_fuses(&self, ws: &DecoderWorkspace<T>) -> bool {
-        ws.input_vjp_only && crate::block::fused_schedule(ws.par) && self.conv.is_output_side()
+        ws.input_vjp_only && crate::block::fused_schedule(ws.par) && self.conv.output_side()
     }
 
     /// Shapes of a forward pass: `batch > 0`, `z` of `batch x latent` and
@@ -697,7 +688,9 @@ impl<T: Scalar> Decoder<T> {
         }
         let g_img = sized(&mut ws.g_img, ic * p);
         nchw_to_cnhw(upstream, n, ic, side * side, g_img);
-        if grads.is_none() && ws.head_fused && self.head_fuses(ws) {
+        // the forward's choice decides: a fused forward did not write the
+        // norm's output (and parameter gradients were refused above)
+        if ws.head_fused {
             let hw = side * side;
             let wlen = self.conv.output_side_weights(true, &mut ws.cols);
             let wperm_t = &ws.cols[..wlen];
@@ -1029,18 +1022,14 @@ impl<T: Scalar> Encoder<T> {
             side = ho;
         }
         let (wb, p) = (a.deepest(), n * side * side);
-        {
-            let rn = sized(&mut ws.r_n, wb * p);
-            self.norm.forward_fused(
-                &ws.xs[b][..wb * p],
-                p,
-                rn,
-                sized(&mut ws.mean_n, p),
-                sized(&mut ws.rstd_n, p),
-                true,
-                par,
-            )?;
-        }
+        self.norm.forward_relu_into(
+            &ws.xs[b][..wb * p],
+            p,
+            &mut ws.r_n,
+            &mut ws.mean_n,
+            &mut ws.rstd_n,
+            par,
+        )?;
         let pooled = sized(&mut ws.pooled, wb * n);
         global_avg_pool(&ws.r_n[..wb * p], wb * n, side * side, pooled)?;
         let h1 = sized(&mut ws.h1, a.hidden * n);
