@@ -57,6 +57,7 @@ fn run_one(
     };
     let mut bar = Progress::new(label, specs.len() as u64, 0);
     let mut recorder = ShiftRecorder::default();
+    let started = Instant::now();
     let outcomes = run(
         config,
         &specs,
@@ -67,6 +68,14 @@ fn run_one(
     )
     .map_err(|e| e.to_string())?;
     bar.finish(specs.len() as u64, "trials");
+    let seconds = started.elapsed().as_secs_f64();
+    eprintln!(
+        "{label}: {} trials, {} agent steps in {:.1} min ({:.0} agent steps/s)",
+        specs.len(),
+        recorder.agent_steps,
+        seconds / 60.0,
+        recorder.agent_steps as f64 / seconds.max(1e-9)
+    );
     let analysis = analyse(config, &outcomes, &recorder);
     Ok((outcomes, recorder, analysis))
 }
@@ -165,8 +174,11 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         config.trials_per_condition
     );
     let main_checkpoints = checkpoints(out.join("checkpoints"));
+    let main_started = Instant::now();
     let (outcomes, traces, analysis) =
         run_one(&config, &vae, "reproduce", main_checkpoints.as_ref())?;
+    let main_rate = traces.agent_steps as f64 / main_started.elapsed().as_secs_f64().max(1e-9);
+    let main_steps = traces.agent_steps;
     write_outputs(&config, &outcomes, &traces, &analysis, &out).map_err(|e| e.to_string())?;
     let fig = precision_figure(&config.agent).map_err(|e| e.to_string())?;
     write_precision_figure(&fig.precision, fig.focus, fig.error, fig.mu_dot_u, &out)
@@ -200,7 +212,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     }
     let wall = started.elapsed().as_secs_f64();
     let header = format!(
-        "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min{}. Precision figure: mu_dot_u = {:.3} (paper: -0.839).",
+        "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min{}; main run: {} agent steps at {:.0} agent steps/s. Precision figure: mu_dot_u = {:.3} (paper: -0.839).",
         argv.join(" "),
         weights.display(),
         vae.arch,
@@ -210,6 +222,8 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         } else {
             ""
         },
+        main_steps,
+        main_rate,
         fig.mu_dot_u
     );
     let md = report_markdown(

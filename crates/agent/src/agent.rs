@@ -514,6 +514,21 @@ impl Agent {
         })
     }
 
+    /// Appends a copy of each agent in `sources` (indices before the call),
+    /// in that order: agent `batch + k` continues from exactly the state of
+    /// agent `sources[k]` (beliefs and action). The agent keeps no other
+    /// per-agent state between steps, so a fork steps as its source would
+    /// have: trials whose senses were equal up to a step can share their
+    /// history up to it and be forked there.
+    pub fn fork(&mut self, sources: &[usize]) -> Result<()> {
+        self.beliefs.append_copies(sources)?;
+        self.update.append_copies(sources)?;
+        for &s in sources {
+            self.actions.push(self.actions[s]);
+        }
+        Ok(())
+    }
+
     /// Drops the agents whose `keep` flag is false (finished trials).
     pub fn retain(&mut self, keep: &[bool]) -> Result<()> {
         self.beliefs.retain(keep)?;

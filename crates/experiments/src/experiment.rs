@@ -5,7 +5,7 @@ use crate::protocol::{
     posner_trials, reach_trials, Condition, CueKind, PositionRange, Task, Timeline, TrialSpec,
     Validity,
 };
-use crate::runner::{run_trials, Recorder, StepRecord, TrialOutcome};
+use crate::runner::{run_trials_with, Recorder, RunOptions, StepRecord, TrialOutcome};
 use crate::stats::{mean, mean_difference, mean_spearman, paired_difference, slope_difference};
 use aif_agent::{ActionMode, Agent, AgentConfig};
 use aif_intentions::BeliefLayout as L;
@@ -30,6 +30,11 @@ pub struct ExperimentConfig {
     /// in sub-batches of at most [`aif_agent::DECODER_MAX_BATCH`] whatever
     /// this is, and outcomes do not depend on it.
     pub batch_size: usize,
+    /// Step the common pre-target history of the Posner trials that share a
+    /// cue once and fork it at each target onset (default `true`; about
+    /// half the agent steps of the CTOA sweep). Outcomes are the same bits
+    /// either way ([`crate::runner`]); only trials in the same batch share.
+    pub share_histories: bool,
     /// Phase durations.
     pub timeline: Timeline,
     /// Where cues and targets are drawn.
@@ -46,6 +51,7 @@ impl Default for ExperimentConfig {
             reach_trials: 500,
             seed: 0,
             batch_size: ALL_TRIALS,
+            share_histories: true,
             timeline: Timeline::default(),
             positions: PositionRange::default(),
             agent: AgentConfig::default(),
@@ -150,6 +156,9 @@ pub struct ShiftTrace {
 pub struct ShiftRecorder {
     /// Traces by trial id.
     pub traces: BTreeMap<usize, ShiftTrace>,
+    /// Agent steps run (one per agent per step; chunks read from a
+    /// checkpoint are not counted).
+    pub agent_steps: u64,
 }
 
 impl Recorder for ShiftRecorder {
@@ -173,6 +182,9 @@ impl Recorder for ShiftRecorder {
         let b = r.belief;
         t.focus_px.push(16.0 * b[L::FOCUS_U].hypot(b[L::FOCUS_V]));
         t.belief_px.push(16.0 * b[L::Z_U].hypot(b[L::Z_V]));
+    }
+    fn batch_stepped(&mut self, agents: usize) {
+        self.agent_steps += agents as u64;
     }
 }
 
@@ -292,11 +304,14 @@ pub fn run(
         }
         let mut agent = make_agent()?;
         let mut chunk_recorder = ShiftRecorder::default();
-        let out = run_trials(
+        let out = run_trials_with(
             &mut agent,
             chunk,
             &config.timeline,
             config.agent.action.noise_variance,
+            RunOptions {
+                share_histories: config.share_histories,
+            },
             &mut |f, _| progress(done + f, total),
             Some(&mut chunk_recorder),
         )?;
@@ -313,6 +328,7 @@ pub fn run(
             )?;
         }
         recorder.traces.append(&mut chunk_recorder.traces);
+        recorder.agent_steps += chunk_recorder.agent_steps;
         outcomes.extend(out);
     }
     Ok(outcomes)

@@ -35,4 +35,6 @@ pub mod viewer;
 
 pub use error::{ExperimentError, Result};
 pub use protocol::{Condition, CueKind, PositionRange, Task, Timeline, TrialSpec, Validity};
-pub use runner::{run_trials, Phase, Recorder, StepRecord, TrialOutcome};
+pub use runner::{
+    run_trials, run_trials_with, Phase, Recorder, RunOptions, StepRecord, TrialOutcome,
+};

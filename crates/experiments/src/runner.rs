@@ -1,5 +1,16 @@
 //! Runs trials in lockstep: every active trial of a run is one agent of one
 //! batch, so each step is one batched decoder call; finished trials drop out.
+//!
+//! Shared histories: Posner trials with the camera fixed whose cue is the
+//! same (cue type and position: the plan draws a cue per trial index, shared
+//! by validity and CTOA) see the same senses until their target appears, so
+//! their agents are in the same state at that step. The runner steps that
+//! common history once (a *root* agent per cue, which is no trial) and forks
+//! it into a trial at each member's target onset ([`Agent::fork`]). A
+//! trial's numbers are the same bits as when it runs alone (the agent keeps
+//! no per-agent state besides beliefs and action, and no sample's numbers
+//! depend on its batch); the CTOA sweep then costs about half the agent
+//! steps. [`RunOptions::share_histories`] turns it off.
 
 use crate::error::{ExperimentError, Result};
 use crate::protocol::{distance_px, normalized_position, CueKind, Task, Timeline, TrialSpec};
@@ -89,6 +100,32 @@ pub trait Recorder {
     fn wants_free_energy(&self) -> bool {
         false
     }
+    /// Whether the wanted trials must be recorded from their first step. If
+    /// not, a trial whose history is shared with others (module docs) is
+    /// recorded from its target onset on only.
+    fn wants_full_history(&self) -> bool {
+        true
+    }
+    /// Called after every step with the number of agents it stepped (trials
+    /// and shared-history roots): the run's agent steps are their sum.
+    fn batch_stepped(&mut self, _agents: usize) {}
+}
+
+/// How [`run_trials_with`] runs a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunOptions {
+    /// Step the common pre-target history of trials with the same cue once
+    /// and fork it at each target onset (module docs). Same outcomes either
+    /// way; `true` (the default) saves the repeated steps.
+    pub share_histories: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            share_histories: true,
+        }
+    }
 }
 
 fn phase_at(timeline: &Timeline, task: &Task, t: usize) -> Phase {
@@ -104,11 +141,94 @@ fn phase_at(timeline: &Timeline, task: &Task, t: usize) -> Phase {
     }
 }
 
+/// One agent of the batch: a trial, or the root of a family of trials that
+/// share their history (module docs).
 struct Active {
+    /// The trial's index in `specs`, or (root) the family's first member.
     index: usize,
+    /// `Some(f)`: the root of family `f`, which is no trial.
+    root_of: Option<usize>,
     world: SimulatedWorld,
     phase: Option<Phase>,
     mode: ActionMode,
+}
+
+/// Trials that share their history: indices into `specs`, by target onset.
+struct Family {
+    members: Vec<usize>,
+    /// Members forked so far.
+    forked: usize,
+}
+
+/// What trials must have in common to share their history: the cue type
+/// and the cue position (its bits).
+type ShareKey = (CueKind, [u64; 3]);
+
+/// The family key of a trial whose history can be shared, if it can: a
+/// Posner trial with the camera fixed (so its world never draws noise) whose
+/// target appears after the first step.
+fn share_key(spec: &TrialSpec, timeline: &Timeline) -> Option<ShareKey> {
+    match spec.task {
+        Task::Posner {
+            condition,
+            action: ActionMode::None,
+            ..
+        } if timeline.target_onset(&spec.task) > 0 => {
+            Some((condition.cue, spec.cue_position.map(f64::to_bits)))
+        }
+        _ => None,
+    }
+}
+
+/// Groups the shareable trials into families of at least two (first-seen
+/// order; members by target onset, ties in plan order); the rest run alone.
+fn families(specs: &[TrialSpec], timeline: &Timeline, alone: &[bool]) -> (Vec<Family>, Vec<usize>) {
+    let mut by_key: Vec<(ShareKey, Vec<usize>)> = Vec::new();
+    let mut position: std::collections::HashMap<ShareKey, usize> = std::collections::HashMap::new();
+    let mut single = Vec::new();
+    for (i, spec) in specs.iter().enumerate() {
+        match share_key(spec, timeline).filter(|_| !alone[i]) {
+            Some(key) => {
+                let slot = *position.entry(key).or_insert_with(|| {
+                    by_key.push((key, Vec::new()));
+                    by_key.len() - 1
+                });
+                by_key[slot].1.push(i);
+            }
+            None => single.push(i),
+        }
+    }
+    let mut families = Vec::new();
+    for (_, mut members) in by_key {
+        if members.len() < 2 {
+            single.extend(members);
+            continue;
+        }
+        members.sort_by_key(|&i| (timeline.target_onset(&specs[i].task), i));
+        families.push(Family { members, forked: 0 });
+    }
+    single.sort_unstable();
+    (families, single)
+}
+
+/// A fresh world for trial `spec` taken through the phases it would have
+/// been through before step `t` (scene changes only; nothing is rendered).
+fn world_at(
+    spec: &TrialSpec,
+    timeline: &Timeline,
+    noise_variance: f64,
+    t: usize,
+) -> Result<(SimulatedWorld, Option<Phase>)> {
+    let mut world = SimulatedWorld::new(Scene::paper(), noise_variance, spec.seed)?;
+    let mut phase = None;
+    for s in 0..t {
+        let p = phase_at(timeline, &spec.task, s);
+        if phase != Some(p) {
+            enter_phase(&mut world, spec, p)?;
+            phase = Some(p);
+        }
+    }
+    Ok((world, phase))
 }
 
 fn enter_phase(world: &mut SimulatedWorld, spec: &TrialSpec, phase: Phase) -> Result<()> {
@@ -160,13 +280,47 @@ fn refresh(active: &mut [Active], par: Par) -> Result<()> {
 }
 
 /// Runs `specs` to completion on `agent` (which is re-initialised with one
-/// agent per trial). `noise_variance` is the camera action noise; `progress`
-/// is called after every step with (finished, total).
+/// agent per trial), sharing histories where it can ([`RunOptions`]).
+/// `noise_variance` is the camera action noise; `progress` is called after
+/// every step with (finished, total).
 pub fn run_trials(
     agent: &mut Agent,
     specs: &[TrialSpec],
     timeline: &Timeline,
     noise_variance: f64,
+    progress: &mut dyn FnMut(usize, usize),
+    recorder: Option<&mut dyn Recorder>,
+) -> Result<Vec<TrialOutcome>> {
+    run_trials_with(
+        agent,
+        specs,
+        timeline,
+        noise_variance,
+        RunOptions::default(),
+        progress,
+        recorder,
+    )
+}
+
+/// The phase of a family's root at step `t`: the trials' common phases,
+/// never the target.
+fn root_phase(timeline: &Timeline, t: usize) -> Phase {
+    if t < timeline.init_steps {
+        Phase::Init
+    } else if t < timeline.init_steps + timeline.cue_steps {
+        Phase::Cue
+    } else {
+        Phase::Ctoa
+    }
+}
+
+/// [`run_trials`] with explicit [`RunOptions`].
+pub fn run_trials_with(
+    agent: &mut Agent,
+    specs: &[TrialSpec],
+    timeline: &Timeline,
+    noise_variance: f64,
+    options: RunOptions,
     progress: &mut dyn FnMut(usize, usize),
     mut recorder: Option<&mut dyn Recorder>,
 ) -> Result<Vec<TrialOutcome>> {
@@ -176,34 +330,91 @@ pub fn run_trials(
     }
     let camera = Scene::paper().camera;
     let mut outcomes: Vec<Option<TrialOutcome>> = vec![None; specs.len()];
-    let mut active: Vec<Active> = specs
-        .iter()
-        .enumerate()
-        .map(|(index, spec)| {
-            Ok(Active {
-                index,
-                world: SimulatedWorld::new(Scene::paper(), noise_variance, spec.seed)?,
-                phase: None,
-                mode: spec.task.action(),
-            })
-        })
-        .collect::<Result<_>>()?;
     let wanted: Vec<bool> = specs
         .iter()
         .map(|s| recorder.as_ref().is_some_and(|r| r.wants(s)))
         .collect();
+    let full_history = recorder.as_ref().is_some_and(|r| r.wants_full_history());
+    let alone: Vec<bool> = wanted
+        .iter()
+        .map(|&w| !options.share_histories || (w && full_history))
+        .collect();
+    let (mut families, single) = families(specs, timeline, &alone);
+    let mut active: Vec<Active> = Vec::with_capacity(single.len() + families.len());
+    for (f, family) in families.iter().enumerate() {
+        let spec = &specs[family.members[0]];
+        active.push(Active {
+            index: family.members[0],
+            root_of: Some(f),
+            world: SimulatedWorld::new(Scene::paper(), noise_variance, spec.seed)?,
+            phase: None,
+            mode: ActionMode::None,
+        });
+    }
+    for &index in &single {
+        active.push(Active {
+            index,
+            root_of: None,
+            world: SimulatedWorld::new(Scene::paper(), noise_variance, specs[index].seed)?,
+            phase: None,
+            mode: specs[index].task.action(),
+        });
+    }
     let dt = agent.config().dt;
     let mut finished = 0;
     let mut modes = Vec::with_capacity(specs.len());
     let mut actions: Vec<[f64; 2]> = Vec::with_capacity(specs.len());
     let mut keep: Vec<bool> = Vec::with_capacity(specs.len());
+    let mut forks: Vec<usize> = Vec::new();
     for t in 0.. {
         if active.is_empty() {
             break;
         }
+        if t > 0 && !families.is_empty() {
+            // Fork the members whose target appears now; drop the roots
+            // that have no member left to fork.
+            forks.clear();
+            keep.clear();
+            let roots = active.len();
+            for b in 0..roots {
+                let Some(f) = active[b].root_of else {
+                    keep.push(true);
+                    continue;
+                };
+                let family = &mut families[f];
+                while let Some(&m) = family.members.get(family.forked) {
+                    if timeline.target_onset(&specs[m].task) != t {
+                        break;
+                    }
+                    let (world, phase) = world_at(&specs[m], timeline, noise_variance, t)?;
+                    active.push(Active {
+                        index: m,
+                        root_of: None,
+                        world,
+                        phase,
+                        mode: ActionMode::None,
+                    });
+                    forks.push(b);
+                    family.forked += 1;
+                }
+                keep.push(family.forked < family.members.len());
+            }
+            if !forks.is_empty() {
+                agent.fork(&forks)?;
+                keep.resize(active.len(), true);
+            }
+            if keep.iter().any(|k| !k) {
+                agent.retain(&keep)?;
+                let mut it = keep.iter();
+                active.retain(|_| *it.next().unwrap_or(&false));
+            }
+        }
         for a in active.iter_mut() {
             let spec = &specs[a.index];
-            let phase = phase_at(timeline, &spec.task, t);
+            let phase = match a.root_of {
+                Some(_) => root_phase(timeline, t),
+                None => phase_at(timeline, &spec.task, t),
+            };
             if a.phase != Some(phase) {
                 enter_phase(&mut a.world, spec, phase)?;
                 a.phase = Some(phase);
@@ -227,8 +438,9 @@ pub fn run_trials(
         if t == 0 {
             agent.init(&frames)?;
         }
+        let is_wanted = |a: &Active| a.root_of.is_none() && wanted[a.index];
         let free_energy = match recorder.as_deref() {
-            Some(rec) if rec.wants_free_energy() && active.iter().any(|a| wanted[a.index]) => {
+            Some(rec) if rec.wants_free_energy() && active.iter().any(is_wanted) => {
                 Some(agent.free_energy(&frames)?)
             }
             _ => None,
@@ -238,8 +450,9 @@ pub fn run_trials(
         actions.clear();
         actions.extend_from_slice(agent.step(&frames, &modes)?);
         if let Some(rec) = recorder.as_deref_mut() {
+            rec.batch_stepped(active.len());
             for (b, a) in active.iter().enumerate() {
-                if wanted[a.index] {
+                if is_wanted(a) {
                     rec.record(&StepRecord {
                         spec: &specs[a.index],
                         step: t,

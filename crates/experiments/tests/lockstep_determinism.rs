@@ -236,3 +236,84 @@ fn a_resumed_run_reads_its_chunks_and_equals_the_first() {
     assert_eq!(other_config.agents_made, chunks);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Last belief and action of every trial, and the steps recorded per trial;
+/// asks for no full history, so shared trials are recorded from onset on.
+#[derive(Default)]
+struct LastBeliefFromOnset {
+    last: BTreeMap<usize, Vec<f64>>,
+    steps: BTreeMap<usize, usize>,
+}
+
+impl Recorder for LastBeliefFromOnset {
+    fn wants(&self, _: &TrialSpec) -> bool {
+        true
+    }
+    fn record(&mut self, r: &StepRecord<'_>) {
+        let mut v = r.belief.to_vec();
+        v.extend_from_slice(r.velocity);
+        v.extend_from_slice(&r.action);
+        self.last.insert(r.spec.id, v);
+        *self.steps.entry(r.spec.id).or_default() += 1;
+    }
+    fn wants_full_history(&self) -> bool {
+        false
+    }
+}
+
+#[test]
+fn shared_histories_give_the_bits_of_trials_run_alone() {
+    // Every condition at three CTOAs (the plan's cue depends only on the
+    // trial index, so each index's 12 Posner trials share a cue per cue
+    // type) and reach trials, which share nothing.
+    let range = PositionRange::default();
+    let mut specs = Vec::new();
+    for c in Condition::ALL {
+        for ctoa in [0, 4, 9] {
+            specs.extend(posner_trials(c, ctoa, 3, 11, &range, specs.len()));
+        }
+    }
+    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
+        specs.extend(reach_trials(mode, 2, 11, &range, specs.len()));
+    }
+    let run = |share: bool| {
+        let mut a = agent(Convention::Reference);
+        let mut rec = LastBeliefFromOnset::default();
+        let out = run_trials_with(
+            &mut a,
+            &specs,
+            &timeline(),
+            1e-4,
+            RunOptions {
+                share_histories: share,
+            },
+            &mut |_, _| {},
+            Some(&mut rec),
+        )
+        .unwrap();
+        let outcomes: Vec<_> = out
+            .iter()
+            .map(|o| (o.spec.id, o.reaction_time, o.reach_time))
+            .collect();
+        (outcomes, rec)
+    };
+    let (shared, shared_rec) = pool(2).install(|| run(true));
+    let (alone, alone_rec) = pool(2).install(|| run(false));
+    assert_eq!(shared, alone, "outcomes");
+    assert_eq!(shared_rec.last, alone_rec.last, "last beliefs and actions");
+    assert!(
+        shared.iter().any(|o| o.1.is_some()),
+        "no Posner trial detected its target; the test would be weak"
+    );
+    // Sharing happened: a shared trial is recorded from its onset on, a
+    // trial run alone from its first step; reach trials always from step 0.
+    let tl = timeline();
+    for s in &specs {
+        let onset = tl.target_onset(&s.task);
+        let (with, without) = (shared_rec.steps[&s.id], alone_rec.steps[&s.id]);
+        match s.task {
+            Task::Posner { .. } => assert_eq!(with + onset, without, "trial {}", s.id),
+            Task::Reach { .. } => assert_eq!(with, without, "trial {}", s.id),
+        }
+    }
+}

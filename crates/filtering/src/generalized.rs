@@ -130,6 +130,26 @@ impl Beliefs {
         self.batch = write;
         Ok(())
     }
+
+    /// Appends a copy of each sample in `sources` (indices into the batch as
+    /// it is before the call), in that order: sample `batch + k` becomes a
+    /// copy of sample `sources[k]`. Used to fork a trial whose history is
+    /// shared by several others (the lockstep runner).
+    pub fn append_copies(&mut self, sources: &[usize]) -> Result<()> {
+        let n = self.sample_len();
+        if let Some(&bad) = sources.iter().find(|&&s| s >= self.batch) {
+            return Err(FilteringError::InvalidParameter {
+                name: "append_copies".into(),
+                reason: format!("sample {bad} out of a batch of {}", self.batch),
+            });
+        }
+        self.values.reserve(sources.len() * n);
+        for &s in sources {
+            self.values.extend_from_within(s * n..(s + 1) * n);
+        }
+        self.batch += sources.len();
+        Ok(())
+    }
 }
 
 /// The shift operator `D`: `D (mu, mu', ..., mu^[n-1]) = (mu', mu'', ..., mu^[n-1], 0)`,

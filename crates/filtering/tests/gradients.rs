@@ -557,3 +557,17 @@ fn retain_drops_finished_samples() {
     assert_eq!(b.batch(), 2);
     assert_eq!(b.as_slice(), &[1.0, 1.0, 3.0, 3.0]);
 }
+
+#[test]
+fn append_copies_forks_samples_and_rejects_unknown_ones() {
+    let mut b = Beliefs::from_flat(2, 2, 1, vec![1.0, 10.0, 2.0, 20.0]).unwrap();
+    b.append_copies(&[1, 0, 1]).unwrap();
+    assert_eq!(b.batch(), 5);
+    assert_eq!(
+        b.as_slice(),
+        &[1.0, 10.0, 2.0, 20.0, 2.0, 20.0, 1.0, 10.0, 2.0, 20.0]
+    );
+    let before = b.clone();
+    assert!(b.append_copies(&[0, 5]).is_err());
+    assert_eq!(b, before, "a rejected fork leaves the batch unchanged");
+}
