@@ -10,7 +10,9 @@
 //! trial's numbers are the same bits as when it runs alone (the agent keeps
 //! no per-agent state besides beliefs and action, and no sample's numbers
 //! depend on its batch); the CTOA sweep then costs about half the agent
-//! steps. [`RunOptions::share_histories`] turns it off.
+//! steps. A [`Recorder`] still sees every step of every trial it wants: a
+//! root's steps are recorded as those of its members not yet forked.
+//! [`RunOptions::share_histories`] turns sharing off.
 
 use crate::error::{ExperimentError, Result};
 use crate::protocol::{distance_px, normalized_position, CueKind, Task, Timeline, TrialSpec};
@@ -100,12 +102,6 @@ pub trait Recorder {
     fn wants_free_energy(&self) -> bool {
         false
     }
-    /// Whether the wanted trials must be recorded from their first step. If
-    /// not, a trial whose history is shared with others (module docs) is
-    /// recorded from its target onset on only.
-    fn wants_full_history(&self) -> bool {
-        true
-    }
     /// Called after every step with the number of agents it stepped (trials
     /// and shared-history roots): the run's agent steps are their sum.
     fn batch_stepped(&mut self, _agents: usize) {}
@@ -182,12 +178,12 @@ fn share_key(spec: &TrialSpec, timeline: &Timeline) -> Option<ShareKey> {
 
 /// Groups the shareable trials into families of at least two (first-seen
 /// order; members by target onset, ties in plan order); the rest run alone.
-fn families(specs: &[TrialSpec], timeline: &Timeline, alone: &[bool]) -> (Vec<Family>, Vec<usize>) {
+fn families(specs: &[TrialSpec], timeline: &Timeline, share: bool) -> (Vec<Family>, Vec<usize>) {
     let mut by_key: Vec<(ShareKey, Vec<usize>)> = Vec::new();
     let mut position: std::collections::HashMap<ShareKey, usize> = std::collections::HashMap::new();
     let mut single = Vec::new();
     for (i, spec) in specs.iter().enumerate() {
-        match share_key(spec, timeline).filter(|_| !alone[i]) {
+        match share_key(spec, timeline).filter(|_| share) {
             Some(key) => {
                 let slot = *position.entry(key).or_insert_with(|| {
                     by_key.push((key, Vec::new()));
@@ -209,6 +205,15 @@ fn families(specs: &[TrialSpec], timeline: &Timeline, alone: &[bool]) -> (Vec<Fa
     }
     single.sort_unstable();
     (families, single)
+}
+
+/// The trials whose step agent `a`'s step is: its own, or (a root) those of
+/// its family not yet forked, which are recorded from it.
+fn stepped_for<'a>(families: &'a [Family], a: &'a Active) -> &'a [usize] {
+    match a.root_of {
+        Some(f) => &families[f].members[families[f].forked..],
+        None => std::slice::from_ref(&a.index),
+    }
 }
 
 /// A fresh world for trial `spec` taken through the phases it would have
@@ -334,12 +339,7 @@ pub fn run_trials_with(
         .iter()
         .map(|s| recorder.as_ref().is_some_and(|r| r.wants(s)))
         .collect();
-    let full_history = recorder.as_ref().is_some_and(|r| r.wants_full_history());
-    let alone: Vec<bool> = wanted
-        .iter()
-        .map(|&w| !options.share_histories || (w && full_history))
-        .collect();
-    let (mut families, single) = families(specs, timeline, &alone);
+    let (mut families, single) = families(specs, timeline, options.share_histories);
     let mut active: Vec<Active> = Vec::with_capacity(single.len() + families.len());
     for (f, family) in families.iter().enumerate() {
         let spec = &specs[family.members[0]];
@@ -438,9 +438,14 @@ pub fn run_trials_with(
         if t == 0 {
             agent.init(&frames)?;
         }
-        let is_wanted = |a: &Active| a.root_of.is_none() && wanted[a.index];
+        let stepped_for = |a| stepped_for(&families, a);
         let free_energy = match recorder.as_deref() {
-            Some(rec) if rec.wants_free_energy() && active.iter().any(is_wanted) => {
+            Some(rec)
+                if rec.wants_free_energy()
+                    && active
+                        .iter()
+                        .any(|a| stepped_for(a).iter().any(|&m| wanted[m])) =>
+            {
                 Some(agent.free_energy(&frames)?)
             }
             _ => None,
@@ -452,9 +457,9 @@ pub fn run_trials_with(
         if let Some(rec) = recorder.as_deref_mut() {
             rec.batch_stepped(active.len());
             for (b, a) in active.iter().enumerate() {
-                if is_wanted(a) {
+                for &m in stepped_for(a).iter().filter(|&&m| wanted[m]) {
                     rec.record(&StepRecord {
-                        spec: &specs[a.index],
+                        spec: &specs[m],
                         step: t,
                         phase: a.phase.unwrap_or(Phase::Init),
                         belief: agent.beliefs().order(b, 0),

@@ -11,9 +11,15 @@ use aif_experiments::*;
 use aif_filtering::{Convention, Par};
 use std::collections::BTreeMap;
 
-/// Last 0-th and 1st order belief of every trial (by id).
+/// Last 0-th and 1st order belief and action of every trial (by id); every
+/// step's belief, velocity, action and prediction, concatenated per trial;
+/// and the agent steps the run reported.
 #[derive(Default)]
-struct LastBelief(BTreeMap<usize, Vec<f64>>);
+struct LastBelief {
+    last: BTreeMap<usize, Vec<f64>>,
+    all: BTreeMap<usize, Vec<f64>>,
+    agent_steps: usize,
+}
 
 impl Recorder for LastBelief {
     fn wants(&self, _: &TrialSpec) -> bool {
@@ -23,7 +29,13 @@ impl Recorder for LastBelief {
         let mut v = r.belief.to_vec();
         v.extend_from_slice(r.velocity);
         v.extend_from_slice(&r.action);
-        self.0.insert(r.spec.id, v);
+        let all = self.all.entry(r.spec.id).or_default();
+        all.extend_from_slice(&v);
+        all.extend_from_slice(r.prediction.unwrap_or(&[]));
+        self.last.insert(r.spec.id, v);
+    }
+    fn batch_stepped(&mut self, agents: usize) {
+        self.agent_steps += agents;
     }
 }
 
@@ -87,7 +99,7 @@ fn run(convention: Convention, chunks: &[Vec<TrialSpec>]) -> Run {
             outcomes.insert(o.spec.id, (o.reaction_time, o.reach_time));
         }
     }
-    (outcomes, last.0)
+    (outcomes, last.last)
 }
 
 fn pool(threads: usize) -> rayon::ThreadPool {
@@ -237,30 +249,6 @@ fn a_resumed_run_reads_its_chunks_and_equals_the_first() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Last belief and action of every trial, and the steps recorded per trial;
-/// asks for no full history, so shared trials are recorded from onset on.
-#[derive(Default)]
-struct LastBeliefFromOnset {
-    last: BTreeMap<usize, Vec<f64>>,
-    steps: BTreeMap<usize, usize>,
-}
-
-impl Recorder for LastBeliefFromOnset {
-    fn wants(&self, _: &TrialSpec) -> bool {
-        true
-    }
-    fn record(&mut self, r: &StepRecord<'_>) {
-        let mut v = r.belief.to_vec();
-        v.extend_from_slice(r.velocity);
-        v.extend_from_slice(&r.action);
-        self.last.insert(r.spec.id, v);
-        *self.steps.entry(r.spec.id).or_default() += 1;
-    }
-    fn wants_full_history(&self) -> bool {
-        false
-    }
-}
-
 #[test]
 fn shared_histories_give_the_bits_of_trials_run_alone() {
     // Every condition at three CTOAs (the plan's cue depends only on the
@@ -278,7 +266,7 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
     }
     let run = |share: bool| {
         let mut a = agent(Convention::Reference);
-        let mut rec = LastBeliefFromOnset::default();
+        let mut rec = LastBelief::default();
         let out = run_trials_with(
             &mut a,
             &specs,
@@ -300,20 +288,37 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
     let (shared, shared_rec) = pool(2).install(|| run(true));
     let (alone, alone_rec) = pool(2).install(|| run(false));
     assert_eq!(shared, alone, "outcomes");
-    assert_eq!(shared_rec.last, alone_rec.last, "last beliefs and actions");
+    // Every step of every trial, the shared steps included (recorded from
+    // the root), has the same bits.
+    assert_eq!(shared_rec.all, alone_rec.all, "per-step records");
     assert!(
         shared.iter().any(|o| o.1.is_some()),
         "no Posner trial detected its target; the test would be weak"
     );
-    // Sharing happened: a shared trial is recorded from its onset on, a
-    // trial run alone from its first step; reach trials always from step 0.
+    // Sharing happened, as planned: alone, every recorded step is one agent
+    // step; shared, each cue's trials step their common history once (up to
+    // their latest onset) instead of once per trial.
     let tl = timeline();
-    for s in &specs {
-        let onset = tl.target_onset(&s.task);
-        let (with, without) = (shared_rec.steps[&s.id], alone_rec.steps[&s.id]);
-        match s.task {
-            Task::Posner { .. } => assert_eq!(with + onset, without, "trial {}", s.id),
-            Task::Reach { .. } => assert_eq!(with, without, "trial {}", s.id),
-        }
+    let recorded: usize =
+        alone_rec.all.values().map(|v| v.len()).sum::<usize>() / (2 * 16 + 2 + 3 * 32 * 32);
+    assert_eq!(alone_rec.agent_steps, recorded);
+    let mut onsets: BTreeMap<(String, u64), Vec<usize>> = BTreeMap::new();
+    for s in specs
+        .iter()
+        .filter(|s| matches!(s.task, Task::Posner { .. }))
+    {
+        let Task::Posner { condition, .. } = s.task else {
+            continue;
+        };
+        let key = (format!("{:?}", condition.cue), s.cue_position[1].to_bits());
+        onsets
+            .entry(key)
+            .or_default()
+            .push(tl.target_onset(&s.task));
     }
+    let saved: usize = onsets
+        .values()
+        .map(|o| o.iter().sum::<usize>() - o.iter().max().unwrap())
+        .sum();
+    assert_eq!(shared_rec.agent_steps + saved, alone_rec.agent_steps);
 }
