@@ -40,12 +40,20 @@ pub fn load_vae(path: &Path) -> Result<Vae<f32>, String> {
     Ok(vae)
 }
 
+/// Outcomes, traces (with the agent-step count), analysis, seconds.
+type RunResult = (
+    Vec<aif_experiments::TrialOutcome>,
+    ShiftRecorder,
+    Analysis,
+    f64,
+);
+
 fn run_one(
     config: &ExperimentConfig,
     vae: &Vae<f32>,
     label: &str,
     checkpoints: Option<&Checkpoints>,
-) -> Result<(Vec<aif_experiments::TrialOutcome>, ShiftRecorder, Analysis), String> {
+) -> Result<RunResult, String> {
     let specs = config.plan();
     let par = Par::rayon(rayon::current_num_threads());
     let mut make_agent = || -> aif_experiments::Result<Agent> {
@@ -77,7 +85,7 @@ fn run_one(
         recorder.agent_steps as f64 / seconds.max(1e-9)
     );
     let analysis = analyse(config, &outcomes, &recorder);
-    Ok((outcomes, recorder, analysis))
+    Ok((outcomes, recorder, analysis, seconds))
 }
 
 /// `--weights`, or the default weights of the mode (`--fast`: quarter width).
@@ -174,10 +182,9 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         config.trials_per_condition
     );
     let main_checkpoints = checkpoints(out.join("checkpoints"));
-    let main_started = Instant::now();
-    let (outcomes, traces, analysis) =
+    let (outcomes, traces, analysis, main_seconds) =
         run_one(&config, &vae, "reproduce", main_checkpoints.as_ref())?;
-    let main_rate = traces.agent_steps as f64 / main_started.elapsed().as_secs_f64().max(1e-9);
+    let main_rate = traces.agent_steps as f64 / main_seconds.max(1e-9);
     let main_steps = traces.agent_steps;
     write_outputs(&config, &outcomes, &traces, &analysis, &out).map_err(|e| e.to_string())?;
     let fig = precision_figure(&config.agent).map_err(|e| e.to_string())?;
@@ -200,7 +207,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         oc.reach_trials = (other_n * 5).div_ceil(2);
         let dir = out.join(format!("other-{}", oc.agent.convention));
         let other_checkpoints = checkpoints(dir.join("checkpoints"));
-        let (o_out, o_tr, o_an) =
+        let (o_out, o_tr, o_an, _) =
             run_one(&oc, &vae, "other convention", other_checkpoints.as_ref())?;
         write_outputs(&oc, &o_out, &o_tr, &o_an, &dir).map_err(|e| e.to_string())?;
         std::fs::write(dir.join("config.toml"), crate::config::to_toml(&oc)?)

@@ -125,10 +125,17 @@ impl Default for RunOptions {
 }
 
 fn phase_at(timeline: &Timeline, task: &Task, t: usize) -> Phase {
-    let onset = timeline.target_onset(task);
-    if t >= onset {
+    if t >= timeline.target_onset(task) {
         Phase::Target
-    } else if t < timeline.init_steps {
+    } else {
+        pre_target_phase(timeline, t)
+    }
+}
+
+/// The phase at step `t` of a trial whose target has not appeared yet (and
+/// of a shared-history root, which never sees one).
+fn pre_target_phase(timeline: &Timeline, t: usize) -> Phase {
+    if t < timeline.init_steps {
         Phase::Init
     } else if t < timeline.init_steps + timeline.cue_steps {
         Phase::Cue
@@ -179,23 +186,23 @@ fn share_key(spec: &TrialSpec, timeline: &Timeline) -> Option<ShareKey> {
 /// Groups the shareable trials into families of at least two (first-seen
 /// order; members by target onset, ties in plan order); the rest run alone.
 fn families(specs: &[TrialSpec], timeline: &Timeline, share: bool) -> (Vec<Family>, Vec<usize>) {
-    let mut by_key: Vec<(ShareKey, Vec<usize>)> = Vec::new();
-    let mut position: std::collections::HashMap<ShareKey, usize> = std::collections::HashMap::new();
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut group_of: std::collections::HashMap<ShareKey, usize> = std::collections::HashMap::new();
     let mut single = Vec::new();
     for (i, spec) in specs.iter().enumerate() {
         match share_key(spec, timeline).filter(|_| share) {
             Some(key) => {
-                let slot = *position.entry(key).or_insert_with(|| {
-                    by_key.push((key, Vec::new()));
-                    by_key.len() - 1
+                let g = *group_of.entry(key).or_insert_with(|| {
+                    groups.push(Vec::new());
+                    groups.len() - 1
                 });
-                by_key[slot].1.push(i);
+                groups[g].push(i);
             }
             None => single.push(i),
         }
     }
     let mut families = Vec::new();
-    for (_, mut members) in by_key {
+    for mut members in groups {
         if members.len() < 2 {
             single.extend(members);
             continue;
@@ -307,18 +314,6 @@ pub fn run_trials(
     )
 }
 
-/// The phase of a family's root at step `t`: the trials' common phases,
-/// never the target.
-fn root_phase(timeline: &Timeline, t: usize) -> Phase {
-    if t < timeline.init_steps {
-        Phase::Init
-    } else if t < timeline.init_steps + timeline.cue_steps {
-        Phase::Cue
-    } else {
-        Phase::Ctoa
-    }
-}
-
 /// [`run_trials`] with explicit [`RunOptions`].
 pub fn run_trials_with(
     agent: &mut Agent,
@@ -412,7 +407,7 @@ pub fn run_trials_with(
         for a in active.iter_mut() {
             let spec = &specs[a.index];
             let phase = match a.root_of {
-                Some(_) => root_phase(timeline, t),
+                Some(_) => pre_target_phase(timeline, t),
                 None => phase_at(timeline, &spec.task, t),
             };
             if a.phase != Some(phase) {

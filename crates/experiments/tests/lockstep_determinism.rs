@@ -18,6 +18,7 @@ use std::collections::BTreeMap;
 struct LastBelief {
     last: BTreeMap<usize, Vec<f64>>,
     all: BTreeMap<usize, Vec<f64>>,
+    records: usize,
     agent_steps: usize,
 }
 
@@ -33,6 +34,7 @@ impl Recorder for LastBelief {
         all.extend_from_slice(&v);
         all.extend_from_slice(r.prediction.unwrap_or(&[]));
         self.last.insert(r.spec.id, v);
+        self.records += 1;
     }
     fn batch_stepped(&mut self, agents: usize) {
         self.agent_steps += agents;
@@ -299,18 +301,13 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
     // step; shared, each cue's trials step their common history once (up to
     // their latest onset) instead of once per trial.
     let tl = timeline();
-    let recorded: usize =
-        alone_rec.all.values().map(|v| v.len()).sum::<usize>() / (2 * 16 + 2 + 3 * 32 * 32);
-    assert_eq!(alone_rec.agent_steps, recorded);
-    let mut onsets: BTreeMap<(String, u64), Vec<usize>> = BTreeMap::new();
-    for s in specs
-        .iter()
-        .filter(|s| matches!(s.task, Task::Posner { .. }))
-    {
+    assert_eq!(alone_rec.agent_steps, alone_rec.records);
+    let mut onsets: BTreeMap<(CueKind, [u64; 3]), Vec<usize>> = BTreeMap::new();
+    for s in &specs {
         let Task::Posner { condition, .. } = s.task else {
             continue;
         };
-        let key = (format!("{:?}", condition.cue), s.cue_position[1].to_bits());
+        let key = (condition.cue, s.cue_position.map(f64::to_bits));
         onsets
             .entry(key)
             .or_default()
