@@ -5,6 +5,7 @@
 mod args;
 mod bench;
 mod config;
+mod distill;
 mod progress;
 mod reproduce;
 mod trial;
@@ -45,6 +46,11 @@ const TASKS: &[(&str, &str, Task)] = &[
         "eval-vae",
         "evaluate a trained VAE (encoder, decoder placement, presence)",
         vae::eval,
+    ),
+    (
+        "distill-decoder",
+        "teach a smaller decoder to draw what the paper decoder draws",
+        distill::distill,
     ),
 ];
 

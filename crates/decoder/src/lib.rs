@@ -11,7 +11,9 @@
 //! * the **encoder and decoder** ([`Encoder`], [`Decoder`], [`Vae`]) of the
 //!   paper's architecture, with configurable widths ([`Architecture`]);
 //! * **training** ([`train`]): beta-VAE loss with per-image supervised prior
-//!   means, AdamW, warm-ups, checkpoint and resume;
+//!   means, AdamW, warm-ups, checkpoint and resume; **distillation**
+//!   ([`distill`]): a smaller decoder taught to match a trained one, in its
+//!   outputs and directional derivatives, over a box of latents;
 //! * the **weights file format** ([`weights`], documented in
 //!   `docs/weights-format.md`) and an **importer** for PyTorch exports
 //!   ([`import`]);
@@ -75,6 +77,7 @@ pub mod bench;
 pub mod block;
 pub mod chunked;
 mod direct;
+pub mod distill;
 pub mod error;
 mod gemm;
 pub mod import;

@@ -630,7 +630,46 @@ impl Trainer {
         Ok(parts)
     }
 
+    /// The parallelism the trainer's GEMMs use.
+    pub fn par(&self) -> Par {
+        self.ws.dec.par()
+    }
+
+    /// The network, the step's workspace and the (caller-zeroed) gradient
+    /// buffers, for a loss computed outside this module
+    /// ([`crate::distill`]).
+    pub(crate) fn parts_for_distillation(
+        &mut self,
+    ) -> (&Vae<f32>, &mut TrainWorkspace<f32>, &mut Vae<f32>) {
+        (&self.vae, &mut self.ws, &mut self.grads)
+    }
+
+    /// An AdamW step of the decoder's tensors alone from the gradients in
+    /// `grads.decoder` (the encoder takes no step, not even the weight
+    /// decay), counting one batch of `config.batch_size` samples.
+    pub(crate) fn apply_decoder_step(&mut self) {
+        let step = self.state.step;
+        let skip = self.vae.encoder.tensors().len();
+        self.apply_adamw_to(step, skip, usize::MAX);
+        self.state.step += 1;
+        self.state.images_seen += self.config.batch_size as u64;
+    }
+
     fn apply_adamw(&mut self, step: u64) {
+        // A frozen decoder takes no step (not even the weight decay): only
+        // the encoder's tensors, which come first, are updated.
+        let trained = if self.config.freeze_decoder {
+            self.vae.encoder.tensors().len()
+        } else {
+            usize::MAX
+        };
+        self.apply_adamw_to(step, 0, trained);
+    }
+
+    /// AdamW on the tensors `skip .. skip + take` of [`Vae::tensors`]
+    /// (encoder first, then decoder); the global-norm clip sees every
+    /// gradient.
+    fn apply_adamw_to(&mut self, step: u64, skip: usize, take: usize) {
         let c = &self.config;
         let mut scale = 1.0f64;
         if let Some(max) = c.grad_clip_norm {
@@ -655,13 +694,6 @@ impl Trainer {
         let step_size = (lr / bc1) as f32;
         let bc2_sqrt = bc2.sqrt() as f32;
         let (b1f, b2f, epsf, scalef) = (b1 as f32, b2 as f32, c.adam_eps as f32, scale as f32);
-        // A frozen decoder takes no step (not even the weight decay): only
-        // the encoder's tensors, which come first, are updated.
-        let trained = if c.freeze_decoder {
-            self.vae.encoder.tensors().len()
-        } else {
-            usize::MAX
-        };
         let grads: Vec<TensorRef<'_, f32>> = self.grads.tensors();
         for (((p, m), v), g) in self
             .vae
@@ -670,7 +702,8 @@ impl Trainer {
             .zip(self.adam_m.tensors_mut())
             .zip(self.adam_v.tensors_mut())
             .zip(grads)
-            .take(trained)
+            .skip(skip)
+            .take(take)
         {
             for (((pv, mv), vv), &gv) in p
                 .data

@@ -1,0 +1,293 @@
+//! `distill-decoder`: a smaller decoder taught to draw what the paper-width
+//! decoder draws, over the latents the agent visits (`aif_decoder::distill`).
+
+use crate::args::{help, Args, Spec};
+use crate::progress::{hms, Progress};
+use aif_decoder::distill::{DistillConfig, DistillEval, Distiller};
+use aif_decoder::train::{TrainConfig, Trainer};
+use aif_decoder::{Par, Vae};
+use std::path::{Path, PathBuf};
+
+const SPEC: Spec = &[
+    (
+        "teacher",
+        true,
+        "weights whose decoder is copied (default weights/vae-paper.bin)",
+    ),
+    (
+        "student",
+        true,
+        "weights the student starts from; its encoder is kept as it is (default weights/vae-quarter.bin)",
+    ),
+    (
+        "steps",
+        true,
+        "optimiser steps of the schedule (default 3000; the learning rate warms up, then falls linearly to 2% at this step)",
+    ),
+    (
+        "stop-after",
+        true,
+        "stop after this step and write the weights (default: --steps); --resume continues",
+    ),
+    ("batch", true, "latent pairs per step (default 128)"),
+    ("lr", true, "peak learning rate (default 5e-4)"),
+    (
+        "derivative-weight",
+        true,
+        "weight of the directional-derivative term (default 1; 0: outputs only)",
+    ),
+    (
+        "relative-floor",
+        true,
+        "make the derivative term relative to the teacher's slope, with this floor on its mean squared slope per value (e.g. 1e-7; default: absolute)",
+    ),
+    ("seed", true, "seed of the latent draws (default 0)"),
+    (
+        "out",
+        true,
+        "weights file written (default weights/vae-quarter-distilled.bin)",
+    ),
+    (
+        "checkpoint",
+        true,
+        "checkpoint file (default target/distill/student.ckpt)",
+    ),
+    (
+        "checkpoint-every",
+        true,
+        "optimiser steps between checkpoints and evaluations (default 250)",
+    ),
+    (
+        "report",
+        true,
+        "directory for losses.csv and eval.json (default docs/training/quarter-distilled)",
+    ),
+    (
+        "resume",
+        false,
+        "continue from the checkpoint (same teacher and options)",
+    ),
+];
+
+/// Points and seed of the fixed evaluation set (never drawn in training:
+/// training draws come from the trainer's own RNG stream).
+const EVAL_POINTS: usize = 256;
+const EVAL_SEED: u64 = 0xD157_111E_0000_0001;
+
+fn eval_line(e: &DistillEval) -> String {
+    format!(
+        "output rms {:.5} (max {:.3}); VJP relative error median {:.3}, p90 {:.3}; cosine median {:.4}",
+        e.output_rms, e.output_max, e.vjp_rel_median, e.vjp_rel_p90, e.vjp_cos_median
+    )
+}
+
+/// The task.
+pub fn distill(argv: &[String]) -> Result<(), String> {
+    const SUMMARY: &str = "teach a smaller decoder to draw what the paper decoder draws where the agent looks (progress, checkpoints, --resume)";
+    if argv.iter().any(|a| a == "--help") {
+        print!("{}", help("distill-decoder", SUMMARY, SPEC));
+        return Ok(());
+    }
+    let args = Args::parse(argv, SPEC)?;
+    let teacher_path = args.get("teacher").unwrap_or("weights/vae-paper.bin");
+    let student_path = args.get("student").unwrap_or("weights/vae-quarter.bin");
+    let steps: u64 = args.parse_or("steps", 3000)?;
+    let batch: usize = args.parse_or("batch", 128)?;
+    let lr: f64 = args.parse_or("lr", 5e-4)?;
+    let lambda: f64 = args.parse_or("derivative-weight", 1.0)?;
+    let seed: u64 = args.parse_or("seed", 0)?;
+    let every: u64 = args.parse_or("checkpoint-every", 250)?;
+    let stop: u64 = args.parse_or("stop-after", steps)?;
+    if steps == 0 || batch == 0 || every == 0 || stop == 0 {
+        return Err(
+            "--steps, --stop-after, --batch and --checkpoint-every must be positive".into(),
+        );
+    }
+    if stop > steps {
+        return Err(format!("--stop-after {stop} lies beyond --steps {steps}"));
+    }
+    if !(lr.is_finite() && lr > 0.0) {
+        return Err(format!("--lr {lr}: must be a positive number"));
+    }
+    let out = PathBuf::from(
+        args.get("out")
+            .unwrap_or("weights/vae-quarter-distilled.bin"),
+    );
+    let ckpt = PathBuf::from(
+        args.get("checkpoint")
+            .unwrap_or("target/distill/student.ckpt"),
+    );
+    let report = PathBuf::from(
+        args.get("report")
+            .unwrap_or("docs/training/quarter-distilled"),
+    );
+    for dir in [ckpt.parent(), out.parent(), Some(report.as_path())]
+        .into_iter()
+        .flatten()
+    {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("could not create {}: {e}", dir.display()))?;
+    }
+    let (teacher, _) = Vae::<f32>::load(Path::new(teacher_path))
+        .map_err(|e| format!("--teacher {teacher_path}: {e}"))?;
+    let (student, student_meta) = Vae::<f32>::load(Path::new(student_path))
+        .map_err(|e| format!("--student {student_path}: {e}"))?;
+    let mut box_config = DistillConfig::agent_box(student.arch.latent);
+    box_config.derivative_weight = lambda;
+    box_config.relative_floor = match args.get("relative-floor") {
+        None => None,
+        Some(_) => Some(args.parse_or("relative-floor", 0.0f64)?),
+    };
+    let mut train = TrainConfig::reference(student.arch.latent);
+    train.batch_size = batch;
+    train.lr = lr;
+    train.seed = seed;
+    train.warmup_steps = (steps / 20).clamp(1, 200);
+    train.lr_decay_end_step = steps;
+    train.lr_final_factor = 0.02;
+    train.grad_clip_norm = Some(100.0);
+    let par = Par::rayon(rayon::current_num_threads());
+    let command = format!("cargo xtask distill-decoder {}", argv.join(" "));
+    let mut meta = aif_decoder::weights::Metadata::new();
+    meta.insert("command".into(), command.clone());
+    meta.insert("recipe".into(), "distilled".into());
+    meta.insert("teacher".into(), teacher_path.into());
+    meta.insert("initialised_from".into(), student_path.into());
+    if let Some(c) = student_meta.get("command") {
+        meta.insert("initialised_from_command".into(), c.clone());
+    }
+    if let Some(a) = student_meta.get("arch") {
+        meta.insert("arch".into(), a.clone());
+    }
+    let mut distiller = if args.flag("resume") {
+        let (t, _) = Trainer::load_checkpoint(&ckpt, par)
+            .map_err(|e| format!("could not resume from {}: {e}", ckpt.display()))?;
+        if t.vae.arch != student.arch {
+            return Err(format!(
+                "checkpoint {} holds another architecture ({}) than --student ({})",
+                ckpt.display(),
+                t.vae.arch,
+                student.arch
+            ));
+        }
+        if t.config.lr_decay_end_step != steps {
+            return Err(format!(
+                "checkpoint {} belongs to a schedule of {} steps, not --steps {steps}",
+                ckpt.display(),
+                t.config.lr_decay_end_step
+            ));
+        }
+        eprintln!("resuming at step {} of {steps}", t.state.step);
+        Distiller::from_trainer(t, teacher.decoder, box_config)
+    } else {
+        Distiller::new(student, teacher.decoder, train, box_config, par)
+    }
+    .map_err(|e| e.to_string())?;
+    let record = serde_json::json!({
+        "command": command,
+        "teacher": teacher_path,
+        "student": student_path,
+        "steps": steps,
+        "train_config": &distiller.trainer.config,
+        "distill_config": &distiller.config,
+    });
+    std::fs::write(
+        report.join("distill-config.json"),
+        serde_json::to_string_pretty(&record).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| format!("could not write {}: {e}", report.display()))?;
+    let before = distiller
+        .evaluate(EVAL_POINTS, EVAL_SEED)
+        .map_err(|e| e.to_string())?;
+    eprintln!(
+        "at step {}: {}",
+        distiller.trainer.state.step,
+        eval_line(&before)
+    );
+    let csv = report.join("losses.csv");
+    let mut rows = read_rows(&csv, distiller.trainer.state.step);
+    let mut progress = Progress::new("distill", stop, distiller.trainer.state.step);
+    while distiller.trainer.state.step < stop {
+        let step = distiller.trainer.state.step;
+        let lr_now = distiller.trainer.config.lr_at(step);
+        let l = distiller
+            .step()
+            .map_err(|e| format!("distillation step {step}: {e}"))?;
+        rows.push(format!(
+            "{step},{:.6e},{:.6e},{:.6e},{lr_now:.3e}",
+            l.loss, l.output, l.derivative
+        ));
+        progress.update(
+            distiller.trainer.state.step,
+            &format!(
+                "loss {:.4} (output {:.4} derivative {:.3})",
+                l.loss, l.output, l.derivative
+            ),
+        );
+        let done = distiller.trainer.state.step;
+        if done % every == 0 || done == stop {
+            distiller
+                .trainer
+                .save_checkpoint(&ckpt, &meta)
+                .map_err(|e| e.to_string())?;
+            write_rows(&csv, &rows)?;
+            let e = distiller
+                .evaluate(EVAL_POINTS, EVAL_SEED)
+                .map_err(|e| e.to_string())?;
+            eprintln!(
+                "\nat step {done} ({}): {}",
+                hms(progress.elapsed_s()),
+                eval_line(&e)
+            );
+        }
+    }
+    progress.finish(stop, "done");
+    let after = distiller
+        .evaluate(EVAL_POINTS, EVAL_SEED)
+        .map_err(|e| e.to_string())?;
+    let wmeta = distiller.trainer.metadata(&meta);
+    distiller
+        .trainer
+        .vae
+        .save(&out, &wmeta)
+        .map_err(|e| e.to_string())?;
+    eprintln!("wrote {}", out.display());
+    let text = serde_json::to_string_pretty(&serde_json::json!({
+        "evaluation_points": EVAL_POINTS,
+        "before": before,
+        "after": after,
+    }))
+    .map_err(|e| e.to_string())?;
+    std::fs::write(report.join("eval.json"), &text).map_err(|e| e.to_string())?;
+    println!("{text}");
+    Ok(())
+}
+
+const HEADER: &str = "step,loss,output,derivative,lr";
+
+fn read_rows(path: &Path, before_step: u64) -> Vec<String> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return vec![];
+    };
+    text.lines()
+        .skip(1)
+        .filter(|l| {
+            l.split(',')
+                .next()
+                .and_then(|s| s.parse::<u64>().ok())
+                .is_some_and(|s| s < before_step)
+        })
+        .map(str::to_string)
+        .collect()
+}
+
+fn write_rows(path: &Path, rows: &[String]) -> Result<(), String> {
+    let mut s = String::with_capacity(rows.len() * 48 + HEADER.len() + 1);
+    s.push_str(HEADER);
+    s.push('\n');
+    for r in rows {
+        s.push_str(r);
+        s.push('\n');
+    }
+    std::fs::write(path, s).map_err(|e| format!("could not write {}: {e}", path.display()))
+}
