@@ -31,7 +31,7 @@
 //! Every latent is drawn afresh from the trainer's RNG, so there is no data
 //! set to overfit and the run is deterministic for a seed. Only the
 //! student's decoder learns: its encoder (which the agent uses once, to read
-//! its first belief) is left as it was, weight decay included.
+//! its first belief) takes no step, not even the weight decay.
 
 use crate::nets::{Decoder, DecoderWorkspace, Vae};
 use crate::train::{TrainConfig, Trainer};
@@ -519,17 +519,15 @@ mod tests {
         .unwrap()
     }
 
+    fn encoder_values(d: &Distiller) -> Vec<Vec<f32>> {
+        let tensors = d.trainer.vae.encoder.tensors();
+        tensors.iter().map(|t| t.data.to_vec()).collect()
+    }
+
     #[test]
     fn distillation_brings_the_student_to_the_teacher_and_leaves_its_encoder_alone() {
         let mut d = distiller(3);
-        let encoder_before: Vec<Vec<f32>> = d
-            .trainer
-            .vae
-            .encoder
-            .tensors()
-            .iter()
-            .map(|t| t.data.to_vec())
-            .collect();
+        let encoder_before = encoder_values(&d);
         let before = d.evaluate(64, 9).unwrap();
         let first = d.step().unwrap();
         let mut last = first;
@@ -537,8 +535,8 @@ mod tests {
             last = d.step().unwrap();
         }
         let after = d.evaluate(64, 9).unwrap();
-        // a random student starts far from a random teacher; 150 steps of
-        // a 1.2 k-parameter student must close most of the output gap
+        // a random student starts far from a random teacher (another
+        // architecture and seed); 150 steps must close most of the output gap
         assert!(
             after.output_rms < 0.5 * before.output_rms,
             "{before:?} -> {after:?}"
@@ -548,15 +546,11 @@ mod tests {
             after.vjp_rel_median < before.vjp_rel_median,
             "{before:?} -> {after:?}"
         );
-        let encoder_after: Vec<Vec<f32>> = d
-            .trainer
-            .vae
-            .encoder
-            .tensors()
-            .iter()
-            .map(|t| t.data.to_vec())
-            .collect();
-        assert_eq!(encoder_before, encoder_after, "the encoder took a step");
+        assert_eq!(
+            encoder_before,
+            encoder_values(&d),
+            "the encoder took a step"
+        );
         assert_eq!(d.trainer.state.step, 151);
     }
 
