@@ -219,7 +219,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     }
     let wall = started.elapsed().as_secs_f64();
     let header = format!(
-        "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min{}; main run: {} agent steps at {:.0} agent steps/s. Precision figure: mu_dot_u = {:.3} (paper: -0.839).",
+        "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min{}; main run: {} agent steps at {:.0} agent steps/s. Precision figure: mu_dot_u = {:.3}, toward the error as in the paper (-0.839; the paper does not give its error's size, ours is a Gaussian dip of depth 0.5 and sigma 0.1 (the image spans [-1, 1]) at (-0.75, 0)).",
         argv.join(" "),
         weights.display(),
         vae.arch,
