@@ -134,10 +134,12 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
         .map_err(|e| format!("--student {student_path}: {e}"))?;
     let mut box_config = DistillConfig::agent_box(student.arch.latent);
     box_config.derivative_weight = lambda;
-    box_config.relative_floor = match args.get("relative-floor") {
-        None => None,
-        Some(_) => Some(args.parse_or("relative-floor", 0.0f64)?),
-    };
+    box_config.relative_floor = args
+        .get("relative-floor")
+        .map(|_| args.parse_or("relative-floor", 0.0f64))
+        .transpose()?;
+    // recorded in every checkpoint, so that --resume can refuse other options
+    let box_record = serde_json::to_string(&box_config).map_err(|e| e.to_string())?;
     let mut train = TrainConfig::reference(student.arch.latent);
     train.batch_size = batch;
     train.lr = lr;
@@ -152,6 +154,7 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
     meta.insert("command".into(), command.clone());
     meta.insert("recipe".into(), "distilled".into());
     meta.insert("teacher".into(), teacher_path.into());
+    meta.insert("distill_config".into(), box_record.clone());
     meta.insert("initialised_from".into(), student_path.into());
     if let Some(c) = student_meta.get("command") {
         meta.insert("initialised_from_command".into(), c.clone());
@@ -160,8 +163,16 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
         meta.insert("arch".into(), a.clone());
     }
     let mut distiller = if args.flag("resume") {
-        let (t, _) = Trainer::load_checkpoint(&ckpt, par)
+        let (t, ckpt_meta) = Trainer::load_checkpoint(&ckpt, par)
             .map_err(|e| format!("could not resume from {}: {e}", ckpt.display()))?;
+        for (key, given) in [("teacher", teacher_path), ("distill_config", &box_record)] {
+            if let Some(was) = ckpt_meta.get(key).filter(|was| was.as_str() != given) {
+                return Err(format!(
+                    "checkpoint {} was made with {key} {was}, not {given}",
+                    ckpt.display()
+                ));
+            }
+        }
         if t.vae.arch != student.arch {
             return Err(format!(
                 "checkpoint {} holds another architecture ({}) than --student ({})",
@@ -290,4 +301,68 @@ fn write_rows(path: &Path, rows: &[String]) -> Result<(), String> {
         s.push('\n');
     }
     std::fs::write(path, s).map_err(|e| format!("could not write {}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aif_decoder::rng::Rng;
+    use aif_decoder::weights::Metadata;
+    use aif_decoder::Architecture;
+
+    /// `distill-decoder` on two small random VAEs in a scratch directory.
+    fn run(dir: &Path, extra: &[&str]) -> Result<(), String> {
+        let p = |name: &str| dir.join(name).display().to_string();
+        let mut argv: Vec<String> = [
+            "--teacher",
+            &p("teacher.bin"),
+            "--student",
+            &p("student.bin"),
+            "--steps",
+            "4",
+            "--batch",
+            "4",
+            "--checkpoint-every",
+            "2",
+            "--out",
+            &p("out.bin"),
+            "--checkpoint",
+            &p("student.ckpt"),
+            "--report",
+            &p("report"),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        argv.extend(extra.iter().map(|s| s.to_string()));
+        distill(&argv)
+    }
+
+    #[test]
+    fn resume_continues_only_with_the_options_the_checkpoint_was_made_with() {
+        let dir = std::env::temp_dir().join(format!("aif-distill-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for (name, widths, seed) in [
+            ("teacher.bin", vec![4, 8, 8, 8, 8], 1),
+            ("student.bin", vec![2, 4, 4, 4, 4], 2),
+        ] {
+            let arch = Architecture::new(widths, 8, 8).unwrap();
+            let vae = Vae::<f32>::random(&arch, &mut Rng::new(seed)).unwrap();
+            vae.save(&dir.join(name), &Metadata::new()).unwrap();
+        }
+        run(&dir, &["--stop-after", "2"]).unwrap();
+        let other_floor = run(&dir, &["--resume", "--relative-floor", "1e-7"]);
+        assert!(
+            other_floor
+                .as_ref()
+                .is_err_and(|e| e.contains("distill_config")),
+            "{other_floor:?}"
+        );
+        let other_schedule = run(&dir, &["--resume", "--steps", "6"]);
+        assert!(other_schedule.is_err(), "{other_schedule:?}");
+        run(&dir, &["--resume"]).unwrap();
+        let rows = std::fs::read_to_string(dir.join("report/losses.csv")).unwrap();
+        assert_eq!(rows.lines().count(), 1 + 4, "header and steps 0-3:\n{rows}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

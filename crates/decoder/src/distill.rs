@@ -134,7 +134,7 @@ impl DistillConfig {
 /// images are `student`, `target` (`[2n][image_len]`: the `n` base points,
 /// then the `n` moved ones), with its gradient with respect to `student`
 /// written to `upstream`. Returns `(output, derivative)`.
-pub fn pair_loss_and_upstream<T: Scalar>(
+fn pair_loss_and_upstream<T: Scalar>(
     student: &[T],
     target: &[T],
     n: usize,
@@ -219,7 +219,6 @@ pub struct Distiller {
     target: Vec<f32>,
     student: Vec<f32>,
     upstream: Vec<f32>,
-    eval_ws: Option<(DecoderWorkspace<f32>, DecoderWorkspace<f32>)>,
 }
 
 impl Distiller {
@@ -251,24 +250,26 @@ impl Distiller {
             });
         }
         config.validate(sa.latent)?;
-        let par = trainer.par();
+        // the teacher only runs forward (and its input VJP in `evaluate`):
+        // same bits, less memory traffic than a training workspace
+        let mut teacher_ws = DecoderWorkspace::new(trainer.par());
+        teacher_ws.set_input_vjp_only(true);
         Ok(Distiller {
             trainer,
             teacher,
             config,
-            teacher_ws: DecoderWorkspace::new(par),
+            teacher_ws,
             z: vec![],
             target: vec![],
             student: vec![],
             upstream: vec![],
-            eval_ws: None,
         })
     }
 
     /// One optimiser step of the student's decoder.
     pub fn step(&mut self) -> Result<DistillLoss> {
-        let a = self.trainer.vae.arch.clone();
-        let (l, il) = (a.latent, a.image_len());
+        let arch = &self.trainer.vae.arch;
+        let (l, il) = (arch.latent, arch.image_len());
         let n = self.trainer.config.batch_size;
         let c = &self.config;
         let h = c.derivative_step;
@@ -316,12 +317,11 @@ impl Distiller {
             c.relative_floor,
             &mut self.upstream,
         );
-        let lambda = c.derivative_weight;
         grads.fill_zero();
         student_vae
             .decoder
             .backward(&mut ws.dec, &self.upstream, None, &mut grads.decoder)?;
-        let loss = output + lambda * derivative;
+        let loss = output + c.derivative_weight * derivative;
         if !loss.is_finite() {
             return Err(Error::Data(format!(
                 "non-finite distillation loss at step {}",
@@ -339,8 +339,8 @@ impl Distiller {
     /// Compares student and teacher at `points` latents of the box drawn
     /// from `seed` (not the trainer's RNG: the same points at every call).
     pub fn evaluate(&mut self, points: usize, seed: u64) -> Result<DistillEval> {
-        let a = self.trainer.vae.arch.clone();
-        let (l, il) = (a.latent, a.image_len());
+        let arch = &self.trainer.vae.arch;
+        let (l, il) = (arch.latent, arch.image_len());
         if points < 2 {
             return Err(Error::Config(format!(
                 "evaluate on {points} points (need at least 2)"
@@ -354,18 +354,15 @@ impl Distiller {
                     rng.uniform_range(self.config.latent_low[j], self.config.latent_high[j]) as f32;
             }
         }
-        let par = self.trainer.par();
-        // kept between calls: a paper-width workspace is large, and filling
-        // fresh pages costs more than the evaluation's arithmetic
-        let (t_ws, s_ws) = self.eval_ws.get_or_insert_with(|| {
-            let (mut t, mut s) = (DecoderWorkspace::new(par), DecoderWorkspace::new(par));
-            t.set_input_vjp_only(true);
-            s.set_input_vjp_only(true);
-            (t, s)
-        });
+        // the step's workspaces (a fresh paper-width one would cost more in
+        // page faults than the evaluation's arithmetic); every step runs its
+        // own forward passes first, so nothing cached here is reused
+        let t_ws = &mut self.teacher_ws;
+        let (student, ws, _) = self.trainer.parts_for_distillation();
+        let s_ws = &mut ws.dec;
         let (mut t, mut s) = (vec![0.0f32; points * il], vec![0.0f32; points * il]);
         self.teacher.forward(&z, points, t_ws, &mut t)?;
-        self.trainer.vae.decoder.forward(&z, points, s_ws, &mut s)?;
+        student.decoder.forward(&z, points, s_ws, &mut s)?;
         let (mut sq, mut max) = (0.0f64, 0.0f64);
         for (&x, &y) in s.iter().zip(&t) {
             let d = (x - y).abs() as f64;
@@ -382,7 +379,7 @@ impl Distiller {
         }
         let (mut gt, mut gs) = (vec![0.0f32; points * l], vec![0.0f32; points * l]);
         self.teacher.vjp_input(t_ws, &u, &mut gt)?;
-        self.trainer.vae.decoder.vjp_input(s_ws, &u, &mut gs)?;
+        student.decoder.vjp_input(s_ws, &u, &mut gs)?;
         let k = self.config.derivative_latents;
         let (mut rel, mut cos) = (Vec::with_capacity(points), Vec::with_capacity(points));
         for i in 0..points {

@@ -433,13 +433,13 @@ pub fn run_trials_with(
         if t == 0 {
             agent.init(&frames)?;
         }
-        let stepped_for = |a| stepped_for(&families, a);
+        let trials_of = |a| stepped_for(&families, a);
         let free_energy = match recorder.as_deref() {
             Some(rec)
                 if rec.wants_free_energy()
                     && active
                         .iter()
-                        .any(|a| stepped_for(a).iter().any(|&m| wanted[m])) =>
+                        .any(|a| trials_of(a).iter().any(|&m| wanted[m])) =>
             {
                 Some(agent.free_energy(&frames)?)
             }
@@ -452,7 +452,7 @@ pub fn run_trials_with(
         if let Some(rec) = recorder.as_deref_mut() {
             rec.batch_stepped(active.len());
             for (b, a) in active.iter().enumerate() {
-                for &m in stepped_for(a).iter().filter(|&&m| wanted[m]) {
+                for &m in trials_of(a).iter().filter(|&&m| wanted[m]) {
                     rec.record(&StepRecord {
                         spec: &specs[m],
                         step: t,
