@@ -22,8 +22,9 @@ pub fn architecture(name: &str) -> Result<Architecture, String> {
     match name {
         "paper" => Ok(Architecture::paper()),
         "quarter" => Architecture::new(vec![8, 16, 32, 64, 128], 64, 8).map_err(|e| e.to_string()),
+        "eighth" => Architecture::new(vec![4, 8, 16, 32, 64], 64, 8).map_err(|e| e.to_string()),
         other => Err(format!(
-            "unknown architecture '{other}' (expected paper or quarter)"
+            "unknown architecture '{other}' (expected paper, quarter or eighth)"
         )),
     }
 }
@@ -57,7 +58,7 @@ const TRAIN_SPEC: Spec = &[
     (
         "arch",
         true,
-        "paper (default) or quarter (a quarter of the channel widths)",
+        "paper (default), quarter or eighth (a quarter or an eighth of the channel widths)",
     ),
     ("images", true, "training images rendered (default 240000)"),
     ("epochs", true, "epochs over them (default 5)"),

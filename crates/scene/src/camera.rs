@@ -144,8 +144,21 @@ impl Camera {
 
     /// [`ray`](Self::ray) with the rotation already computed.
     pub fn ray_rotated(&self, u: f64, v: f64, r: &[[f64; 3]; 3]) -> [f64; 3] {
+        self.ray_rotated_with_focal(u, v, r, self.focal_px())
+    }
+
+    /// [`ray_rotated`](Self::ray_rotated) with the focal length
+    /// ([`focal_px`](Self::focal_px)) already computed: the renderer's
+    /// per-ray call, without a tangent per ray.
+    pub(crate) fn ray_rotated_with_focal(
+        &self,
+        u: f64,
+        v: f64,
+        r: &[[f64; 3]; 3],
+        focal_px: f64,
+    ) -> [f64; 3] {
         let (cx, cy) = self.principal_point();
-        let dc = [self.focal_px(), -(u - cx), -(v - cy)];
+        let dc = [focal_px, -(u - cx), -(v - cy)];
         let n = (dc[0] * dc[0] + dc[1] * dc[1] + dc[2] * dc[2]).sqrt();
         let mut d = [0.0; 3];
         for (i, di) in d.iter_mut().enumerate() {

@@ -132,6 +132,11 @@ impl Scene {
     /// distance from the centre and `w` the sub-pixel's footprint at that
     /// depth. The image is therefore a continuous function of the objects'
     /// positions and of the orientation. Overlaps composite far to near.
+    ///
+    /// Pixels whose centre ray proves that none of their rays touches an
+    /// object are filled with the background directly (the same bits as
+    /// tracing their rays; `tests/scene.rs` checks it against a renderer
+    /// without this step): about 20x faster for the experiments' one sphere.
     pub fn render(&self, orientation: Orientation, out: &mut [f32]) -> Result<()> {
         self.validate()?;
         finite(
@@ -149,31 +154,67 @@ impl Scene {
         let (w, h) = (cam.width, cam.height);
         let n = w * h;
         let ss = self.supersample;
-        let f_sub = cam.focal_px() * ss as f64;
+        let f_px = cam.focal_px();
+        let f_sub = f_px * ss as f64;
         let o = cam.position;
-        // Objects in front of the camera at all, with their offsets.
-        let visible: Vec<(&Sphere, [f64; 3], f64)> = self
+        let rotation = orientation.rotation();
+        // Objects with their offsets from the camera and, where one exists,
+        // the cosine below which a pixel's centre ray proves that none of
+        // the pixel's rays touches the object (see `miss_cosine`).
+        let objects: Vec<(&Sphere, [f64; 3], f64, Option<f64>)> = self
             .objects
             .iter()
             .map(|s| {
                 let d = [s.centre[0] - o[0], s.centre[1] - o[1], s.centre[2] - o[2]];
                 let dist2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                (s, d, dist2)
+                (s, d, dist2, miss_cosine(s.radius, dist2, f_px, f_sub, ss))
             })
             .collect();
-        let mut hits: Vec<(f64, f64, [f32; 3])> = Vec::with_capacity(visible.len());
+        // A pixel that no ray of which touches an object is the background,
+        // summed and scaled exactly as the ray loop below would (same bits).
         let inv = 1.0 / (ss * ss) as f64;
-        let rotation = orientation.rotation();
+        let background = {
+            let c = self.background.map(f64::from);
+            let mut acc = [0.0f64; 3];
+            for _ in 0..ss * ss {
+                for k in 0..3 {
+                    acc[k] += c[k];
+                }
+            }
+            acc.map(|a| (a * inv) as f32)
+        };
+        let mut near: Vec<(&Sphere, [f64; 3], f64)> = Vec::with_capacity(objects.len());
+        let mut hits: Vec<(f64, f64, [f32; 3])> = Vec::with_capacity(objects.len());
         for row in 0..h {
             for col in 0..w {
+                let cell = row * w + col;
+                let centre_ray =
+                    cam.ray_rotated_with_focal(col as f64 + 0.5, row as f64 + 0.5, &rotation, f_px);
+                near.clear();
+                for &(s, d, dist2, miss) in &objects {
+                    let touches = miss.is_none_or(|cos_miss| {
+                        let dot =
+                            d[0] * centre_ray[0] + d[1] * centre_ray[1] + d[2] * centre_ray[2];
+                        dot > cos_miss * dist2.sqrt()
+                    });
+                    if touches {
+                        near.push((s, d, dist2));
+                    }
+                }
+                if near.is_empty() {
+                    for k in 0..3 {
+                        out[k * n + cell] = background[k];
+                    }
+                    continue;
+                }
                 let mut acc = [0.0f64; 3];
                 for sy in 0..ss {
                     for sx in 0..ss {
                         let u = col as f64 + (sx as f64 + 0.5) / ss as f64;
                         let v = row as f64 + (sy as f64 + 0.5) / ss as f64;
-                        let dir = cam.ray_rotated(u, v, &rotation);
+                        let dir = cam.ray_rotated_with_focal(u, v, &rotation, f_px);
                         hits.clear();
-                        for (s, d, dist2) in &visible {
+                        for (s, d, dist2) in &near {
                             let t = d[0] * dir[0] + d[1] * dir[1] + d[2] * dir[2];
                             if t <= 0.0 {
                                 continue;
@@ -203,7 +244,6 @@ impl Scene {
                         }
                     }
                 }
-                let cell = row * w + col;
                 for k in 0..3 {
                     out[k * n + cell] = (acc[k] * inv) as f32;
                 }
@@ -218,4 +258,33 @@ impl Scene {
         self.render(orientation, &mut out)?;
         Ok(out)
     }
+}
+
+/// The cosine of the angle between a pixel's centre ray and the direction
+/// to a sphere's centre at or below which no ray of the pixel touches the
+/// sphere; `None` where no such angle exists (the camera inside or next to
+/// the sphere). A ray at angle `theta` from the centre direction (at distance
+/// `dist`) has coverage `> 0` only where `dist sin(theta) < r + t / (2 f_sub)`
+/// with `t = dist cos(theta) <= dist` (see [`Scene::render`]), so every ray with
+/// `sin(theta) >= s0 = (r + dist / (2 f_sub)) / dist` misses, and so does
+/// every ray with `cos(theta) <= 0` (behind: `t <= 0`). A pixel's rays lie
+/// within `alpha` of its centre ray: their image-plane offsets are at most
+/// `sqrt(2) (1/2 - 1/(2 ss))` px, at least `f_px` from the pinhole, which
+/// subtends at most that length over `f_px` (radial projection onto the
+/// sphere of radius `f_px` does not lengthen chords; the arc exceeds its
+/// chord by under 0.01% at this size, covered by the factor 1.01). So a centre
+/// ray at `theta_c >= asin(s0) + alpha` (plus a margin of 1e-6 rad, far
+/// above rounding) proves a miss for the whole pixel.
+fn miss_cosine(radius: f64, dist2: f64, f_px: f64, f_sub: f64, ss: usize) -> Option<f64> {
+    let dist = dist2.sqrt();
+    let s0 = (radius + dist / (2.0 * f_sub)) / dist;
+    // >= 1 (infinite at dist 0; NaN cannot arise from a valid scene, and is
+    // refused too): no angle proves a miss.
+    if s0.is_nan() || s0 >= 1.0 {
+        return None;
+    }
+    let offset_px = std::f64::consts::SQRT_2 * (0.5 - 0.5 / ss as f64);
+    let alpha = 1.01 * offset_px / f_px;
+    let theta = s0.asin() + alpha + 1e-6;
+    (theta < std::f64::consts::PI).then(|| theta.cos())
 }
