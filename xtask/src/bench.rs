@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 const DECODER_SPEC: Spec = &[
-    ("arch", true, "paper (default) or quarter"),
+    ("arch", true, "paper (default), quarter or eighth"),
     ("batch", true, "large batch size (default 256)"),
 ];
 
@@ -34,7 +34,7 @@ const AGENT_SPEC: Spec = &[
 
 /// `cargo xtask bench ...`.
 pub fn bench(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str = "bench: agent steps/s at batch 1 and 512 (paper-size decoder, weights/vae-paper.bin or random weights; quarter width too), the decoder's GFLOP/s within those steps, faer f32 GEMM GFLOP/s and the ratio; `bench decoder`: the decoder's own bench";
+    const SUMMARY: &str = "bench: agent steps/s at batch 1 and 512 (paper-size decoder, weights/vae-paper.bin or random weights; the quarter and eighth widths too), the decoder's GFLOP/s within those steps, faer f32 GEMM GFLOP/s and the ratio; `bench decoder`: the decoder's own bench";
     if argv.iter().any(|a| a == "--help") {
         if argv.first().is_some_and(|a| a == "decoder") {
             print!("{}", help("bench decoder", DECODER_SUMMARY, DECODER_SPEC));
@@ -212,20 +212,15 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
     if batch == 0 || threads == 0 {
         return Err("--batch and --threads must be at least 1".into());
     }
-    let paper = measure(
-        "paper",
-        "weights/vae-paper.bin",
-        &Architecture::paper(),
-        batch,
-        threads,
-    )?;
-    let quarter = measure(
-        "quarter",
-        "weights/vae-quarter.bin",
-        &crate::vae::architecture("quarter")?,
-        batch,
-        threads,
-    )?;
+    let mut widths = Vec::new();
+    for (name, path) in [
+        ("paper", "weights/vae-paper.bin"),
+        ("quarter", "weights/vae-quarter.bin"),
+        ("eighth", "weights/vae-eighth.bin"),
+    ] {
+        let arch = crate::vae::architecture(name)?;
+        widths.push(measure(name, path, &arch, batch, threads)?);
+    }
     let gemm = gemm_gflops(2048, aif_decoder::Par::rayon(threads), 3);
     if args.flag("json") {
         let w = |r: &WidthReport, prefix: &str| {
@@ -262,11 +257,11 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
             ]
         };
         let mut map = serde_json::Map::new();
-        for (k, v) in w(&paper, "")
-            .into_iter()
-            .chain(w(&quarter, "quarter_"))
-            .chain([("gemm_gflops".to_string(), gemm)])
-        {
+        let prefixed = widths.iter().flat_map(|r| match r.name {
+            "paper" => w(r, ""),
+            name => w(r, &format!("{name}_")),
+        });
+        for (k, v) in prefixed.chain([("gemm_gflops".to_string(), gemm)]) {
             map.insert(k, serde_json::json!(v));
         }
         map.insert("batch".into(), serde_json::json!(batch));
@@ -275,7 +270,7 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
         return Ok(());
     }
     println!("agent benchmark ({threads} threads at batch 1 and at batch {batch})");
-    for r in [&paper, &quarter] {
+    for r in &widths {
         println!(
             "  {} decoder ({}; {:.2} M MACs forward per sample, the VJP the same again)",
             r.name,

@@ -19,7 +19,7 @@ type Task = fn(&[String]) -> Result<(), String>;
 const TASKS: &[(&str, &str, Task)] = &[
     (
         "bench",
-        "agent steps/s (paper and quarter decoders) and `bench decoder`, against the machine's GEMM throughput",
+        "agent steps/s (paper, quarter and eighth decoders) and `bench decoder`, against the machine's GEMM throughput",
         bench::bench,
     ),
     (

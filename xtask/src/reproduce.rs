@@ -19,8 +19,8 @@ const SPEC: Spec = &[
     ("out", true, "output directory (default results/)"),
     ("convention", true, "exact or reference (default: the config's, reference)"),
     ("config", true, "experiment config TOML (see `cargo xtask config --print-default`)"),
-    ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-quarter.bin with --fast)"),
-    ("fast", false, "use the quarter-width VAE (fast mode)"),
+    ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-eighth.bin with --fast)"),
+    ("fast", false, "use the eighth-width VAE (fast mode; weights/vae-quarter.bin via --weights is the quarter width)"),
     ("other-trials", true, "trials per condition for the other convention's table (default 25, or --trials if fewer; 0 skips it)"),
     ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in <out>/checkpoints"),
     ("resume", false, "reuse the finished chunks in <out>/checkpoints (same config, trials and weights) instead of running them again"),
@@ -88,10 +88,14 @@ fn run_one(
     Ok((outcomes, recorder, analysis, seconds))
 }
 
-/// `--weights`, or the default weights of the mode (`--fast`: quarter width).
+/// The fast mode's weights: the paper decoder distilled into an eighth of
+/// its channel widths (docs/training.md).
+pub const FAST_WEIGHTS: &str = "weights/vae-eighth.bin";
+
+/// `--weights`, or the default weights of the mode (`--fast`: [`FAST_WEIGHTS`]).
 pub fn weights_path(args: &Args) -> PathBuf {
     PathBuf::from(args.get("weights").unwrap_or(if args.flag("fast") {
-        "weights/vae-quarter.bin"
+        FAST_WEIGHTS
     } else {
         "weights/vae-paper.bin"
     }))
@@ -192,9 +196,8 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     // The other convention.
     // 25 per condition (or --trials if fewer), fast mode or not: at the
-    // paper's counts (200) the fast mode's other table took 42 of its 62.5
-    // min (docs/results/fast-paper; part of it on cores shared with a
-    // training).
+    // paper's counts (200) an early quarter-width fast mode's other table
+    // took 42 of its 62.5 min (part of it on cores shared with a training).
     let other_n: usize = args.parse_or("other-trials", config.trials_per_condition.min(25))?;
     let mut other = None;
     if other_n > 0 {

@@ -1017,6 +1017,26 @@ mod tests {
     use aif_decoder::rng::Rng;
 
     #[test]
+    fn each_shipped_weights_file_has_the_architecture_of_its_name() {
+        // The fast mode and the bench find a width by its name; a file of
+        // another width would load as a shape error deep in the agent.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        for (name, widths) in [
+            ("paper", vec![32, 64, 128, 256, 512]),
+            ("quarter", vec![8, 16, 32, 64, 128]),
+            ("eighth", vec![4, 8, 16, 32, 64]),
+        ] {
+            let arch = architecture(name).unwrap();
+            assert_eq!(arch.widths, widths, "{name}");
+            let path = root.join(format!("weights/vae-{name}.bin"));
+            let loaded = Vae::<f32>::load_expecting(&path, &arch);
+            assert!(loaded.is_ok(), "{}: {:?}", path.display(), loaded.err());
+        }
+        let other = architecture("sixteenth").unwrap_err();
+        assert!(other.contains("paper, quarter or eighth"), "{other}");
+    }
+
+    #[test]
     fn position_pull_covers_every_distance_and_presence_with_valid_fractions() {
         // A small random decoder on the 32 x 32 image: the figures are
         // meaningless, their shape and ranges are not.
