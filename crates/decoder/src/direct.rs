@@ -34,8 +34,22 @@ const CH: usize = 4;
 const FWD_ROWS: usize = 3;
 /// Image rows per kernel call (VJP).
 const VJP_ROWS: usize = 3;
-/// Input channels per VJP kernel call.
+/// Input channels per VJP kernel call: groups of 8, or of 4 where the
+/// input channels are not a multiple of 8 (the eighth-width decoder's 4).
 const VCH: usize = 8;
+/// The smaller VJP group.
+const VCH_SMALL: usize = 4;
+
+/// The VJP's input-channel group for `cin` channels (0: none fits).
+fn vjp_group(cin: usize) -> usize {
+    if cin.is_multiple_of(VCH) {
+        VCH
+    } else if cin.is_multiple_of(VCH_SMALL) {
+        VCH_SMALL
+    } else {
+        0
+    }
+}
 /// Largest depth (`4 cin` forward, `16 cout` VJP) whose faer sums are one
 /// fused multiply-add per depth index in order (checked by the tests).
 const MAX_DEPTH: usize = 512;
@@ -60,7 +74,7 @@ pub(crate) fn forward_applies(cin: usize, cout: usize, w: usize) -> bool {
 
 /// Whether the VJP kernel applies (input width `w`).
 pub(crate) fn vjp_applies(cin: usize, cout: usize, w: usize) -> bool {
-    w == W && cin.is_multiple_of(VCH) && cout > 0 && 16 * cout <= MAX_DEPTH && available()
+    w == W && cin > 0 && vjp_group(cin) > 0 && cout > 0 && 16 * cout <= MAX_DEPTH && available()
 }
 
 /// Forward `y [cout][n][2h][32] = convT(x [cin][n][h][16]) + bias` with
@@ -165,9 +179,10 @@ pub(crate) fn tconv_vjp(
     assert!(dy.len() >= cout * n * 4 * h * W && dx.len() >= cin * n * h * W);
     assert!(weight.len() >= cin * cout * 16);
     let depth = 16 * cout;
-    let groups = cin / VCH;
-    // packed[(g * depth + k) * 4 + ii] = W[g*4+ii][k], k = (o*4+ky)*4+kx
-    let wlen = groups * depth * VCH;
+    let vch = vjp_group(cin);
+    let groups = cin / vch;
+    // packed[(g * depth + k) * vch + ii] = W[g*vch+ii][k], k = (o*4+ky)*4+kx
+    let wlen = groups * depth * vch;
     // de-interleaved padded gradient: for every (o, s) and padded row
     // yy = 0..2h+2 (image row yy - 1), the even columns then the odd
     // columns, each as a padded row of WP (zero at both ends)
@@ -179,8 +194,8 @@ pub(crate) fn tconv_vjp(
     let (packed, eo) = scratch.split_at_mut(wlen);
     for g in 0..groups {
         for k in 0..depth {
-            for ii in 0..VCH {
-                packed[(g * depth + k) * VCH + ii] = weight[(g * VCH + ii) * depth + k];
+            for ii in 0..vch {
+                packed[(g * depth + k) * vch + ii] = weight[(g * vch + ii) * depth + k];
             }
         }
     }
@@ -215,15 +230,18 @@ pub(crate) fn tconv_vjp(
         let r0 = tile * VJP_ROWS;
         let nr = VJP_ROWS.min(rows - r0);
         for g in 0..groups {
-            let wv = &packed[g * depth * VCH..][..depth * VCH];
+            let wv = &packed[g * depth * vch..][..depth * vch];
             // SAFETY: AVX-512F is present (`vjp_applies`); the task owns
             // rows r0..r0+nr of every channel of `dx`; reads lie in `eo`, `wv`.
             unsafe {
                 #[cfg(target_arch = "x86_64")]
-                match nr {
-                    3 => avx512::vjp_tile::<3>(&geo, eo, wv, dp, r0, g),
-                    2 => avx512::vjp_tile::<2>(&geo, eo, wv, dp, r0, g),
-                    _ => avx512::vjp_tile::<1>(&geo, eo, wv, dp, r0, g),
+                match (vch, nr) {
+                    (VCH, 3) => avx512::vjp_tile::<3, VCH>(&geo, eo, wv, dp, r0, g),
+                    (VCH, 2) => avx512::vjp_tile::<2, VCH>(&geo, eo, wv, dp, r0, g),
+                    (VCH, _) => avx512::vjp_tile::<1, VCH>(&geo, eo, wv, dp, r0, g),
+                    (_, 3) => avx512::vjp_tile::<3, VCH_SMALL>(&geo, eo, wv, dp, r0, g),
+                    (_, 2) => avx512::vjp_tile::<2, VCH_SMALL>(&geo, eo, wv, dp, r0, g),
+                    _ => avx512::vjp_tile::<1, VCH_SMALL>(&geo, eo, wv, dp, r0, g),
                 }
             }
         }
@@ -261,7 +279,7 @@ struct Geo {
 #[allow(clippy::needless_range_loop)]
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{Geo, CH, TAPS, VCH, W, WP};
+    use super::{Geo, CH, TAPS, W, WP};
     use crate::par::SyncPtr;
     use std::arch::x86_64::*;
 
@@ -357,14 +375,14 @@ mod avx512 {
         }
     }
 
-    /// `R` rows of `dx` from global row `r0`, input channels `4g..4g+4`.
+    /// `R` rows of `dx` from global row `r0`, input channels `V g..V g+V`.
     ///
     /// # Safety
     /// AVX-512F must be present; `eo` is the de-interleaved padded
     /// gradient of [`super::tconv_vjp`], `wv` group `g`'s packed weights,
     /// `dp` the output, of which these rows are the caller's own.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn vjp_tile<const R: usize>(
+    pub(super) unsafe fn vjp_tile<const R: usize, const V: usize>(
         geo: &Geo,
         eo: &[f32],
         wv: &[f32],
@@ -383,7 +401,7 @@ mod avx512 {
         // kernel column kx reads (half, start): 2j + kx - 1 is odd column
         // j - 1, even j, odd j, even j + 1
         const TAP: [usize; 4] = [WP, 1, WP + 1, 2];
-        let mut acc = [[_mm512_setzero_ps(); VCH]; R];
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
         let ep = eo.as_ptr();
         let wp = wv.as_ptr();
         for o in 0..cout {
@@ -393,10 +411,10 @@ mod avx512 {
                 for (kx, &tap) in TAP.iter().enumerate() {
                     // SAFETY (whole block): offsets stay inside `eo`
                     // (padded rows 2m + ky in 0..2h+2) and `wv`.
-                    let w4 = unsafe { wp.add(((o * 4 + ky) * 4 + kx) * VCH) };
+                    let w4 = unsafe { wp.add(((o * 4 + ky) * 4 + kx) * V) };
                     for r in 0..R {
                         let v = unsafe { _mm512_loadu_ps(ep.add(base[r] + rowoff + tap)) };
-                        for ii in 0..VCH {
+                        for ii in 0..V {
                             let wgt = unsafe { _mm512_set1_ps(*w4.add(ii)) };
                             acc[r][ii] = _mm512_fmadd_ps(v, wgt, acc[r][ii]);
                         }
@@ -406,8 +424,8 @@ mod avx512 {
         }
         for r in 0..R {
             let (s, m) = ((r0 + r) / h, (r0 + r) % h);
-            for ii in 0..VCH {
-                let i = g * VCH + ii;
+            for ii in 0..V {
+                let i = g * V + ii;
                 unsafe { _mm512_storeu_ps(dp.at(((i * n + s) * h + m) * W), acc[r][ii]) };
             }
         }

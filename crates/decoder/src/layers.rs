@@ -2997,8 +2997,9 @@ mod tests {
 
     /// The direct AVX-512 kernels give the bits of the im2col + faer GEMM
     /// paths (forward by phases, VJP by the stride-2 im2col), including
-    /// the paper's 32 channels at depth 512 (the VJP's 16 cout), on one
-    /// and two threads. Without AVX-512 there is nothing to compare.
+    /// the paper's 32 channels at depth 512 (the VJP's 16 cout), and input
+    /// channels in groups of 4 (the eighth width), on one and two threads.
+    /// Without AVX-512 there is nothing to compare.
     #[test]
     fn direct_tconv_kernels_have_the_bits_of_the_gemm_paths() {
         if !crate::direct::available() {
@@ -3012,6 +3013,8 @@ mod tests {
             (8, 4, 2, 5),
             (16, 8, 1, 7),
             (4, 8, 5, 16),
+            (4, 4, 3, 16),
+            (12, 4, 2, 16),
         ];
         for (case, &(ci, co, n, h)) in shapes.iter().enumerate() {
             let (m, x, dy) = random_tconv_case(&mut rng, ci, co, n, h);
@@ -3032,8 +3035,11 @@ mod tests {
                 }
             }
         }
-        // (ci 4 has too few channels for the VJP kernel's groups of 8)
-        assert!(!crate::direct::vjp_applies(4, 8, 16));
-        assert!(crate::direct::vjp_applies(8, 4, 16));
+        // groups of 8 input channels, or of 4 (the eighth width's 4, and
+        // 12); other counts take the im2col path
+        for ci in [4, 8, 12, 32] {
+            assert!(crate::direct::vjp_applies(ci, 4, 16), "{ci}");
+        }
+        assert!(!crate::direct::vjp_applies(6, 8, 16));
     }
 }
