@@ -139,6 +139,22 @@ fn all_finite(x: &[f64]) -> bool {
     acc.iter().sum::<f64>() + tail.iter().map(|v| v * 0.0).sum::<f64>() == 0.0
 }
 
+/// Whether every entry is finite and `> 0` (`0 < v < inf` is false for
+/// NaN), in 8 independent lanes without a branch per entry (vectorizes).
+#[inline]
+fn all_positive_finite(x: &[f64]) -> bool {
+    let ok = |v: f64| (v > 0.0) & (v < f64::INFINITY);
+    let mut lanes = [true; 8];
+    let chunks = x.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (l, &v) in lanes.iter_mut().zip(c) {
+            *l &= ok(v);
+        }
+    }
+    lanes.iter().all(|&l| l) && tail.iter().all(|&v| ok(v))
+}
+
 impl Pass<'_> {
     /// Samples `first..` (global index, for error reports); the slices hold
     /// exactly this task's samples (`up`: its part of the sub-batch upstream).
@@ -186,7 +202,12 @@ impl Pass<'_> {
                 ts.failure = Some(PassFailure::Component(e));
                 continue;
             }
-            if let Some(c) = pi.iter().position(|p| !(p.is_finite() && *p > 0.0)) {
+            let bad = if all_positive_finite(pi) {
+                None // the common case: no entry to look for
+            } else {
+                pi.iter().position(|p| !(p.is_finite() && *p > 0.0))
+            };
+            if let Some(c) = bad {
                 ts.failure = Some(PassFailure::Precision {
                     cell: c,
                     value: pi[c],
@@ -916,4 +937,47 @@ pub fn integrate_action(
         }
     }
     check_finite("action", action)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{all_finite, all_positive_finite};
+    use proptest::prelude::*;
+
+    /// A value of each kind the checks must tell apart.
+    fn special() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            Just(0.0),
+            Just(-0.0),
+            Just(-1e-300),
+            Just(f64::MIN_POSITIVE),
+            Just(f64::INFINITY),
+            Just(f64::NEG_INFINITY),
+            Just(f64::NAN),
+            Just(f64::MAX),
+        ]
+    }
+
+    proptest! {
+        /// The branch-free lane checks agree with the plain per-entry
+        /// predicates for every length (tails included) and wherever a
+        /// special value sits.
+        #[test]
+        fn lane_checks_agree_with_the_plain_predicates(
+            mut x in proptest::collection::vec(1e-6f64..1e6, 0..40),
+            specials in proptest::collection::vec((any::<prop::sample::Index>(), special()), 0..3),
+        ) {
+            for (at, v) in specials {
+                if !x.is_empty() {
+                    let i = at.index(x.len());
+                    x[i] = v;
+                }
+            }
+            prop_assert_eq!(all_finite(&x), x.iter().all(|v| v.is_finite()));
+            prop_assert_eq!(
+                all_positive_finite(&x),
+                x.iter().all(|p| p.is_finite() && *p > 0.0)
+            );
+        }
+    }
 }
