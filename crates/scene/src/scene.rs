@@ -135,9 +135,22 @@ impl Scene {
     ///
     /// Pixels whose centre ray proves that none of their rays touches an
     /// object are filled with the background directly (the same bits as
-    /// tracing their rays; `tests/scene.rs` checks it against a renderer
-    /// without this step): about 20x faster for the experiments' one sphere.
+    /// tracing their rays; `tests/scene.rs` checks it against
+    /// [`render_every_ray`](Self::render_every_ray)): about 12x faster for the experiments' one sphere
+    /// (`cargo xtask bench` prints both figures).
     pub fn render(&self, orientation: Orientation, out: &mut [f32]) -> Result<()> {
+        self.render_with(orientation, out, true)
+    }
+
+    /// [`render`](Self::render) with every ray of every pixel traced (no
+    /// pixel is filled with the background unseen): the same bits, slower.
+    /// The reference the culling is tested against (`tests/scene.rs`) and
+    /// the baseline of `cargo xtask bench`'s render figure.
+    pub fn render_every_ray(&self, orientation: Orientation, out: &mut [f32]) -> Result<()> {
+        self.render_with(orientation, out, false)
+    }
+
+    fn render_with(&self, orientation: Orientation, out: &mut [f32], cull: bool) -> Result<()> {
         self.validate()?;
         finite(
             "camera orientation",
@@ -158,16 +171,21 @@ impl Scene {
         let f_sub = f_px * ss as f64;
         let o = cam.position;
         let rotation = orientation.rotation();
-        // Objects with their offsets from the camera and, where one exists,
-        // the cosine below which a pixel's centre ray proves that none of
-        // the pixel's rays touches the object (see `miss_cosine`).
+        // Objects with their offsets from the camera and, when culling and
+        // where one exists, the value of `d . centre ray` (`dist cos`) at or
+        // below which a pixel's centre ray proves that none of the pixel's
+        // rays touches the object (see `miss_cosine`).
         let objects: Vec<(&Sphere, [f64; 3], f64, Option<f64>)> = self
             .objects
             .iter()
             .map(|s| {
                 let d = [s.centre[0] - o[0], s.centre[1] - o[1], s.centre[2] - o[2]];
                 let dist2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                (s, d, dist2, miss_cosine(s.radius, dist2, f_px, f_sub, ss))
+                let miss = cull
+                    .then(|| miss_cosine(s.radius, dist2, f_px, f_sub, ss))
+                    .flatten()
+                    .map(|cos_miss| cos_miss * dist2.sqrt());
+                (s, d, dist2, miss)
             })
             .collect();
         // A pixel that no ray of which touches an object is the background,
@@ -191,17 +209,16 @@ impl Scene {
                 let centre_ray =
                     cam.ray_rotated_with_focal(col as f64 + 0.5, row as f64 + 0.5, &rotation, f_px);
                 near.clear();
-                for &(s, d, dist2, miss) in &objects {
-                    let touches = miss.is_none_or(|cos_miss| {
-                        let dot =
-                            d[0] * centre_ray[0] + d[1] * centre_ray[1] + d[2] * centre_ray[2];
-                        dot > cos_miss * dist2.sqrt()
+                for &(s, d, dist2, miss_dot) in &objects {
+                    let touches = miss_dot.is_none_or(|miss_dot| {
+                        d[0] * centre_ray[0] + d[1] * centre_ray[1] + d[2] * centre_ray[2]
+                            > miss_dot
                     });
                     if touches {
                         near.push((s, d, dist2));
                     }
                 }
-                if near.is_empty() {
+                if cull && near.is_empty() {
                     for k in 0..3 {
                         out[k * n + cell] = background[k];
                     }
@@ -278,8 +295,7 @@ impl Scene {
 fn miss_cosine(radius: f64, dist2: f64, f_px: f64, f_sub: f64, ss: usize) -> Option<f64> {
     let dist = dist2.sqrt();
     let s0 = (radius + dist / (2.0 * f_sub)) / dist;
-    // >= 1 (infinite at dist 0; NaN cannot arise from a valid scene, and is
-    // refused too): no angle proves a miss.
+    // >= 1 (infinite at dist 0; NaN refused too): no angle proves a miss.
     if s0.is_nan() || s0 >= 1.0 {
         return None;
     }

@@ -415,57 +415,6 @@ fn faint_samples_are_blurred_more_the_fainter_they_are() {
     assert!(checked > 5, "too few wide blobs drawn: {checked}");
 }
 
-/// The renderer without its pixel culling: every ray of every pixel tested
-/// against every object (the algorithm `Scene::render` documents).
-fn render_every_ray(scene: &Scene, orientation: Orientation) -> Vec<f32> {
-    let cam = &scene.camera;
-    let (w, h, ss) = (cam.width, cam.height, scene.supersample);
-    let n = w * h;
-    let f_sub = cam.focal_px() * ss as f64;
-    let rotation = orientation.rotation();
-    let mut out = vec![0.0f32; 3 * n];
-    for row in 0..h {
-        for col in 0..w {
-            let mut acc = [0.0f64; 3];
-            for sy in 0..ss {
-                for sx in 0..ss {
-                    let u = col as f64 + (sx as f64 + 0.5) / ss as f64;
-                    let v = row as f64 + (sy as f64 + 0.5) / ss as f64;
-                    let dir = cam.ray_rotated(u, v, &rotation);
-                    let mut hits: Vec<(f64, f64, [f32; 3])> = Vec::new();
-                    for s in &scene.objects {
-                        let d = [0, 1, 2].map(|k| s.centre[k] - cam.position[k]);
-                        let dist2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                        let t = d[0] * dir[0] + d[1] * dir[1] + d[2] * dir[2];
-                        if t <= 0.0 {
-                            continue;
-                        }
-                        let p = (dist2 - t * t).max(0.0).sqrt();
-                        let cov = (0.5 + (s.radius - p) / (t / f_sub)).clamp(0.0, 1.0);
-                        if cov > 0.0 {
-                            hits.push((t, cov, s.colour));
-                        }
-                    }
-                    let mut c = scene.background.map(f64::from);
-                    hits.sort_by(|a, b| b.0.total_cmp(&a.0));
-                    for &(_, cov, col) in &hits {
-                        for k in 0..3 {
-                            c[k] = cov * col[k] as f64 + (1.0 - cov) * c[k];
-                        }
-                    }
-                    for k in 0..3 {
-                        acc[k] += c[k];
-                    }
-                }
-            }
-            for k in 0..3 {
-                out[k * n + row * w + col] = (acc[k] * (1.0 / (ss * ss) as f64)) as f32;
-            }
-        }
-    }
-    out
-}
-
 proptest! {
     #![proptest_config(aif_testkit::proptest_config(128))]
 
@@ -491,7 +440,8 @@ proptest! {
         }
         let o = Orientation::new(pitch, yaw).unwrap();
         let fast = scene.render_image(o).unwrap();
-        let reference = render_every_ray(&scene, o);
+        let mut reference = vec![f32::NAN; scene.image_len()];
+        scene.render_every_ray(o, &mut reference).unwrap();
         for (i, (a, b)) in fast.iter().zip(&reference).enumerate() {
             prop_assert!(a.to_bits() == b.to_bits(), "value {i}: render {a} against every-ray {b}");
         }
