@@ -1,6 +1,7 @@
 //! `cargo xtask bench [--json]`: agent steps per second (batch 1 and 512)
 //! with the decoder's GFLOP/s inside those steps, against this machine's
-//! GEMM throughput measured in the same run; `cargo xtask bench decoder`:
+//! GEMM throughput measured in the same run, and the scene renderer's time
+//! per image against its every-ray reference; `cargo xtask bench decoder`:
 //! the decoder crate's own bench report.
 
 use crate::args::{help, Args, Spec};
@@ -178,6 +179,48 @@ fn time_steps(
     })
 }
 
+/// Median microseconds per render of the paper scene.
+struct RenderFigures {
+    culled_us: f64,
+    every_ray_us: f64,
+}
+
+/// Renders of the paper scene with the sphere at 64 Posner target
+/// positions, alternating the renderer and its every-ray reference in
+/// rounds (medians of 5 rounds; one thread).
+fn time_renders() -> Result<RenderFigures, String> {
+    let err = |e: &dyn std::fmt::Display| e.to_string();
+    let specs = posner_trials(Condition::ALL[2], 0, 64, 0, &PositionRange::default(), 0);
+    let mut scene = Scene::paper();
+    let mut out = vec![0.0f32; scene.image_len()];
+    let o = aif_scene::Orientation::default();
+    let (mut culled, mut every) = (Vec::new(), Vec::new());
+    for _ in 0..5 {
+        for (times, every_ray) in [(&mut culled, false), (&mut every, true)] {
+            let t = Instant::now();
+            for s in &specs {
+                scene
+                    .set_position(0, s.target_position)
+                    .map_err(|e| err(&e))?;
+                if every_ray {
+                    scene.render_every_ray(o, &mut out).map_err(|e| err(&e))?;
+                } else {
+                    scene.render(o, &mut out).map_err(|e| err(&e))?;
+                }
+            }
+            times.push(t.elapsed().as_secs_f64() * 1e6 / specs.len() as f64);
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Ok(RenderFigures {
+        culled_us: median(&mut culled),
+        every_ray_us: median(&mut every),
+    })
+}
+
 /// Figures of one decoder width.
 struct WidthReport {
     name: &'static str,
@@ -213,15 +256,13 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
         return Err("--batch and --threads must be at least 1".into());
     }
     let mut widths = Vec::new();
-    for (name, path) in [
-        ("paper", "weights/vae-paper.bin"),
-        ("quarter", "weights/vae-quarter.bin"),
-        ("eighth", "weights/vae-eighth.bin"),
-    ] {
+    for name in crate::vae::SHIPPED {
         let arch = crate::vae::architecture(name)?;
-        widths.push(measure(name, path, &arch, batch, threads)?);
+        let path = crate::vae::shipped_weights(name);
+        widths.push(measure(name, &path, &arch, batch, threads)?);
     }
     let gemm = gemm_gflops(2048, aif_decoder::Par::rayon(threads), 3);
+    let render = time_renders()?;
     if args.flag("json") {
         let w = |r: &WidthReport, prefix: &str| {
             vec![
@@ -266,6 +307,11 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
         }
         map.insert("batch".into(), serde_json::json!(batch));
         map.insert("threads".into(), serde_json::json!(threads));
+        map.insert("render_us".into(), serde_json::json!(render.culled_us));
+        map.insert(
+            "render_every_ray_us".into(),
+            serde_json::json!(render.every_ray_us),
+        );
         println!("{}", serde_json::Value::Object(map));
         return Ok(());
     }
@@ -292,5 +338,11 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
         }
     }
     println!("  faer f32 GEMM 2048^3 ({threads} threads): {gemm:.1} GFLOP/s");
+    println!(
+        "  scene render (one thread, the sphere at Posner targets): {:.1} us/image; every ray traced: {:.1} us/image ({:.1}x)",
+        render.culled_us,
+        render.every_ray_us,
+        render.every_ray_us / render.culled_us
+    );
     Ok(())
 }

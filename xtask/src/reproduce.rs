@@ -88,17 +88,23 @@ fn run_one(
     Ok((outcomes, recorder, analysis, seconds))
 }
 
-/// The fast mode's weights: the paper decoder distilled into an eighth of
-/// its channel widths (docs/training.md).
-pub const FAST_WEIGHTS: &str = "weights/vae-eighth.bin";
+/// The fast mode's architecture: the paper decoder distilled into an
+/// eighth of its channel widths (docs/training.md).
+pub const FAST_ARCH: &str = "eighth";
 
-/// `--weights`, or the default weights of the mode (`--fast`: [`FAST_WEIGHTS`]).
+/// `--weights`, or the shipped weights of the mode (`--fast`: [`FAST_ARCH`]).
 pub fn weights_path(args: &Args) -> PathBuf {
-    PathBuf::from(args.get("weights").unwrap_or(if args.flag("fast") {
-        FAST_WEIGHTS
-    } else {
-        "weights/vae-paper.bin"
-    }))
+    match args.get("weights") {
+        Some(path) => PathBuf::from(path),
+        None => {
+            let name = if args.flag("fast") {
+                FAST_ARCH
+            } else {
+                "paper"
+            };
+            PathBuf::from(crate::vae::shipped_weights(name))
+        }
+    }
 }
 
 /// The value of `--name` as a positive count (`None` when not given); a

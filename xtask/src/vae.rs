@@ -18,6 +18,14 @@ const RENDER_CHUNK: usize = 512;
 pub const EVAL_SEED: u64 = 0xE7A1_5EED_0000_0001;
 
 /// The architectures the project ships.
+/// The architectures shipped in `weights/`, by name (see [`architecture`]).
+pub const SHIPPED: [&str; 3] = ["paper", "quarter", "eighth"];
+
+/// The shipped weights file of architecture `name`: `weights/vae-<name>.bin`.
+pub fn shipped_weights(name: &str) -> String {
+    format!("weights/vae-{name}.bin")
+}
+
 pub fn architecture(name: &str) -> Result<Architecture, String> {
     match name {
         "paper" => Ok(Architecture::paper()),
@@ -1021,14 +1029,15 @@ mod tests {
         // The fast mode and the bench find a width by its name; a file of
         // another width would load as a shape error deep in the agent.
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-        for (name, widths) in [
-            ("paper", vec![32, 64, 128, 256, 512]),
-            ("quarter", vec![8, 16, 32, 64, 128]),
-            ("eighth", vec![4, 8, 16, 32, 64]),
-        ] {
+        let widths = [
+            vec![32, 64, 128, 256, 512],
+            vec![8, 16, 32, 64, 128],
+            vec![4, 8, 16, 32, 64],
+        ];
+        for (name, widths) in SHIPPED.into_iter().zip(widths) {
             let arch = architecture(name).unwrap();
             assert_eq!(arch.widths, widths, "{name}");
-            let path = root.join(format!("weights/vae-{name}.bin"));
+            let path = root.join(shipped_weights(name));
             let loaded = Vae::<f32>::load_expecting(&path, &arch);
             assert!(loaded.is_ok(), "{}: {:?}", path.display(), loaded.err());
         }
