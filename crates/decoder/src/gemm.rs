@@ -20,8 +20,53 @@ const PAR_MIN_MACS: usize = 1 << 23;
 /// the halves (at least 2^14) stay past faer's small-matrix kernels.
 const PAIR_MIN_MACS: usize = 1 << 15;
 
-/// Column count up to which [`gemm_raw`] computes through a column-major scratch.
+/// Column count up to which [`gemm_raw`] may compute through a column-major
+/// scratch (see [`few_columns_through_scratch`]).
 const SKINNY_N: usize = 16;
+
+/// With faer's 256-bit kernels (24 rows by 4 columns for `f32`), the widest
+/// few-column product that still goes through the scratch, and then only
+/// with a transposed `lhs` (see [`few_columns_through_scratch`]).
+const SCRATCH_MAX_N_256: usize = 8;
+
+/// Whether a product of `n` columns (`2..=SKINNY_N`) goes through the
+/// column-major scratch rather than straight to faer, whose row-major
+/// destination makes it compute the transposed product (`lhs` becomes the
+/// micro-kernel's broadcast operand, read in place, and the `n` columns its
+/// vector rows).
+///
+/// With AVX-512 (96-row micro-kernel) the scratch always wins: the direct
+/// product would run 96-row tiles over `n <= 16` rows. With 256-bit kernels
+/// (24 rows) it wins only for a transposed `lhs` and few columns. A
+/// row-major `lhs` in the scratch's orientation is packed by faer before
+/// every call (a transposing copy of the whole weight matrix at batch 1),
+/// which the direct orientation avoids. Measured on an AMD EPYC (Zen 3,
+/// AVX2), one thread, paper decoder at batch 1, median microseconds per
+/// product over 20 passes, scratch / direct: `256 x 4 x 4096` (row-major
+/// `lhs`) 580 / 370, `128 x 16 x 2048` (row-major) 220 / 100,
+/// `2048 x 16 x 128` (transposed) 217-258 / 143-146, `4096 x 4 x 256`
+/// (transposed) 293-308 / 678-680 (timings taken beside a running job;
+/// the ratios are what counts). Whole-process A/B of
+/// `examples/profile_decoder 1 300 2 1 0` (batch 1, two threads), this
+/// rule against the scratch for every few-column product, 8 pairs: wall
+/// 0.865 (0.82-0.93); on one thread 0.871 (0.77-0.96). Either way every element is the same
+/// depth-ordered chain of fused multiply-adds in faer's main kernels, so
+/// the choice changes no bit (`tests/api.rs`, `batch_size_never_changes_a_samples_bits*`).
+fn few_columns_through_scratch(lhs_transposed: bool, n: usize) -> bool {
+    wide_micro_kernel() || (lhs_transposed && n <= SCRATCH_MAX_N_256)
+}
+
+/// Whether faer runs its AVX-512 kernels on this machine.
+fn wide_micro_kernel() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
 
 /// faer 0.24.4 (pinned) hands products of at most 16^3 multiply-accumulates
 /// to its small-matrix kernels, whose sums depend on the orientation of the
@@ -187,11 +232,18 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
             return;
         }
     }
-    if k > 0 && (n == 1 || (n <= SKINNY_N && m >= 2 * n && m * n * k > FAER_NANO_MNK)) {
+    if k > 0
+        && (n == 1
+            || (n <= SKINNY_N
+                && m >= 2 * n
+                && m * n * k > FAER_NANO_MNK
+                && few_columns_through_scratch(lhs.trans, n)))
+    {
         // Few columns (batch 1, 2x2 images): a row-major destination makes
         // faer run its micro-kernel (96 rows by 4 columns for f32 with
         // AVX-512) across the short dimension, mostly empty. Compute into a
-        // column-major scratch instead and copy.
+        // column-major scratch instead and copy (where
+        // `few_columns_through_scratch` says that is the faster way).
         //
         // A single column is computed as two equal columns: faer takes a
         // matrix-vector path for one column whose sums come out in another
