@@ -70,7 +70,7 @@ fn bench_decoder(argv: &[String]) -> Result<(), String> {
 }
 
 /// Median step figures at one batch size.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct StepFigures {
     batch: usize,
     /// Seconds per step.
@@ -79,6 +79,9 @@ struct StepFigures {
     decoder_s: f64,
     /// Seconds per step outside it.
     rest_s: f64,
+    /// Per timed step, the decoder's GFLOP/s over faer's GEMM GFLOP/s
+    /// measured just before that step (empty unless asked for).
+    paired_ratios: Vec<f64>,
 }
 
 impl StepFigures {
@@ -86,11 +89,22 @@ impl StepFigures {
         self.batch as f64 / self.step_s
     }
     fn decoder_gflops(&self, macs: u64) -> f64 {
-        2.0 * 2.0 * macs as f64 * self.batch as f64 / self.decoder_s / 1e9
+        gflops(macs, self.batch, self.decoder_s)
     }
     fn rest_us_per_agent(&self) -> f64 {
         self.rest_s * 1e6 / self.batch as f64
     }
+    /// Median of [`Self::paired_ratios`].
+    fn paired_ratio(&self) -> Option<f64> {
+        let mut r = self.paired_ratios.clone();
+        r.sort_by(f64::total_cmp);
+        r.get(r.len() / 2).copied()
+    }
+}
+
+/// Decoder GFLOP/s of one step (forward + VJP, two flops per MAC).
+fn gflops(macs: u64, batch: usize, decoder_s: f64) -> f64 {
+    2.0 * 2.0 * macs as f64 * batch as f64 / decoder_s / 1e9
 }
 
 /// The weights at `path`, or random weights of `arch` when the file is missing.
@@ -105,13 +119,19 @@ fn weights(path: &str, arch: &Architecture) -> Result<(Vae<f32>, String), String
 }
 
 /// Steps agents seeing rendered scenes (the sphere at Posner target
-/// positions) and returns median figures over at least 3 timed steps
-/// (and at least `min_seconds`).
+/// positions) and returns median figures over at least `min_steps` timed
+/// steps (and at least `min_seconds`). With `paired_gemm`, faer's GEMM
+/// (2048^3, one repetition, on the step's threads) runs before every timed
+/// step and each step's decoder GFLOP/s is divided by it: a ratio of two
+/// figures measured within a second of each other, which a machine whose
+/// speed drifts over the run (shared cores) shifts far less than a ratio
+/// against one GEMM figure taken minutes apart.
 fn time_steps(
     vae: &Vae<f32>,
     batch: usize,
     threads: usize,
-    min_seconds: f64,
+    (min_steps, min_seconds): (usize, f64),
+    paired_gemm: bool,
 ) -> Result<StepFigures, String> {
     let err = |e: &dyn std::fmt::Display| e.to_string();
     let dec_par = if threads > 1 {
@@ -156,8 +176,11 @@ fn time_steps(
     agent.init(&frames).map_err(|e| err(&e))?;
     agent.step(&frames, &modes).map_err(|e| err(&e))?; // warm-up
     let (mut steps, mut decs, mut rests) = (Vec::new(), Vec::new(), Vec::new());
+    let mut paired_ratios = Vec::new();
+    let macs = vae.decoder.arch.decoder_macs();
     let start = Instant::now();
-    while steps.len() < 3 || start.elapsed().as_secs_f64() < min_seconds {
+    while steps.len() < min_steps || start.elapsed().as_secs_f64() < min_seconds {
+        let gemm = paired_gemm.then(|| gemm_gflops(2048, dec_par, 1));
         spent.store(0, Ordering::Relaxed);
         let t = Instant::now();
         agent.step(&frames, &modes).map_err(|e| err(&e))?;
@@ -166,6 +189,9 @@ fn time_steps(
         steps.push(s);
         decs.push(d);
         rests.push(s - d);
+        if let Some(g) = gemm {
+            paired_ratios.push(gflops(macs, frames.len(), d) / g);
+        }
     }
     let median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
@@ -176,6 +202,7 @@ fn time_steps(
         step_s: median(&mut steps),
         decoder_s: median(&mut decs),
         rest_s: median(&mut rests),
+        paired_ratios,
     })
 }
 
@@ -242,8 +269,8 @@ fn measure(
         name,
         source,
         macs: arch.decoder_macs(),
-        b1: time_steps(&vae, 1, threads, 1.0)?,
-        bn: time_steps(&vae, batch, threads, 0.0)?,
+        b1: time_steps(&vae, 1, threads, (3, 1.0), false)?,
+        bn: time_steps(&vae, batch, threads, (5, 0.0), true)?,
     })
 }
 
@@ -282,6 +309,10 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
                 (
                     format!("{prefix}decoder_to_gemm"),
                     r.bn.decoder_gflops(r.macs) / gemm,
+                ),
+                (
+                    format!("{prefix}decoder_to_paired_gemm"),
+                    r.bn.paired_ratio().unwrap_or(f64::NAN),
                 ),
                 (
                     format!("{prefix}decoder_share_batch{}", batch),
@@ -335,6 +366,19 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
                 100.0 * g / gemm,
                 f.rest_us_per_agent()
             );
+            if let Some(median) = f.paired_ratio() {
+                let each: Vec<String> = f
+                    .paired_ratios
+                    .iter()
+                    .map(|r| format!("{:.0}%", 100.0 * r))
+                    .collect();
+                println!(
+                    "      against a GEMM run just before each step: {:.0}% of GEMM (median of {}: {})",
+                    100.0 * median,
+                    each.len(),
+                    each.join(", ")
+                );
+            }
         }
     }
     println!("  faer f32 GEMM 2048^3 ({threads} threads): {gemm:.1} GFLOP/s");
