@@ -158,6 +158,20 @@
 //! fixed halves (slower: 3.2-3.3 against 3.0-3.1 ms), and a helper that
 //! spins without yielding (no change).
 //!
+//! On a CPU without AVX-512 (AMD EPYC, Zen 3, session 14; faer's 256-bit
+//! micro-kernel, 24 rows by 4 columns): the few-column products of batch 1
+//! take faer's own orientation unless their `lhs` is transposed and they
+//! have at most 8 columns (`gemm::few_columns_through_scratch`), which
+//! spares faer's per-call packing of row-major weights: whole-process A/B
+//! of `examples/profile_decoder 1 300 2 1 0`, 8 pairs, wall 0.865
+//! (0.82-0.93); `cargo xtask bench decoder` there, batch 1 on two threads:
+//! 2.58 ms before (quiet machine), 1.70-2.37 ms after (GEMM 143-178
+//! GFLOP/s). Tried and dropped there: AVX2 forms of the direct kernels
+//! (half a row per vector, 12 accumulators; bit-identical): `profile_layers
+//! 32 1`, block 3, three alternated pairs, VJP 6.95-7.44 against 4.89-5.02
+//! ms by im2col, forward 5.04-5.68 against 5.60-5.75 ms, nothing
+//! measurable in the whole decoder.
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops
