@@ -96,10 +96,15 @@ impl StepFigures {
     }
     /// Median of [`Self::paired_ratios`].
     fn paired_ratio(&self) -> Option<f64> {
-        let mut r = self.paired_ratios.clone();
-        r.sort_by(f64::total_cmp);
-        r.get(r.len() / 2).copied()
+        median(&self.paired_ratios)
     }
+}
+
+/// The median (upper of the two middle values), `None` for no values.
+fn median(values: &[f64]) -> Option<f64> {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
 }
 
 /// Decoder GFLOP/s of one step (forward + VJP, two flops per MAC).
@@ -134,6 +139,9 @@ fn time_steps(
     paired_gemm: bool,
 ) -> Result<StepFigures, String> {
     let err = |e: &dyn std::fmt::Display| e.to_string();
+    if min_steps == 0 {
+        return Err("time_steps needs at least one timed step".into());
+    }
     let dec_par = if threads > 1 {
         aif_decoder::Par::rayon(threads)
     } else {
@@ -193,15 +201,13 @@ fn time_steps(
             paired_ratios.push(gflops(macs, frames.len(), d) / g);
         }
     }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    // at least one step was timed (min_steps >= 1, checked above)
+    let med = |v: &[f64]| median(v).unwrap_or(f64::NAN);
     Ok(StepFigures {
         batch: frames.len(),
-        step_s: median(&mut steps),
-        decoder_s: median(&mut decs),
-        rest_s: median(&mut rests),
+        step_s: med(&steps),
+        decoder_s: med(&decs),
+        rest_s: med(&rests),
         paired_ratios,
     })
 }
@@ -238,13 +244,11 @@ fn time_renders() -> Result<RenderFigures, String> {
             times.push(t.elapsed().as_secs_f64() * 1e6 / specs.len() as f64);
         }
     }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    // five rounds of each
+    let med = |v: &[f64]| median(v).unwrap_or(f64::NAN);
     Ok(RenderFigures {
-        culled_us: median(&mut culled),
-        every_ray_us: median(&mut every),
+        culled_us: med(&culled),
+        every_ray_us: med(&every),
     })
 }
 

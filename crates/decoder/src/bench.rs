@@ -165,8 +165,8 @@
 //! spares faer's per-call packing of row-major weights: whole-process A/B
 //! of `examples/profile_decoder 1 300 2 1 0`, 8 pairs, wall 0.865
 //! (0.82-0.93); `cargo xtask bench decoder` there, batch 1 on two threads:
-//! 2.58 ms before (quiet machine), 1.70-2.37 ms after (GEMM 143-178
-//! GFLOP/s). Tried and dropped there: AVX2 forms of the direct kernels
+//! 2.58 ms before (quiet machine), 1.79, 2.23 and 2.37 ms after, 2.91 in a
+//! noisy spell (GEMM 128-175 GFLOP/s in those runs). Tried and dropped there: AVX2 forms of the direct kernels
 //! (half a row per vector, 12 accumulators; bit-identical): `profile_layers
 //! 32 1`, block 3, three alternated pairs, VJP 6.95-7.44 against 4.89-5.02
 //! ms by im2col, forward 5.04-5.68 against 5.60-5.75 ms, nothing

@@ -56,14 +56,7 @@ const MAX_DEPTH: usize = 512;
 
 /// Whether this machine runs the kernels.
 pub(crate) fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    crate::gemm::avx512f()
 }
 
 /// Whether the forward kernel applies to a transposed conv of these

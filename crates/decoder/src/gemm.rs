@@ -53,11 +53,12 @@ const SCRATCH_MAX_N_256: usize = 8;
 /// depth-ordered chain of fused multiply-adds in faer's main kernels, so
 /// the choice changes no bit (`tests/api.rs`, `batch_size_never_changes_a_samples_bits*`).
 fn few_columns_through_scratch(lhs_transposed: bool, n: usize) -> bool {
-    wide_micro_kernel() || (lhs_transposed && n <= SCRATCH_MAX_N_256)
+    avx512f() || (lhs_transposed && n <= SCRATCH_MAX_N_256)
 }
 
-/// Whether faer runs its AVX-512 kernels on this machine.
-fn wide_micro_kernel() -> bool {
+/// Whether this machine has AVX-512F: faer then runs its 512-bit kernels,
+/// and [`crate::direct`]'s kernels run.
+pub(crate) fn avx512f() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx512f")
