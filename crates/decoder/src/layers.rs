@@ -139,8 +139,9 @@ fn gemm_im2col<T: Scalar>(
 }
 
 /// The dual of [`gemm_im2col`]: per chunk of `nc` samples, `cols =
-/// weight^T . src` (`weight`: `inner x kdim` row-major; `src`: `inner x
-/// n*hw`, row stride `n*hw`; `cols`: `kdim x nc*hw`), handed to
+/// weight^T . src` (`weight`: `inner x kdim` row-major, with its
+/// transposed copy (see [`TransposedWeight`]); `src`: `inner x n*hw`, row
+/// stride `n*hw`; `cols`: `kdim x nc*hw`), handed to
 /// `scatter(cols, n0, nc, par)`, which adds it into the destination (a
 /// col2im) and must touch only samples `n0..n0 + nc`. The convolution input
 /// VJP and the transposed-convolution forward are this product.
@@ -151,7 +152,7 @@ fn gemm_t_col2im<T: Scalar>(
     hw: usize,
     inner: usize,
     kdim: usize,
-    weight: &[T],
+    (weight, weight_t): (&[T], &TransposedWeight<T>),
     cols: &mut Vec<T>,
     par: Par,
     scatter: impl Fn(&[T], usize, usize, Par) + Sync,
@@ -173,7 +174,7 @@ fn gemm_t_col2im<T: Scalar>(
                 kdim,
                 nc * hw,
                 inner,
-                Op::t(weight, kdim),
+                weight_t.lhs(weight, kdim, nc * hw),
                 Op::n(&src[n0 * hw..], n * hw),
                 false,
                 ip,
@@ -786,6 +787,93 @@ fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize) {
     }
 }
 
+/// The transpose of a layer's weight matrix, made on first use and kept
+/// until the weight is next borrowed mutably (the layers' `weight_mut` and
+/// `tensors_mut` reset it, and the weight itself is private, so no stale
+/// copy can be read).
+///
+/// Why: the products by `W^T` (the input VJPs of the linear and
+/// convolution layers, and the transposed convolution's forward) ran with
+/// `W` read transposed in place, which faer multiplies markedly slower
+/// than the same matrix stored row-major: measured on an AMD EPYC (Zen 3,
+/// AVX2), one thread, the block-0..2 transposed-convolution products
+/// `4096 x 64 x 256`, `2048 x 128 x 128` and `1024 x 256 x 64` at 72-74
+/// GFLOP/s transposed against 90-96 row-major, the 1x1 VJPs `256 x 256 x
+/// 256` 79 against 94 and `512 x 128 x 256` 78 against 91; in the whole
+/// chunked decoder (`examples/profile_decoder 256 8 1 1 32`, alternated
+/// with the former build) forward 0.858-0.866 against 0.921-0.930 ms per
+/// sample, the VJP unchanged within noise. faer's kernels
+/// sum every element over the depth in the same order whatever the storage
+/// of `lhs`, so the copy changes no bit (`tests/api.rs` checks the decoder's
+/// outputs and VJPs bitwise against per-sample runs, and the fast
+/// reproduction gives the committed per-trial files byte for byte).
+///
+/// Only products of at least [`TRANSPOSED_COPY_MIN_N`] columns use the
+/// copy. A batch-1 pass, whose largest weights meet 4 or 16 columns
+/// (blocks 0 and 1), keeps reading them in place: it is bound by the
+/// bandwidth of the weights, and a second copy of them made it slower
+/// (one thread, `examples/profile_decoder 1 300 1 1 0`: forward 1.68-1.70
+/// against 1.25-1.38 ms with copies for every product).
+#[derive(Clone, Default)]
+pub(crate) struct TransposedWeight<T>(std::sync::OnceLock<Vec<T>>);
+
+/// Fewest columns of a product by `W^T` that uses [`TransposedWeight`]'s
+/// copy (more than the few-column products of batch 1 in blocks 0 and 1).
+const TRANSPOSED_COPY_MIN_N: usize = 17;
+
+impl<T> PartialEq for TransposedWeight<T> {
+    /// A derived copy: layers compare by their weights alone.
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl<T> std::fmt::Debug for TransposedWeight<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let state = if self.0.get().is_some() {
+            "made"
+        } else {
+            "not made"
+        };
+        write!(f, "TransposedWeight({state})")
+    }
+}
+
+impl<T: Scalar> TransposedWeight<T> {
+    /// `W^T` (`cols x rows`, row-major) of `weight` (`rows x cols`,
+    /// row-major, `rows = weight.len() / cols`), made on the first call.
+    fn of(&self, weight: &[T], cols: usize) -> &[T] {
+        self.0.get_or_init(|| {
+            let cols = cols.max(1);
+            let rows = weight.len() / cols;
+            let mut t = vec![T::ZERO; rows * cols];
+            for (r, row) in weight.chunks_exact(cols).enumerate() {
+                for (c, &v) in row.iter().enumerate() {
+                    t[c * rows + r] = v;
+                }
+            }
+            t
+        })
+    }
+
+    /// `W^T` as the `lhs` of a product with `n` columns, for `weight`
+    /// (`rows x cols`, row-major): the copy when the product has more than
+    /// [`TRANSPOSED_COPY_MIN_N`]` - 1` columns, else `weight` read
+    /// transposed in place (the copy is then not made).
+    pub(crate) fn lhs<'a>(&'a self, weight: &'a [T], cols: usize, n: usize) -> Op<'a, T> {
+        if n >= TRANSPOSED_COPY_MIN_N {
+            Op::n(self.of(weight, cols), weight.len() / cols.max(1))
+        } else {
+            Op::t(weight, cols)
+        }
+    }
+
+    /// Forgets the copy (the weight is about to change).
+    fn reset(&mut self) {
+        self.0 = std::sync::OnceLock::new();
+    }
+}
+
 /// Fully connected layer `y = W x + b`, `W: [out, in]` (PyTorch layout).
 /// Batched input is `[in][N]` (feature-major), output `[out][N]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -794,10 +882,11 @@ pub struct Linear<T> {
     pub n_in: usize,
     /// Output features.
     pub n_out: usize,
-    /// `[out][in]` row-major.
-    pub weight: Vec<T>,
+    /// `[out][in]` row-major (see [`Linear::weight`]).
+    weight: Vec<T>,
     /// `[out]`.
     pub bias: Vec<T>,
+    weight_t: TransposedWeight<T>,
 }
 
 impl<T: Scalar> Linear<T> {
@@ -808,7 +897,25 @@ impl<T: Scalar> Linear<T> {
             n_out,
             weight: vec![T::ZERO; n_in * n_out],
             bias: vec![T::ZERO; n_out],
+            weight_t: TransposedWeight::default(),
         }
+    }
+
+    /// The weight `[out][in]`, row-major.
+    pub fn weight(&self) -> &[T] {
+        &self.weight
+    }
+
+    /// The weight, to change.
+    pub fn weight_mut(&mut self) -> &mut Vec<T> {
+        self.weight_t.reset();
+        &mut self.weight
+    }
+
+    /// `(weight, bias)`, to change.
+    pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
+        self.weight_t.reset();
+        [&mut self.weight, &mut self.bias]
     }
 
     /// `y[out][N] = W x[in][N] + b`.
@@ -840,7 +947,7 @@ impl<T: Scalar> Linear<T> {
             self.n_in,
             n,
             self.n_out,
-            Op::t(&self.weight, self.n_in),
+            self.weight_t.lhs(&self.weight, self.n_in, n),
             Op::n(dy, n),
             false,
             par,
@@ -862,7 +969,7 @@ impl<T: Scalar> Linear<T> {
         check_len("linear weight grad", self.weight.len(), grad.weight.len())?;
         check_len("linear bias grad", self.bias.len(), grad.bias.len())?;
         gemm(
-            &mut grad.weight,
+            grad.weight_mut(),
             self.n_in,
             self.n_out,
             self.n_in,
@@ -892,10 +999,11 @@ pub struct Conv2d<T> {
     pub stride: usize,
     /// Zero padding on each side.
     pub pad: usize,
-    /// `[out][in][k][k]` row-major.
-    pub weight: Vec<T>,
+    /// `[out][in][k][k]` row-major (see [`Conv2d::weight`]).
+    weight: Vec<T>,
     /// `[out]`.
     pub bias: Vec<T>,
+    weight_t: TransposedWeight<T>,
 }
 
 impl<T: Scalar> Conv2d<T> {
@@ -909,7 +1017,32 @@ impl<T: Scalar> Conv2d<T> {
             pad,
             weight: vec![T::ZERO; cout * cin * k * k],
             bias: vec![T::ZERO; cout],
+            weight_t: TransposedWeight::default(),
         }
+    }
+
+    /// The weight `[out][in][k][k]`, row-major.
+    pub fn weight(&self) -> &[T] {
+        &self.weight
+    }
+
+    /// The weight, to change.
+    pub fn weight_mut(&mut self) -> &mut Vec<T> {
+        self.weight_t.reset();
+        &mut self.weight
+    }
+
+    /// `(weight, bias)`, to change.
+    pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
+        self.weight_t.reset();
+        [&mut self.weight, &mut self.bias]
+    }
+
+    /// `W^T` (`[in][k][k]` by `[out]`) as the `lhs` of a product with `n`
+    /// columns (see [`TransposedWeight::lhs`]).
+    fn weight_transposed(&self, n: usize) -> Op<'_, T> {
+        self.weight_t
+            .lhs(&self.weight, self.cin * self.k * self.k, n)
     }
 
     /// Output height and width for an `h x w` input.
@@ -1076,7 +1209,7 @@ impl<T: Scalar> Conv2d<T> {
             self.cin,
             len,
             self.cout,
-            Op::t(&self.weight, self.cin),
+            self.weight_transposed(len),
             Op::n(&dy[p0..], p),
             false,
             Par::Seq,
@@ -1219,7 +1352,7 @@ impl<T: Scalar> Conv2d<T> {
                         self.cin,
                         nc * ohw,
                         self.cout,
-                        Op::t(&self.weight, self.cin),
+                        self.weight_transposed(nc * ohw),
                         Op::n(&dy[n0 * ohw..], n * ohw),
                         false,
                         ip,
@@ -1234,7 +1367,7 @@ impl<T: Scalar> Conv2d<T> {
             ohw,
             self.cout,
             ckk,
-            &self.weight,
+            (&self.weight, &self.weight_t),
             cols,
             par,
             // SAFETY: `dx` holds cin * n * hw elements (checked above) and
@@ -1275,7 +1408,7 @@ impl<T: Scalar> Conv2d<T> {
         }
         if self.pointwise() {
             gemm(
-                &mut grad.weight,
+                grad.weight_mut(),
                 self.cin,
                 self.cout,
                 self.cin,
@@ -1294,7 +1427,7 @@ impl<T: Scalar> Conv2d<T> {
                 let cols = &mut cols[..ckk * nc * ohw];
                 im2col(x, &g, n0, nc, cols, par);
                 gemm(
-                    &mut grad.weight,
+                    grad.weight_mut(),
                     ckk,
                     self.cout,
                     ckk,
@@ -1327,10 +1460,11 @@ pub struct ConvTranspose2d<T> {
     pub stride: usize,
     /// Padding.
     pub pad: usize,
-    /// `[in][out][k][k]` row-major.
-    pub weight: Vec<T>,
+    /// `[in][out][k][k]` row-major (see [`ConvTranspose2d::weight`]).
+    weight: Vec<T>,
     /// `[out]`.
     pub bias: Vec<T>,
+    weight_t: TransposedWeight<T>,
 }
 
 /// `dst[y][x] += src[y + dy][x + dx]` where the source is inside the plane.
@@ -1527,11 +1661,12 @@ impl<T: Scalar> Conv2d<T> {
             n0 += nc;
         }
         let (ci, co) = (self.cin, self.cout);
+        let grad_weight = grad.weight_mut();
         for o in 0..co {
             for i in 0..ci {
                 for ky in 0..k {
                     for kx in 0..k {
-                        grad.weight[((o * ci + i) * k + ky) * k + kx] +=
+                        grad_weight[((o * ci + i) * k + ky) * k + kx] +=
                             gacc[i * okk + (o * k + (k - 1 - ky)) * k + (k - 1 - kx)];
                     }
                 }
@@ -1553,7 +1688,25 @@ impl<T: Scalar> ConvTranspose2d<T> {
             pad,
             weight: vec![T::ZERO; cin * cout * k * k],
             bias: vec![T::ZERO; cout],
+            weight_t: TransposedWeight::default(),
         }
+    }
+
+    /// The weight `[in][out][k][k]`, row-major.
+    pub fn weight(&self) -> &[T] {
+        &self.weight
+    }
+
+    /// The weight, to change.
+    pub fn weight_mut(&mut self) -> &mut Vec<T> {
+        self.weight_t.reset();
+        &mut self.weight
+    }
+
+    /// `(weight, bias)`, to change.
+    pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
+        self.weight_t.reset();
+        [&mut self.weight, &mut self.bias]
     }
 
     /// Output size `(h-1)*s - 2p + k` (= `2h` for 4x4/s2/p1).
@@ -1629,7 +1782,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             hw,
             self.cin,
             okk,
-            &self.weight,
+            (&self.weight, &self.weight_t),
             cols,
             par,
             // SAFETY: `y` holds cout * n * ho * wo elements (checked above)
@@ -1876,7 +2029,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
                 par,
             );
             gemm(
-                &mut grad.weight,
+                grad.weight_mut(),
                 okk,
                 self.cin,
                 okk,
@@ -1934,7 +2087,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             let cols = &mut cols[..okk * nc * hw];
             im2col(dy, &g, n0, nc, cols, par);
             gemm(
-                &mut grad.weight,
+                grad.weight_mut(),
                 okk,
                 self.cin,
                 okk,
@@ -1994,6 +2147,16 @@ impl<T: Scalar> LayerNorm<T> {
             gamma: vec![T::ONE; c],
             beta: vec![T::ZERO; c],
         }
+    }
+
+    /// The scale `[c]` (PyTorch's `weight`).
+    pub fn gamma(&self) -> &[T] {
+        &self.gamma
+    }
+
+    /// `(gamma, beta)`, to change.
+    pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
+        [&mut self.gamma, &mut self.beta]
     }
 
     /// Forward over `p` pixels of CNHW data `x [c][p]`: writes `y` and the

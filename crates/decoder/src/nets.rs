@@ -35,20 +35,23 @@ pub struct TensorMut<'a, T> {
 }
 
 macro_rules! tensor_lists {
-    ($($ty:ident => |$s:ident| [$( ($suffix:expr, $shape:expr, $field:ident $(. $sub:ident)*) ),* $(,)?]);* $(;)?) => {
+    ($($ty:ident => |$s:ident| [($wname:expr, $wshape:expr, $w:ident), ($bname:expr, $bshape:expr, $b:ident)]);* $(;)?) => {
         $(
         impl<T: Scalar> $ty<T> {
             /// Appends this layer's tensors (names prefixed by `prefix`).
             pub fn push_tensors<'a>(&'a self, prefix: &str, out: &mut Vec<TensorRef<'a, T>>) {
                 let $s = self;
-                $( out.push(TensorRef { name: format!("{prefix}{}", $suffix), shape: $shape, data: &$s.$field $(.$sub)* }); )*
+                out.push(TensorRef { name: format!("{prefix}{}", $wname), shape: $wshape, data: $s.$w() });
+                out.push(TensorRef { name: format!("{prefix}{}", $bname), shape: $bshape, data: &$s.$b });
             }
-            /// Appends this layer's tensors mutably.
+            /// Appends this layer's tensors mutably (through
+            /// `tensors_mut`, which drops the layer's derived copies).
             pub fn push_tensors_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<TensorMut<'a, T>>) {
-                let shapes: Vec<Vec<usize>> = { let $s = &*self; vec![$($shape),*] };
-                let mut shapes = shapes.into_iter();
-                let $s = self;
-                $( out.push(TensorMut { name: format!("{prefix}{}", $suffix), shape: shapes.next().unwrap_or_default(), data: &mut $s.$field $(.$sub)* }); )*
+                let shapes = { let $s = &*self; [$wshape, $bshape] };
+                let [ws, bs] = shapes;
+                let [w, b] = self.tensors_mut();
+                out.push(TensorMut { name: format!("{prefix}{}", $wname), shape: ws, data: w });
+                out.push(TensorMut { name: format!("{prefix}{}", $bname), shape: bs, data: b });
             }
         }
         )*

@@ -293,7 +293,7 @@ fn check_conv_transpose(rng: &mut Rng, (ci, co, n, h, w): Dims, fused: bool) -> 
                 .zip(b)
                 .all(|(u, v)| (u - v).abs() <= 1e-12 * (1.0 + u.abs()))
         };
-        assert!(close(&dx, &dx2) && close(&gm.weight, &gm2.weight) && close(&gm.bias, &gm2.bias));
+        assert!(close(&dx, &dx2) && close(gm.weight(), gm2.weight()) && close(&gm.bias, &gm2.bias));
     }
     check(&m, &x, rng, &loss, &(dx, Some(gm)))
 }
