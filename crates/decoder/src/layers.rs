@@ -519,19 +519,33 @@ pub(crate) const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (
 /// permutation).
 const PHASE_MIN_WIDTH: usize = 16;
 
-/// `dst[j] = src[j + dx]` (0 where `j + dx` is outside `0..w`), `dx` in
-/// `-1..=1`, through a zero-padded copy so that both copies have the fixed
-/// length `w` (`pad` holds at least `w + 2` elements, `pad[0] = pad[w+1] = 0`).
+/// `dst[y][x] = src[y + dy][x + dx]` over an `h x w` plane, 0 where the
+/// source pixel is outside it (`|dy| < h`, `|dx| < w`): one contiguous copy
+/// of the plane shifted by `dy w + dx` (every pixel whose source is inside
+/// lands right), the uncovered end zeroed, then the column whose source
+/// wrapped around a row end (`x + dx` outside `0..w`) zeroed.
 #[inline(always)]
-fn shifted_copy<T: Copy>(dst: &mut [T], src: &[T], dx: isize, pad: &mut [T]) {
-    let w = dst.len();
-    if dx == 0 {
-        copy_row(dst, src);
-        return;
+fn shifted_plane<T: Scalar>(dst: &mut [T], src: &[T], (h, w): (usize, usize), dy: isize, dx: isize) {
+    let hw = h * w;
+    let (dst, src) = (&mut dst[..hw], &src[..hw]);
+    let off = dy * w as isize + dx;
+    let o = off.unsigned_abs().min(hw);
+    if off >= 0 {
+        dst[..hw - o].copy_from_slice(&src[o..]);
+        dst[hw - o..].fill(T::ZERO);
+    } else {
+        dst[o..].copy_from_slice(&src[..hw - o]);
+        dst[..o].fill(T::ZERO);
     }
-    copy_row(&mut pad[1..w + 1], src);
-    let o = (1 + dx) as usize;
-    copy_row(dst, &pad[o..o + w]);
+    let wrapped = match dx {
+        d if d < 0 => 0..d.unsigned_abs().min(w),
+        d => w - (d as usize).min(w)..w,
+    };
+    if !wrapped.is_empty() {
+        for row in dst.chunks_exact_mut(w) {
+            row[wrapped.clone()].fill(T::ZERO);
+        }
+    }
 }
 
 /// The GEMM operands of the phase-decomposed transposed conv: row
@@ -559,21 +573,10 @@ fn phase_cols<T: Scalar>(
         let dx = TAPS[ph % 2][t % 2].1;
         // SAFETY: task r owns row r of `xs` (16 c rows of m).
         let dst = unsafe { xp.slice(r * m, m) };
-        T::with_scratch(w + 2, |pad| {
-            pad.fill(T::ZERO);
-            for s in 0..nc {
-                let src = &x[(i * nt + n0 + s) * hw..][..hw];
-                for yy in 0..h {
-                    let d = &mut dst[s * hw + yy * w..][..w];
-                    let sy = yy as isize + dy;
-                    if sy < 0 || sy >= h as isize {
-                        d.fill(T::ZERO);
-                    } else {
-                        shifted_copy(d, &src[sy as usize * w..][..w], dx, pad);
-                    }
-                }
-            }
-        });
+        for (s, plane) in dst.chunks_exact_mut(hw).enumerate() {
+            let src = &x[(i * nt + n0 + s) * hw..][..hw];
+            shifted_plane(plane, src, (h, w), dy, dx);
+        }
     });
 }
 
