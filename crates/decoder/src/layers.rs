@@ -525,7 +525,13 @@ const PHASE_MIN_WIDTH: usize = 16;
 /// lands right), the uncovered end zeroed, then the column whose source
 /// wrapped around a row end (`x + dx` outside `0..w`) zeroed.
 #[inline(always)]
-fn shifted_plane<T: Scalar>(dst: &mut [T], src: &[T], (h, w): (usize, usize), dy: isize, dx: isize) {
+fn shifted_plane<T: Scalar>(
+    dst: &mut [T],
+    src: &[T],
+    (h, w): (usize, usize),
+    dy: isize,
+    dx: isize,
+) {
     let hw = h * w;
     let (dst, src) = (&mut dst[..hw], &src[..hw]);
     let off = dy * w as isize + dx;
@@ -2665,70 +2671,41 @@ impl<T: Scalar> LayerNorm<T> {
                     .zip(xbuf.chunks_exact_mut(len))
                     .enumerate()
                 {
-                    normalize_row(
-                        xrow,
-                        &x[ci * p + p0..ci * p + p0 + len],
-                        &mean[p0..p0 + len],
-                        &rstd[p0..p0 + len],
-                    );
-                    let xrow = &*xrow;
-                    for (k, br) in branches.iter().enumerate() {
-                        let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
-                        let d = if produce.is_some() {
+                    let upstream = |k: usize| -> &[T] {
+                        if produce.is_some() {
                             &dyblk[(k * c + ci) * len..][..len]
                         } else {
-                            &br.dy[ci * p + p0..ci * p + p0 + len]
-                        };
+                            &branches[k].dy[ci * p + p0..ci * p + p0 + len]
+                        }
+                    };
+                    let branch = |k: usize| {
+                        let br = &branches[k];
+                        (br.norm.gamma[ci], br.norm.beta[ci], br.relu)
+                    };
+                    let rows = StagedRows {
+                        x: &x[ci * p + p0..ci * p + p0 + len],
+                        mean: &mean[p0..p0 + len],
+                        rstd: &rstd[p0..p0 + len],
+                        xhat: xrow,
+                        g: grow_,
+                        s1,
+                        s2,
+                    };
+                    let first = (upstream(0), branch(0));
+                    let second = (nbr == 2).then(|| (upstream(1), branch(1)));
+                    stage_norm_grad_row(rows, first, second);
+                    let xrow = &*xrow;
+                    for (k, br) in branches.iter().enumerate() {
                         if br.grad.is_some() {
+                            let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
                             let relu = br.relu.then_some((g, bt));
-                            let (sg, sb) = param_partial(d, xrow, relu);
+                            let (sg, sb) = param_partial(upstream(k), xrow, relu);
                             // SAFETY: block b owns entries [2 (b c + ci), +2)
                             // of the partials (2 nb c of them).
                             let slot = unsafe { partial_ptrs[k].slice(2 * (b * c + ci), 2) };
                             slot[0] = sg;
                             slot[1] = sb;
                         }
-                        // ReLU mask `r > 0` recomputed from xhat exactly as
-                        // the forward computed r (no read of r)
-                        match (br.relu, k) {
-                            (true, 0) => {
-                                for ((o, &dv), &xv) in grow_.iter_mut().zip(d).zip(xrow) {
-                                    *o = if xv * g + bt > T::ZERO {
-                                        dv * g
-                                    } else {
-                                        T::ZERO
-                                    };
-                                }
-                            }
-                            (true, _) => {
-                                for ((o, &dv), &xv) in grow_.iter_mut().zip(d).zip(xrow) {
-                                    *o += if xv * g + bt > T::ZERO {
-                                        dv * g
-                                    } else {
-                                        T::ZERO
-                                    };
-                                }
-                            }
-                            (false, 0) => {
-                                for (o, &dv) in grow_.iter_mut().zip(d) {
-                                    *o = dv * g;
-                                }
-                            }
-                            (false, _) => {
-                                for (o, &dv) in grow_.iter_mut().zip(d) {
-                                    *o += dv * g;
-                                }
-                            }
-                        }
-                    }
-                    for (((a, bb), &xv), &gv) in s1
-                        .iter_mut()
-                        .zip(s2.iter_mut())
-                        .zip(xrow.iter())
-                        .zip(grow_.iter())
-                    {
-                        *a += gv;
-                        *bb += gv * xv;
                     }
                 }
                 for (a, bb) in s1.iter_mut().zip(s2.iter_mut()) {
@@ -2875,6 +2852,95 @@ struct LnBranch<'a, T> {
     /// a ReLU followed the norm (its mask is recomputed from xhat)
     relu: bool,
     grad: Option<&'a mut LayerNorm<T>>,
+}
+
+/// One channel's row segments of a blocked layer-norm backward: the input
+/// `x` with the pixels' `mean` and `rstd`, the staged `xhat` and `g`
+/// (written), and the per-pixel sums `s1`, `s2` (added to).
+struct StagedRows<'a, T> {
+    x: &'a [T],
+    mean: &'a [T],
+    rstd: &'a [T],
+    xhat: &'a mut [T],
+    g: &'a mut [T],
+    s1: &'a mut [T],
+    s2: &'a mut [T],
+}
+
+/// Upstream row and `(gamma, beta, relu)` of one branch.
+type BranchRow<'a, T> = (&'a [T], (T, T, bool));
+
+/// Stages one channel of [`LayerNorm::backward_core`] in one pass over its
+/// pixels: `xhat = (x - mean) rstd`, `g = sum over branches of gamma dy`
+/// (`dy` masked where a ReLU followed the norm and `xhat gamma + beta` is
+/// not positive, the forward's `r > 0` recomputed), `s1 += g`, `s2 += g
+/// xhat`: per element the operations, and their order, of the separate
+/// passes it replaced (same bits), reading and writing each row once.
+#[inline(always)]
+fn stage_norm_grad_row<T: Scalar>(
+    rows: StagedRows<'_, T>,
+    first: BranchRow<'_, T>,
+    second: Option<BranchRow<'_, T>>,
+) {
+    let other = second.unwrap_or(first);
+    match (first.1 .2, second.map(|s| s.1 .2)) {
+        (false, None) => stage_row::<T, false, false, false>(rows, first, other),
+        (true, None) => stage_row::<T, true, false, false>(rows, first, other),
+        (false, Some(false)) => stage_row::<T, false, true, false>(rows, first, other),
+        (false, Some(true)) => stage_row::<T, false, true, true>(rows, first, other),
+        (true, Some(false)) => stage_row::<T, true, true, false>(rows, first, other),
+        (true, Some(true)) => stage_row::<T, true, true, true>(rows, first, other),
+    }
+}
+
+/// [`stage_norm_grad_row`] for one combination of ReLUs (`R0`, `R1`) and
+/// branch count (`TWO`); `second` is ignored unless `TWO`.
+#[inline(always)]
+fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
+    rows: StagedRows<'_, T>,
+    (d0, (g0, b0, _)): BranchRow<'_, T>,
+    (d1, (g1, b1, _)): BranchRow<'_, T>,
+) {
+    let StagedRows {
+        x,
+        mean,
+        rstd,
+        xhat,
+        g,
+        s1,
+        s2,
+    } = rows;
+    let len = xhat.len();
+    let (x, mean, rstd, g, s1, s2, d0) = (
+        &x[..len],
+        &mean[..len],
+        &rstd[..len],
+        &mut g[..len],
+        &mut s1[..len],
+        &mut s2[..len],
+        &d0[..len],
+    );
+    let d1 = if TWO { &d1[..len] } else { d0 };
+    for j in 0..len {
+        // `normalize_row`'s expression (the forward's xhat, bit for bit)
+        let xv = (x[j] - mean[j]) * rstd[j];
+        xhat[j] = xv;
+        let mut gv = if !R0 || xv * g0 + b0 > T::ZERO {
+            d0[j] * g0
+        } else {
+            T::ZERO
+        };
+        if TWO {
+            gv += if !R1 || xv * g1 + b1 > T::ZERO {
+                d1[j] * g1
+            } else {
+                T::ZERO
+            };
+        }
+        g[j] = gv;
+        s1[j] += gv;
+        s2[j] += gv * xv;
+    }
 }
 
 /// `(sum dy' xhat, sum dy')` over one staged row segment, with `dy'` =
