@@ -805,7 +805,8 @@ fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize) {
 /// convolution layers, and the transposed convolution's forward) ran with
 /// `W` read transposed in place, which faer multiplies markedly slower
 /// than the same matrix stored row-major: measured on an AMD EPYC (Zen 3,
-/// AVX2), one thread, the block-0..2 transposed-convolution products
+/// AVX2), one thread (`examples/gemm_orientation`), the block-0..2
+/// transposed-convolution products
 /// `4096 x 64 x 256`, `2048 x 128 x 128` and `1024 x 256 x 64` at 72-74
 /// GFLOP/s transposed against 90-96 row-major, the 1x1 VJPs `256 x 256 x
 /// 256` 79 against 94 and `512 x 128 x 256` 78 against 91; in the whole
@@ -813,9 +814,10 @@ fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize) {
 /// with the former build) forward 0.858-0.866 against 0.921-0.930 ms per
 /// sample, the VJP unchanged within noise. faer's kernels
 /// sum every element over the depth in the same order whatever the storage
-/// of `lhs`, so the copy changes no bit (`tests/api.rs` checks the decoder's
-/// outputs and VJPs bitwise against per-sample runs, and the fast
-/// reproduction gives the committed per-trial files byte for byte).
+/// of `lhs`, so the copy changes no bit (the unit test
+/// `transposed_copy_has_the_bits_of_the_in_place_read`; the fast
+/// reproduction gives the per-trial files of the former build byte for
+/// byte).
 ///
 /// Only products of at least [`TRANSPOSED_COPY_MIN_N`] columns use the
 /// copy. A batch-1 pass, whose largest weights meet 4 or 16 columns
@@ -3113,6 +3115,43 @@ pub fn cnhw_to_nchw<T: Copy>(src: &[T], n: usize, c: usize, hw: usize, dst: &mut
 mod tests {
     use super::*;
     use crate::rng::Rng;
+
+    /// [`TransposedWeight`] rests on faer summing every element over the
+    /// depth in the same order whatever the storage of `lhs`: the product
+    /// with the row-major copy must have the bits of the product with the
+    /// weight read transposed in place, for the decoder's shapes (wide,
+    /// few-column, deep) and odd ones, on one thread and on two.
+    #[test]
+    fn transposed_copy_has_the_bits_of_the_in_place_read() {
+        let mut rng = Rng::new(9);
+        let shapes = [
+            (4096usize, 64usize, 256usize),
+            (2048, 128, 128),
+            (1024, 256, 64),
+            (32, 2048, 32),
+            (512, 128, 256),
+            (64, 32, 2048),
+            (4096, 4, 256),
+            (2048, 16, 128),
+            (48, 17, 4096),
+            (300, 7, 999),
+            (27, 33, 5),
+        ];
+        for (m, n, k) in shapes {
+            // the stored weight is `k x m` (as a transposed conv's `[in][out k k]`)
+            let w: Vec<f32> = (0..k * m).map(|_| rng.normal() as f32).collect();
+            let x: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+            let copy = TransposedWeight::default();
+            for par in [Par::Seq, Par::rayon(2)] {
+                let (mut a, mut b) = (vec![0f32; m * n], vec![0f32; m * n]);
+                gemm(&mut a, n, m, n, k, Op::t(&w, m), Op::n(&x, n), false, par);
+                let lhs = Op::n(copy.of(&w, m), k);
+                gemm(&mut b, n, m, n, k, lhs, Op::n(&x, n), false, par);
+                let differing = a.iter().zip(&b).filter(|(p, q)| p.to_bits() != q.to_bits());
+                assert_eq!(differing.count(), 0, "{m} x {n} x {k}, {par:?}");
+            }
+        }
+    }
 
     /// The definition: `y[o][s][2iy - 1 + ky][2ix - 1 + kx] += W[i][o][ky][kx] x[i][s][iy][ix]`.
     fn conv_transpose_naive(
