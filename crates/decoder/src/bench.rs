@@ -172,6 +172,31 @@
 //! ms by im2col, forward 5.04-5.68 against 5.60-5.75 ms, nothing
 //! measurable in the whole decoder.
 //!
+//! Session 15, same machine. `perf record` of the chunked batch-256
+//! decoder on one thread had faer's micro-kernels at 64% of the time and a
+//! per-product log had the GEMMs at 74 GFLOP/s on average against 80-83
+//! for one thread's 2048^3; the slowest large products were those by a
+//! weight read transposed (`Op::t`): the small blocks' transposed-conv
+//! forward (`4096 x 64 x 256`, `2048 x 128 x 128`, `1024 x 256 x 64`,
+//! 26% of the GEMM time, 66-69 GFLOP/s there) and the 1x1 VJPs. With a
+//! row-major copy of those weights ([`crate::layers`]' `TransposedWeight`,
+//! for products of more than 16 columns, so batch 1 keeps its footprint)
+//! the forward went from 0.92-0.93 to 0.86-0.87 ms per sample
+//! (`examples/profile_decoder 256 8 1 1 32`, alternated); building the
+//! last block's phase planes by one contiguous copy each (`shifted_plane`)
+//! took it to 0.82-0.85, and staging each channel of the norm backward in
+//! one pass took the VJP from 0.96-0.99 to 0.93-0.97, and reading the
+//! transposed-conv VJP's im2col rows of widths 2-8 straight from the source
+//! rows (no staged halves, whose scalar stores the copies waited for) took
+//! that kernel from 4.3 to 3.2% of the samples. Batch 1 on two
+//! threads: whole-process A/B against the session-14 build, 16 pairs,
+//! wall 1.005 (0.89-1.08). Tried and dropped: chunk sizes rounded so that
+//! the pixel count fills the 24-row micro-kernel tiles (A/B 1.001), norm
+//! blocks of 4096-32768 values instead of 65536 (none faster), the
+//! stride-2 im2col of the 16-pixel rows through phase planes (no faster),
+//! and running the forward and VJP of a chunk back to back (no faster at
+//! 16-32 samples: the norms are bound by the caches, not by DRAM).
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops

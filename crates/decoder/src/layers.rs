@@ -334,7 +334,8 @@ fn s2_tap(kx: usize, p: usize) -> (usize, usize) {
 const S2_MAX_K: usize = 8;
 
 /// The rows `(ci, ky, kx = 0..k)` of [`im2col_s2`] for a fixed output
-/// width `WO` (straight-line copies from stack half-rows, tap offsets
+/// width `WO` (straight-line copies: for the 4x4 / pad 1 kernel straight
+/// from the source row, else from stack half-rows with the tap offsets
 /// computed once). Returns `false` (doing nothing) for `WO > 8` or
 /// kernels over `S2_MAX_K`.
 #[inline(always)]
@@ -371,6 +372,29 @@ fn im2col_s2_fixed<T: Scalar, const WO: usize>(
                 continue;
             }
             let srow = &src[iy as usize * g.w..][..2 * WO];
+            if k == 4 && g.p == 1 {
+                // The 4x4/s2/p1 transposed conv's VJP: the four rows read
+                // source columns 2j - 1, 2j, 2j + 1 and 2j + 2, straight
+                // from the source row (staging it in `halves` made every
+                // copy wait for the scalar stores it overlaps).
+                let (r0, rest) = rows[off..].split_at_mut(row_len);
+                let (r1, rest) = rest.split_at_mut(row_len);
+                let (r2, r3) = rest.split_at_mut(row_len);
+                let (r0, r1, r2, r3) = (&mut r0[..WO], &mut r1[..WO], &mut r2[..WO], &mut r3[..WO]);
+                r0[0] = T::ZERO;
+                for j in 1..WO {
+                    r0[j] = srow[2 * j - 1];
+                }
+                for j in 0..WO {
+                    r1[j] = srow[2 * j];
+                    r2[j] = srow[2 * j + 1];
+                }
+                for j in 0..WO - 1 {
+                    r3[j] = srow[2 * j + 2];
+                }
+                r3[WO - 1] = T::ZERO;
+                continue;
+            }
             for j in 0..WO {
                 halves[0][S2_PAD + j] = srow[2 * j];
                 halves[1][S2_PAD + j] = srow[2 * j + 1];
