@@ -909,6 +909,35 @@ impl<T: Scalar> TransposedWeight<T> {
     }
 }
 
+/// The weight accessors of a layer whose weight has a [`TransposedWeight`]
+/// copy: every mutable borrow drops the copy.
+macro_rules! weight_accessors {
+    ($ty:ident, $layout:literal) => {
+        impl<T: Scalar> $ty<T> {
+            #[doc = concat!("The weight `", $layout, "`, row-major.")]
+            pub fn weight(&self) -> &[T] {
+                &self.weight
+            }
+
+            /// The weight, to change (drops the transposed copy).
+            pub fn weight_mut(&mut self) -> &mut Vec<T> {
+                self.weight_t.reset();
+                &mut self.weight
+            }
+
+            /// `(weight, bias)`, to change (drops the transposed copy).
+            pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
+                self.weight_t.reset();
+                [&mut self.weight, &mut self.bias]
+            }
+        }
+    };
+}
+
+weight_accessors!(Linear, "[out][in]");
+weight_accessors!(Conv2d, "[out][in][k][k]");
+weight_accessors!(ConvTranspose2d, "[in][out][k][k]");
+
 /// Fully connected layer `y = W x + b`, `W: [out, in]` (PyTorch layout).
 /// Batched input is `[in][N]` (feature-major), output `[out][N]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -934,23 +963,6 @@ impl<T: Scalar> Linear<T> {
             bias: vec![T::ZERO; n_out],
             weight_t: TransposedWeight::default(),
         }
-    }
-
-    /// The weight `[out][in]`, row-major.
-    pub fn weight(&self) -> &[T] {
-        &self.weight
-    }
-
-    /// The weight, to change.
-    pub fn weight_mut(&mut self) -> &mut Vec<T> {
-        self.weight_t.reset();
-        &mut self.weight
-    }
-
-    /// `(weight, bias)`, to change.
-    pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
-        self.weight_t.reset();
-        [&mut self.weight, &mut self.bias]
     }
 
     /// `y[out][N] = W x[in][N] + b`.
@@ -1054,23 +1066,6 @@ impl<T: Scalar> Conv2d<T> {
             bias: vec![T::ZERO; cout],
             weight_t: TransposedWeight::default(),
         }
-    }
-
-    /// The weight `[out][in][k][k]`, row-major.
-    pub fn weight(&self) -> &[T] {
-        &self.weight
-    }
-
-    /// The weight, to change.
-    pub fn weight_mut(&mut self) -> &mut Vec<T> {
-        self.weight_t.reset();
-        &mut self.weight
-    }
-
-    /// `(weight, bias)`, to change.
-    pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
-        self.weight_t.reset();
-        [&mut self.weight, &mut self.bias]
     }
 
     /// `W^T` (`[in][k][k]` by `[out]`) as the `lhs` of a product with `n`
@@ -1725,23 +1720,6 @@ impl<T: Scalar> ConvTranspose2d<T> {
             bias: vec![T::ZERO; cout],
             weight_t: TransposedWeight::default(),
         }
-    }
-
-    /// The weight `[in][out][k][k]`, row-major.
-    pub fn weight(&self) -> &[T] {
-        &self.weight
-    }
-
-    /// The weight, to change.
-    pub fn weight_mut(&mut self) -> &mut Vec<T> {
-        self.weight_t.reset();
-        &mut self.weight
-    }
-
-    /// `(weight, bias)`, to change.
-    pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
-        self.weight_t.reset();
-        [&mut self.weight, &mut self.bias]
     }
 
     /// Output size `(h-1)*s - 2p + k` (= `2h` for 4x4/s2/p1).
