@@ -190,7 +190,14 @@
 //! rows (no staged halves, whose scalar stores the copies waited for) took
 //! that kernel from 4.3 to 3.2% of the samples. Batch 1 on two
 //! threads: whole-process A/B against the session-14 build, 16 pairs,
-//! wall 1.005 (0.89-1.08). Tried and dropped: chunk sizes rounded so that
+//! wall 1.005 (0.89-1.08). Final binary, on a machine that was noisy by
+//! then (faer's 2048^3 GEMM 110-174 GFLOP/s between runs): `cargo xtask
+//! bench`, 10 runs, the paper decoder at batch 512 at 75-110 GFLOP/s,
+//! against a GEMM run just before each step 62, 65, 70, 70, 71, 65, 63,
+//! 60, 62, 61% (session 14: 58-68, four runs below 60); `cargo xtask bench
+//! decoder`, 7 runs, chunked batch 256 at 60 (59.6), 63, 66, 60, 68, 65 and
+//! 70% of GEMM, batch 1 at 1.73-2.72 ms (3.43 in a noisy spell), training
+//! 243-292 images/s. Tried and dropped: chunk sizes rounded so that
 //! the pixel count fills the 24-row micro-kernel tiles (A/B 1.001), norm
 //! blocks of 4096-32768 values instead of 65536 (none faster), the
 //! stride-2 im2col of the 16-pixel rows through phase planes (no faster),
