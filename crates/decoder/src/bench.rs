@@ -195,7 +195,7 @@
 //! bench`, 10 runs, the paper decoder at batch 512 at 75-110 GFLOP/s,
 //! against a GEMM run just before each step 62, 65, 70, 70, 71, 65, 63,
 //! 60, 62, 61%, then in a noisier spell (decoder 76-94 GFLOP/s, GEMM
-//! 114-169) 59.5, 58.9, 58.0 and 57.8% (session 14: 58-68, four runs below
+//! 114-169) 59.5, 58.9, 58.0 and 57.8% (session 14: 58-68, three runs below
 //! 60): the decoder, with far more memory traffic per FLOP than the GEMM,
 //! loses more to the other tenants' load; `cargo xtask bench
 //! decoder`, 7 runs, chunked batch 256 at 60 (59.6), 63, 66, 60, 68, 65 and

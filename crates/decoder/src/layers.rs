@@ -376,7 +376,13 @@ fn im2col_s2_fixed<T: Scalar, const WO: usize>(
                 // The 4x4/s2/p1 transposed conv's VJP: the four rows read
                 // source columns 2j - 1, 2j, 2j + 1 and 2j + 2, straight
                 // from the source row (staging it in `halves` made every
-                // copy wait for the scalar stores it overlaps).
+                // copy wait for the scalar stores it overlaps). The offsets
+                // must be constants: the same direct read for any kernel,
+                // with each tap's range and offset computed at run time,
+                // took 8.7% of a chunked batch-256 profile against 3.4%
+                // for this case (`perf record ... profile_decoder 256 12 1
+                // 1 32`), so the other kernels (the encoder's) keep the
+                // halves.
                 let (r0, rest) = rows[off..].split_at_mut(row_len);
                 let (r1, rest) = rest.split_at_mut(row_len);
                 let (r2, r3) = rest.split_at_mut(row_len);
@@ -2682,9 +2688,11 @@ impl<T: Scalar> LayerNorm<T> {
                             &branches[k].dy[ci * p + p0..ci * p + p0 + len]
                         }
                     };
-                    let branch = |k: usize| {
-                        let br = &branches[k];
-                        (br.norm.gamma[ci], br.norm.beta[ci], br.relu)
+                    let branch = |k: usize| BranchRow {
+                        dy: upstream(k),
+                        gamma: branches[k].norm.gamma[ci],
+                        beta: branches[k].norm.beta[ci],
+                        relu: branches[k].relu,
                     };
                     let rows = StagedRows {
                         x: &x[ci * p + p0..ci * p + p0 + len],
@@ -2695,9 +2703,7 @@ impl<T: Scalar> LayerNorm<T> {
                         s1,
                         s2,
                     };
-                    let first = (upstream(0), branch(0));
-                    let second = (nbr == 2).then(|| (upstream(1), branch(1)));
-                    stage_norm_grad_row(rows, first, second);
+                    stage_norm_grad_row(rows, branch(0), (nbr == 2).then(|| branch(1)));
                     let xrow = &*xrow;
                     for (k, br) in branches.iter().enumerate() {
                         if br.grad.is_some() {
@@ -2871,8 +2877,16 @@ struct StagedRows<'a, T> {
     s2: &'a mut [T],
 }
 
-/// Upstream row and `(gamma, beta, relu)` of one branch.
-type BranchRow<'a, T> = (&'a [T], (T, T, bool));
+/// One branch of a channel's row in [`stage_norm_grad_row`]: its upstream
+/// row, its norm's `gamma` and `beta` for the channel, and whether a ReLU
+/// followed the norm.
+#[derive(Clone, Copy)]
+struct BranchRow<'a, T> {
+    dy: &'a [T],
+    gamma: T,
+    beta: T,
+    relu: bool,
+}
 
 /// Stages one channel of [`LayerNorm::backward_core`] in one pass over its
 /// pixels: `xhat = (x - mean) rstd`, `g = sum over branches of gamma dy`
@@ -2887,7 +2901,7 @@ fn stage_norm_grad_row<T: Scalar>(
     second: Option<BranchRow<'_, T>>,
 ) {
     let other = second.unwrap_or(first);
-    match (first.1 .2, second.map(|s| s.1 .2)) {
+    match (first.relu, second.map(|s| s.relu)) {
         (false, None) => stage_row::<T, false, false, false>(rows, first, other),
         (true, None) => stage_row::<T, true, false, false>(rows, first, other),
         (false, Some(false)) => stage_row::<T, false, true, false>(rows, first, other),
@@ -2898,13 +2912,16 @@ fn stage_norm_grad_row<T: Scalar>(
 }
 
 /// [`stage_norm_grad_row`] for one combination of ReLUs (`R0`, `R1`) and
-/// branch count (`TWO`); `second` is ignored unless `TWO`.
+/// branch count (`TWO`), which stand for the branches' `relu` flags and
+/// the presence of `second` (ignored unless `TWO`).
 #[inline(always)]
 fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
     rows: StagedRows<'_, T>,
-    (d0, (g0, b0, _)): BranchRow<'_, T>,
-    (d1, (g1, b1, _)): BranchRow<'_, T>,
+    first: BranchRow<'_, T>,
+    second: BranchRow<'_, T>,
 ) {
+    let (d0, g0, b0) = (first.dy, first.gamma, first.beta);
+    let (d1, g1, b1) = (second.dy, second.gamma, second.beta);
     let StagedRows {
         x,
         mean,
