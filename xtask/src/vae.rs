@@ -79,7 +79,7 @@ const TRAIN_SPEC: Spec = &[
     (
         "recipe",
         true,
-        "project (default: made the shipped paper-width model), conditional, reference (MODEL.md section 7) or encoder-finetune (with --init-from: the decoder held fixed); see docs/training.md",
+        "project (default: made the shipped paper-width model), conditional, reference (MODEL.md section 7) finetune (with --init-from: continue both networks, no blur or KL warm-up) or encoder-finetune (the same with the decoder held fixed); see docs/training.md",
     ),
     (
         "init-from",
@@ -131,17 +131,27 @@ pub fn project_recipe(latent: usize, total_steps: u64) -> TrainConfig {
 /// (four times the KL weight pulling `(z0, z1)` to the labels), and a short
 /// warm-up to 3e-4 followed by a linear decay to 2% of it at the last step.
 pub fn encoder_finetune_recipe(latent: usize, total_steps: u64) -> TrainConfig {
-    let mut c = project_recipe(latent, total_steps);
+    let mut c = finetune_recipe(latent, total_steps);
     c.freeze_decoder = true;
+    for s in c.prior_std.iter_mut().take(2) {
+        *s = 0.025;
+    }
+    c
+}
+
+/// Continuing a trained model, encoder and decoder, on new data (e.g. other
+/// sampler settings): the project recipe's loss without blur or KL warm-up
+/// (both are for a network that starts from random weights, and they set a
+/// trained one back), and a short warm-up to 3e-4 followed by a linear
+/// decay to 2% of it at the last step.
+pub fn finetune_recipe(latent: usize, total_steps: u64) -> TrainConfig {
+    let mut c = project_recipe(latent, total_steps);
     c.blur_sigma_px = 0.0;
     c.kl_warmup_steps = 0;
     c.lr = 3e-4;
     c.warmup_steps = 200.min((total_steps / 10).max(1));
     c.lr_decay_end_step = total_steps;
     c.lr_final_factor = 0.02;
-    for s in c.prior_std.iter_mut().take(2) {
-        *s = 0.025;
-    }
     c
 }
 
@@ -270,14 +280,15 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         "project" => project_recipe(arch.latent, total_steps),
         "reference" => TrainConfig::reference(arch.latent),
         "encoder-finetune" => encoder_finetune_recipe(arch.latent, total_steps),
+        "finetune" => finetune_recipe(arch.latent, total_steps),
         other => {
             return Err(format!(
-                "unknown recipe '{other}' (expected project, conditional, reference or encoder-finetune)"
+                "unknown recipe '{other}' (expected project, conditional, reference, finetune or encoder-finetune)"
             ))
         }
     };
-    if recipe == "encoder-finetune" && base.is_none() {
-        return Err("--recipe encoder-finetune needs --init-from <trained weights>".into());
+    if matches!(recipe, "encoder-finetune" | "finetune") && base.is_none() {
+        return Err(format!("--recipe {recipe} needs --init-from <trained weights>"));
     }
     config.batch_size = batch;
     config.seed = seed;
@@ -1043,6 +1054,32 @@ mod tests {
         }
         let other = architecture("sixteenth").unwrap_err();
         assert!(other.contains("paper, quarter or eighth"), "{other}");
+    }
+
+    #[test]
+    fn fine_tuning_recipes_drop_the_from_scratch_devices_and_differ_only_in_the_frozen_decoder() {
+        // Blur and KL warm-up exist for random weights; a fine-tune that kept
+        // them would first undo what the model it starts from has learned.
+        let steps = 469;
+        let base = project_recipe(8, steps);
+        assert!(base.blur_sigma_px > 0.0 && base.blur_anneal_steps > 0);
+        assert!(base.kl_warmup_steps > 0);
+        let both = finetune_recipe(8, steps);
+        assert_eq!(both.blur_sigma_px, 0.0);
+        assert_eq!(both.kl_warmup_steps, 0);
+        assert!(!both.freeze_decoder);
+        assert_eq!(both.lr_decay_end_step, steps);
+        assert!(both.lr < base.lr);
+        assert_eq!(both.prior_std, base.prior_std);
+        assert_eq!(both.recon_var, base.recon_var);
+        let encoder = encoder_finetune_recipe(8, steps);
+        assert!(encoder.freeze_decoder);
+        assert_eq!(encoder.prior_std[..2], [0.025, 0.025]);
+        assert_eq!(encoder.prior_std[2..], both.prior_std[2..]);
+        let mut encoder_unfrozen = encoder.clone();
+        encoder_unfrozen.freeze_decoder = false;
+        encoder_unfrozen.prior_std = both.prior_std.clone();
+        assert_eq!(encoder_unfrozen, both);
     }
 
     #[test]
