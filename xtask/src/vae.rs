@@ -288,7 +288,9 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         }
     };
     if matches!(recipe, "encoder-finetune" | "finetune") && base.is_none() {
-        return Err(format!("--recipe {recipe} needs --init-from <trained weights>"));
+        return Err(format!(
+            "--recipe {recipe} needs --init-from <trained weights>"
+        ));
     }
     config.batch_size = batch;
     config.seed = seed;
