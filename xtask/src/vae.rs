@@ -519,10 +519,15 @@ pub struct Evaluation {
     /// `presence_accuracy` on the training distribution (faint spheres
     /// near opacity 1/2 have labels near 0, so their sign is ambiguous).
     pub training_distribution_presence_accuracy: f64,
-    /// Median distance between (u, v) and the red centroid of decode(u, v, +1, 0...), px.
-    pub decoder_median_px: f64,
-    /// Largest of the same (infinite when a decoded image has no red).
-    pub decoder_max_px: f64,
+    /// Median distance between (u, v) and the red centroid of decode(u, v,
+    /// +1, 0...), px, over the grid points whose decode shows red (`None`,
+    /// `null` in JSON, when none does).
+    pub decoder_median_px: Option<f64>,
+    /// Largest of the same.
+    pub decoder_max_px: Option<f64>,
+    /// Grid points (of [`DECODER_GRID_POINTS`]) whose decode shows no red at
+    /// all: a decoder that ignores its position latents, or draws no sphere.
+    pub decoder_unplaced: usize,
     /// Every value of decode(u, v, -1, 0...) within 0.05 of 0.8, over the grid.
     pub absent_is_empty: bool,
     /// Red mass at fixed (u, v) non-decreasing as z2 goes from -1 to 1.
@@ -663,14 +668,19 @@ pub fn position_pull(vae: &Vae<f32>, n: usize, par: Par) -> Result<Vec<PresenceP
     Ok(rows)
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
+/// The `q` quantile of finite sorted values, interpolated; `None` when there
+/// are none.
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
     if sorted.is_empty() {
-        return f64::NAN;
+        return None;
     }
     let pos = q * (sorted.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+    Some(sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64))
 }
+
+/// Points of `eval-vae`'s decoder probe grid (19 x 19 over [-0.9, 0.9]^2).
+pub const DECODER_GRID_POINTS: usize = 19 * 19;
 
 fn red_mass(img: &[f32]) -> f64 {
     let n = img.len() / 3;
@@ -738,6 +748,12 @@ fn encoder_figures(
         }
     }
     errors.sort_by(f64::total_cmp);
+    let (Some(median_px), Some(p95_px)) = (percentile(&errors, 0.5), percentile(&errors, 0.95))
+    else {
+        return Err(format!(
+            "none of the {n} renders shows a sphere, so the encoder's position error is undefined: evaluate more images (--images)"
+        ));
+    };
     let recon_mse = recon
         .iter()
         .zip(images)
@@ -745,8 +761,8 @@ fn encoder_figures(
         .sum::<f64>()
         / recon.len() as f64;
     Ok(EncoderFigures {
-        median_px: percentile(&errors, 0.5),
-        p95_px: percentile(&errors, 0.95),
+        median_px,
+        p95_px,
         presence_accuracy: correct as f64 / n.max(1) as f64,
         recon_mse,
     })
@@ -773,6 +789,7 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
     let grid: Vec<[f32; 2]> = (0..19)
         .flat_map(|i| (0..19).map(move |j| [-0.9 + 0.1 * i as f32, -0.9 + 0.1 * j as f32]))
         .collect();
+    debug_assert_eq!(grid.len(), DECODER_GRID_POINTS);
     let decode = |z: &[f32], dws: &mut DecoderWorkspace<f32>| -> Result<Vec<f32>, String> {
         let k = z.len() / l;
         let mut out = vec![0.0f32; k * IMAGE_LEN];
@@ -795,15 +812,16 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
     let mut dec_err: Vec<f64> = grid
         .iter()
         .enumerate()
-        .map(|(k, &[u, v])| {
+        .filter_map(|(k, &[u, v])| {
             let img: Vec<f64> = present[k * IMAGE_LEN..(k + 1) * IMAGE_LEN]
                 .iter()
                 .map(|&x| x as f64)
                 .collect();
-            locator.locate(&img).map_or(f64::INFINITY, |[cu, cv]| {
-                16.0 * (cu - u as f64).hypot(cv - v as f64)
-            })
+            locator
+                .locate(&img)
+                .map(|[cu, cv]| 16.0 * (cu - u as f64).hypot(cv - v as f64))
         })
+        .filter(|d| d.is_finite())
         .collect();
     dec_err.sort_by(f64::total_cmp);
     let absent = decode(&probe(-1.0), &mut dws)?;
@@ -819,7 +837,7 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
     let absent_median_deviation = {
         let mut d = absent_dev.clone();
         d.sort_by(f64::total_cmp);
-        percentile(&d, 0.5)
+        percentile(&d, 0.5).unwrap_or(absent_max_deviation) // the grid is never empty
     };
     let worst = absent_dev
         .iter()
@@ -850,7 +868,8 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
         training_distribution_p95_px: training.p95_px,
         training_distribution_presence_accuracy: training.presence_accuracy,
         decoder_median_px: percentile(&dec_err, 0.5),
-        decoder_max_px: dec_err.last().copied().unwrap_or(f64::NAN),
+        decoder_max_px: dec_err.last().copied(),
+        decoder_unplaced: grid.len() - dec_err.len(),
         absent_is_empty: absent_max_deviation <= 0.05,
         presence_monotone: monotone,
         absent_max_deviation,
@@ -859,6 +878,23 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
         images: n,
         position_pull: position_pull(vae, (n / 10).max(8), par)?,
     })
+}
+
+/// The placement line of `eval-vae`'s text output.
+fn placement_line(e: &Evaluation) -> String {
+    match (e.decoder_median_px, e.decoder_max_px) {
+        (Some(median), Some(max)) if e.decoder_unplaced == 0 => {
+            format!("decoder placement: median {median:.3} px, max {max:.3} px")
+        }
+        (Some(median), Some(max)) => format!(
+            "decoder placement: median {median:.3} px, max {max:.3} px over the {} grid points whose decode shows red; no red at {} of {DECODER_GRID_POINTS}",
+            DECODER_GRID_POINTS - e.decoder_unplaced,
+            e.decoder_unplaced
+        ),
+        _ => format!(
+            "decoder placement: undefined, no red in the decode at any of the {DECODER_GRID_POINTS} grid points (z2 = +1)"
+        ),
+    }
 }
 
 const EVAL_SPEC: Spec = &[
@@ -990,10 +1026,7 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
             e.training_distribution_presence_accuracy
         );
         println!("reconstruction MSE: {:.5}", e.recon_mse);
-        println!(
-            "decoder placement: median {:.3} px, max {:.3} px",
-            e.decoder_median_px, e.decoder_max_px
-        );
+        println!("{}", placement_line(&e));
         println!(
             "absent is empty: {} (max deviation {:.4} at ({:.1}, {:.1}); median over the grid {:.4})",
             e.absent_is_empty,
@@ -1056,6 +1089,34 @@ mod tests {
         }
         let other = architecture("sixteenth").unwrap_err();
         assert!(other.contains("paper, quarter or eighth"), "{other}");
+    }
+
+    #[test]
+    fn a_decoder_that_draws_no_sphere_gets_an_undefined_placement_not_a_nan() {
+        // All-zero weights decode every latent to the same black image: no
+        // red anywhere, so there is no centroid to measure. The figures must
+        // say so (None / null and a count), never print NaN or infinity.
+        let arch = Architecture::new(vec![2, 4, 4, 4, 4], 8, 8).unwrap();
+        let vae = Vae::<f32>::zeros(&arch).unwrap();
+        let e = evaluate(&vae, 24, EVAL_SEED).unwrap();
+        assert_eq!(e.decoder_unplaced, DECODER_GRID_POINTS);
+        assert_eq!((e.decoder_median_px, e.decoder_max_px), (None, None));
+        let line = placement_line(&e);
+        assert!(line.contains("undefined"), "{line}");
+        let json = serde_json::to_string(&e).unwrap();
+        assert!(json.contains("\"decoder_median_px\":null"), "{json}");
+        for figure in [e.median_px, e.p95_px, e.recon_mse, e.absent_max_deviation] {
+            assert!(figure.is_finite(), "{json}");
+        }
+        // A decoder that places some spheres reports over those, with the count.
+        let mut partly = e.clone();
+        (partly.decoder_median_px, partly.decoder_max_px) = (Some(0.5), Some(1.5));
+        partly.decoder_unplaced = 10;
+        let line = placement_line(&partly);
+        assert!(
+            line.contains("351 grid points") && line.contains("10 of 361"),
+            "{line}"
+        );
     }
 
     #[test]
