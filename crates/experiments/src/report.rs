@@ -309,6 +309,17 @@ fn fmt(v: f64) -> String {
     }
 }
 
+/// A summary CSV field: the value with `digits` decimals, or empty where it
+/// is undefined (e.g. the mean RT of a condition without a detected trial),
+/// which CSV readers take as missing.
+fn csv_number(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        String::new()
+    }
+}
+
 fn tables(config: &ExperimentConfig, a: &Analysis) -> String {
     let mut s = String::new();
     let _ = writeln!(
@@ -400,8 +411,10 @@ pub fn write_outputs(
         for (k, c) in row {
             let _ = writeln!(
                 s,
-                "{ctoa},{k},{:.3},{:.4},{}",
-                c.mean_rt, c.miss_rate, c.trials
+                "{ctoa},{k},{},{},{}",
+                csv_number(c.mean_rt, 3),
+                csv_number(c.miss_rate, 4),
+                c.trials
             );
         }
     }
@@ -410,8 +423,9 @@ pub fn write_outputs(
     for k in ["bottom_up", "top_down"] {
         let _ = writeln!(
             s,
-            "{k},{:.3},{:.4}",
-            analysis.reach_time[k], analysis.reach_rate[k]
+            "{k},{},{}",
+            csv_number(analysis.reach_time[k], 3),
+            csv_number(analysis.reach_rate[k], 4)
         );
     }
     write(&dir.join("summary_reach.csv"), &s)?;

@@ -33,8 +33,20 @@ impl Interval {
     pub fn positive(&self) -> bool {
         self.lo > 0.0
     }
-    /// `estimate [lo, hi]`.
+    /// `estimate [lo, hi]`; in words where a part is undefined (a group
+    /// with no detected trials has no mean; one value has no spread to
+    /// resample), so that no NaN reaches a report.
     pub fn describe(&self, digits: usize) -> String {
+        if !self.estimate.is_finite() {
+            return "undefined (a group without values)".into();
+        }
+        if !(self.lo.is_finite() && self.hi.is_finite()) {
+            return format!(
+                "{:.d$} [no interval: too few values]",
+                self.estimate,
+                d = digits
+            );
+        }
         format!(
             "{:.d$} [{:.d$}, {:.d$}]",
             self.estimate,

@@ -1,0 +1,73 @@
+//! A run in which no target is ever detected or reached (possible with a
+//! short `max_target_steps`, a broken decoder, or a handful of trials) has
+//! no mean RT, no reach time and no rank correlation. The report, the
+//! summary files and the figures must say so in words or leave the field
+//! empty: no NaN or infinity may reach the user, and nothing may panic.
+
+use aif_experiments::experiment::{analyse, summary_json, ExperimentConfig, ShiftRecorder};
+use aif_experiments::report::{report_markdown, write_outputs};
+use aif_experiments::runner::TrialOutcome;
+use aif_experiments::stats::{mean_difference, paired_difference};
+
+fn assert_no_nan(what: &str, text: &str) {
+    for bad in ["NaN", "nan", "inf"] {
+        assert!(!text.contains(bad), "{what} contains {bad}:\n{text}");
+    }
+}
+
+#[test]
+fn intervals_of_missing_groups_are_described_in_words() {
+    let none: [f64; 0] = [];
+    let d = mean_difference(&none, &[1.0, 2.0], 0);
+    assert!(d.estimate.is_nan(), "{d:?}");
+    assert_eq!(d.describe(2), "undefined (a group without values)");
+    // One value each: an estimate, but nothing to resample into a spread
+    // that would mean anything; the bootstrap of a single value is the value.
+    let one = paired_difference(&[3.0], &[1.0], 0);
+    assert_eq!(one.describe(1), "2.0 [2.0, 2.0]");
+    let mut no_interval = one;
+    no_interval.lo = f64::NAN;
+    assert_eq!(no_interval.describe(1), "2.0 [no interval: too few values]");
+}
+
+#[test]
+fn a_run_without_a_single_detection_reports_no_nan() {
+    let config = ExperimentConfig {
+        trials_per_condition: 3,
+        ctoas: vec![100, 600],
+        reach_trials: 2,
+        ..ExperimentConfig::default()
+    };
+    let outcomes: Vec<TrialOutcome> = config
+        .plan()
+        .into_iter()
+        .map(|spec| TrialOutcome {
+            spec,
+            target_distance_px: 5.0,
+            reaction_time: None,
+            reach_time: None,
+        })
+        .collect();
+    let traces = ShiftRecorder::default();
+    let analysis = analyse(&config, &outcomes, &traces);
+    assert!(analysis.findings.iter().all(|f| !f.held));
+    let report = report_markdown(&config, &analysis, None, "header");
+    assert_no_nan("report.md", &report);
+    let json = serde_json::to_string(&summary_json(&config, &analysis)).unwrap();
+    assert_no_nan("summary.json", &json);
+    let dir = std::env::temp_dir().join(format!("aif-undefined-test-{}", std::process::id()));
+    write_outputs(&config, &outcomes, &traces, &analysis, &dir).unwrap();
+    for file in ["summary_posner.csv", "summary_reach.csv", "trials.csv"] {
+        let text = std::fs::read_to_string(dir.join(file)).unwrap();
+        assert_no_nan(file, &text);
+    }
+    let posner = std::fs::read_to_string(dir.join("summary_posner.csv")).unwrap();
+    assert!(
+        posner
+            .lines()
+            .nth(1)
+            .is_some_and(|l| l.ends_with(",,1.0000,3")),
+        "an undefined mean is an empty field:\n{posner}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
