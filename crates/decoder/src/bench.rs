@@ -207,6 +207,20 @@
 //! and running the forward and VJP of a chunk back to back (no faster at
 //! 16-32 samples: the norms are bound by the caches, not by DRAM).
 //!
+//! Session 16, same machine kind, no decoder change, a noisier day (one
+//! thread's chunked batch 256 ran 1.26 ms forward against 0.82-0.85 the
+//! session before): `cargo xtask bench` against a GEMM run just before each
+//! step 55, 60, 60%; `cargo xtask bench decoder` chunked batch 256 at 61,
+//! 58, 66% of GEMM and batch 1 at 3.13, 3.03, 2.29 ms (three runs back to
+//! back). Looked at and left: in `profile_layers 32 1` the transposed
+//! convolutions' VJPs of blocks 1-2 take 1.4-1.6x their forwards (perf:
+//! 80% faer's kernels at `128 x 2048` by 128 columns, 17% the im2col), and
+//! the last block's (16x16 inputs, 32 channels) runs at 31-44 GFLOP/s,
+//! 30% of it the stride-2 im2col; phase planes of four samples instead of
+//! one in its forward: no faster (alternated, 7.3-7.9 against 7.8-8.1 ms
+//! per 32 samples); whole-network chunks of 16 against 32: whole-process
+//! A/B wall 1.047 (0.90-1.13), no gain.
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops
