@@ -217,8 +217,8 @@
 //! 80% faer's kernels at `128 x 2048` by 128 columns, 17% the im2col), and
 //! the last block's (16x16 inputs, 32 channels) runs at 31-44 GFLOP/s,
 //! 30% of it the stride-2 im2col; phase planes of four samples instead of
-//! one in its forward: no faster (alternated, 7.3-7.9 against 7.8-8.1 ms
-//! per 32 samples); whole-network chunks of 16 against 32: whole-process
+//! one in its forward: no faster (alternated, 7.34-8.15 against 7.55-8.00
+//! ms per 32 samples); whole-network chunks of 16 against 32: whole-process
 //! A/B wall 1.047 (0.90-1.13), no gain.
 //!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
