@@ -294,6 +294,19 @@ pub fn report_markdown(
     let _ = writeln!(s, "Default convention: **{}**. Posner: {} trials per condition and CTOA, CTOAs {:?}; reach: {} trials per action mode; seed {}.\n",
         config.agent.convention, config.trials_per_condition, config.ctoas, config.reach_trials, config.seed);
     s.push_str(&tables(config, analysis));
+    let not_held: Vec<&str> = analysis
+        .findings
+        .iter()
+        .filter(|f| !f.held)
+        .map(|f| f.claim.as_str())
+        .collect();
+    if !not_held.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nNot held in this run: {}. Each is decided by the statistic written beside it, fixed before the runs. What was tried about the findings the default configuration does not hold, with the measurements, is in `docs/findings-not-held.md` of the project's repository.",
+            not_held.join("; ")
+        );
+    }
     if let Some((oc, oa)) = other {
         let _ = writeln!(s, "\n## The other convention: {}\n\n{} trials per condition and CTOA, {} reach trials per mode.\n", oc.agent.convention, oc.trials_per_condition, oc.reach_trials);
         s.push_str(&tables(oc, oa));

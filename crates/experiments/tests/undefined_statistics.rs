@@ -53,6 +53,17 @@ fn a_run_without_a_single_detection_reports_no_nan() {
     assert!(analysis.findings.iter().all(|f| !f.held));
     let report = report_markdown(&config, &analysis, None, "header");
     assert_no_nan("report.md", &report);
+    // Every finding fails here, so the report says so and points to what was tried.
+    let note = report
+        .lines()
+        .find(|l| l.starts_with("Not held in this run: "))
+        .unwrap_or_else(|| panic!("no not-held note:\n{report}"));
+    assert_eq!(
+        note.matches("; ").count(),
+        analysis.findings.len() - 1,
+        "{note}"
+    );
+    assert!(note.contains("docs/findings-not-held.md"), "{note}");
     let json = serde_json::to_string(&summary_json(&config, &analysis)).unwrap();
     assert_no_nan("summary.json", &json);
     let dir = std::env::temp_dir().join(format!("aif-undefined-test-{}", std::process::id()));
