@@ -125,8 +125,22 @@ fn steps_allocate_nothing_after_warm_up() {
                 .with_par(par);
             let n = pool.install(|| {
                 agent.init(&frames).unwrap();
-                for _ in 0..3 {
-                    agent.step(&frames, &modes).unwrap();
+                // Warm-up: until a few steps run without allocating, at most
+                // 10 rounds. The scratch buffers are per thread, and which
+                // thread takes which chunk depends on the machine's load, so
+                // a thread may meet a chunk's size for the first time after
+                // any fixed number of steps. A per-step allocation would
+                // never reach a quiet round, so the check below still fails.
+                for _ in 0..10 {
+                    COUNT.store(0, Ordering::Relaxed);
+                    ON.store(true, Ordering::Relaxed);
+                    for _ in 0..3 {
+                        agent.step(&frames, &modes).unwrap();
+                    }
+                    ON.store(false, Ordering::Relaxed);
+                    if COUNT.load(Ordering::Relaxed) == 0 {
+                        break;
+                    }
                 }
                 COUNT.store(0, Ordering::Relaxed);
                 ON.store(true, Ordering::Relaxed);
