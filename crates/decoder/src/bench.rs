@@ -221,6 +221,25 @@
 //! ms per 32 samples); whole-network chunks of 16 against 32: whole-process
 //! A/B wall 1.047 (0.90-1.13), no gain.
 //!
+//! Session 17, same machine kind, training. `perf record` of
+//! `examples/profile_training 128 8 1` (one thread) had two reductions
+//! that LLVM left scalar: the norms' parameter-gradient partials (5.9% of
+//! the step: its 16 lanes, indexed `i % 16`, went one at a time through
+//! the stack; a rewrite over fixed-size runs paired `(sg[l], sb[l])` into
+//! two-element vectors and turned the ReLU mask into per-lane conditional
+//! loads, so the runs are now AVX intrinsics) and the bias gradients (3.5%:
+//! one `f64` chain per channel, bound by the add latency; now eight
+//! channels' chains advance together and the channel groups are shared
+//! between the threads). Both keep every bit (unit tests against the plain
+//! definitions). Whole-process A/B of `examples/profile_training 256 4 2`,
+//! 8 pairs: wall 0.893 (0.77-1.03); `cargo xtask bench decoder` training
+//! at batch 256: 314.5 images/s (203.6 with the former build that morning,
+//! a noisier spell). The same day's inference figures, no inference
+//! change: `cargo xtask bench decoder` chunked batch 256 at 66% and 61% of
+//! GEMM (rounds 68/66/64 and 51/61/71), batch 1 on two threads 3.08 and
+//! 2.69 ms; `cargo xtask bench` the paper decoder at batch 512 at 58% of
+//! the paired GEMM (57-59, GEMM 146 GFLOP/s).
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops

@@ -819,12 +819,48 @@ fn add_bias<T: Scalar>(y: &mut [T], bias: &[T], p: usize) {
     }
 }
 
-fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize) {
-    for (o, g) in gb.iter_mut().enumerate() {
-        let s: f64 = dy[o * p..(o + 1) * p].iter().map(|v| v.to_f64()).sum();
-        *g += T::from_f64(s);
-    }
+/// `gb[o] += sum of dy[o][0..p]`, each channel's sum one `f64` chain in
+/// order of the pixels. Channels go in groups of [`BIAS_GROUP`] whose
+/// chains advance together (a lone chain waits on the latency of every
+/// add: 3-7% of a training step), the groups shared between the threads
+/// of `par`; each channel's chain is unchanged, so are the bits.
+fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize, par: Par) {
+    let c = gb.len();
+    let groups = c.div_ceil(BIAS_GROUP);
+    let gp = SyncPtr(gb.as_mut_ptr());
+    for_each(par, groups, c * p, |grp| {
+        let c0 = grp * BIAS_GROUP;
+        let cn = BIAS_GROUP.min(c - c0);
+        // -0.0: the start of `f64`'s `Sum`, which the remainder group uses
+        let mut s = [-0.0f64; BIAS_GROUP];
+        if cn == BIAS_GROUP {
+            let rows: [&[T]; BIAS_GROUP] =
+                std::array::from_fn(|k| &dy[(c0 + k) * p..(c0 + k + 1) * p]);
+            // pixel-major across the group's rows: the chains advance together
+            #[allow(clippy::needless_range_loop)]
+            for i in 0..p {
+                for k in 0..BIAS_GROUP {
+                    s[k] += rows[k][i].to_f64();
+                }
+            }
+        } else {
+            for (k, sk) in s.iter_mut().enumerate().take(cn) {
+                *sk = dy[(c0 + k) * p..(c0 + k + 1) * p]
+                    .iter()
+                    .map(|v| v.to_f64())
+                    .sum();
+            }
+        }
+        // SAFETY: group `grp` owns the entries `c0..c0 + cn` of `gb`.
+        let g = unsafe { gp.slice(c0, cn) };
+        for (gv, &sk) in g.iter_mut().zip(&s) {
+            *gv += T::from_f64(sk);
+        }
+    });
 }
+
+/// Channels whose bias-gradient sums run side by side.
+const BIAS_GROUP: usize = 8;
 
 /// The transpose of a layer's weight matrix, made on first use and kept
 /// until the weight is next borrowed mutably (the layers' `weight_mut` and
@@ -1032,7 +1068,7 @@ impl<T: Scalar> Linear<T> {
             true,
             par,
         );
-        accumulate_bias_grad(&mut grad.bias, dy, n);
+        accumulate_bias_grad(&mut grad.bias, dy, n, par);
         Ok(())
     }
 }
@@ -1476,7 +1512,7 @@ impl<T: Scalar> Conv2d<T> {
                 n0 += nc;
             }
         }
-        accumulate_bias_grad(&mut grad.bias, dy, n * ohw);
+        accumulate_bias_grad(&mut grad.bias, dy, n * ohw, par);
         Ok(())
     }
 }
@@ -1708,7 +1744,7 @@ impl<T: Scalar> Conv2d<T> {
                 }
             }
         }
-        accumulate_bias_grad(&mut grad.bias, dy, n * hw);
+        accumulate_bias_grad(&mut grad.bias, dy, n * hw, par);
         Ok(())
     }
 }
@@ -2060,7 +2096,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             );
             n0 += nc;
         }
-        accumulate_bias_grad(&mut grad.bias, dy, n * g.h * g.w);
+        accumulate_bias_grad(&mut grad.bias, dy, n * g.h * g.w, par);
         Ok(())
     }
 
@@ -2118,7 +2154,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             );
             n0 += nc;
         }
-        accumulate_bias_grad(&mut grad.bias, dy, n * g.h * g.w);
+        accumulate_bias_grad(&mut grad.bias, dy, n * g.h * g.w, par);
         Ok(())
     }
 }
@@ -2968,31 +3004,145 @@ fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
 /// `dy` masked by the ReLU after the norm when `relu` gives its
 /// `(gamma, beta)` (mask `xhat * gamma + beta > 0`, i.e. `r > 0`, recomputed
 /// exactly as the forward computed `r`). Summed in `T` with `L`
-/// interleaved partial sums (vectorisable), then in `f64`.
+/// interleaved partial sums (vector lanes), then in `f64`.
 fn param_partial<T: Scalar>(dy: &[T], xhat: &[T], relu: Option<(T, T)>) -> (f64, f64) {
-    const L: usize = 16;
-    let (mut sg, mut sb) = ([T::ZERO; L], [T::ZERO; L]);
-    match relu {
-        Some((g, bt)) => {
-            for (l, (&dv, &xv)) in dy.iter().zip(xhat).enumerate() {
-                let m = if xv * g + bt > T::ZERO { dv } else { T::ZERO };
-                sg[l % L] += m * xv;
-                sb[l % L] += m;
-            }
-        }
-        None => {
-            for (l, (&dv, &xv)) in dy.iter().zip(xhat).enumerate() {
-                sg[l % L] += dv * xv;
-                sb[l % L] += dv;
+    // Element `i` goes to lane `i % L`, each lane summed in order of `i`
+    // (the runs of `L` whole, then the tail into the first lanes).
+    let n = dy.len().min(xhat.len());
+    let (dy_runs, dy_tail) = dy[..n].as_chunks::<PARTIAL_LANES>();
+    let (x_runs, x_tail) = xhat[..n].as_chunks::<PARTIAL_LANES>();
+    let (mut sg, mut sb) = ([T::ZERO; PARTIAL_LANES], [T::ZERO; PARTIAL_LANES]);
+    let masked = |d: T, x: T| match relu {
+        Some((g, bt)) if x * g + bt > T::ZERO => d,
+        Some(_) => T::ZERO,
+        None => d,
+    };
+    if !partial_runs_avx(dy_runs, x_runs, relu, &mut sg, &mut sb) {
+        for (d, x) in dy_runs.iter().zip(x_runs) {
+            for l in 0..PARTIAL_LANES {
+                let m = masked(d[l], x[l]);
+                sg[l] += m * x[l];
+                sb[l] += m;
             }
         }
     }
+    for (l, (&d, &x)) in dy_tail.iter().zip(x_tail).enumerate() {
+        let m = masked(d, x);
+        sg[l] += m * x;
+        sb[l] += m;
+    }
     let (mut tg, mut tb) = (0.0f64, 0.0f64);
-    for l in 0..L {
+    for l in 0..PARTIAL_LANES {
         tg += sg[l].to_f64();
         tb += sb[l].to_f64();
     }
     (tg, tb)
+}
+
+/// Interleaved partial sums of [`param_partial`].
+const PARTIAL_LANES: usize = 16;
+
+/// The whole runs of [`param_partial`] for `f32` with AVX, two 8-wide
+/// vectors per lane array; `false` (nothing done) for other types or
+/// without AVX. LLVM left the generic loop scalar: it paired `(sg[l],
+/// sb[l])` into two-element vectors and turned the ReLU mask into per-lane
+/// conditional loads (`perf`: 6% of a one-thread training step). The same
+/// operations per element in the same order (a separate multiply and add
+/// for `x g + beta`, no fused multiply-add; the mask a bitwise and, which
+/// gives `d` or `+0` exactly as the select), so the same bits
+/// (`norm_parameter_partials_have_the_bits_of_the_lane_definition`).
+fn partial_runs_avx<T: Scalar>(
+    dy: &[[T; PARTIAL_LANES]],
+    xhat: &[[T; PARTIAL_LANES]],
+    relu: Option<(T, T)>,
+    sg: &mut [T; PARTIAL_LANES],
+    sb: &mut [T; PARTIAL_LANES],
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let (Some(d), Some(x)) = (T::as_f32(dy.as_flattened()), T::as_f32(xhat.as_flattened()))
+        else {
+            return false;
+        };
+        if !std::arch::is_x86_feature_detected!("avx") {
+            return false;
+        }
+        let (mut g32, mut b32) = ([0f32; PARTIAL_LANES], [0f32; PARTIAL_LANES]);
+        for l in 0..PARTIAL_LANES {
+            g32[l] = sg[l].to_f32();
+            b32[l] = sb[l].to_f32();
+        }
+        let relu = relu.map(|(g, bt)| (g.to_f32(), bt.to_f32()));
+        // SAFETY: AVX is available (checked above).
+        unsafe { partial_lanes_avx::runs(d, x, relu, &mut g32, &mut b32) };
+        for l in 0..PARTIAL_LANES {
+            sg[l] = T::from_f32(g32[l]);
+            sb[l] = T::from_f32(b32[l]);
+        }
+        true
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (dy, xhat, relu, sg, sb);
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod partial_lanes_avx {
+    use super::PARTIAL_LANES;
+    use std::arch::x86_64::*;
+
+    /// `sg[l] += m x`, `sb[l] += m` over runs of 16 (`d`, `x` of whole
+    /// runs), `m = d` masked by `x g + beta > 0` when `relu` is given.
+    #[target_feature(enable = "avx")]
+    pub(super) unsafe fn runs(
+        d: &[f32],
+        x: &[f32],
+        relu: Option<(f32, f32)>,
+        sg: &mut [f32; PARTIAL_LANES],
+        sb: &mut [f32; PARTIAL_LANES],
+    ) {
+        let n = d.len().min(x.len()) / PARTIAL_LANES * PARTIAL_LANES;
+        // SAFETY (all loads and stores): offsets `i + 8 <= n` within `d`
+        // and `x`, and 0 or 8 within the 16-element lane arrays.
+        unsafe {
+            let (mut g0, mut g1) = (
+                _mm256_loadu_ps(sg.as_ptr()),
+                _mm256_loadu_ps(sg.as_ptr().add(8)),
+            );
+            let (mut b0, mut b1) = (
+                _mm256_loadu_ps(sb.as_ptr()),
+                _mm256_loadu_ps(sb.as_ptr().add(8)),
+            );
+            let (gamma, beta) = relu.unwrap_or((1.0, 0.0));
+            let (gv, bv, zero) = (
+                _mm256_set1_ps(gamma),
+                _mm256_set1_ps(beta),
+                _mm256_setzero_ps(),
+            );
+            let step = |acc_g: &mut __m256, acc_b: &mut __m256, i: usize| {
+                let xv = _mm256_loadu_ps(x.as_ptr().add(i));
+                let mut m = _mm256_loadu_ps(d.as_ptr().add(i));
+                if relu.is_some() {
+                    let r = _mm256_add_ps(_mm256_mul_ps(xv, gv), bv);
+                    m = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(r, zero), m);
+                }
+                *acc_g = _mm256_add_ps(*acc_g, _mm256_mul_ps(m, xv));
+                *acc_b = _mm256_add_ps(*acc_b, m);
+            };
+            let mut i = 0;
+            while i < n {
+                step(&mut g0, &mut b0, i);
+                step(&mut g1, &mut b1, i + 8);
+                i += PARTIAL_LANES;
+            }
+            _mm256_storeu_ps(sg.as_mut_ptr(), g0);
+            _mm256_storeu_ps(sg.as_mut_ptr().add(8), g1);
+            _mm256_storeu_ps(sb.as_mut_ptr(), b0);
+            _mm256_storeu_ps(sb.as_mut_ptr().add(8), b1);
+        }
+    }
 }
 
 /// ReLU in place: `x = max(x, 0)`.
@@ -3168,6 +3318,76 @@ mod tests {
                 gemm(&mut b, n, m, n, k, lhs, Op::n(&x, n), false, par);
                 let differing = a.iter().zip(&b).filter(|(p, q)| p.to_bits() != q.to_bits());
                 assert_eq!(differing.count(), 0, "{m} x {n} x {k}, {par:?}");
+            }
+        }
+    }
+
+    /// [`param_partial`] runs its lanes over fixed-size runs; it must give
+    /// the bits of the plain definition (element `i` into lane `i % 16`,
+    /// in order of `i`), with and without the ReLU mask, for lengths with
+    /// and without a tail.
+    #[test]
+    fn norm_parameter_partials_have_the_bits_of_the_lane_definition() {
+        fn by_definition(dy: &[f32], x: &[f32], relu: Option<(f32, f32)>) -> (f64, f64) {
+            let (mut sg, mut sb) = ([0f32; 16], [0f32; 16]);
+            for (i, (&d, &xv)) in dy.iter().zip(x).enumerate() {
+                let m = match relu {
+                    Some((g, b)) if xv * g + b <= 0.0 => 0.0,
+                    _ => d,
+                };
+                sg[i % 16] += m * xv;
+                sb[i % 16] += m;
+            }
+            let tg = sg.iter().fold(0.0f64, |a, &v| a + v as f64);
+            let tb = sb.iter().fold(0.0f64, |a, &v| a + v as f64);
+            (tg, tb)
+        }
+        let mut rng = Rng::new(17);
+        for len in [0usize, 1, 15, 16, 17, 31, 100, 1024, 4095] {
+            let dy: Vec<f32> = (0..len).map(|_| rng.normal() as f32).collect();
+            let x: Vec<f32> = (0..len).map(|_| rng.normal() as f32).collect();
+            for relu in [None, Some((0.7f32, 0.1f32)), Some((-1.3, -0.2))] {
+                let (g, b) = param_partial(&dy, &x, relu);
+                let (eg, eb) = by_definition(&dy, &x, relu);
+                assert_eq!(
+                    g.to_bits(),
+                    eg.to_bits(),
+                    "gamma part, length {len}, {relu:?}"
+                );
+                assert_eq!(
+                    b.to_bits(),
+                    eb.to_bits(),
+                    "beta part, length {len}, {relu:?}"
+                );
+            }
+        }
+    }
+
+    /// [`accumulate_bias_grad`] runs channels side by side and on several
+    /// threads; each channel must keep the bits of its own chain of `f64`
+    /// additions in pixel order.
+    #[test]
+    fn bias_gradients_have_the_bits_of_one_chain_per_channel() {
+        let mut rng = Rng::new(23);
+        for (c, p) in [(1usize, 5usize), (7, 33), (8, 100), (20, 257), (64, 1024)] {
+            let dy: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
+            let start: Vec<f32> = (0..c).map(|_| rng.normal() as f32).collect();
+            let expected: Vec<f32> = (0..c)
+                .map(|o| {
+                    let s: f64 = dy[o * p..(o + 1) * p].iter().map(|&v| v as f64).sum();
+                    start[o] + s as f32
+                })
+                .collect();
+            for par in [Par::Seq, Par::rayon(2)] {
+                let mut gb = start.clone();
+                accumulate_bias_grad(&mut gb, &dy, p, par);
+                for (o, (a, e)) in gb.iter().zip(&expected).enumerate() {
+                    assert_eq!(
+                        a.to_bits(),
+                        e.to_bits(),
+                        "channel {o} of {c}, {p} pixels, {par:?}"
+                    );
+                }
             }
         }
     }
