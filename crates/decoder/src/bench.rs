@@ -2,8 +2,10 @@
 //! `cargo xtask bench decoder`; also `cargo run --release -p aif-decoder
 //! --example bench_decoder`).
 //!
-//! Measures, per sample: decoder forward and input-VJP time at batch 1 and
-//! at a large batch (256), the achieved GFLOP/s (the decoder forward costs
+//! Measures, per sample: decoder forward and input-VJP time at batch 1 (the
+//! median of calls timed one by one, each a forward then its VJP, as the
+//! agent steps; their mean beside it) and at a large batch (256), the
+//! achieved GFLOP/s (the decoder forward costs
 //! [`Architecture::decoder_macs`] = 26.18 M multiply-accumulates per sample
 //! and the VJP the same again; 1 MAC = 2 FLOP), training images/s at the
 //! large batch, and faer's f32 GEMM GFLOP/s on 2048 x 2048 in the same run.
@@ -238,7 +240,13 @@
 //! change: `cargo xtask bench decoder` chunked batch 256 at 66% and 61% of
 //! GEMM (rounds 68/66/64 and 51/61/71), batch 1 on two threads 3.08 and
 //! 2.69 ms; `cargo xtask bench` the paper decoder at batch 512 at 58% of
-//! the paired GEMM (57-59, GEMM 146 GFLOP/s).
+//! the paired GEMM (57-59, GEMM 146 GFLOP/s), 60% (55-63) in a later run.
+//! Batch 1 is now timed call by call (forward then VJP, as the agent
+//! steps, instead of a second of forwards and then a second of VJPs) and
+//! reported as the median with the mean beside it: the two agree within
+//! 2% (4.308 against 4.311, 2.523 against 2.507 ms), so the swings of the
+//! batch-1 figure (2.41-4.31 ms within twenty minutes, no code change)
+//! are the host's load over whole seconds, not a few preempted calls.
 //!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
@@ -314,10 +322,17 @@ pub struct BenchReport {
     pub batch: usize,
     /// Forward MACs per sample.
     pub macs_per_sample: u64,
-    /// Batch 1: forward, ms.
+    /// Batch 1: forward, ms (median over the timed calls).
     pub b1_forward_ms: f64,
-    /// Batch 1: input VJP, ms.
+    /// Batch 1: input VJP, ms (median over the timed calls).
     pub b1_vjp_ms: f64,
+    /// Batch 1: forward + VJP, ms, median over the timed calls (each call
+    /// a forward then its VJP, as the agent steps).
+    pub b1_median_total_ms: f64,
+    /// Batch 1: forward + VJP, ms, mean over the same calls.
+    pub b1_mean_total_ms: f64,
+    /// Number of timed batch-1 calls.
+    pub b1_calls: usize,
     /// Threads of the batch-1 run.
     pub b1_threads: usize,
     /// Batch 1 on one thread (`Par::Seq`): forward + VJP, ms.
@@ -345,9 +360,11 @@ pub struct BenchReport {
 }
 
 impl BenchReport {
-    /// Batch-1 forward + VJP, ms.
+    /// Batch-1 forward + VJP, ms: the median over the timed calls (the
+    /// figure the target uses; a call that another tenant of the machine
+    /// preempts takes several times as long, and a mean carries those).
     pub fn b1_total_ms(&self) -> f64 {
-        self.b1_forward_ms + self.b1_vjp_ms
+        self.b1_median_total_ms
     }
     /// Large-batch forward + VJP, ms per sample.
     pub fn bn_total_ms(&self) -> f64 {
@@ -402,7 +419,7 @@ impl fmt::Display for BenchReport {
         )?;
         writeln!(
             f,
-            "  batch 1 ({} thread{}): forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
+            "  batch 1 ({} thread{}): forward {:.3} ms + VJP {:.3} ms; together {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
             self.b1_threads,
             if self.b1_threads == 1 { "" } else { "s" },
             self.b1_forward_ms,
@@ -410,6 +427,11 @@ impl fmt::Display for BenchReport {
             self.b1_total_ms(),
             self.b1_gflops(),
             100.0 * self.b1_gflops() / g
+        )?;
+        writeln!(
+            f,
+            "    (medians of {} calls, each a forward then its VJP; their mean {:.3} ms)",
+            self.b1_calls, self.b1_mean_total_ms
         )?;
         writeln!(
             f,
@@ -500,6 +522,62 @@ fn time<F: FnMut() -> Result<()>>(min_seconds: f64, min_reps: usize, mut f: F) -
     Ok(start.elapsed().as_secs_f64() / reps as f64)
 }
 
+/// Batch-1 calls timed one by one, each a forward then its VJP.
+struct CallTimes {
+    forward_median_s: f64,
+    vjp_median_s: f64,
+    total_median_s: f64,
+    total_mean_s: f64,
+    calls: usize,
+}
+
+/// Times batch-1 calls (a forward, then its input VJP, as the agent steps)
+/// one by one, for at least `min_seconds` and `min_calls` calls after one
+/// warm-up call.
+fn time_batch1_calls(
+    vae: &Vae<f32>,
+    par: Par,
+    min_seconds: f64,
+    min_calls: usize,
+) -> Result<CallTimes> {
+    let a = &vae.arch;
+    let mut rng = Rng::new(1);
+    let z: Vec<f32> = (0..a.latent).map(|_| rng.normal() as f32).collect();
+    let g: Vec<f32> = (0..a.image_len()).map(|_| rng.normal() as f32).collect();
+    let mut out = vec![0.0f32; a.image_len()];
+    let mut gz = vec![0.0f32; a.latent];
+    let d = &vae.decoder;
+    let mut ws = DecoderWorkspace::new(par);
+    // (forward + input VJP only, as the agent runs it)
+    ws.set_input_vjp_only(true);
+    d.forward(&z, 1, &mut ws, &mut out)?;
+    d.vjp_input(&mut ws, &g, &mut gz)?;
+    let (mut fwd, mut vjp) = (Vec::new(), Vec::new());
+    let start = Instant::now();
+    while fwd.len() < min_calls.max(1) || start.elapsed().as_secs_f64() < min_seconds {
+        let t0 = Instant::now();
+        d.forward(&z, 1, &mut ws, &mut out)?;
+        let t1 = Instant::now();
+        d.vjp_input(&mut ws, &g, &mut gz)?;
+        let t2 = Instant::now();
+        fwd.push((t1 - t0).as_secs_f64());
+        vjp.push((t2 - t1).as_secs_f64());
+    }
+    let mut total: Vec<f64> = fwd.iter().zip(&vjp).map(|(f, v)| f + v).collect();
+    let total_mean_s = total.iter().sum::<f64>() / total.len() as f64;
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Ok(CallTimes {
+        forward_median_s: median(&mut fwd),
+        vjp_median_s: median(&mut vjp),
+        total_median_s: median(&mut total),
+        total_mean_s,
+        calls: total.len(),
+    })
+}
+
 /// Times `batch`-sample forward and VJP, in one pass or (with `chunk`) in
 /// whole-network chunks; returns (forward s, VJP s) per call.
 fn time_decoder(
@@ -571,7 +649,7 @@ pub fn gemm_gflops(n: usize, par: Par, reps: usize) -> f64 {
 pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let a = &cfg.arch;
     let vae = Vae::<f32>::random(a, &mut Rng::new(0))?;
-    let (f1, v1) = time_decoder(&vae, 1, cfg.par_small, None, cfg.min_seconds, 5)?;
+    let b1 = time_batch1_calls(&vae, cfg.par_small, cfg.min_seconds, 5)?;
     let (f1s, v1s) = time_decoder(&vae, 1, Par::Seq, None, cfg.min_seconds, 5)?;
     let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, None, 0.0, cfg.reps)?;
     let bn = cfg.batch as f64;
@@ -616,8 +694,11 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         arch: a.clone(),
         batch: cfg.batch,
         macs_per_sample: a.decoder_macs(),
-        b1_forward_ms: f1 * 1e3,
-        b1_vjp_ms: v1 * 1e3,
+        b1_forward_ms: b1.forward_median_s * 1e3,
+        b1_vjp_ms: b1.vjp_median_s * 1e3,
+        b1_median_total_ms: b1.total_median_s * 1e3,
+        b1_mean_total_ms: b1.total_mean_s * 1e3,
+        b1_calls: b1.calls,
         b1_threads: crate::par::threads(cfg.par_small),
         b1_seq_total_ms: (f1s + v1s) * 1e3,
         bn_forward_ms: fnn * 1e3 / bn,
@@ -679,5 +760,12 @@ mod tests {
         let text = r.to_string();
         assert!(text.contains("median of 3 rounds"), "{text}");
         assert!(text.contains("batch 1 (2 threads)"), "{text}");
+        // batch 1: medians of at least 5 timed calls, and their mean
+        assert!(r.b1_calls >= 5, "{} calls", r.b1_calls);
+        assert!(r.b1_mean_total_ms.is_finite() && r.b1_mean_total_ms > 0.0);
+        assert!(
+            text.contains(&format!("medians of {} calls", r.b1_calls)),
+            "{text}"
+        );
     }
 }
