@@ -679,8 +679,12 @@ fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
     Some(sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64))
 }
 
-/// Points of `eval-vae`'s decoder probe grid (19 x 19 over [-0.9, 0.9]^2).
-pub const DECODER_GRID_POINTS: usize = 19 * 19;
+/// Points per side of `eval-vae`'s decoder probe grid (over [-0.9, 0.9],
+/// 0.1 apart).
+const DECODER_GRID_SIDE: usize = 19;
+
+/// Points of `eval-vae`'s decoder probe grid.
+pub const DECODER_GRID_POINTS: usize = DECODER_GRID_SIDE * DECODER_GRID_SIDE;
 
 fn red_mass(img: &[f32]) -> f64 {
     let n = img.len() / 3;
@@ -785,11 +789,12 @@ pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, Strin
     let scene = encoder_figures(vae, &images, &labels, par)?;
     let (images, labels) = render_dataset(n, seed, SamplingConfig::default())?;
     let training = encoder_figures(vae, &images, &labels, par)?;
-    // Decoder probes on a 19 x 19 grid over [-0.9, 0.9]^2.
-    let grid: Vec<[f32; 2]> = (0..19)
-        .flat_map(|i| (0..19).map(move |j| [-0.9 + 0.1 * i as f32, -0.9 + 0.1 * j as f32]))
+    // Decoder probes on the grid over [-0.9, 0.9]^2.
+    let grid: Vec<[f32; 2]> = (0..DECODER_GRID_SIDE)
+        .flat_map(|i| {
+            (0..DECODER_GRID_SIDE).map(move |j| [-0.9 + 0.1 * i as f32, -0.9 + 0.1 * j as f32])
+        })
         .collect();
-    debug_assert_eq!(grid.len(), DECODER_GRID_POINTS);
     let decode = |z: &[f32], dws: &mut DecoderWorkspace<f32>| -> Result<Vec<f32>, String> {
         let k = z.len() / l;
         let mut out = vec![0.0f32; k * IMAGE_LEN];

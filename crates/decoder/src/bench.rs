@@ -335,7 +335,8 @@ pub struct BenchReport {
     pub b1_calls: usize,
     /// Threads of the batch-1 run.
     pub b1_threads: usize,
-    /// Batch 1 on one thread (`Par::Seq`): forward + VJP, ms.
+    /// Batch 1 on one thread (`Par::Seq`): forward + VJP, ms (median over
+    /// calls timed as for [`BenchReport::b1_median_total_ms`]).
     pub b1_seq_total_ms: f64,
     /// Large batch: forward, ms per sample.
     pub bn_forward_ms: f64,
@@ -361,8 +362,8 @@ pub struct BenchReport {
 
 impl BenchReport {
     /// Batch-1 forward + VJP, ms: the median over the timed calls (the
-    /// figure the target uses; a call that another tenant of the machine
-    /// preempts takes several times as long, and a mean carries those).
+    /// figure the target uses; unlike a mean, it does not move with a few
+    /// calls that other tenants of the machine preempt).
     pub fn b1_total_ms(&self) -> f64 {
         self.b1_median_total_ms
     }
@@ -511,15 +512,38 @@ impl fmt::Display for BenchReport {
     }
 }
 
-fn time<F: FnMut() -> Result<()>>(min_seconds: f64, min_reps: usize, mut f: F) -> Result<f64> {
+/// Seconds per call of `f` over `reps` calls after one warm-up call.
+fn time<F: FnMut() -> Result<()>>(reps: usize, mut f: F) -> Result<f64> {
     f()?; // warm-up (sizes the workspaces)
+    let reps = reps.max(1);
     let start = Instant::now();
-    let mut reps = 0usize;
-    while reps < min_reps || start.elapsed().as_secs_f64() < min_seconds {
+    for _ in 0..reps {
         f()?;
-        reps += 1;
     }
     Ok(start.elapsed().as_secs_f64() / reps as f64)
+}
+
+/// Seeded latents and upstream gradients of `batch` samples, and the
+/// buffers for the decoder's outputs.
+struct DecoderInputs {
+    z: Vec<f32>,
+    g: Vec<f32>,
+    out: Vec<f32>,
+    gz: Vec<f32>,
+}
+
+impl DecoderInputs {
+    fn new(a: &Architecture, batch: usize) -> Self {
+        let mut rng = Rng::new(1);
+        DecoderInputs {
+            z: (0..batch * a.latent).map(|_| rng.normal() as f32).collect(),
+            g: (0..batch * a.image_len())
+                .map(|_| rng.normal() as f32)
+                .collect(),
+            out: vec![0.0f32; batch * a.image_len()],
+            gz: vec![0.0f32; batch * a.latent],
+        }
+    }
 }
 
 /// Batch-1 calls timed one by one, each a forward then its VJP.
@@ -540,12 +564,12 @@ fn time_batch1_calls(
     min_seconds: f64,
     min_calls: usize,
 ) -> Result<CallTimes> {
-    let a = &vae.arch;
-    let mut rng = Rng::new(1);
-    let z: Vec<f32> = (0..a.latent).map(|_| rng.normal() as f32).collect();
-    let g: Vec<f32> = (0..a.image_len()).map(|_| rng.normal() as f32).collect();
-    let mut out = vec![0.0f32; a.image_len()];
-    let mut gz = vec![0.0f32; a.latent];
+    let DecoderInputs {
+        z,
+        g,
+        mut out,
+        mut gz,
+    } = DecoderInputs::new(&vae.arch, 1);
     let d = &vae.decoder;
     let mut ws = DecoderWorkspace::new(par);
     // (forward + input VJP only, as the agent runs it)
@@ -585,35 +609,26 @@ fn time_decoder(
     batch: usize,
     par: Par,
     chunk: Option<usize>,
-    min_seconds: f64,
     reps: usize,
 ) -> Result<(f64, f64)> {
-    let a = &vae.arch;
-    let mut rng = Rng::new(1);
-    let z: Vec<f32> = (0..batch * a.latent).map(|_| rng.normal() as f32).collect();
-    let g: Vec<f32> = (0..batch * a.image_len())
-        .map(|_| rng.normal() as f32)
-        .collect();
-    let mut out = vec![0.0f32; batch * a.image_len()];
-    let mut gz = vec![0.0f32; batch * a.latent];
+    let DecoderInputs {
+        z,
+        g,
+        mut out,
+        mut gz,
+    } = DecoderInputs::new(&vae.arch, batch);
     let d = &vae.decoder;
     if let Some(c) = chunk {
         let mut ws = ChunkedDecoderWorkspace::new(par, c)?;
-        let tf = time(min_seconds, reps, || {
-            d.forward_chunked(&z, batch, &mut ws, &mut out)
-        })?;
-        let tv = time(min_seconds, reps, || {
-            d.vjp_input_chunked(&mut ws, &g, &mut gz)
-        })?;
+        let tf = time(reps, || d.forward_chunked(&z, batch, &mut ws, &mut out))?;
+        let tv = time(reps, || d.vjp_input_chunked(&mut ws, &g, &mut gz))?;
         return Ok((tf, tv));
     }
     let mut ws = DecoderWorkspace::new(par);
     // (forward + input VJP only, as the agent runs it)
     ws.set_input_vjp_only(true);
-    let tf = time(min_seconds, reps, || {
-        d.forward(&z, batch, &mut ws, &mut out)
-    })?;
-    let tv = time(min_seconds, reps, || d.vjp_input(&mut ws, &g, &mut gz))?;
+    let tf = time(reps, || d.forward(&z, batch, &mut ws, &mut out))?;
+    let tv = time(reps, || d.vjp_input(&mut ws, &g, &mut gz))?;
     Ok((tf, tv))
 }
 
@@ -650,21 +665,14 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let a = &cfg.arch;
     let vae = Vae::<f32>::random(a, &mut Rng::new(0))?;
     let b1 = time_batch1_calls(&vae, cfg.par_small, cfg.min_seconds, 5)?;
-    let (f1s, v1s) = time_decoder(&vae, 1, Par::Seq, None, cfg.min_seconds, 5)?;
-    let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, None, 0.0, cfg.reps)?;
+    let b1_seq = time_batch1_calls(&vae, Par::Seq, cfg.min_seconds, 5)?;
+    let (fnn, vn) = time_decoder(&vae, cfg.batch, cfg.par_large, None, cfg.reps)?;
     let bn = cfg.batch as f64;
     // (GEMM GFLOP/s, chunked forward s, chunked VJP s) per round
     let mut rounds = Vec::with_capacity(cfg.rounds.max(1));
     for _ in 0..cfg.rounds.max(1) {
         let g = gemm_gflops(cfg.gemm_n, cfg.par_large, cfg.reps);
-        let (fc, vc) = time_decoder(
-            &vae,
-            cfg.batch,
-            cfg.par_large,
-            Some(cfg.chunk),
-            0.0,
-            cfg.reps,
-        )?;
+        let (fc, vc) = time_decoder(&vae, cfg.batch, cfg.par_large, Some(cfg.chunk), cfg.reps)?;
         rounds.push((g, fc, vc));
     }
     // the round whose decoder-to-GEMM ratio is the median (the ratio is
@@ -675,7 +683,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         cost(j).total_cmp(&cost(i))
     });
     let (gemm, fc, vc) = rounds[order[order.len() / 2]];
-    let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, None, 0.0, cfg.reps.min(2))?;
+    let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, None, cfg.reps.min(2))?;
     // training
     let mut tc = TrainConfig::reference(a.latent);
     tc.batch_size = cfg.batch;
@@ -687,7 +695,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let labels: Vec<f32> = (0..cfg.batch * a.latent)
         .map(|_| rng.normal() as f32)
         .collect();
-    let tt = time(0.0, cfg.train_steps.max(1), || {
+    let tt = time(cfg.train_steps, || {
         trainer.step(&images, &labels).map(|_| ())
     })?;
     Ok(BenchReport {
@@ -700,7 +708,7 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         b1_mean_total_ms: b1.total_mean_s * 1e3,
         b1_calls: b1.calls,
         b1_threads: crate::par::threads(cfg.par_small),
-        b1_seq_total_ms: (f1s + v1s) * 1e3,
+        b1_seq_total_ms: b1_seq.total_median_s * 1e3,
         bn_forward_ms: fnn * 1e3 / bn,
         bn_vjp_ms: vn * 1e3 / bn,
         chunk: cfg.chunk,

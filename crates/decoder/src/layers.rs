@@ -820,35 +820,29 @@ fn add_bias<T: Scalar>(y: &mut [T], bias: &[T], p: usize) {
 }
 
 /// `gb[o] += sum of dy[o][0..p]`, each channel's sum one `f64` chain in
-/// order of the pixels. Channels go in groups of [`BIAS_GROUP`] whose
-/// chains advance together (a lone chain waits on the latency of every
-/// add: 3-7% of a training step), the groups shared between the threads
-/// of `par`; each channel's chain is unchanged, so are the bits.
+/// order of the pixels, from `-0.0` as `f64`'s `Sum`. Channels go in groups
+/// of [`BIAS_GROUP`] whose chains advance together (one chain at a time
+/// waits on the latency of every add: 3.5% of a one-thread training step
+/// in `perf`), the groups shared between the threads of `par`; each
+/// channel's chain is unchanged, so are the bits.
 fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize, par: Par) {
     let c = gb.len();
-    let groups = c.div_ceil(BIAS_GROUP);
     let gp = SyncPtr(gb.as_mut_ptr());
-    for_each(par, groups, c * p, |grp| {
+    for_each(par, c.div_ceil(BIAS_GROUP), c * p, |grp| {
         let c0 = grp * BIAS_GROUP;
         let cn = BIAS_GROUP.min(c - c0);
-        // -0.0: the start of `f64`'s `Sum`, which the remainder group uses
+        // A short last group reads its first row again in the missing
+        // places (those sums are dropped): one fixed-width loop, whose
+        // chains the compiler interleaves (a loop of `cn` was 3% slower).
+        let rows: [&[T]; BIAS_GROUP] = std::array::from_fn(|k| {
+            let o = c0 + if k < cn { k } else { 0 };
+            &dy[o * p..(o + 1) * p]
+        });
         let mut s = [-0.0f64; BIAS_GROUP];
-        if cn == BIAS_GROUP {
-            let rows: [&[T]; BIAS_GROUP] =
-                std::array::from_fn(|k| &dy[(c0 + k) * p..(c0 + k + 1) * p]);
-            // pixel-major across the group's rows: the chains advance together
-            #[allow(clippy::needless_range_loop)]
-            for i in 0..p {
-                for k in 0..BIAS_GROUP {
-                    s[k] += rows[k][i].to_f64();
-                }
-            }
-        } else {
-            for (k, sk) in s.iter_mut().enumerate().take(cn) {
-                *sk = dy[(c0 + k) * p..(c0 + k + 1) * p]
-                    .iter()
-                    .map(|v| v.to_f64())
-                    .sum();
+        #[allow(clippy::needless_range_loop)] // pixel-major across the rows
+        for i in 0..p {
+            for k in 0..BIAS_GROUP {
+                s[k] += rows[k][i].to_f64();
             }
         }
         // SAFETY: group `grp` owns the entries `c0..c0 + cn` of `gb`.
@@ -3011,13 +3005,13 @@ fn param_partial<T: Scalar>(dy: &[T], xhat: &[T], relu: Option<(T, T)>) -> (f64,
     let n = dy.len().min(xhat.len());
     let (dy_runs, dy_tail) = dy[..n].as_chunks::<PARTIAL_LANES>();
     let (x_runs, x_tail) = xhat[..n].as_chunks::<PARTIAL_LANES>();
-    let (mut sg, mut sb) = ([T::ZERO; PARTIAL_LANES], [T::ZERO; PARTIAL_LANES]);
     let masked = |d: T, x: T| match relu {
         Some((g, bt)) if x * g + bt > T::ZERO => d,
         Some(_) => T::ZERO,
         None => d,
     };
-    if !partial_runs_avx(dy_runs, x_runs, relu, &mut sg, &mut sb) {
+    let (mut sg, mut sb) = partial_runs_avx(dy_runs, x_runs, relu).unwrap_or_else(|| {
+        let (mut sg, mut sb) = ([T::ZERO; PARTIAL_LANES], [T::ZERO; PARTIAL_LANES]);
         for (d, x) in dy_runs.iter().zip(x_runs) {
             for l in 0..PARTIAL_LANES {
                 let m = masked(d[l], x[l]);
@@ -3025,7 +3019,8 @@ fn param_partial<T: Scalar>(dy: &[T], xhat: &[T], relu: Option<(T, T)>) -> (f64,
                 sb[l] += m;
             }
         }
-    }
+        (sg, sb)
+    });
     for (l, (&d, &x)) in dy_tail.iter().zip(x_tail).enumerate() {
         let m = masked(d, x);
         sg[l] += m * x;
@@ -3042,49 +3037,39 @@ fn param_partial<T: Scalar>(dy: &[T], xhat: &[T], relu: Option<(T, T)>) -> (f64,
 /// Interleaved partial sums of [`param_partial`].
 const PARTIAL_LANES: usize = 16;
 
-/// The whole runs of [`param_partial`] for `f32` with AVX, two 8-wide
-/// vectors per lane array; `false` (nothing done) for other types or
-/// without AVX. LLVM left the generic loop scalar: it paired `(sg[l],
-/// sb[l])` into two-element vectors and turned the ReLU mask into per-lane
-/// conditional loads (`perf`: 6% of a one-thread training step). The same
-/// operations per element in the same order (a separate multiply and add
-/// for `x g + beta`, no fused multiply-add; the mask a bitwise and, which
-/// gives `d` or `+0` exactly as the select), so the same bits
+/// The `(sum dy' xhat, sum dy')` lanes of [`param_partial`].
+type Lanes<T> = ([T; PARTIAL_LANES], [T; PARTIAL_LANES]);
+
+/// The lanes of [`param_partial`] over its whole runs, for `f32` with AVX
+/// (two 8-wide vectors per lane array); `None` for other types or without
+/// AVX. LLVM left the generic loop scalar: it paired `(sg[l], sb[l])` into
+/// two-element vectors and turned the ReLU mask into per-lane conditional
+/// loads (`perf`: 5.9% of a one-thread training step). The same operations
+/// per element in the same order (a separate multiply and add for `x g +
+/// beta`, no fused multiply-add; the mask a bitwise and, which gives `d` or
+/// `+0` exactly as the select), so the same bits
 /// (`norm_parameter_partials_have_the_bits_of_the_lane_definition`).
 fn partial_runs_avx<T: Scalar>(
     dy: &[[T; PARTIAL_LANES]],
     xhat: &[[T; PARTIAL_LANES]],
     relu: Option<(T, T)>,
-    sg: &mut [T; PARTIAL_LANES],
-    sb: &mut [T; PARTIAL_LANES],
-) -> bool {
+) -> Option<Lanes<T>> {
     #[cfg(target_arch = "x86_64")]
     {
-        let (Some(d), Some(x)) = (T::as_f32(dy.as_flattened()), T::as_f32(xhat.as_flattened()))
-        else {
-            return false;
-        };
+        let d = T::as_f32(dy.as_flattened())?;
+        let x = T::as_f32(xhat.as_flattened())?;
         if !std::arch::is_x86_feature_detected!("avx") {
-            return false;
-        }
-        let (mut g32, mut b32) = ([0f32; PARTIAL_LANES], [0f32; PARTIAL_LANES]);
-        for l in 0..PARTIAL_LANES {
-            g32[l] = sg[l].to_f32();
-            b32[l] = sb[l].to_f32();
+            return None;
         }
         let relu = relu.map(|(g, bt)| (g.to_f32(), bt.to_f32()));
         // SAFETY: AVX is available (checked above).
-        unsafe { partial_lanes_avx::runs(d, x, relu, &mut g32, &mut b32) };
-        for l in 0..PARTIAL_LANES {
-            sg[l] = T::from_f32(g32[l]);
-            sb[l] = T::from_f32(b32[l]);
-        }
-        true
+        let (g32, b32) = unsafe { partial_lanes_avx::runs(d, x, relu) };
+        Some((g32.map(T::from_f32), b32.map(T::from_f32)))
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = (dy, xhat, relu, sg, sb);
-        false
+        let _ = (dy, xhat, relu);
+        None
     }
 }
 
@@ -3093,28 +3078,22 @@ mod partial_lanes_avx {
     use super::PARTIAL_LANES;
     use std::arch::x86_64::*;
 
-    /// `sg[l] += m x`, `sb[l] += m` over runs of 16 (`d`, `x` of whole
-    /// runs), `m = d` masked by `x g + beta > 0` when `relu` is given.
+    /// Lanes `(sg, sb)` from zero: `sg[l] += m x`, `sb[l] += m` over the
+    /// whole runs of 16 of `d`, `x`, with `m = d` masked by `x g + beta > 0`
+    /// when `relu` is given.
     #[target_feature(enable = "avx")]
     pub(super) unsafe fn runs(
         d: &[f32],
         x: &[f32],
         relu: Option<(f32, f32)>,
-        sg: &mut [f32; PARTIAL_LANES],
-        sb: &mut [f32; PARTIAL_LANES],
-    ) {
+    ) -> ([f32; PARTIAL_LANES], [f32; PARTIAL_LANES]) {
         let n = d.len().min(x.len()) / PARTIAL_LANES * PARTIAL_LANES;
+        let (mut sg, mut sb) = ([0f32; PARTIAL_LANES], [0f32; PARTIAL_LANES]);
         // SAFETY (all loads and stores): offsets `i + 8 <= n` within `d`
         // and `x`, and 0 or 8 within the 16-element lane arrays.
         unsafe {
-            let (mut g0, mut g1) = (
-                _mm256_loadu_ps(sg.as_ptr()),
-                _mm256_loadu_ps(sg.as_ptr().add(8)),
-            );
-            let (mut b0, mut b1) = (
-                _mm256_loadu_ps(sb.as_ptr()),
-                _mm256_loadu_ps(sb.as_ptr().add(8)),
-            );
+            let (mut g0, mut g1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+            let (mut b0, mut b1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
             let (gamma, beta) = relu.unwrap_or((1.0, 0.0));
             let (gv, bv, zero) = (
                 _mm256_set1_ps(gamma),
@@ -3142,6 +3121,7 @@ mod partial_lanes_avx {
             _mm256_storeu_ps(sb.as_mut_ptr(), b0);
             _mm256_storeu_ps(sb.as_mut_ptr().add(8), b1);
         }
+        (sg, sb)
     }
 }
 
@@ -3365,18 +3345,20 @@ mod tests {
 
     /// [`accumulate_bias_grad`] runs channels side by side and on several
     /// threads; each channel must keep the bits of its own chain of `f64`
-    /// additions in pixel order.
+    /// additions in pixel order. Checked in `f64` with magnitudes spread
+    /// over 2^-40..2^40, so that the sums round and another order of
+    /// additions gives other bits (in `f32` the final rounding to `f32`
+    /// hides most order changes, and sums of values of one scale are exact).
     #[test]
     fn bias_gradients_have_the_bits_of_one_chain_per_channel() {
         let mut rng = Rng::new(23);
         for (c, p) in [(1usize, 5usize), (7, 33), (8, 100), (20, 257), (64, 1024)] {
-            let dy: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
-            let start: Vec<f32> = (0..c).map(|_| rng.normal() as f32).collect();
-            let expected: Vec<f32> = (0..c)
-                .map(|o| {
-                    let s: f64 = dy[o * p..(o + 1) * p].iter().map(|&v| v as f64).sum();
-                    start[o] + s as f32
-                })
+            let dy: Vec<f64> = (0..c * p)
+                .map(|_| rng.normal() * (80.0 * rng.uniform() - 40.0).exp2())
+                .collect();
+            let start: Vec<f64> = (0..c).map(|_| rng.normal()).collect();
+            let expected: Vec<f64> = (0..c)
+                .map(|o| start[o] + dy[o * p..(o + 1) * p].iter().sum::<f64>())
                 .collect();
             for par in [Par::Seq, Par::rayon(2)] {
                 let mut gb = start.clone();
