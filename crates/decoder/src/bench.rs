@@ -248,6 +248,26 @@
 //! batch-1 figure (2.41-4.31 ms within twenty minutes, no code change)
 //! are the host's load over whole seconds, not a few preempted calls.
 //!
+//! Session 18, same machine kind, batch 1. Why batch 1 swings with the
+//! host: its products in blocks 0-1 stream 7.2 MiB of weights per
+//! direction for 4 or 16 columns, and whether those stay in the shared L3
+//! depends on the neighbours (a plain read of an 8 MiB buffer ran at 49
+//! GB/s, of 16 MiB at 23, from memory at 12 GB/s on one core). faer read
+//! them in place as pieces of 24 floats 1-16 KiB apart (10-26 GFLOP/s on
+//! `4096 x 4 x 256`, hot). They now go through [`crate::panels`]: each
+//! weight packed once into panels of 24 rows whose `k x 24` blocks are
+//! contiguous, streamed with prefetching by a kernel that sums in faer's
+//! order (bit-identical; 59-77 GFLOP/s on that shape hot, 12 GB/s cold).
+//! `profile_layers 1 1`, block 0: transposed conv forward 0.48 -> 0.28 ms,
+//! VJP 0.91 -> 0.23 ms (different minutes of a noisy day). Whole-process
+//! A/B (`examples/profile_decoder 1 300 T 1 0`, 8 pairs, wall median): one
+//! thread 0.80 (0.65-0.99), two threads 0.83 (0.76-0.96); the prefetch
+//! alone 0.93 (three alternated pairs, one thread). The copies add 14 MiB
+//! of panels to a process that runs batch 1 (the VJP's panels are those of
+//! `W^T`). One layout read both ways would halve that; what it could buy
+//! at most: each direction run alone, with only its own panels in the
+//! caches, took 5-10% less than in passes of both. Left for later.
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops

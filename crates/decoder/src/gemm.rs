@@ -1,5 +1,6 @@
 //! Thin wrapper over faer's matrix product for row-major, strided buffers.
 
+use crate::panels::Panels;
 use crate::par::{join2, pair_active, threads, SyncPtr};
 use crate::Scalar;
 use faer::linalg::matmul::matmul;
@@ -87,6 +88,9 @@ pub(crate) struct Op<'a, T> {
     pub row_stride: usize,
     /// Use the transpose of the stored matrix.
     pub trans: bool,
+    /// A packed copy of `op(stored)` for few-column products (a weight's;
+    /// see [`crate::panels`]).
+    pub panels: Option<&'a Panels<T>>,
 }
 
 impl<'a, T> Op<'a, T> {
@@ -95,6 +99,7 @@ impl<'a, T> Op<'a, T> {
             data,
             row_stride,
             trans: false,
+            panels: None,
         }
     }
     pub fn t(data: &'a [T], row_stride: usize) -> Self {
@@ -102,6 +107,15 @@ impl<'a, T> Op<'a, T> {
             data,
             row_stride,
             trans: true,
+            panels: None,
+        }
+    }
+    /// The same operand, with `panels` holding its packed copy (the
+    /// caller keeps them for this operand alone).
+    pub fn with_panels(self, panels: &'a Panels<T>) -> Self {
+        Op {
+            panels: Some(panels),
+            ..self
         }
     }
 }
@@ -112,6 +126,7 @@ impl<'a, T> Op<'a, T> {
         let off = if self.trans { h } else { h * self.row_stride };
         Op {
             data: &self.data[off..],
+            panels: None,
             ..self
         }
     }
@@ -120,6 +135,7 @@ impl<'a, T> Op<'a, T> {
         let off = if self.trans { h * self.row_stride } else { h };
         Op {
             data: &self.data[off..],
+            panels: None,
             ..self
         }
     }
@@ -193,6 +209,15 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
 ) {
     if m == 0 || n == 0 {
         return;
+    }
+    if let Some(panels) = lhs.panels {
+        // SAFETY: the caller's guarantees, passed on.
+        let done = unsafe {
+            crate::panels::product(dst, dst_rs, m, n, k, (lhs, panels), rhs, accumulate, par)
+        };
+        if done {
+            return;
+        }
     }
     if k > 0 && m * n * k >= PAIR_MIN_MACS && threads(par) > 1 && pair_active() {
         // Batch 1 on two cores: split the destination in two, along its

@@ -20,6 +20,7 @@
 
 use crate::error::check_len;
 use crate::gemm::{gemm, gemm_raw, Op};
+use crate::panels::{Panels, WeightPanels};
 use crate::par::{for_each, for_sample_chunks, threads, SyncPtr};
 use crate::{Result, Scalar};
 use faer::Par;
@@ -70,8 +71,8 @@ fn chunk_samples(per_sample: usize, n: usize) -> usize {
 /// Where [`gemm_im2col`] finds its weight matrix.
 #[derive(Clone, Copy)]
 enum WeightAt<'a, T> {
-    /// A slice of its own.
-    Slice(&'a [T]),
+    /// A slice of its own, with its panels (see [`crate::panels`]).
+    Slice(&'a [T], &'a Panels<T>),
     /// The first `rows * kdim` elements of the working buffer (written
     /// there by the caller, e.g. permuted weights).
     Buffer,
@@ -98,7 +99,7 @@ fn gemm_im2col<T: Scalar>(
 ) {
     debug_assert!(dst.len() >= rows * n * hw);
     let base = match weight {
-        WeightAt::Slice(_) => 0,
+        WeightAt::Slice(..) => 0,
         WeightAt::Buffer => rows * kdim,
     };
     let cn = chunk_samples(kdim * hw, n);
@@ -115,8 +116,8 @@ fn gemm_im2col<T: Scalar>(
             let cols = &mut cols[..kdim * nc * hw];
             im2col(src, g, n0, nc, cols, ip);
             let w = match weight {
-                WeightAt::Slice(w) => w,
-                WeightAt::Buffer => shared,
+                WeightAt::Slice(w, panels) => Op::n(w, kdim).with_panels(panels),
+                WeightAt::Buffer => Op::n(shared, kdim),
             };
             // SAFETY: `dst` holds rows * n * hw elements (the callers check
             // their buffers); the rows x nc*hw block at column n0*hw with
@@ -128,7 +129,7 @@ fn gemm_im2col<T: Scalar>(
                     rows,
                     nc * hw,
                     kdim,
-                    Op::n(w, kdim),
+                    w,
                     Op::n(cols, nc * hw),
                     false,
                     ip,
@@ -152,7 +153,7 @@ fn gemm_t_col2im<T: Scalar>(
     hw: usize,
     inner: usize,
     kdim: usize,
-    (weight, weight_t): (&[T], &TransposedWeight<T>),
+    (weight, weight_t, panels): (&[T], &TransposedWeight<T>, &Panels<T>),
     cols: &mut Vec<T>,
     par: Par,
     scatter: impl Fn(&[T], usize, usize, Par) + Sync,
@@ -174,7 +175,7 @@ fn gemm_t_col2im<T: Scalar>(
                 kdim,
                 nc * hw,
                 inner,
-                weight_t.lhs(weight, kdim, nc * hw),
+                weight_t.lhs(weight, kdim, nc * hw, panels),
                 Op::n(&src[n0 * hw..], n * hw),
                 false,
                 ip,
@@ -881,10 +882,11 @@ const BIAS_GROUP: usize = 8;
 ///
 /// Only products of at least [`TRANSPOSED_COPY_MIN_N`] columns use the
 /// copy. A batch-1 pass, whose largest weights meet 4 or 16 columns
-/// (blocks 0 and 1), keeps reading them in place: it is bound by the
-/// bandwidth of the weights, and a second copy of them made it slower
-/// (one thread, `examples/profile_decoder 1 300 1 1 0`: forward 1.68-1.70
-/// against 1.25-1.38 ms with copies for every product).
+/// (blocks 0 and 1), is bound by the bandwidth of the weights: a second
+/// row-major copy read by faer made it slower (one thread,
+/// `examples/profile_decoder 1 300 1 1 0`: forward 1.68-1.70 against
+/// 1.25-1.38 ms with copies for every product); it reads the weights'
+/// panels ([`crate::panels`]) instead, streamed by a kernel of its own.
 #[derive(Clone, Default)]
 pub(crate) struct TransposedWeight<T>(std::sync::OnceLock<Vec<T>>);
 
@@ -930,12 +932,19 @@ impl<T: Scalar> TransposedWeight<T> {
     /// `W^T` as the `lhs` of a product with `n` columns, for `weight`
     /// (`rows x cols`, row-major): the copy when the product has more than
     /// [`TRANSPOSED_COPY_MIN_N`]` - 1` columns, else `weight` read
-    /// transposed in place (the copy is then not made).
-    pub(crate) fn lhs<'a>(&'a self, weight: &'a [T], cols: usize, n: usize) -> Op<'a, T> {
+    /// transposed in place (the copy is then not made), with `panels`
+    /// (those of `W^T`) for the few-column products.
+    pub(crate) fn lhs<'a>(
+        &'a self,
+        weight: &'a [T],
+        cols: usize,
+        n: usize,
+        panels: &'a Panels<T>,
+    ) -> Op<'a, T> {
         if n >= TRANSPOSED_COPY_MIN_N {
             Op::n(self.of(weight, cols), weight.len() / cols.max(1))
         } else {
-            Op::t(weight, cols)
+            Op::t(weight, cols).with_panels(panels)
         }
     }
 
@@ -958,12 +967,14 @@ macro_rules! weight_accessors {
             /// The weight, to change (drops the transposed copy).
             pub fn weight_mut(&mut self) -> &mut Vec<T> {
                 self.weight_t.reset();
+                self.panels.reset();
                 &mut self.weight
             }
 
             /// `(weight, bias)`, to change (drops the transposed copy).
             pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
                 self.weight_t.reset();
+                self.panels.reset();
                 [&mut self.weight, &mut self.bias]
             }
         }
@@ -987,6 +998,7 @@ pub struct Linear<T> {
     /// `[out]`.
     pub bias: Vec<T>,
     weight_t: TransposedWeight<T>,
+    panels: WeightPanels<T>,
 }
 
 impl<T: Scalar> Linear<T> {
@@ -998,6 +1010,7 @@ impl<T: Scalar> Linear<T> {
             weight: vec![T::ZERO; n_in * n_out],
             bias: vec![T::ZERO; n_out],
             weight_t: TransposedWeight::default(),
+            panels: WeightPanels::default(),
         }
     }
 
@@ -1011,7 +1024,7 @@ impl<T: Scalar> Linear<T> {
             self.n_out,
             n,
             self.n_in,
-            Op::n(&self.weight, self.n_in),
+            Op::n(&self.weight, self.n_in).with_panels(&self.panels.stored),
             Op::n(x, n),
             false,
             par,
@@ -1030,7 +1043,8 @@ impl<T: Scalar> Linear<T> {
             self.n_in,
             n,
             self.n_out,
-            self.weight_t.lhs(&self.weight, self.n_in, n),
+            self.weight_t
+                .lhs(&self.weight, self.n_in, n, &self.panels.transposed),
             Op::n(dy, n),
             false,
             par,
@@ -1087,6 +1101,7 @@ pub struct Conv2d<T> {
     /// `[out]`.
     pub bias: Vec<T>,
     weight_t: TransposedWeight<T>,
+    panels: WeightPanels<T>,
 }
 
 impl<T: Scalar> Conv2d<T> {
@@ -1101,14 +1116,19 @@ impl<T: Scalar> Conv2d<T> {
             weight: vec![T::ZERO; cout * cin * k * k],
             bias: vec![T::ZERO; cout],
             weight_t: TransposedWeight::default(),
+            panels: WeightPanels::default(),
         }
     }
 
     /// `W^T` (`[in][k][k]` by `[out]`) as the `lhs` of a product with `n`
     /// columns (see [`TransposedWeight::lhs`]).
     fn weight_transposed(&self, n: usize) -> Op<'_, T> {
-        self.weight_t
-            .lhs(&self.weight, self.cin * self.k * self.k, n)
+        self.weight_t.lhs(
+            &self.weight,
+            self.cin * self.k * self.k,
+            n,
+            &self.panels.transposed,
+        )
     }
 
     /// Output height and width for an `h x w` input.
@@ -1193,7 +1213,7 @@ impl<T: Scalar> Conv2d<T> {
                         self.cout,
                         nc * ohw,
                         self.cin,
-                        Op::n(&self.weight, self.cin),
+                        Op::n(&self.weight, self.cin).with_panels(&self.panels.stored),
                         Op::n(&x[n0 * ohw..], n * h * w),
                         false,
                         ip,
@@ -1208,7 +1228,7 @@ impl<T: Scalar> Conv2d<T> {
                 ohw,
                 self.cout,
                 ckk,
-                WeightAt::Slice(&self.weight),
+                WeightAt::Slice(&self.weight, &self.panels.stored),
                 y,
                 cols,
                 par,
@@ -1244,7 +1264,7 @@ impl<T: Scalar> Conv2d<T> {
                 self.cout,
                 len,
                 self.cin,
-                Op::n(&self.weight, self.cin),
+                Op::n(&self.weight, self.cin).with_panels(&self.panels.stored),
                 Op::n(xb, len),
                 false,
                 Par::Seq,
@@ -1433,7 +1453,7 @@ impl<T: Scalar> Conv2d<T> {
             ohw,
             self.cout,
             ckk,
-            (&self.weight, &self.weight_t),
+            (&self.weight, &self.weight_t, &self.panels.transposed),
             cols,
             par,
             // SAFETY: `dx` holds cin * n * hw elements (checked above) and
@@ -1531,6 +1551,7 @@ pub struct ConvTranspose2d<T> {
     /// `[out]`.
     pub bias: Vec<T>,
     weight_t: TransposedWeight<T>,
+    panels: WeightPanels<T>,
 }
 
 /// `dst[y][x] += src[y + dy][x + dx]` where the source is inside the plane.
@@ -1755,6 +1776,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             weight: vec![T::ZERO; cin * cout * k * k],
             bias: vec![T::ZERO; cout],
             weight_t: TransposedWeight::default(),
+            panels: WeightPanels::default(),
         }
     }
 
@@ -1831,7 +1853,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             hw,
             self.cin,
             okk,
-            (&self.weight, &self.weight_t),
+            (&self.weight, &self.weight_t, &self.panels.transposed),
             cols,
             par,
             // SAFETY: `y` holds cout * n * ho * wo elements (checked above)
@@ -2013,7 +2035,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             h * w,
             self.cin,
             okk,
-            WeightAt::Slice(&self.weight),
+            WeightAt::Slice(&self.weight, &self.panels.stored),
             dx,
             cols,
             par,

@@ -83,6 +83,7 @@ mod gemm;
 pub mod import;
 pub mod layers;
 pub mod nets;
+mod panels;
 mod par;
 pub mod rng;
 pub mod scalar;

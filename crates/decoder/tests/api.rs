@@ -281,7 +281,10 @@ fn batch_size_never_changes_a_samples_bits_with_deep_products() {
 fn paper_width_batch_one_on_two_threads_has_the_same_bits() {
     let arch = Architecture::paper();
     let vae = Vae::<f32>::random(&arch, &mut Rng::new(7)).unwrap();
-    let n = 2;
+    // the reference decodes all five together: the first block's products
+    // then have 20 columns, past the few-column paths (at most 16) that
+    // batches of one and two take
+    let n = 5;
     let (z, g) = random_inputs(&arch, n, 13);
     let (o_ref, g_ref) = decode_in_batches(&vae, &z, &g, n, Par::Seq, None);
     for (b, par, chunk) in [
