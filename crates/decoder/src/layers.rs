@@ -887,28 +887,45 @@ const BIAS_GROUP: usize = 8;
 /// `examples/profile_decoder 1 300 1 1 0`: forward 1.68-1.70 against
 /// 1.25-1.38 ms with copies for every product); it reads the weights'
 /// panels ([`crate::panels`]) instead, streamed by a kernel of its own.
-#[derive(Clone, Default)]
-pub(crate) struct TransposedWeight<T>(std::sync::OnceLock<Vec<T>>);
+#[derive(Clone, Default, PartialEq, Debug)]
+pub(crate) struct TransposedWeight<T>(LazyCopy<T>);
 
 /// Fewest columns of a product by `W^T` that uses [`TransposedWeight`]'s
 /// copy (more than the few-column products of batch 1 in blocks 0 and 1).
 const TRANSPOSED_COPY_MIN_N: usize = 17;
 
-impl<T> PartialEq for TransposedWeight<T> {
-    /// A derived copy: layers compare by their weights alone.
+/// A copy derived from a layer's weight, made on first use and dropped
+/// (by [`LazyCopy::reset`]) whenever the weight may change. Equal to any
+/// other: layers compare by their weights alone.
+#[derive(Clone, Default)]
+pub(crate) struct LazyCopy<T>(std::sync::OnceLock<Vec<T>>);
+
+impl<T> LazyCopy<T> {
+    /// The copy, made by `make` on the first call.
+    pub(crate) fn get_or_make(&self, make: impl FnOnce() -> Vec<T>) -> &[T] {
+        self.0.get_or_init(make)
+    }
+
+    /// Forgets the copy.
+    pub(crate) fn reset(&mut self) {
+        self.0 = std::sync::OnceLock::new();
+    }
+}
+
+impl<T> PartialEq for LazyCopy<T> {
     fn eq(&self, _: &Self) -> bool {
         true
     }
 }
 
-impl<T> std::fmt::Debug for TransposedWeight<T> {
+impl<T> std::fmt::Debug for LazyCopy<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let state = if self.0.get().is_some() {
             "made"
         } else {
             "not made"
         };
-        write!(f, "TransposedWeight({state})")
+        write!(f, "LazyCopy({state})")
     }
 }
 
@@ -916,7 +933,7 @@ impl<T: Scalar> TransposedWeight<T> {
     /// `W^T` (`cols x rows`, row-major) of `weight` (`rows x cols`,
     /// row-major, `rows = weight.len() / cols`), made on the first call.
     fn of(&self, weight: &[T], cols: usize) -> &[T] {
-        self.0.get_or_init(|| {
+        self.0.get_or_make(|| {
             let cols = cols.max(1);
             let rows = weight.len() / cols;
             let mut t = vec![T::ZERO; rows * cols];
@@ -950,7 +967,7 @@ impl<T: Scalar> TransposedWeight<T> {
 
     /// Forgets the copy (the weight is about to change).
     fn reset(&mut self) {
-        self.0 = std::sync::OnceLock::new();
+        self.0.reset();
     }
 }
 

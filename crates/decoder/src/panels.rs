@@ -24,10 +24,10 @@
 //! they serve.
 
 use crate::gemm::Op;
+use crate::layers::LazyCopy;
 use crate::par::{join2, pair_active, threads, SyncPtr};
 use crate::Scalar;
 use faer::Par;
-use std::sync::OnceLock;
 
 /// Rows per panel (three 8-float vectors: with four columns, twelve
 /// accumulators, the most the sixteen AVX2 registers hold beside the
@@ -57,36 +57,18 @@ const PAIR_MIN_MACS: usize = 1 << 15;
 /// `24 p..` as `k` runs of its rows, starting at element `24 p k`. Made on
 /// the first few-column product that reads it; dropped whenever the weight
 /// may change (the layers' mutable accessors).
-#[derive(Clone, Default)]
-pub(crate) struct Panels<T>(OnceLock<Vec<T>>);
-
-impl<T> PartialEq for Panels<T> {
-    /// A derived copy: layers compare by their weights alone.
-    fn eq(&self, _: &Self) -> bool {
-        true
-    }
-}
-
-impl<T> std::fmt::Debug for Panels<T> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let state = if self.0.get().is_some() {
-            "made"
-        } else {
-            "not made"
-        };
-        write!(f, "Panels({state})")
-    }
-}
+#[derive(Clone, Default, PartialEq, Debug)]
+pub(crate) struct Panels<T>(LazyCopy<T>);
 
 impl<T: Scalar> Panels<T> {
     /// Forgets the packed copy (the weight is about to change).
     pub(crate) fn reset(&mut self) {
-        self.0 = OnceLock::new();
+        self.0.reset();
     }
 
     /// The packed `op(lhs)` (`m x k`), made on the first call.
     fn packed(&self, lhs: Op<'_, T>, m: usize, k: usize) -> &[T] {
-        self.0.get_or_init(|| {
+        self.0.get_or_make(|| {
             let mut out = vec![T::ZERO; m * k];
             let mut r0 = 0;
             while r0 < m {
@@ -130,11 +112,8 @@ impl<T: Scalar> WeightPanels<T> {
 fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        static OK: OnceLock<bool> = OnceLock::new();
-        *OK.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-        })
+        // (std caches the detection)
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -181,6 +160,16 @@ pub(crate) unsafe fn product<T: Scalar>(
     let (Some(packed), Some(rhs_data)) = (T::as_f32(packed), T::as_f32(rhs.data)) else {
         return false;
     };
+    if packed.len() != m * k {
+        // panels made for another shape: not this operand's (a caller's
+        // mistake, caught in the tests); faer's path is still right
+        debug_assert!(
+            false,
+            "panels of {} values for a {m} x {k} operand",
+            packed.len()
+        );
+        return false;
+    }
     let dst = SyncPtr(dst.cast::<f32>());
     let (b_rs, b_cs) = if rhs.trans {
         (1, rhs.row_stride)
@@ -357,6 +346,15 @@ mod tests {
             .collect()
     }
 
+    /// Whether the kernels run here (else says why a test checks nothing).
+    fn kernels_run() -> bool {
+        let run = available();
+        if !run {
+            eprintln!("skipped: this machine has no AVX2 + FMA, the kernels do not run");
+        }
+        run
+    }
+
     /// One product both ways; returns the number of differing elements.
     #[allow(clippy::too_many_arguments)]
     fn differing(
@@ -415,8 +413,7 @@ mod tests {
     /// orientations the layers use, and deep ones past faer's depth block.
     #[test]
     fn panel_products_have_the_bits_of_faer() {
-        if !available() {
-            eprintln!("skipped: this machine has no AVX2 + FMA, the kernels do not run");
+        if !kernels_run() {
             return;
         }
         let mut rng = Rng::new(11);
@@ -445,8 +442,7 @@ mod tests {
     /// 1200) in random orientations.
     #[test]
     fn random_panel_products_have_the_bits_of_faer() {
-        if !available() {
-            eprintln!("skipped: this machine has no AVX2 + FMA, the kernels do not run");
+        if !kernels_run() {
             return;
         }
         let mut rng = Rng::new(5);
@@ -474,8 +470,7 @@ mod tests {
     /// Inside a batch-1 pass on two cores the panels are shared: same bits.
     #[test]
     fn shared_panel_products_have_the_same_bits() {
-        if !available() {
-            eprintln!("skipped: this machine has no AVX2 + FMA, the kernels do not run");
+        if !kernels_run() {
             return;
         }
         let helper = crate::par::PairHelper::start().expect("a thread");
