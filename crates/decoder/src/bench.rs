@@ -267,6 +267,14 @@
 //! `W^T`). One layout read both ways would halve that; what it could buy
 //! at most: each direction run alone, with only its own panels in the
 //! caches, took 5-10% less than in passes of both. Left for later.
+//! `cargo xtask bench decoder`, eight runs of the final code that day
+//! (GEMM 104-180 GFLOP/s): batch 1 on two threads 2.43, 2.10, 3.82, 2.04,
+//! 2.35, 2.47, 2.39, 1.44 ms (4.50 ms with the former build that morning);
+//! chunked batch 256 at 53, 62, 59, 69, 63, 56, 61, 64% of GEMM; training
+//! 224-342 images/s. Also measured and left: panels up to 64 columns (batch
+//! 1's 8x8 block too): whole-process A/B 1.00 on one thread and on two;
+//! whole-network chunks of 24 or 16 samples instead of 32 at batch 256:
+//! 0.98 (0.87-1.02) and 0.97 (0.60-1.09), noise.
 //!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
