@@ -8,7 +8,11 @@
 //! precision weighting. It prints each map's minimum and the gradient's
 //! direction at the centre: the drift a long CTOA gives the position belief
 //! (docs/findings-not-held.md, "The change that brought the endogenous
-//! validity effect").
+//! validity effect"). Then, along `v = 0.03` with the focus at the cue, it
+//! sets that drift `-dF/du` beside the intention's pull back toward the
+//! vanished cue belief (`k w_cue u`, `w_cue = softmax(0, z2)[1]`, MODEL.md
+//! section 5): where they balance, `mu_dot = mu' = 0` with `e_mu = 0`, is
+//! the resting place of the position belief the dynamics predict.
 //!
 //! `cargo run --release -p aif-experiments --example attractor_grid -- [weights] [z2] [A]`
 //! (defaults `weights/vae-paper.bin`, `z2 = -1.8`, `A = 0.51`: the values at
@@ -122,6 +126,57 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             grad.0,
             grad.1
         );
+    }
+    let at_cue = precision(Some((amplitude, cue.0, cue.1)));
+    balance(&vae, (&empty, &at_cue), z2)?;
+    Ok(())
+}
+
+/// The drift `-dF/du` against the intention's pull `k w_cue u` along
+/// `v = 0.03`, and the first place where the pull wins.
+fn balance(
+    vae: &Vae<f32>,
+    (empty, pi): (&[f32], &[f64]),
+    z2: f64,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let arch = &vae.arch;
+    let cells = pi.len();
+    let mut ws = DecoderWorkspace::new(Par::Seq);
+    let mut image = vec![0f32; arch.image_len()];
+    let mut z = vec![0f32; arch.latent];
+    let mut free_energy = |u: f64| -> Result<f64, Box<dyn std::error::Error>> {
+        z[0] = u as f32;
+        z[1] = 0.03;
+        z[2] = z2 as f32;
+        vae.decoder.forward(&z, 1, &mut ws, &mut image)?;
+        Ok((0..cells)
+            .map(|cell| {
+                let e2: f64 = (0..3)
+                    .map(|ch| {
+                        f64::from(empty[ch * cells + cell] - image[ch * cells + cell]).powi(2)
+                    })
+                    .sum();
+                0.5 * pi[cell] * e2
+            })
+            .sum())
+    };
+    let k = aif_intentions::IntentionConfig::default().gain;
+    let w_cue = z2.exp() / (1.0 + z2.exp());
+    println!("along v = 0.03, focus at the cue: drift -dF/du against the pull k w_cue u (k = {k}, w_cue = {w_cue:.3})");
+    let h = 0.01;
+    let mut rest = None;
+    for i in 0..=20 {
+        let u = 0.05 * i as f64;
+        let drift = -(free_energy(u + h)? - free_energy(u - h)?) / (2.0 * h);
+        let pull = k * w_cue * u;
+        println!("  u = {u:.2}: drift {drift:+.5}, pull {pull:.5}");
+        if rest.is_none() && i > 0 && drift < pull {
+            rest = Some(u);
+        }
+    }
+    match rest {
+        Some(u) => println!("the pull first exceeds the drift at u = {u:.2}"),
+        None => println!("the drift exceeds the pull all the way to the edge"),
     }
     Ok(())
 }
