@@ -21,6 +21,13 @@ const PAR_MIN_MACS: usize = 1 << 23;
 /// the halves (at least 2^14) stay past faer's small-matrix kernels.
 const PAIR_MIN_MACS: usize = 1 << 15;
 
+/// Whether a product of `macs` multiply-accumulates splits in two between
+/// the cores of a batch-1 pass (see [`PAIR_MIN_MACS`]); the panel products
+/// of [`crate::panels`] split by the same rule.
+pub(crate) fn splits_between_pair(macs: usize, par: Par) -> bool {
+    macs >= PAIR_MIN_MACS && threads(par) > 1 && pair_active()
+}
+
 /// Column count up to which [`gemm_raw`] may compute through a column-major
 /// scratch (see [`few_columns_through_scratch`]).
 const SKINNY_N: usize = 16;
@@ -78,7 +85,7 @@ pub(crate) fn avx512f() -> bool {
 /// Both checked bitwise by `tests/api.rs`,
 /// `batch_size_never_changes_a_samples_bits*` (the first fails without the
 /// size condition).
-const FAER_NANO_MNK: usize = 16 * 16 * 16;
+pub(crate) const FAER_NANO_MNK: usize = 16 * 16 * 16;
 
 /// A row-major operand: `data` holds `rows x cols` (before transposition)
 /// with `row_stride` elements between the starts of consecutive rows.
@@ -219,7 +226,7 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
             return;
         }
     }
-    if k > 0 && m * n * k >= PAIR_MIN_MACS && threads(par) > 1 && pair_active() {
+    if k > 0 && splits_between_pair(m * n * k, par) {
         // Batch 1 on two cores: split the destination in two, along its
         // rows (each half reads half of `lhs`) when it has at least as many
         // rows as columns, else along its columns (half of `rhs`). Every

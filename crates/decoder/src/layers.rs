@@ -20,7 +20,8 @@
 
 use crate::error::check_len;
 use crate::gemm::{gemm, gemm_raw, Op};
-use crate::panels::{Panels, WeightPanels};
+use crate::lazy_copy::LazyCopy;
+use crate::panels::Panels;
 use crate::par::{for_each, for_sample_chunks, threads, SyncPtr};
 use crate::{Result, Scalar};
 use faer::Par;
@@ -153,7 +154,7 @@ fn gemm_t_col2im<T: Scalar>(
     hw: usize,
     inner: usize,
     kdim: usize,
-    (weight, weight_t, panels): (&[T], &TransposedWeight<T>, &Panels<T>),
+    (weight, weight_t): (&[T], &TransposedWeight<T>),
     cols: &mut Vec<T>,
     par: Par,
     scatter: impl Fn(&[T], usize, usize, Par) + Sync,
@@ -175,7 +176,7 @@ fn gemm_t_col2im<T: Scalar>(
                 kdim,
                 nc * hw,
                 inner,
-                weight_t.lhs(weight, kdim, nc * hw, panels),
+                weight_t.lhs(weight, kdim, nc * hw),
                 Op::n(&src[n0 * hw..], n * hw),
                 false,
                 ip,
@@ -886,54 +887,25 @@ const BIAS_GROUP: usize = 8;
 /// row-major copy read by faer made it slower (one thread,
 /// `examples/profile_decoder 1 300 1 1 0`: forward 1.68-1.70 against
 /// 1.25-1.38 ms with copies for every product); it reads the weights'
-/// panels ([`crate::panels`]) instead, streamed by a kernel of its own.
+/// panels ([`crate::panels`]) instead, streamed by a kernel of its own; the
+/// panels of `W^T` are kept here beside the copy.
 #[derive(Clone, Default, PartialEq, Debug)]
-pub(crate) struct TransposedWeight<T>(LazyCopy<T>);
+pub(crate) struct TransposedWeight<T> {
+    /// `W^T`, row-major.
+    copy: LazyCopy<T>,
+    /// `W^T` packed for the few-column products.
+    panels: Panels<T>,
+}
 
 /// Fewest columns of a product by `W^T` that uses [`TransposedWeight`]'s
 /// copy (more than the few-column products of batch 1 in blocks 0 and 1).
 const TRANSPOSED_COPY_MIN_N: usize = 17;
 
-/// A copy derived from a layer's weight, made on first use and dropped
-/// (by [`LazyCopy::reset`]) whenever the weight may change. Equal to any
-/// other: layers compare by their weights alone.
-#[derive(Clone, Default)]
-pub(crate) struct LazyCopy<T>(std::sync::OnceLock<Vec<T>>);
-
-impl<T> LazyCopy<T> {
-    /// The copy, made by `make` on the first call.
-    pub(crate) fn get_or_make(&self, make: impl FnOnce() -> Vec<T>) -> &[T] {
-        self.0.get_or_init(make)
-    }
-
-    /// Forgets the copy.
-    pub(crate) fn reset(&mut self) {
-        self.0 = std::sync::OnceLock::new();
-    }
-}
-
-impl<T> PartialEq for LazyCopy<T> {
-    fn eq(&self, _: &Self) -> bool {
-        true
-    }
-}
-
-impl<T> std::fmt::Debug for LazyCopy<T> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let state = if self.0.get().is_some() {
-            "made"
-        } else {
-            "not made"
-        };
-        write!(f, "LazyCopy({state})")
-    }
-}
-
 impl<T: Scalar> TransposedWeight<T> {
     /// `W^T` (`cols x rows`, row-major) of `weight` (`rows x cols`,
     /// row-major, `rows = weight.len() / cols`), made on the first call.
     fn of(&self, weight: &[T], cols: usize) -> &[T] {
-        self.0.get_or_make(|| {
+        self.copy.get_or_make(|| {
             let cols = cols.max(1);
             let rows = weight.len() / cols;
             let mut t = vec![T::ZERO; rows * cols];
@@ -949,25 +921,20 @@ impl<T: Scalar> TransposedWeight<T> {
     /// `W^T` as the `lhs` of a product with `n` columns, for `weight`
     /// (`rows x cols`, row-major): the copy when the product has more than
     /// [`TRANSPOSED_COPY_MIN_N`]` - 1` columns, else `weight` read
-    /// transposed in place (the copy is then not made), with `panels`
-    /// (those of `W^T`) for the few-column products.
-    pub(crate) fn lhs<'a>(
-        &'a self,
-        weight: &'a [T],
-        cols: usize,
-        n: usize,
-        panels: &'a Panels<T>,
-    ) -> Op<'a, T> {
+    /// transposed in place (the copy is then not made), with the panels of
+    /// `W^T` for the few-column products.
+    pub(crate) fn lhs<'a>(&'a self, weight: &'a [T], cols: usize, n: usize) -> Op<'a, T> {
         if n >= TRANSPOSED_COPY_MIN_N {
             Op::n(self.of(weight, cols), weight.len() / cols.max(1))
         } else {
-            Op::t(weight, cols).with_panels(panels)
+            Op::t(weight, cols).with_panels(&self.panels)
         }
     }
 
-    /// Forgets the copy (the weight is about to change).
+    /// Forgets the copy and the panels (the weight is about to change).
     fn reset(&mut self) {
-        self.0.reset();
+        self.copy.reset();
+        self.panels.reset();
     }
 }
 
@@ -981,14 +948,14 @@ macro_rules! weight_accessors {
                 &self.weight
             }
 
-            /// The weight, to change (drops the transposed copy).
+            /// The weight, to change (drops the copies derived from it).
             pub fn weight_mut(&mut self) -> &mut Vec<T> {
                 self.weight_t.reset();
                 self.panels.reset();
                 &mut self.weight
             }
 
-            /// `(weight, bias)`, to change (drops the transposed copy).
+            /// `(weight, bias)`, to change (drops the copies derived from it).
             pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
                 self.weight_t.reset();
                 self.panels.reset();
@@ -1015,7 +982,8 @@ pub struct Linear<T> {
     /// `[out]`.
     pub bias: Vec<T>,
     weight_t: TransposedWeight<T>,
-    panels: WeightPanels<T>,
+    /// The weight packed for the few-column products ([`crate::panels`]).
+    panels: Panels<T>,
 }
 
 impl<T: Scalar> Linear<T> {
@@ -1027,7 +995,7 @@ impl<T: Scalar> Linear<T> {
             weight: vec![T::ZERO; n_in * n_out],
             bias: vec![T::ZERO; n_out],
             weight_t: TransposedWeight::default(),
-            panels: WeightPanels::default(),
+            panels: Panels::default(),
         }
     }
 
@@ -1041,7 +1009,7 @@ impl<T: Scalar> Linear<T> {
             self.n_out,
             n,
             self.n_in,
-            Op::n(&self.weight, self.n_in).with_panels(&self.panels.stored),
+            Op::n(&self.weight, self.n_in).with_panels(&self.panels),
             Op::n(x, n),
             false,
             par,
@@ -1060,8 +1028,7 @@ impl<T: Scalar> Linear<T> {
             self.n_in,
             n,
             self.n_out,
-            self.weight_t
-                .lhs(&self.weight, self.n_in, n, &self.panels.transposed),
+            self.weight_t.lhs(&self.weight, self.n_in, n),
             Op::n(dy, n),
             false,
             par,
@@ -1118,7 +1085,8 @@ pub struct Conv2d<T> {
     /// `[out]`.
     pub bias: Vec<T>,
     weight_t: TransposedWeight<T>,
-    panels: WeightPanels<T>,
+    /// The weight packed for the few-column products ([`crate::panels`]).
+    panels: Panels<T>,
 }
 
 impl<T: Scalar> Conv2d<T> {
@@ -1133,19 +1101,15 @@ impl<T: Scalar> Conv2d<T> {
             weight: vec![T::ZERO; cout * cin * k * k],
             bias: vec![T::ZERO; cout],
             weight_t: TransposedWeight::default(),
-            panels: WeightPanels::default(),
+            panels: Panels::default(),
         }
     }
 
     /// `W^T` (`[in][k][k]` by `[out]`) as the `lhs` of a product with `n`
     /// columns (see [`TransposedWeight::lhs`]).
     fn weight_transposed(&self, n: usize) -> Op<'_, T> {
-        self.weight_t.lhs(
-            &self.weight,
-            self.cin * self.k * self.k,
-            n,
-            &self.panels.transposed,
-        )
+        self.weight_t
+            .lhs(&self.weight, self.cin * self.k * self.k, n)
     }
 
     /// Output height and width for an `h x w` input.
@@ -1230,7 +1194,7 @@ impl<T: Scalar> Conv2d<T> {
                         self.cout,
                         nc * ohw,
                         self.cin,
-                        Op::n(&self.weight, self.cin).with_panels(&self.panels.stored),
+                        Op::n(&self.weight, self.cin).with_panels(&self.panels),
                         Op::n(&x[n0 * ohw..], n * h * w),
                         false,
                         ip,
@@ -1245,7 +1209,7 @@ impl<T: Scalar> Conv2d<T> {
                 ohw,
                 self.cout,
                 ckk,
-                WeightAt::Slice(&self.weight, &self.panels.stored),
+                WeightAt::Slice(&self.weight, &self.panels),
                 y,
                 cols,
                 par,
@@ -1281,7 +1245,7 @@ impl<T: Scalar> Conv2d<T> {
                 self.cout,
                 len,
                 self.cin,
-                Op::n(&self.weight, self.cin).with_panels(&self.panels.stored),
+                Op::n(&self.weight, self.cin).with_panels(&self.panels),
                 Op::n(xb, len),
                 false,
                 Par::Seq,
@@ -1470,7 +1434,7 @@ impl<T: Scalar> Conv2d<T> {
             ohw,
             self.cout,
             ckk,
-            (&self.weight, &self.weight_t, &self.panels.transposed),
+            (&self.weight, &self.weight_t),
             cols,
             par,
             // SAFETY: `dx` holds cin * n * hw elements (checked above) and
@@ -1568,7 +1532,8 @@ pub struct ConvTranspose2d<T> {
     /// `[out]`.
     pub bias: Vec<T>,
     weight_t: TransposedWeight<T>,
-    panels: WeightPanels<T>,
+    /// The weight packed for the few-column products ([`crate::panels`]).
+    panels: Panels<T>,
 }
 
 /// `dst[y][x] += src[y + dy][x + dx]` where the source is inside the plane.
@@ -1793,7 +1758,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             weight: vec![T::ZERO; cin * cout * k * k],
             bias: vec![T::ZERO; cout],
             weight_t: TransposedWeight::default(),
-            panels: WeightPanels::default(),
+            panels: Panels::default(),
         }
     }
 
@@ -1870,7 +1835,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             hw,
             self.cin,
             okk,
-            (&self.weight, &self.weight_t, &self.panels.transposed),
+            (&self.weight, &self.weight_t),
             cols,
             par,
             // SAFETY: `y` holds cout * n * ho * wo elements (checked above)
@@ -2052,7 +2017,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             h * w,
             self.cin,
             okk,
-            WeightAt::Slice(&self.weight, &self.panels.stored),
+            WeightAt::Slice(&self.weight, &self.panels),
             dx,
             cols,
             par,

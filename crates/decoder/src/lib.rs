@@ -82,6 +82,7 @@ pub mod error;
 mod gemm;
 pub mod import;
 pub mod layers;
+mod lazy_copy;
 pub mod nets;
 mod panels;
 mod par;

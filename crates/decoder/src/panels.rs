@@ -23,9 +23,9 @@
 //! This module knows products and their operands only, not which layer
 //! they serve.
 
-use crate::gemm::Op;
-use crate::layers::LazyCopy;
-use crate::par::{join2, pair_active, threads, SyncPtr};
+use crate::gemm::{splits_between_pair, Op, FAER_NANO_MNK};
+use crate::lazy_copy::LazyCopy;
+use crate::par::{join2, SyncPtr};
 use crate::Scalar;
 use faer::Par;
 
@@ -44,13 +44,6 @@ const COLS: usize = 4;
 /// Most columns a product may have to take this path (the 4x4 images of
 /// batch 1; wider products reuse each weight often enough for faer).
 pub(crate) const MAX_COLS: usize = 16;
-/// Products of at most this many multiply-accumulates stay with faer's
-/// small-matrix kernels, whose sums follow another order
-/// (`gemm::FAER_NANO_MNK`).
-const MIN_MACS: usize = 16 * 16 * 16;
-/// Products with at least this many multiply-accumulates split their panels
-/// between the two cores of a batch-1 pass (`gemm::PAIR_MIN_MACS`).
-const PAIR_MIN_MACS: usize = 1 << 15;
 
 /// A lazily packed copy of a weight's `op(W)` (`m x k`) in panels of
 /// [`PANEL_ROWS`] rows (the last one 8 or 16 rows): panel `p` holds rows
@@ -91,23 +84,6 @@ impl<T: Scalar> Panels<T> {
     }
 }
 
-/// A weight's panels in both orientations: `W` as stored and `W^T`.
-#[derive(Clone, Default, PartialEq, Debug)]
-pub(crate) struct WeightPanels<T> {
-    /// Of the weight as stored.
-    pub stored: Panels<T>,
-    /// Of its transpose.
-    pub transposed: Panels<T>,
-}
-
-impl<T: Scalar> WeightPanels<T> {
-    /// Forgets both copies.
-    pub(crate) fn reset(&mut self) {
-        self.stored.reset();
-        self.transposed.reset();
-    }
-}
-
 /// Whether this machine runs the kernels (AVX2 and FMA).
 fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -127,7 +103,9 @@ pub(crate) fn applies<T: Scalar>(m: usize, n: usize, k: usize) -> bool {
         && (1..=MAX_COLS).contains(&n)
         && m.is_multiple_of(8)
         && k > 0
-        && m * n * k > MIN_MACS
+        // smaller products stay with faer's small-matrix kernels, whose
+        // sums follow another order
+        && m * n * k > FAER_NANO_MNK
         && available()
 }
 
@@ -197,7 +175,7 @@ pub(crate) unsafe fn product<T: Scalar>(
             }
         }
     };
-    if panel_count >= 2 && m * n * k >= PAIR_MIN_MACS && threads(par) > 1 && pair_active() {
+    if panel_count >= 2 && splits_between_pair(m * n * k, par) {
         let h = panel_count / 2;
         join2(|| run(0, h), || run(h, panel_count));
     } else {

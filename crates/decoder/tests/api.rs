@@ -423,22 +423,28 @@ fn chunked_workspace_errors() {
 }
 
 /// The layers keep a transposed copy of their weights for the products by
-/// `W^T` (made on first use). Changing the weights through
-/// `tensors_mut` after a decoder has run must drop those copies: the
-/// changed decoder must then give exactly what a decoder built with the new
-/// weights gives, in every path that reads a copy (the transposed
-/// convolutions' forward of the small blocks, the input VJPs) and through
-/// a clone made while the copies existed.
+/// `W^T` and packed panels for the few-column products (made on first
+/// use). Changing the weights through `tensors_mut` after a decoder has run
+/// must drop those copies: the changed decoder must then give exactly what
+/// a decoder built with the new weights gives, in every path that reads a
+/// copy (the transposed convolutions' forward of the small blocks, the
+/// input VJPs; one sample at a time, at widths whose first blocks take the
+/// panels) and through a clone made while the copies existed.
 #[test]
 fn changed_weights_are_used_after_a_run() {
-    let arch = Architecture::new(vec![4, 8, 16, 16], 8, 4).unwrap();
-    let mut used = Vae::<f32>::random(&arch, &mut Rng::new(1)).unwrap();
-    let target = Vae::<f32>::random(&arch, &mut Rng::new(2)).unwrap();
+    for (widths, batch) in [(vec![4, 8, 16, 16], 3), (vec![8, 16, 32, 64, 128], 1)] {
+        changed_weights_are_used(&Architecture::new(widths, 8, 4).unwrap(), batch);
+    }
+}
+
+fn changed_weights_are_used(arch: &Architecture, batch: usize) {
+    let mut used = Vae::<f32>::random(arch, &mut Rng::new(1)).unwrap();
+    let target = Vae::<f32>::random(arch, &mut Rng::new(2)).unwrap();
     let n = 3;
-    let (z, g) = random_inputs(&arch, n, 4);
-    let (o_before, g_before) = decode_in_batches(&used, &z, &g, n, Par::Seq, None);
+    let (z, g) = random_inputs(arch, n, 4);
+    let (o_before, g_before) = decode_in_batches(&used, &z, &g, batch, Par::Seq, None);
     let mut cloned = used.clone();
-    let (o_want, g_want) = decode_in_batches(&target, &z, &g, n, Par::Seq, None);
+    let (o_want, g_want) = decode_in_batches(&target, &z, &g, batch, Par::Seq, None);
     assert!(differing_bits(&o_before, &o_want) > 0 && differing_bits(&g_before, &g_want) > 0);
     for vae in [&mut used, &mut cloned] {
         let new = target.decoder.tensors();
@@ -446,12 +452,16 @@ fn changed_weights_are_used_after_a_run() {
             assert_eq!(t.name, src.name);
             t.data.copy_from_slice(src.data);
         }
-        let (o, gz) = decode_in_batches(vae, &z, &g, n, Par::Seq, None);
+        let (o, gz) = decode_in_batches(vae, &z, &g, batch, Par::Seq, None);
         assert_eq!(
             differing_bits(&o, &o_want),
             0,
-            "stale weights in the forward"
+            "stale weights in the forward, batches of {batch}"
         );
-        assert_eq!(differing_bits(&gz, &g_want), 0, "stale weights in the VJP");
+        assert_eq!(
+            differing_bits(&gz, &g_want),
+            0,
+            "stale weights in the VJP, batches of {batch}"
+        );
     }
 }
