@@ -252,21 +252,26 @@
 //! host: its products in blocks 0-1 stream 7.2 MiB of weights per
 //! direction for 4 or 16 columns, and whether those stay in the shared L3
 //! depends on the neighbours (a plain read of an 8 MiB buffer ran at 49
-//! GB/s, of 16 MiB at 23, from memory at 12 GB/s on one core). faer read
+//! GB/s, of 16 MiB at 23, of 64 MiB at 12-13 GB/s on one core: a throwaway
+//! microbenchmark outside the repository, as are the panel kernel's own
+//! figures below). faer read
 //! them in place as pieces of 24 floats 1-16 KiB apart (10-26 GFLOP/s on
 //! `4096 x 4 x 256`, hot). They now go through [`crate::panels`]: each
 //! weight packed once into panels of 24 rows whose `k x 24` blocks are
 //! contiguous, streamed with prefetching by a kernel that sums in faer's
-//! order (bit-identical; 59-77 GFLOP/s on that shape hot, 12 GB/s cold).
+//! order (bit-identical; 59-77 GFLOP/s on that shape hot in two runs,
+//! 12.0-12.3 GB/s cold, from 48 MiB of copies read in turn).
 //! `profile_layers 1 1`, block 0: transposed conv forward 0.48 -> 0.28 ms,
 //! VJP 0.91 -> 0.23 ms (different minutes of a noisy day). Whole-process
 //! A/B (`examples/profile_decoder 1 300 T 1 0`, 8 pairs, wall median): one
 //! thread 0.80 (0.65-0.99), two threads 0.83 (0.76-0.96); the prefetch
-//! alone 0.93 (three alternated pairs, one thread). The copies add 14 MiB
+//! alone 0.93 (0.88, 0.93, 0.97 in three alternated pairs of a throwaway
+//! example timing 100 batch-1 passes on one thread). The copies add 14 MiB
 //! of panels to a process that runs batch 1 (the VJP's panels are those of
-//! `W^T`). One layout read both ways would halve that; what it could buy
-//! at most: each direction run alone, with only its own panels in the
-//! caches, took 5-10% less than in passes of both. Left for later.
+//! `W^T`). One layout read both ways would halve that; whether it would
+//! buy speed is unclear: with the same throwaway example, the forward and
+//! the VJP each run alone (only its own panels in the caches) summed to
+//! 8% more to 16% less than passes of both, in four runs. Left for later.
 //! `cargo xtask bench decoder`, eight runs of the final code that day
 //! (GEMM 104-180 GFLOP/s): batch 1 on two threads 2.43, 2.10, 3.82, 2.04,
 //! 2.35, 2.47, 2.39, 1.44 ms (4.50 ms with the former build that morning);

@@ -8,8 +8,9 @@
 //! comes as `24`-float pieces of rows 1-16 KiB apart (faer then runs at
 //! 10-26 GFLOP/s on `4096 x 4 x 256`); packed once into panels of
 //! [`PANEL_ROWS`] rows, each panel's `k x 24` block is one contiguous
-//! stream the prefetchers follow (59-77 GFLOP/s measured on the project
-//! machine, one thread, the same shape).
+//! stream the prefetchers follow (59-77 GFLOP/s on the project machine,
+//! one thread, the same shape, in a throwaway microbenchmark outside the
+//! repository).
 //!
 //! Bits: every element is summed exactly as faer 0.24.4's main kernels sum
 //! it: one fused multiply-add per depth index, in depth order, from zero,
@@ -37,7 +38,8 @@ pub(crate) const PANEL_ROWS: usize = 24;
 const DEPTH_BLOCK: usize = 512;
 /// How far ahead of its reads a panel stream prefetches: 3 KiB, about
 /// thirty steps (a panel read cold from memory: 10.3-11.2 GB/s without,
-/// 12.0-12.3 with, one thread, `4096 x 4 x 256`).
+/// 12.0-12.3 with, one thread, `4096 x 4 x 256`, the same microbenchmark;
+/// 1 and 6 KiB ahead gave 11.8-12.3).
 const PREFETCH_FLOATS: usize = 768;
 /// Columns per pass over a panel.
 const COLS: usize = 4;

@@ -10,7 +10,8 @@
 //! (docs/findings-not-held.md, "The change that brought the endogenous
 //! validity effect"). Then, along `v = 0.03` with the focus at the cue, it
 //! sets that drift `-dF/du` beside the intention's pull back toward the
-//! vanished cue belief (`k w_cue u`, `w_cue = softmax(0, z2)[1]`, MODEL.md
+//! vanished cue belief (`k (h(z0) - z0)` of the attend-red intention with a
+//! zero cue belief, i.e. `-k w_cue u`, `w_cue = softmax(0, z2)[1]`, MODEL.md
 //! section 5): where they balance, `mu_dot = mu' = 0` with `e_mu = 0`, is
 //! the resting place of the position belief the dynamics predict.
 //!
@@ -18,6 +19,7 @@
 //! (defaults `weights/vae-paper.bin`, `z2 = -1.8`, `A = 0.51`: the values at
 //! the end of a CTOA of 600 steps).
 use aif_decoder::{DecoderWorkspace, Par, Vae};
+use aif_intentions::{AttendRedTarget, BeliefLayout as L, Intention, IntentionConfig};
 use aif_precision::{LogRbf, PixelGrid};
 use aif_scene::{Orientation, Scene};
 
@@ -28,10 +30,56 @@ const SIDE: usize = 41;
 /// precision weighting at all.
 type Focus = Option<(f64, f64, f64)>;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+type Error = Box<dyn std::error::Error>;
+
+/// The decoder's image at a believed position against the empty scene.
+struct Probe {
+    vae: Vae<f32>,
+    empty: Vec<f32>,
+    z2: f32,
+    ws: DecoderWorkspace<f32>,
+    image: Vec<f32>,
+    z: Vec<f32>,
+}
+
+impl Probe {
+    /// Per pixel, the squared error summed over the colours, for latents
+    /// `(u, v, z2, 0, ...)`.
+    fn squared_errors(&mut self, u: f64, v: f64) -> Result<Vec<f64>, Error> {
+        self.z[0] = u as f32;
+        self.z[1] = v as f32;
+        self.z[2] = self.z2;
+        self.vae
+            .decoder
+            .forward(&self.z, 1, &mut self.ws, &mut self.image)?;
+        let cells = self.image.len() / 3;
+        Ok((0..cells)
+            .map(|cell| {
+                (0..3)
+                    .map(|ch| {
+                        f64::from(self.empty[ch * cells + cell] - self.image[ch * cells + cell])
+                            .powi(2)
+                    })
+                    .sum()
+            })
+            .collect())
+    }
+
+    /// `F` at `(u, v)` (see [`weighted`]).
+    fn free_energy(&mut self, u: f64, v: f64, pi: &[f64]) -> Result<f64, Error> {
+        Ok(weighted(&self.squared_errors(u, v)?, pi))
+    }
+}
+
+/// `F = 1/2 sum_pixels Pi e^2` from per-pixel squared errors.
+fn weighted(e2: &[f64], pi: &[f64]) -> f64 {
+    0.5 * e2.iter().zip(pi).map(|(e, p)| e * p).sum::<f64>()
+}
+
+fn main() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let path = args.first().map_or("weights/vae-paper.bin", |s| s.as_str());
-    let number = |i: usize, default: f64| -> Result<f64, Box<dyn std::error::Error>> {
+    let number = |i: usize, default: f64| -> Result<f64, Error> {
         match args.get(i) {
             Some(s) => Ok(s
                 .parse::<f64>()
@@ -44,14 +92,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("amplitude {amplitude} lies outside [0, 1]").into());
     }
     let (vae, _) = Vae::load(std::path::Path::new(path))?;
-    let arch = &vae.arch;
     let scene = Scene::paper();
-    if arch.latent < 3 || arch.image_len() != scene.image_len() {
+    if vae.arch.latent < 3 || vae.arch.image_len() != scene.image_len() {
         return Err("the decoder's image is not the scene's 3 x 32 x 32 image".into());
     }
-    let empty = scene.render_image(Orientation::new(0.0, 0.0)?)?;
+    let mut probe = Probe {
+        empty: scene.render_image(Orientation::new(0.0, 0.0)?)?,
+        z2: z2 as f32,
+        ws: DecoderWorkspace::new(Par::Seq),
+        image: vec![0f32; vae.arch.image_len()],
+        z: vec![0f32; vae.arch.latent],
+        vae,
+    };
     let grid = PixelGrid::paper();
-    let cells = grid.cells();
     let rbf = LogRbf::default();
     // the cue of the traces in docs/findings-not-held.md and its mirror
     let cue = (-0.145, -0.32);
@@ -62,7 +115,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("focus at its mirror", Some((amplitude, -cue.0, -cue.1))),
     ];
     let precision = |focus: Focus| -> Vec<f64> {
-        (0..cells)
+        (0..grid.cells())
             .map(|cell| {
                 let (x, y) = grid.coords(cell);
                 match focus {
@@ -72,39 +125,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             })
             .collect()
     };
-    // every grid point's squared error per pixel (summed over colours)
-    let mut ws = DecoderWorkspace::new(Par::Seq);
-    let mut image = vec![0f32; arch.image_len()];
-    let mut z = vec![0f32; arch.latent];
+    // every grid point's squared errors, weighted below by each map
     let coord = |i: usize| -1.0 + 2.0 * i as f64 / (SIDE - 1) as f64;
     let mut errors = Vec::with_capacity(SIDE * SIDE);
     for iv in 0..SIDE {
         for iu in 0..SIDE {
-            z[0] = coord(iu) as f32;
-            z[1] = coord(iv) as f32;
-            z[2] = z2 as f32;
-            vae.decoder.forward(&z, 1, &mut ws, &mut image)?;
-            let per_pixel: Vec<f64> = (0..cells)
-                .map(|cell| {
-                    (0..3)
-                        .map(|ch| {
-                            let e = f64::from(empty[ch * cells + cell] - image[ch * cells + cell]);
-                            e * e
-                        })
-                        .sum()
-                })
-                .collect();
-            errors.push(per_pixel);
+            errors.push(probe.squared_errors(coord(iu), coord(iv))?);
         }
     }
     println!("{path}: latents (u, v, {z2}, 0, ...), {SIDE} x {SIDE} grid over [-1, 1]^2, amplitude {amplitude}");
     println!("map                          min at (u, v)     F min / centre / max     -grad F at the centre (u, v)");
     for (name, focus) in maps {
         let pi = precision(focus);
-        let f: Vec<f64> = errors
-            .iter()
-            .map(|e| 0.5 * e.iter().zip(&pi).map(|(e, p)| e * p).sum::<f64>())
-            .collect();
+        let f: Vec<f64> = errors.iter().map(|e2| weighted(e2, &pi)).collect();
         let (best, fmin) =
             f.iter().enumerate().fold(
                 (0, f64::INFINITY),
@@ -128,49 +161,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     let at_cue = precision(Some((amplitude, cue.0, cue.1)));
-    balance(&vae, (&empty, &at_cue), z2)?;
-    Ok(())
+    balance(&mut probe, &at_cue, z2)
 }
 
-/// The drift `-dF/du` against the intention's pull `k w_cue u` along
-/// `v = 0.03`, and the first place where the pull wins.
-fn balance(
-    vae: &Vae<f32>,
-    (empty, pi): (&[f32], &[f64]),
-    z2: f64,
-) -> Result<(), Box<dyn std::error::Error>> {
-    let arch = &vae.arch;
-    let cells = pi.len();
-    let mut ws = DecoderWorkspace::new(Par::Seq);
-    let mut image = vec![0f32; arch.image_len()];
-    let mut z = vec![0f32; arch.latent];
-    let mut free_energy = |u: f64| -> Result<f64, Box<dyn std::error::Error>> {
-        z[0] = u as f32;
-        z[1] = 0.03;
-        z[2] = z2 as f32;
-        vae.decoder.forward(&z, 1, &mut ws, &mut image)?;
-        Ok((0..cells)
-            .map(|cell| {
-                let e2: f64 = (0..3)
-                    .map(|ch| {
-                        f64::from(empty[ch * cells + cell] - image[ch * cells + cell]).powi(2)
-                    })
-                    .sum();
-                0.5 * pi[cell] * e2
-            })
-            .sum())
+/// The drift `-dF/du` against the intention's pull along `v = 0.03`, and
+/// the first place where the pull wins.
+fn balance(probe: &mut Probe, pi: &[f64], z2: f64) -> Result<(), Error> {
+    let config = IntentionConfig::default();
+    let intention = AttendRedTarget::new(config.attend_red);
+    let v = 0.03;
+    // `f = k (h - mu)` on z0 with the cue belief and strength at zero
+    let pull = |u: f64| {
+        let mut mu = [0.0; L::DIM];
+        mu[L::Z_U] = u;
+        mu[L::Z_V] = v;
+        mu[L::Z_PRESENCE] = z2;
+        let mut h = [0.0; L::DIM];
+        intention.target(&mu, &mut h);
+        config.gain * (h[L::Z_U] - u)
     };
-    let k = aif_intentions::IntentionConfig::default().gain;
-    let w_cue = z2.exp() / (1.0 + z2.exp());
-    println!("along v = 0.03, focus at the cue: drift -dF/du against the pull k w_cue u (k = {k}, w_cue = {w_cue:.3})");
+    println!("along v = {v}, focus at the cue: drift -dF/du against the intention's pull k (h - z0) (k = {})", config.gain);
     let h = 0.01;
     let mut rest = None;
     for i in 0..=20 {
         let u = 0.05 * i as f64;
-        let drift = -(free_energy(u + h)? - free_energy(u - h)?) / (2.0 * h);
-        let pull = k * w_cue * u;
-        println!("  u = {u:.2}: drift {drift:+.5}, pull {pull:.5}");
-        if rest.is_none() && i > 0 && drift < pull {
+        let drift =
+            -(probe.free_energy(u + h, v, pi)? - probe.free_energy(u - h, v, pi)?) / (2.0 * h);
+        let back = 0.0 - pull(u);
+        println!("  u = {u:.2}: drift {drift:+.5}, pull back {back:.5}");
+        if rest.is_none() && i > 0 && drift < back {
             rest = Some(u);
         }
     }
