@@ -9,6 +9,9 @@
 //! [`Architecture::decoder_macs`] = 26.18 M multiply-accumulates per sample
 //! and the VJP the same again; 1 MAC = 2 FLOP), training images/s at the
 //! large batch, and faer's f32 GEMM GFLOP/s on 2048 x 2048 in the same run.
+//! Beside the two-core figures the targets use, rounds of faer's one-thread
+//! GEMM and the chunked large batch on one thread give one core against one
+//! core (a diagnostic: how much the second core adds to each).
 //!
 //! # Performance notes (decoder issue 3)
 //!
@@ -281,6 +284,29 @@
 //! whole-network chunks of 24 or 16 samples instead of 32 at batch 256:
 //! 0.98 (0.87-1.02) and 0.97 (0.60-1.09), noise.
 //!
+//! Session 19, same machine kind, no inference change. Inside the chunked
+//! pass (`perf`, one thread, batch 256) faer's micro-kernels take 59% of
+//! the time and run at about faer's one-thread 2048^3 rate (the pass at
+//! 37 GFLOP/s, 59% of it at about 63), so the products are not the gap;
+//! the rest is the norms (13%), the im2col and element-wise loops (~10%)
+//! and smaller glue, already fused where a pass could be saved. One core
+//! against one core (the one-thread rounds above) the chunked decoder ran
+//! at 64-69% of faer's one-thread GEMM in every round of three runs, while
+//! the two-core ratio the target uses ran 53-70%: the decoder's second
+//! core adds 1.8x (two one-thread processes side by side each ran about
+//! 10% slower than one alone, and together as fast as one two-thread
+//! process: contention for the shared L3 and memory, not the program's
+//! parallelism), faer's two-thread 2048^3 1.9-2.3x its one-thread figure.
+//! Measured and left (throwaway examples): im2col chunks of 2^16, 2^17 and
+//! 2^19 values instead of 2^18 (blocks 0-2 transposed conv forward and VJP
+//! alone, one thread, batch 32: within noise); whole-network chunks of 8,
+//! 16, 24 and 64 samples (8 slower, the others noise); transparent huge
+//! pages for every large allocation (`GLIBC_TUNABLES=glibc.malloc.hugetlb=1`,
+//! 110 MB of huge pages in use: no change); no row-major `W^T` copies
+//! (7.8 MB less to keep in the shared L3: not faster at chunks of 16 or
+//! 32). The decoder's batch-1 figure is the same with random and trained
+//! weights and with the agent's latents and upstream as with random ones.
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops
@@ -382,9 +408,15 @@ pub struct BenchReport {
     pub bn_chunked_forward_ms: f64,
     /// The same: input VJP, ms per sample.
     pub bn_chunked_vjp_ms: f64,
-    /// Large batch on one thread (`Par::Seq`): forward + VJP, ms per sample
-    /// (shows how much the second thread adds, and is robust to a busy machine).
+    /// Large batch in chunks on one thread (`Par::Seq`): forward + VJP, ms
+    /// per sample, of the round with the median ratio to faer's one-thread
+    /// GEMM (shows how much the second core adds, and is robust to a busy
+    /// machine).
     pub bn_seq_total_ms: f64,
+    /// Every one-thread round's (GEMM GFLOP/s on one thread, chunked
+    /// forward + VJP ms per sample on one thread): one core against one
+    /// core, beside the two-core [`BenchReport::rounds`] the target uses.
+    pub seq_rounds: Vec<(f64, f64)>,
     /// Training images per second at the large batch.
     pub train_images_per_s: f64,
     /// faer f32 GEMM GFLOP/s (n x n x n), of the median round.
@@ -418,10 +450,18 @@ impl BenchReport {
     /// Every round's chunked large-batch GFLOP/s over that round's GEMM
     /// GFLOP/s (the reported figures are the median round's).
     pub fn round_ratios(&self) -> Vec<f64> {
-        self.rounds
-            .iter()
-            .map(|&(g, ms)| self.gflops(ms) / g)
-            .collect()
+        self.ratios(&self.rounds)
+    }
+    /// The same for the one-thread rounds ([`BenchReport::seq_rounds`]).
+    pub fn seq_round_ratios(&self) -> Vec<f64> {
+        self.ratios(&self.seq_rounds)
+    }
+    fn ratios(&self, rounds: &[(f64, f64)]) -> Vec<f64> {
+        rounds.iter().map(|&(g, ms)| self.gflops(ms) / g).collect()
+    }
+    /// GEMM GFLOP/s of the one-thread round with the median ratio.
+    pub fn seq_gemm_gflops(&self) -> f64 {
+        median_round(&self.seq_rounds).map_or(f64::NAN, |(g, _)| g)
     }
     /// Batch-1 forward + VJP GFLOP/s.
     pub fn b1_gflops(&self) -> f64 {
@@ -507,12 +547,26 @@ impl fmt::Display for BenchReport {
             self.b1_seq_total_ms,
             self.gflops(self.b1_seq_total_ms)
         )?;
+        let seq_each: Vec<String> = self
+            .seq_round_ratios()
+            .iter()
+            .map(|r| format!("{:.0}%", 100.0 * r))
+            .collect();
         writeln!(
             f,
-            "  batch {} on one thread: {:.3} ms/sample  ({:.1} GFLOP/s)",
+            "  batch {} in chunks of {} on one thread: {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of faer's one-thread GEMM, {:.1} GFLOP/s)",
             self.batch,
+            self.chunk,
             self.bn_seq_total_ms,
-            self.gflops(self.bn_seq_total_ms)
+            self.gflops(self.bn_seq_total_ms),
+            100.0 * self.gflops(self.bn_seq_total_ms) / self.seq_gemm_gflops(),
+            self.seq_gemm_gflops()
+        )?;
+        writeln!(
+            f,
+            "    (one core against one core, not the target; median of {} rounds: {})",
+            self.seq_rounds.len(),
+            seq_each.join(", ")
         )?;
         writeln!(
             f,
@@ -693,6 +747,14 @@ pub fn gemm_gflops(n: usize, par: Par, reps: usize) -> f64 {
     2.0 * (n as f64).powi(3) / t / 1e9
 }
 
+/// The round of `(GEMM GFLOP/s, decoder ms per sample)` whose ratio
+/// (proportional to `1 / (ms x GFLOP/s)`) is the median; `None` if empty.
+fn median_round(rounds: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let mut order: Vec<(f64, f64)> = rounds.to_vec();
+    order.sort_by(|a, b| (b.1 * b.0).total_cmp(&(a.1 * a.0)));
+    order.get(order.len() / 2).copied()
+}
+
 /// Runs the benchmark.
 pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     let a = &cfg.arch;
@@ -716,7 +778,14 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         cost(j).total_cmp(&cost(i))
     });
     let (gemm, fc, vc) = rounds[order[order.len() / 2]];
-    let (fs, vs) = time_decoder(&vae, cfg.batch, Par::Seq, None, cfg.reps.min(2))?;
+    // the same rounds with one thread for both: (GEMM GFLOP/s, ms per sample)
+    let mut seq_rounds = Vec::with_capacity(cfg.rounds.max(1));
+    for _ in 0..cfg.rounds.max(1) {
+        let g = gemm_gflops(cfg.gemm_n, Par::Seq, cfg.reps);
+        let (f, v) = time_decoder(&vae, cfg.batch, Par::Seq, Some(cfg.chunk), cfg.reps.min(2))?;
+        seq_rounds.push((g, (f + v) * 1e3 / cfg.batch as f64));
+    }
+    let seq_ms = median_round(&seq_rounds).map_or(f64::NAN, |(_, ms)| ms);
     // training
     let mut tc = TrainConfig::reference(a.latent);
     tc.batch_size = cfg.batch;
@@ -747,7 +816,8 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         chunk: cfg.chunk,
         bn_chunked_forward_ms: fc * 1e3 / bn,
         bn_chunked_vjp_ms: vc * 1e3 / bn,
-        bn_seq_total_ms: (fs + vs) * 1e3 / bn,
+        bn_seq_total_ms: seq_ms,
+        seq_rounds,
         train_images_per_s: bn / tt,
         gemm_gflops: gemm,
         rounds: rounds
@@ -789,6 +859,17 @@ mod tests {
             assert!(v.is_finite() && v > 0.0, "figure {v}");
         }
         assert_eq!(r.rounds.len(), 3);
+        // one core against one core: three rounds, the reported figure the
+        // median round's, its GEMM one of the rounds'
+        assert_eq!(r.seq_rounds.len(), 3);
+        let mut seq = r.seq_round_ratios();
+        seq.sort_by(f64::total_cmp);
+        let seq_reported = r.gflops(r.bn_seq_total_ms) / r.seq_gemm_gflops();
+        assert!(
+            (seq_reported - seq[1]).abs() <= 1e-12 * seq[1],
+            "reported {seq_reported}, rounds {seq:?}"
+        );
+        assert!(r.seq_rounds.iter().any(|&(g, _)| g == r.seq_gemm_gflops()));
         assert!(r.rounds.iter().any(|&(g, _)| g == r.gemm_gflops));
         // the reported ratio is the median of the rounds' ratios
         let mut ratios = r.round_ratios();
@@ -801,6 +882,7 @@ mod tests {
         let text = r.to_string();
         assert!(text.contains("median of 3 rounds"), "{text}");
         assert!(text.contains("batch 1 (2 threads)"), "{text}");
+        assert!(text.contains("of faer's one-thread GEMM"), "{text}");
         // batch 1: medians of at least 5 timed calls, and their mean
         assert!(r.b1_calls >= 5, "{} calls", r.b1_calls);
         assert!(r.b1_mean_total_ms.is_finite() && r.b1_mean_total_ms > 0.0);
