@@ -259,7 +259,7 @@
 //! microbenchmark outside the repository, as are the panel kernel's own
 //! figures below). faer read
 //! them in place as pieces of 24 floats 1-16 KiB apart (10-26 GFLOP/s on
-//! `4096 x 4 x 256`, hot). They now go through [`crate::panels`]: each
+//! `4096 x 4 x 256`, hot). They now go through the `panels` module: each
 //! weight packed once into panels of 24 rows whose `k x 24` blocks are
 //! contiguous, streamed with prefetching by a kernel that sums in faer's
 //! order (bit-identical; 59-77 GFLOP/s on that shape hot in two runs,
