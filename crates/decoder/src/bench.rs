@@ -306,6 +306,19 @@
 //! (7.8 MB less to keep in the shared L3: not faster at chunks of 16 or
 //! 32). The decoder's batch-1 figure is the same with random and trained
 //! weights and with the agent's latents and upstream as with random ones.
+//! Not tried, the one lever left that removes work rather than moving
+//! data: the transposed convolutions multiply padding zeros. A `s x s`
+//! input uses `1 - 1/(2s)` of the kernel taps per axis (the border pixels
+//! see three of four), so block 0 (`s = 2`) wastes 7/16 of its
+//! transposed-conv MACs, block 1 23%, block 2 12%, block 3 6%: 3.56 M of
+//! the 26.18 M nominal MACs per direction and sample (13.6%), two thirds
+//! of it in blocks 0-1, whose products are the weight-bound ones. Skipping
+//! them means products per input-pixel position (their columns one sample
+//! apart) by row ranges of a tap-major copy of `W^T` in the forward
+//! (every sum is one chain over `cin <= 512`, so no bit changes), and in
+//! the VJP (depth `16 cout` = 4096 and 2048, summed by faer in blocks of
+//! 512) either packed weights per position and depth block, to keep the
+//! bits, or new bits and a re-run of the committed results.
 //!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
