@@ -318,7 +318,13 @@
 //! (every sum is one chain over `cin <= 512`, so no bit changes), and in
 //! the VJP (depth `16 cout` = 4096 and 2048, summed by faer in blocks of
 //! 512) either packed weights per position and depth block, to keep the
-//! bits, or new bits and a re-run of the committed results.
+//! bits, or new bits and a re-run of the committed results. A throwaway
+//! example timed the forward's products so split (faer, one thread, hot):
+//! block 0 (`4096 x 256` by 16-32 samples) 0.61-0.65 of the dense product,
+//! block 1 0.92-0.94 (its 44 small products per chunk eat most of the 23%),
+//! so about 2% of the decoder's time from the forward, as much again at
+//! best from the VJP: not enough to take the two-core ratio clear of the
+//! host's swings, and left.
 //!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
