@@ -291,12 +291,13 @@
 //! the rest is the norms (13%), the im2col and element-wise loops (~10%)
 //! and smaller glue, already fused where a pass could be saved. One core
 //! against one core (the one-thread rounds above) the chunked decoder ran
-//! at 64-69% of faer's one-thread GEMM in every round of three runs, while
-//! the two-core ratio the target uses ran 53-70%: the decoder's second
-//! core adds 1.8x (two one-thread processes side by side each ran about
-//! 10% slower than one alone, and together as fast as one two-thread
-//! process: contention for the shared L3 and memory, not the program's
-//! parallelism), faer's two-thread 2048^3 1.9-2.3x its one-thread figure.
+//! at 66-72% of faer's one-thread GEMM in each of seven runs (rounds
+//! 60-77%), while the two-core ratio the target uses ran 51-70% in the
+//! same runs: the decoder's second core added 1.5-2.0x (two one-thread
+//! processes side by side each ran about 10% slower than one alone, and
+//! together as fast as one two-thread process: contention for the shared
+//! L3 and memory, not the program's parallelism), faer's second thread
+//! 1.7-2.3x.
 //! Measured and left (throwaway examples): im2col chunks of 2^16, 2^17 and
 //! 2^19 values instead of 2^18 (blocks 0-2 transposed conv forward and VJP
 //! alone, one thread, batch 32: within noise); whole-network chunks of 8,
