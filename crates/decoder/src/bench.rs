@@ -428,11 +428,6 @@ pub struct BenchReport {
     pub bn_chunked_forward_ms: f64,
     /// The same: input VJP, ms per sample.
     pub bn_chunked_vjp_ms: f64,
-    /// Large batch in chunks on one thread (`Par::Seq`): forward + VJP, ms
-    /// per sample, of the round with the median ratio to faer's one-thread
-    /// GEMM (shows how much the second core adds, and is robust to a busy
-    /// machine).
-    pub bn_seq_total_ms: f64,
     /// Every one-thread round's (GEMM GFLOP/s on one thread, chunked
     /// forward + VJP ms per sample on one thread): one core against one
     /// core, beside the two-core [`BenchReport::rounds`] the target uses.
@@ -479,9 +474,22 @@ impl BenchReport {
     fn ratios(&self, rounds: &[(f64, f64)]) -> Vec<f64> {
         rounds.iter().map(|&(g, ms)| self.gflops(ms) / g).collect()
     }
-    /// GEMM GFLOP/s of the one-thread round with the median ratio.
+    /// The one-thread round with the median ratio (NaN figures if there
+    /// are no rounds; [`run`] always measures at least one).
+    fn seq_median(&self) -> (f64, f64) {
+        let costs: Vec<f64> = self.seq_rounds.iter().map(|&(g, ms)| g * ms).collect();
+        median_index(&costs).map_or((f64::NAN, f64::NAN), |i| self.seq_rounds[i])
+    }
+    /// GEMM GFLOP/s on one thread, of the one-thread round with the median
+    /// ratio.
     pub fn seq_gemm_gflops(&self) -> f64 {
-        median_round(&self.seq_rounds).map_or(f64::NAN, |(g, _)| g)
+        self.seq_median().0
+    }
+    /// Large batch in chunks on one thread (`Par::Seq`): forward + VJP, ms
+    /// per sample, of the same round (shows how much the second core adds,
+    /// and is robust to a busy machine).
+    pub fn bn_seq_total_ms(&self) -> f64 {
+        self.seq_median().1
     }
     /// Batch-1 forward + VJP GFLOP/s.
     pub fn b1_gflops(&self) -> f64 {
@@ -549,16 +557,11 @@ impl fmt::Display for BenchReport {
             100.0 * self.bn_chunked_gflops() / g
         )?;
         if self.rounds.len() > 1 {
-            let each: Vec<String> = self
-                .round_ratios()
-                .iter()
-                .map(|r| format!("{:.0}%", 100.0 * r))
-                .collect();
             writeln!(
                 f,
                 "    (median of {} rounds, each against its own GEMM figure: {})",
                 self.rounds.len(),
-                each.join(", ")
+                percents(&self.round_ratios())
             )?;
         }
         writeln!(
@@ -567,26 +570,23 @@ impl fmt::Display for BenchReport {
             self.b1_seq_total_ms,
             self.gflops(self.b1_seq_total_ms)
         )?;
-        let seq_each: Vec<String> = self
-            .seq_round_ratios()
-            .iter()
-            .map(|r| format!("{:.0}%", 100.0 * r))
-            .collect();
+        let (seq_gemm, seq_ms) = self.seq_median();
+        let seq_gflops = self.gflops(seq_ms);
         writeln!(
             f,
             "  batch {} in chunks of {} on one thread: {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of faer's one-thread GEMM, {:.1} GFLOP/s)",
             self.batch,
             self.chunk,
-            self.bn_seq_total_ms,
-            self.gflops(self.bn_seq_total_ms),
-            100.0 * self.gflops(self.bn_seq_total_ms) / self.seq_gemm_gflops(),
-            self.seq_gemm_gflops()
+            seq_ms,
+            seq_gflops,
+            100.0 * seq_gflops / seq_gemm,
+            seq_gemm
         )?;
         writeln!(
             f,
             "    (one core against one core, not the target; median of {} rounds: {})",
             self.seq_rounds.len(),
-            seq_each.join(", ")
+            percents(&self.seq_round_ratios())
         )?;
         writeln!(
             f,
@@ -617,6 +617,15 @@ impl fmt::Display for BenchReport {
             mark(self.train_images_per_s >= t_train)
         )
     }
+}
+
+/// Ratios as whole percentages, comma-separated.
+fn percents(ratios: &[f64]) -> String {
+    let each: Vec<String> = ratios
+        .iter()
+        .map(|r| format!("{:.0}%", 100.0 * r))
+        .collect();
+    each.join(", ")
 }
 
 /// Seconds per call of `f` over `reps` calls after one warm-up call.
@@ -767,11 +776,12 @@ pub fn gemm_gflops(n: usize, par: Par, reps: usize) -> f64 {
     2.0 * (n as f64).powi(3) / t / 1e9
 }
 
-/// The round of `(GEMM GFLOP/s, decoder ms per sample)` whose ratio
-/// (proportional to `1 / (ms x GFLOP/s)`) is the median; `None` if empty.
-fn median_round(rounds: &[(f64, f64)]) -> Option<(f64, f64)> {
-    let mut order: Vec<(f64, f64)> = rounds.to_vec();
-    order.sort_by(|a, b| (b.1 * b.0).total_cmp(&(a.1 * a.0)));
+/// Index of the round whose decoder-to-GEMM ratio is the median, given
+/// each round's `decoder seconds x GEMM GFLOP/s` (the ratio is
+/// proportional to its inverse); `None` if there are no rounds.
+fn median_index(costs: &[f64]) -> Option<usize> {
+    let mut order: Vec<usize> = (0..costs.len()).collect();
+    order.sort_by(|&i, &j| costs[j].total_cmp(&costs[i]));
     order.get(order.len() / 2).copied()
 }
 
@@ -790,14 +800,9 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         let (fc, vc) = time_decoder(&vae, cfg.batch, cfg.par_large, Some(cfg.chunk), cfg.reps)?;
         rounds.push((g, fc, vc));
     }
-    // the round whose decoder-to-GEMM ratio is the median (the ratio is
-    // proportional to 1 / (decoder seconds x GEMM GFLOP/s))
-    let mut order: Vec<usize> = (0..rounds.len()).collect();
-    order.sort_by(|&i, &j| {
-        let cost = |k: usize| (rounds[k].1 + rounds[k].2) * rounds[k].0;
-        cost(j).total_cmp(&cost(i))
-    });
-    let (gemm, fc, vc) = rounds[order[order.len() / 2]];
+    let costs: Vec<f64> = rounds.iter().map(|&(g, f, v)| g * (f + v)).collect();
+    // at least one round (rounds.max(1) above)
+    let (gemm, fc, vc) = rounds[median_index(&costs).unwrap_or(0)];
     // the same rounds with one thread for both: (GEMM GFLOP/s, ms per sample)
     let mut seq_rounds = Vec::with_capacity(cfg.rounds.max(1));
     for _ in 0..cfg.rounds.max(1) {
@@ -805,7 +810,6 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         let (f, v) = time_decoder(&vae, cfg.batch, Par::Seq, Some(cfg.chunk), cfg.reps.min(2))?;
         seq_rounds.push((g, (f + v) * 1e3 / cfg.batch as f64));
     }
-    let seq_ms = median_round(&seq_rounds).map_or(f64::NAN, |(_, ms)| ms);
     // training
     let mut tc = TrainConfig::reference(a.latent);
     tc.batch_size = cfg.batch;
@@ -836,7 +840,6 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         chunk: cfg.chunk,
         bn_chunked_forward_ms: fc * 1e3 / bn,
         bn_chunked_vjp_ms: vc * 1e3 / bn,
-        bn_seq_total_ms: seq_ms,
         seq_rounds,
         train_images_per_s: bn / tt,
         gemm_gflops: gemm,
@@ -872,7 +875,7 @@ mod tests {
             r.b1_seq_total_ms,
             r.bn_total_ms(),
             r.bn_chunked_total_ms(),
-            r.bn_seq_total_ms,
+            r.bn_seq_total_ms(),
             r.train_images_per_s,
             r.gemm_gflops,
         ] {
@@ -884,7 +887,7 @@ mod tests {
         assert_eq!(r.seq_rounds.len(), 3);
         let mut seq = r.seq_round_ratios();
         seq.sort_by(f64::total_cmp);
-        let seq_reported = r.gflops(r.bn_seq_total_ms) / r.seq_gemm_gflops();
+        let seq_reported = r.gflops(r.bn_seq_total_ms()) / r.seq_gemm_gflops();
         assert!(
             (seq_reported - seq[1]).abs() <= 1e-12 * seq[1],
             "reported {seq_reported}, rounds {seq:?}"
