@@ -1,4 +1,4 @@
-//! Measures what `layers::TransposedWeight` and `gemm::few_columns_through_scratch`
+//! Measures what `layers::WeightCopies` (the transposed copy) and `gemm::few_columns_through_scratch`
 //! rest on: faer's f32 GFLOP/s for the decoder's products by `W^T` with the
 //! weight read transposed in place, with a row-major copy of it, and (the
 //! few-column scratch orientation) with a column-major destination. One

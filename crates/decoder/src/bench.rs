@@ -184,7 +184,7 @@
 //! weight read transposed (`Op::t`): the small blocks' transposed-conv
 //! forward (`4096 x 64 x 256`, `2048 x 128 x 128`, `1024 x 256 x 64`,
 //! 26% of the GEMM time, 66-69 GFLOP/s there) and the 1x1 VJPs. With a
-//! row-major copy of those weights ([`crate::layers`]' `TransposedWeight`,
+//! row-major copy of those weights ([`crate::layers`]' `WeightCopies`,
 //! for products of more than 16 columns, so batch 1 keeps its footprint)
 //! the forward went from 0.92-0.93 to 0.86-0.87 ms per sample
 //! (`examples/profile_decoder 256 8 1 1 32`, alternated); building the

@@ -72,8 +72,8 @@ fn chunk_samples(per_sample: usize, n: usize) -> usize {
 /// Where [`gemm_im2col`] finds its weight matrix.
 #[derive(Clone, Copy)]
 enum WeightAt<'a, T> {
-    /// A slice of its own, with its panels (see [`crate::panels`]).
-    Slice(&'a [T], &'a Panels<T>),
+    /// A slice of its own, with the copies derived from it.
+    Slice(&'a [T], &'a WeightCopies<T>),
     /// The first `rows * kdim` elements of the working buffer (written
     /// there by the caller, e.g. permuted weights).
     Buffer,
@@ -117,7 +117,7 @@ fn gemm_im2col<T: Scalar>(
             let cols = &mut cols[..kdim * nc * hw];
             im2col(src, g, n0, nc, cols, ip);
             let w = match weight {
-                WeightAt::Slice(w, panels) => Op::n(w, kdim).with_panels(panels),
+                WeightAt::Slice(w, copies) => copies.lhs(w, kdim),
                 WeightAt::Buffer => Op::n(shared, kdim),
             };
             // SAFETY: `dst` holds rows * n * hw elements (the callers check
@@ -142,7 +142,7 @@ fn gemm_im2col<T: Scalar>(
 
 /// The dual of [`gemm_im2col`]: per chunk of `nc` samples, `cols =
 /// weight^T . src` (`weight`: `inner x kdim` row-major, with its
-/// transposed copy (see [`TransposedWeight`]); `src`: `inner x n*hw`, row
+/// derived copies (see [`WeightCopies`]); `src`: `inner x n*hw`, row
 /// stride `n*hw`; `cols`: `kdim x nc*hw`), handed to
 /// `scatter(cols, n0, nc, par)`, which adds it into the destination (a
 /// col2im) and must touch only samples `n0..n0 + nc`. The convolution input
@@ -154,7 +154,7 @@ fn gemm_t_col2im<T: Scalar>(
     hw: usize,
     inner: usize,
     kdim: usize,
-    (weight, weight_t): (&[T], &TransposedWeight<T>),
+    (weight, copies): (&[T], &WeightCopies<T>),
     cols: &mut Vec<T>,
     par: Par,
     scatter: impl Fn(&[T], usize, usize, Par) + Sync,
@@ -176,7 +176,7 @@ fn gemm_t_col2im<T: Scalar>(
                 kdim,
                 nc * hw,
                 inner,
-                weight_t.lhs(weight, kdim, nc * hw),
+                copies.lhs_t(weight, kdim, nc * hw),
                 Op::n(&src[n0 * hw..], n * hw),
                 false,
                 ip,
@@ -858,12 +858,14 @@ fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize, par: Par) {
 /// Channels whose bias-gradient sums run side by side.
 const BIAS_GROUP: usize = 8;
 
-/// The transpose of a layer's weight matrix, made on first use and kept
-/// until the weight is next borrowed mutably (the layers' `weight_mut` and
-/// `tensors_mut` reset it, and the weight itself is private, so no stale
-/// copy can be read).
+/// The copies derived from a layer's weight matrix `W`: its transpose
+/// `W^T` (row-major) and the panels of `W` and of `W^T` for the
+/// few-column products ([`crate::panels`]). Each is made on first use and
+/// all are kept until the weight is next borrowed mutably (the layers'
+/// `weight_mut` and `tensors_mut` reset them together, and the weight
+/// itself is private, so no stale copy can be read).
 ///
-/// Why: the products by `W^T` (the input VJPs of the linear and
+/// Why the transpose: the products by `W^T` (the input VJPs of the linear and
 /// convolution layers, and the transposed convolution's forward) ran with
 /// `W` read transposed in place, which faer multiplies markedly slower
 /// than the same matrix stored row-major: measured on an AMD EPYC (Zen 3,
@@ -887,25 +889,27 @@ const BIAS_GROUP: usize = 8;
 /// row-major copy read by faer made it slower (one thread,
 /// `examples/profile_decoder 1 300 1 1 0`: forward 1.68-1.70 against
 /// 1.25-1.38 ms with copies for every product); it reads the weights'
-/// panels ([`crate::panels`]) instead, streamed by a kernel of its own; the
-/// panels of `W^T` are kept here beside the copy.
+/// panels instead, streamed by a kernel of its own.
 #[derive(Clone, Default, PartialEq, Debug)]
-pub(crate) struct TransposedWeight<T> {
+pub(crate) struct WeightCopies<T> {
     /// `W^T`, row-major.
-    copy: LazyCopy<T>,
-    /// `W^T` packed for the few-column products.
+    transposed: LazyCopy<T>,
+    /// `W` packed for the few-column products.
     panels: Panels<T>,
+    /// `W^T` packed for the few-column products.
+    transposed_panels: Panels<T>,
 }
 
-/// Fewest columns of a product by `W^T` that uses [`TransposedWeight`]'s
-/// copy (more than the few-column products of batch 1 in blocks 0 and 1).
+/// Fewest columns of a product by `W^T` that uses [`WeightCopies`]'
+/// transposed copy (more than the few-column products of batch 1 in
+/// blocks 0 and 1).
 const TRANSPOSED_COPY_MIN_N: usize = 17;
 
-impl<T: Scalar> TransposedWeight<T> {
+impl<T: Scalar> WeightCopies<T> {
     /// `W^T` (`cols x rows`, row-major) of `weight` (`rows x cols`,
     /// row-major, `rows = weight.len() / cols`), made on the first call.
     fn of(&self, weight: &[T], cols: usize) -> &[T] {
-        self.copy.get_or_make(|| {
+        self.transposed.get_or_make(|| {
             let cols = cols.max(1);
             let rows = weight.len() / cols;
             let mut t = vec![T::ZERO; rows * cols];
@@ -918,28 +922,35 @@ impl<T: Scalar> TransposedWeight<T> {
         })
     }
 
+    /// `W` as the `lhs` of a product, for `weight` (`rows x cols`,
+    /// row-major), with its panels for the few-column products.
+    pub(crate) fn lhs<'a>(&'a self, weight: &'a [T], cols: usize) -> Op<'a, T> {
+        Op::n(weight, cols).with_panels(&self.panels)
+    }
+
     /// `W^T` as the `lhs` of a product with `n` columns, for `weight`
-    /// (`rows x cols`, row-major): the copy when the product has more than
-    /// [`TRANSPOSED_COPY_MIN_N`]` - 1` columns, else `weight` read
+    /// (`rows x cols`, row-major): the transposed copy when the product has
+    /// more than [`TRANSPOSED_COPY_MIN_N`]` - 1` columns, else `weight` read
     /// transposed in place (the copy is then not made), with the panels of
     /// `W^T` for the few-column products.
-    pub(crate) fn lhs<'a>(&'a self, weight: &'a [T], cols: usize, n: usize) -> Op<'a, T> {
+    pub(crate) fn lhs_t<'a>(&'a self, weight: &'a [T], cols: usize, n: usize) -> Op<'a, T> {
         if n >= TRANSPOSED_COPY_MIN_N {
             Op::n(self.of(weight, cols), weight.len() / cols.max(1))
         } else {
-            Op::t(weight, cols).with_panels(&self.panels)
+            Op::t(weight, cols).with_panels(&self.transposed_panels)
         }
     }
 
-    /// Forgets the copy and the panels (the weight is about to change).
+    /// Forgets every copy (the weight is about to change).
     fn reset(&mut self) {
-        self.copy.reset();
+        self.transposed.reset();
         self.panels.reset();
+        self.transposed_panels.reset();
     }
 }
 
-/// The weight accessors of a layer whose weight has a [`TransposedWeight`]
-/// copy: every mutable borrow drops the copy.
+/// The weight accessors of a layer whose weight has [`WeightCopies`]:
+/// every mutable borrow drops the copies.
 macro_rules! weight_accessors {
     ($ty:ident, $layout:literal) => {
         impl<T: Scalar> $ty<T> {
@@ -950,15 +961,13 @@ macro_rules! weight_accessors {
 
             /// The weight, to change (drops the copies derived from it).
             pub fn weight_mut(&mut self) -> &mut Vec<T> {
-                self.weight_t.reset();
-                self.panels.reset();
+                self.copies.reset();
                 &mut self.weight
             }
 
             /// `(weight, bias)`, to change (drops the copies derived from it).
             pub fn tensors_mut(&mut self) -> [&mut Vec<T>; 2] {
-                self.weight_t.reset();
-                self.panels.reset();
+                self.copies.reset();
                 [&mut self.weight, &mut self.bias]
             }
         }
@@ -981,9 +990,7 @@ pub struct Linear<T> {
     weight: Vec<T>,
     /// `[out]`.
     pub bias: Vec<T>,
-    weight_t: TransposedWeight<T>,
-    /// The weight packed for the few-column products ([`crate::panels`]).
-    panels: Panels<T>,
+    copies: WeightCopies<T>,
 }
 
 impl<T: Scalar> Linear<T> {
@@ -994,8 +1001,7 @@ impl<T: Scalar> Linear<T> {
             n_out,
             weight: vec![T::ZERO; n_in * n_out],
             bias: vec![T::ZERO; n_out],
-            weight_t: TransposedWeight::default(),
-            panels: Panels::default(),
+            copies: WeightCopies::default(),
         }
     }
 
@@ -1009,7 +1015,7 @@ impl<T: Scalar> Linear<T> {
             self.n_out,
             n,
             self.n_in,
-            Op::n(&self.weight, self.n_in).with_panels(&self.panels),
+            self.copies.lhs(&self.weight, self.n_in),
             Op::n(x, n),
             false,
             par,
@@ -1028,7 +1034,7 @@ impl<T: Scalar> Linear<T> {
             self.n_in,
             n,
             self.n_out,
-            self.weight_t.lhs(&self.weight, self.n_in, n),
+            self.copies.lhs_t(&self.weight, self.n_in, n),
             Op::n(dy, n),
             false,
             par,
@@ -1084,9 +1090,7 @@ pub struct Conv2d<T> {
     weight: Vec<T>,
     /// `[out]`.
     pub bias: Vec<T>,
-    weight_t: TransposedWeight<T>,
-    /// The weight packed for the few-column products ([`crate::panels`]).
-    panels: Panels<T>,
+    copies: WeightCopies<T>,
 }
 
 impl<T: Scalar> Conv2d<T> {
@@ -1100,16 +1104,15 @@ impl<T: Scalar> Conv2d<T> {
             pad,
             weight: vec![T::ZERO; cout * cin * k * k],
             bias: vec![T::ZERO; cout],
-            weight_t: TransposedWeight::default(),
-            panels: Panels::default(),
+            copies: WeightCopies::default(),
         }
     }
 
     /// `W^T` (`[in][k][k]` by `[out]`) as the `lhs` of a product with `n`
-    /// columns (see [`TransposedWeight::lhs`]).
+    /// columns (see [`WeightCopies::lhs_t`]).
     fn weight_transposed(&self, n: usize) -> Op<'_, T> {
-        self.weight_t
-            .lhs(&self.weight, self.cin * self.k * self.k, n)
+        self.copies
+            .lhs_t(&self.weight, self.cin * self.k * self.k, n)
     }
 
     /// Output height and width for an `h x w` input.
@@ -1194,7 +1197,7 @@ impl<T: Scalar> Conv2d<T> {
                         self.cout,
                         nc * ohw,
                         self.cin,
-                        Op::n(&self.weight, self.cin).with_panels(&self.panels),
+                        self.copies.lhs(&self.weight, self.cin),
                         Op::n(&x[n0 * ohw..], n * h * w),
                         false,
                         ip,
@@ -1209,7 +1212,7 @@ impl<T: Scalar> Conv2d<T> {
                 ohw,
                 self.cout,
                 ckk,
-                WeightAt::Slice(&self.weight, &self.panels),
+                WeightAt::Slice(&self.weight, &self.copies),
                 y,
                 cols,
                 par,
@@ -1245,7 +1248,7 @@ impl<T: Scalar> Conv2d<T> {
                 self.cout,
                 len,
                 self.cin,
-                Op::n(&self.weight, self.cin).with_panels(&self.panels),
+                self.copies.lhs(&self.weight, self.cin),
                 Op::n(xb, len),
                 false,
                 Par::Seq,
@@ -1434,7 +1437,7 @@ impl<T: Scalar> Conv2d<T> {
             ohw,
             self.cout,
             ckk,
-            (&self.weight, &self.weight_t),
+            (&self.weight, &self.copies),
             cols,
             par,
             // SAFETY: `dx` holds cin * n * hw elements (checked above) and
@@ -1531,9 +1534,7 @@ pub struct ConvTranspose2d<T> {
     weight: Vec<T>,
     /// `[out]`.
     pub bias: Vec<T>,
-    weight_t: TransposedWeight<T>,
-    /// The weight packed for the few-column products ([`crate::panels`]).
-    panels: Panels<T>,
+    copies: WeightCopies<T>,
 }
 
 /// `dst[y][x] += src[y + dy][x + dx]` where the source is inside the plane.
@@ -1757,8 +1758,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             pad,
             weight: vec![T::ZERO; cin * cout * k * k],
             bias: vec![T::ZERO; cout],
-            weight_t: TransposedWeight::default(),
-            panels: Panels::default(),
+            copies: WeightCopies::default(),
         }
     }
 
@@ -1835,7 +1835,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             hw,
             self.cin,
             okk,
-            (&self.weight, &self.weight_t),
+            (&self.weight, &self.copies),
             cols,
             par,
             // SAFETY: `y` holds cout * n * ho * wo elements (checked above)
@@ -2017,7 +2017,7 @@ impl<T: Scalar> ConvTranspose2d<T> {
             h * w,
             self.cin,
             okk,
-            WeightAt::Slice(&self.weight, &self.panels),
+            WeightAt::Slice(&self.weight, &self.copies),
             dx,
             cols,
             par,
@@ -3269,7 +3269,7 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
-    /// [`TransposedWeight`] rests on faer summing every element over the
+    /// [`WeightCopies`]' transposed copy rests on faer summing every element over the
     /// depth in the same order whatever the storage of `lhs`: the product
     /// with the row-major copy must have the bits of the product with the
     /// weight read transposed in place, for the decoder's shapes (wide,
@@ -3294,7 +3294,7 @@ mod tests {
             // the stored weight is `k x m` (as a transposed conv's `[in][out k k]`)
             let w: Vec<f32> = (0..k * m).map(|_| rng.normal() as f32).collect();
             let x: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
-            let copy = TransposedWeight::default();
+            let copy = WeightCopies::default();
             for par in [Par::Seq, Par::rayon(2)] {
                 let (mut a, mut b) = (vec![0f32; m * n], vec![0f32; m * n]);
                 gemm(&mut a, n, m, n, k, Op::t(&w, m), Op::n(&x, n), false, par);
