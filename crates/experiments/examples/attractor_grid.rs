@@ -2,8 +2,9 @@
 //! energy `1/2 sum_pixels Pi(x) sum_colours (s - g(z))^2` of the shipped
 //! decoder's image `g(u, v, z2, 0, ..., 0)` against the rendered empty
 //! scene `s`, over a grid of believed positions `(u, v)` in `[-1, 1]^2`,
-//! with the precision map of the reference convention
-//! (`Pi = rho(x; A, focus) + rho(x; 1, centre)`, `pi_vis = 2`), for a focus
+//! with the agent's precision map of the reference convention
+//! (`Pi = (pi_vis / 2) [rho(x; A, focus) + rho(x; 1, centre)]`, `pi_vis =
+//! 2`, built by `aif_precision::VisualPrecisionConfig`), for a focus
 //! held at a cue, at its mirror image and absent (`A = 0`), and without
 //! precision weighting. It prints each map's minimum and the gradient's
 //! direction at the centre: the drift a long CTOA gives the position belief
@@ -19,16 +20,24 @@
 //! (defaults `weights/vae-paper.bin`, `z2 = -1.8`, `A = 0.51`: the values at
 //! the end of a CTOA of 600 steps).
 use aif_decoder::{DecoderWorkspace, Par, Vae};
+use aif_filtering::{Convention, Precision};
 use aif_intentions::{AttendRedTarget, BeliefLayout as L, Intention, IntentionConfig};
-use aif_precision::{LogRbf, PixelGrid};
+use aif_precision::{FocusIndices, PixelGrid, PrecisionField, VisualPrecisionConfig};
 use aif_scene::{Orientation, Scene};
 
 /// Grid points per axis.
 const SIDE: usize = 41;
 
-/// A focus of the precision map: `(amplitude, u_f, v_f)`; `None` for no
-/// precision weighting at all.
-type Focus = Option<(f64, f64, f64)>;
+/// A precision map to weight the squared errors by.
+#[derive(Clone, Copy)]
+enum Map {
+    /// No precision weighting at all.
+    Unweighted,
+    /// The salience term `rho(x; 1, centre)` alone (no focus).
+    CentreOnly,
+    /// The whole visual precision with the focus `(A, u_f, v_f)`.
+    Focus(f64, f64, f64),
+}
 
 type Error = Box<dyn std::error::Error>;
 
@@ -88,8 +97,8 @@ fn main() -> Result<(), Error> {
         }
     };
     let (z2, amplitude) = (number(1, -1.8)?, number(2, 0.51)?);
-    if !(0.0..=1.0).contains(&amplitude) {
-        return Err(format!("amplitude {amplitude} lies outside [0, 1]").into());
+    if !(amplitude > 0.0 && amplitude <= 1.0) {
+        return Err(format!("amplitude {amplitude} lies outside (0, 1]").into());
     }
     let (vae, _) = Vae::load(std::path::Path::new(path))?;
     let scene = Scene::paper();
@@ -104,26 +113,45 @@ fn main() -> Result<(), Error> {
         z: vec![0f32; vae.arch.latent],
         vae,
     };
-    let grid = PixelGrid::paper();
-    let rbf = LogRbf::default();
+    // the agent's own visual precision of the reference convention
+    // (`(pi_vis / 2) [rho(x; A, focus) + rho(x; 1, centre)]`, floored),
+    // read from a belief holding only the focus
+    let focus_entries = FocusIndices {
+        amplitude: L::FOCUS_AMPLITUDE,
+        u: L::FOCUS_U,
+        v: L::FOCUS_V,
+    };
+    let visual = VisualPrecisionConfig::default().build(
+        Convention::Reference,
+        PixelGrid::paper(),
+        focus_entries,
+    )?;
+    let salience =
+        VisualPrecisionConfig::default().salience(Convention::Reference, PixelGrid::paper())?;
+    let sense: Vec<f64> = probe.empty.iter().map(|&v| f64::from(v)).collect();
     // the cue of the traces in docs/findings-not-held.md and its mirror
     let cue = (-0.145, -0.32);
-    let maps: [(&str, Focus); 4] = [
-        ("no weighting", None),
-        ("centre term only (A = 0)", Some((0.0, 0.0, 0.0))),
-        ("focus at the cue", Some((amplitude, cue.0, cue.1))),
-        ("focus at its mirror", Some((amplitude, -cue.0, -cue.1))),
+    let maps = [
+        ("no weighting", Map::Unweighted),
+        ("centre term only (A = 0)", Map::CentreOnly),
+        ("focus at the cue", Map::Focus(amplitude, cue.0, cue.1)),
+        ("focus at its mirror", Map::Focus(amplitude, -cue.0, -cue.1)),
     ];
-    let precision = |focus: Focus| -> Vec<f64> {
-        (0..grid.cells())
-            .map(|cell| {
-                let (x, y) = grid.coords(cell);
-                match focus {
-                    None => 1.0,
-                    Some((a, fu, fv)) => rbf.value(a, x - fu, y - fv) + rbf.value(1.0, x, y),
-                }
-            })
-            .collect()
+    let mu = [0.0; L::DIM];
+    let precision = |map: Map| -> Result<Vec<f64>, Error> {
+        let mut pi = vec![0.0; visual.cells()];
+        match map {
+            Map::Unweighted => pi.fill(1.0),
+            Map::CentreOnly => salience.add_values(&mu, &sense, &mut pi)?,
+            Map::Focus(a, fu, fv) => {
+                let mut mu = mu;
+                mu[L::FOCUS_AMPLITUDE] = a;
+                mu[L::FOCUS_U] = fu;
+                mu[L::FOCUS_V] = fv;
+                visual.evaluate(&mu, &sense, &mut pi)?;
+            }
+        }
+        Ok(pi)
     };
     // every grid point's squared errors, weighted below by each map
     let coord = |i: usize| -1.0 + 2.0 * i as f64 / (SIDE - 1) as f64;
@@ -135,8 +163,8 @@ fn main() -> Result<(), Error> {
     }
     println!("{path}: latents (u, v, {z2}, 0, ...), {SIDE} x {SIDE} grid over [-1, 1]^2, amplitude {amplitude}");
     println!("map                          min at (u, v)     F min / centre / max     -grad F at the centre (u, v)");
-    for (name, focus) in maps {
-        let pi = precision(focus);
+    for (name, map) in maps {
+        let pi = precision(map)?;
         let f: Vec<f64> = errors.iter().map(|e2| weighted(e2, &pi)).collect();
         let (best, fmin) =
             f.iter().enumerate().fold(
@@ -160,7 +188,7 @@ fn main() -> Result<(), Error> {
             grad.1
         );
     }
-    let at_cue = precision(Some((amplitude, cue.0, cue.1)));
+    let at_cue = precision(Map::Focus(amplitude, cue.0, cue.1))?;
     balance(&mut probe, &at_cue, z2)
 }
 
