@@ -304,8 +304,8 @@
 //! 16, 24 and 64 samples (8 slower, the others noise); transparent huge
 //! pages for every large allocation (`GLIBC_TUNABLES=glibc.malloc.hugetlb=1`,
 //! 110 MB of huge pages in use: no change); no row-major `W^T` copies
-//! (7.8 MB less to keep in the shared L3: not faster at chunks of 16 or
-//! 32). The decoder's batch-1 figure is the same with random and trained
+//! (about 8 MB less to keep in the shared L3, by parameter count: not
+//! faster at chunks of 16 or 32). The decoder's batch-1 figure is the same with random and trained
 //! weights and with the agent's latents and upstream as with random ones.
 //! Not tried, the one lever left that removes work rather than moving
 //! data: the transposed convolutions multiply padding zeros. A `s x s`
@@ -323,8 +323,9 @@
 //! example timed the forward's products so split (faer, one thread, hot):
 //! block 0 (`4096 x 256` by 16-32 samples) 0.61-0.65 of the dense product,
 //! block 1 0.92-0.94 (its 44 small products per chunk eat most of the 23%),
-//! so about 2% of the decoder's time from the forward, as much again at
-//! best from the VJP: not enough to take the two-core ratio clear of the
+//! so an estimated 2% of the decoder's time from the forward (from those
+//! ratios and the layers' shares in `profile_layers 32 1`), as much again
+//! at best from the VJP: not enough to take the two-core ratio clear of the
 //! host's swings, and left.
 //!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
