@@ -328,6 +328,26 @@
 //! at best from the VJP: not enough to take the two-core ratio clear of the
 //! host's swings, and left.
 //!
+//! Session 20, same machine kind, no inference change. At batch 1 (one
+//! thread, `perf`) the panel products take 43-45% of the pass and faer's
+//! kernels about 25%. Within one hour the one-thread batch-1 pass took
+//! 2.4-5.0 ms while the chunked batch 256 stayed at 2.0-2.1 ms/sample. The
+//! half-width decoder, whose weights and panels are a quarter of the
+//! size, slowed by the same factor (0.65 -> 1.0 ms), so the slow phases
+//! are not the paper model's weights falling out of a shared L3. A
+//! memory-copy loop at 12 GB/s on the other core added only 5-10% to the
+//! one-thread pass. The process had no system time and no more than nine
+//! involuntary context switches in 3.7 s. In those phases two threads
+//! gave batch 1 little or nothing (2.5-3.2 ms against 2.6-4.3 on one).
+//! Measured and left:
+//! * One chunk of 32 or 64 samples on both threads (faer's parallel
+//!   products inside the chunk) instead of a chunk per core: 1.43-1.74
+//!   ms/sample against 1.32-1.46, three alternated rounds. The chunks per
+//!   core stay.
+//! * Norm blocks of `16384 / c` pixels instead of `65536 / c` (a staged
+//!   block of 128 KB instead of 512 KB): 2.50-2.99 against 2.57-3.11
+//!   ms/sample on one thread, four alternated rounds, which is noise.
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops
