@@ -331,10 +331,12 @@
 //! Session 20, same machine kind, no inference change. At batch 1 (one
 //! thread, `perf`) the panel products take 43-45% of the pass and faer's
 //! kernels about 25%. Within one hour the one-thread batch-1 pass took
-//! 2.4-5.0 ms while the chunked batch 256 stayed at 2.0-2.1 ms/sample. The
-//! half-width decoder, whose weights and panels are a quarter of the
-//! size, slowed by the same factor (0.65 -> 1.0 ms), so the slow phases
-//! are not the paper model's weights falling out of a shared L3. A
+//! 2.4-5.0 ms, and the one-thread chunked batch 256 took 2.0-3.1
+//! ms/sample. The half-width decoder, whose weights and panels are a
+//! quarter of the size, slowed at batch 1 by the same factor as the paper
+//! width (0.65 -> 1.0 ms against 2.4 -> 3.7 ms, run alternately). So the
+//! slow phases are not the paper model's weights falling out of a shared
+//! L3. A
 //! memory-copy loop at 12 GB/s on the other core added only 5-10% to the
 //! one-thread pass. The process had no system time and no more than nine
 //! involuntary context switches in 3.7 s. In those phases two threads
