@@ -8,7 +8,7 @@ use crate::args::{help, Args, Spec};
 use aif_agent::{
     ActionMode, Agent, AgentConfig, NeuralDecoder, NeuralEncoder, Par, SenseFrame, TimedDecoder,
 };
-use aif_decoder::bench::{gemm_gflops, run, BenchConfig};
+use aif_decoder::bench::{gemm_gflops, percent_toward_zero, run, BenchConfig};
 use aif_decoder::{rng::Rng, Architecture, Vae};
 use aif_experiments::protocol::posner_trials;
 use aif_experiments::{Condition, PositionRange};
@@ -53,6 +53,10 @@ pub fn bench(argv: &[String]) -> Result<(), String> {
         _ => bench_agent(argv),
     }
 }
+
+/// The speed issue's target: the paper decoder's work at the large batch at
+/// this fraction of a GEMM run just before each step (the median of the steps).
+const PAIRED_TARGET: f64 = 0.6;
 
 const DECODER_SUMMARY: &str = "bench decoder: forward + input VJP at batch 1 and at a large batch, training images/s, faer f32 GEMM GFLOP/s and the ratios";
 
@@ -105,6 +109,34 @@ fn median(values: &[f64]) -> Option<f64> {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied()
+}
+
+/// The line of the large batch's ratios against a GEMM run just before each
+/// step (`None` without such runs): their median, rounded toward zero so a
+/// figure just below the target never prints as the target, the ratios, and
+/// for the paper decoder the speed issue's target and whether it is met.
+fn paired_line(decoder: &str, ratios: &[f64]) -> Option<String> {
+    let median = median(ratios)?;
+    let each: Vec<String> = ratios
+        .iter()
+        .map(|r| format!("{:.0}%", 100.0 * r))
+        .collect();
+    let target = if decoder == "paper" {
+        let verdict = if median >= PAIRED_TARGET {
+            "met"
+        } else {
+            "not met"
+        };
+        format!("; target >= {:.0}%: {verdict}", 100.0 * PAIRED_TARGET)
+    } else {
+        String::new()
+    };
+    Some(format!(
+        "      against a GEMM run just before each step: {} of GEMM (median of {}: {}{target})",
+        percent_toward_zero(median),
+        each.len(),
+        each.join(", ")
+    ))
 }
 
 /// Decoder GFLOP/s of one step (forward + VJP, two flops per MAC).
@@ -370,18 +402,8 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
                 100.0 * g / gemm,
                 f.rest_us_per_agent()
             );
-            if let Some(median) = f.paired_ratio() {
-                let each: Vec<String> = f
-                    .paired_ratios
-                    .iter()
-                    .map(|r| format!("{:.0}%", 100.0 * r))
-                    .collect();
-                println!(
-                    "      against a GEMM run just before each step: {:.0}% of GEMM (median of {}: {})",
-                    100.0 * median,
-                    each.len(),
-                    each.join(", ")
-                );
+            if let Some(line) = paired_line(r.name, &f.paired_ratios) {
+                println!("{line}");
             }
         }
     }
@@ -393,4 +415,25 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
         render.every_ray_us / render.culled_us
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paired_line_judges_the_median_against_the_target() {
+        // median 0.59996: just below 60%, printed as 59.9%, not met
+        let below = paired_line("paper", &[0.7, 0.59996, 0.5]).unwrap();
+        assert!(below.contains("59.9% of GEMM"), "{below}");
+        assert!(below.contains("median of 3: 70%, 60%, 50%"), "{below}");
+        assert!(below.ends_with("; target >= 60%: not met)"), "{below}");
+        let met = paired_line("paper", &[0.61, 0.65, 0.58]).unwrap();
+        assert!(met.contains("61.0% of GEMM"), "{met}");
+        assert!(met.ends_with("; target >= 60%: met)"), "{met}");
+        // the target is the paper decoder's only
+        let quarter = paired_line("quarter", &[0.3]).unwrap();
+        assert!(!quarter.contains("target"), "{quarter}");
+        assert!(paired_line("paper", &[]).is_none());
+    }
 }

@@ -570,14 +570,14 @@ impl fmt::Display for BenchReport {
         )?;
         writeln!(
             f,
-            "  batch {} in chunks of {} (one per core): forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {:.0}% of GEMM)",
+            "  batch {} in chunks of {} (one per core): forward {:.3} ms + VJP {:.3} ms = {:.3} ms/sample  ({:.1} GFLOP/s, {} of GEMM)",
             self.batch,
             self.chunk,
             self.bn_chunked_forward_ms,
             self.bn_chunked_vjp_ms,
             self.bn_chunked_total_ms(),
             self.bn_chunked_gflops(),
-            100.0 * self.bn_chunked_gflops() / g
+            percent_toward_zero(self.bn_chunked_gflops() / g)
         )?;
         if self.rounds.len() > 1 {
             writeln!(
@@ -628,18 +628,30 @@ impl fmt::Display for BenchReport {
         )?;
         let (t_frac, t_b1, t_train) = TARGETS;
         let mark = |ok: bool| if ok { "met" } else { "not met" };
+        let ratio = self.bn_chunked_gflops() / g;
         write!(
             f,
-            "  targets: batch {} (chunked) >= {:.0}% of GEMM ({}), batch 1 <= {} ms ({}), training >= {} img/s ({})",
+            "  targets: batch {} (chunked) >= {:.0}% of GEMM ({}: {}), batch 1 <= {} ms ({:.3} ms: {}), training >= {} img/s ({:.1}: {})",
             self.batch,
             100.0 * t_frac,
-            mark(self.bn_chunked_gflops() >= t_frac * g),
+            percent_toward_zero(ratio),
+            mark(ratio >= t_frac),
             t_b1,
+            self.b1_total_ms(),
             mark(self.b1_total_ms() <= t_b1),
             t_train,
+            self.train_images_per_s,
             mark(self.train_images_per_s >= t_train)
         )
     }
+}
+
+/// A ratio as a percentage with one decimal, rounded toward zero, so that
+/// a figure just below a target (59.96% against 60%) never prints as the
+/// target itself: what is printed is met exactly when the figure is
+/// (for targets that are whole tenths of a percent).
+pub fn percent_toward_zero(ratio: f64) -> String {
+    format!("{:.1}%", (1000.0 * ratio).trunc() / 10.0)
 }
 
 /// Ratios as whole percentages, comma-separated.
@@ -876,6 +888,48 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn percentages_just_below_a_target_do_not_print_as_the_target() {
+        assert_eq!(percent_toward_zero(0.59996), "59.9%");
+        assert_eq!(percent_toward_zero(0.6), "60.0%");
+        assert_eq!(percent_toward_zero(0.60049), "60.0%");
+        assert_eq!(percent_toward_zero(0.123456), "12.3%");
+        assert_eq!(percent_toward_zero(1.0), "100.0%");
+    }
+
+    /// The targets line prints each figure beside its verdict, and a
+    /// chunked ratio of 59.96% reads as below 60%, not as "60% (not met)".
+    #[test]
+    fn targets_line_shows_the_figure_it_judges() {
+        let cfg = BenchConfig {
+            arch: Architecture::new(vec![4, 4, 8], 8, 8).unwrap(),
+            batch: 4,
+            min_seconds: 0.0,
+            reps: 1,
+            train_steps: 1,
+            chunk: 2,
+            gemm_n: 64,
+            rounds: 1,
+            ..BenchConfig::default()
+        };
+        let mut r = run(&cfg).unwrap();
+        let targets = |r: &BenchReport| {
+            r.to_string()
+                .lines()
+                .find(|l| l.contains("targets:"))
+                .map(str::to_owned)
+                .unwrap()
+        };
+        r.gemm_gflops = r.bn_chunked_gflops() / 0.59996;
+        let below = targets(&r);
+        assert!(below.contains("of GEMM (59.9%: not met)"), "{below}");
+        r.gemm_gflops = r.bn_chunked_gflops() / 0.6125;
+        let above = targets(&r);
+        assert!(above.contains("of GEMM (61.2%: met)"), "{above}");
+        let b1 = format!("({:.3} ms: ", r.b1_total_ms());
+        assert!(above.contains(&b1), "{above}");
+    }
 
     /// A tiny bench run: every figure positive and finite, the reported
     /// GEMM figure one of the rounds', and the rounds listed.
