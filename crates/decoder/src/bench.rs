@@ -889,6 +889,21 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
 mod tests {
     use super::*;
 
+    /// A bench of a tiny decoder with `rounds` rounds (seconds to run).
+    fn tiny_bench(rounds: usize) -> BenchConfig {
+        BenchConfig {
+            arch: Architecture::new(vec![4, 4, 8], 8, 8).unwrap(),
+            batch: 4,
+            min_seconds: 0.0,
+            reps: 1,
+            train_steps: 1,
+            chunk: 2,
+            gemm_n: 64,
+            rounds,
+            ..BenchConfig::default()
+        }
+    }
+
     #[test]
     fn percentages_just_below_a_target_do_not_print_as_the_target() {
         assert_eq!(percent_toward_zero(0.59996), "59.9%");
@@ -902,18 +917,7 @@ mod tests {
     /// chunked ratio of 59.96% reads as below 60%, not as "60% (not met)".
     #[test]
     fn targets_line_shows_the_figure_it_judges() {
-        let cfg = BenchConfig {
-            arch: Architecture::new(vec![4, 4, 8], 8, 8).unwrap(),
-            batch: 4,
-            min_seconds: 0.0,
-            reps: 1,
-            train_steps: 1,
-            chunk: 2,
-            gemm_n: 64,
-            rounds: 1,
-            ..BenchConfig::default()
-        };
-        let mut r = run(&cfg).unwrap();
+        let mut r = run(&tiny_bench(1)).unwrap();
         let targets = |r: &BenchReport| {
             r.to_string()
                 .lines()
@@ -935,18 +939,7 @@ mod tests {
     /// GEMM figure one of the rounds', and the rounds listed.
     #[test]
     fn bench_report_of_a_small_decoder() {
-        let cfg = BenchConfig {
-            arch: Architecture::new(vec![4, 4, 8], 8, 8).unwrap(),
-            batch: 4,
-            min_seconds: 0.0,
-            reps: 1,
-            train_steps: 1,
-            chunk: 2,
-            gemm_n: 64,
-            rounds: 3,
-            ..BenchConfig::default()
-        };
-        let r = run(&cfg).unwrap();
+        let r = run(&tiny_bench(3)).unwrap();
         for v in [
             r.b1_total_ms(),
             r.b1_seq_total_ms,
