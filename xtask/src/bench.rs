@@ -8,7 +8,7 @@ use crate::args::{help, Args, Spec};
 use aif_agent::{
     ActionMode, Agent, AgentConfig, NeuralDecoder, NeuralEncoder, Par, SenseFrame, TimedDecoder,
 };
-use aif_decoder::bench::{gemm_gflops, percent_toward_zero, run, BenchConfig};
+use aif_decoder::bench::{gemm_gflops, percent_toward_zero, percents, run, BenchConfig};
 use aif_decoder::{rng::Rng, Architecture, Vae};
 use aif_experiments::protocol::posner_trials;
 use aif_experiments::{Condition, PositionRange};
@@ -117,10 +117,6 @@ fn median(values: &[f64]) -> Option<f64> {
 /// for the paper decoder the speed issue's target and whether it is met.
 fn paired_line(decoder: &str, ratios: &[f64]) -> Option<String> {
     let median = median(ratios)?;
-    let each: Vec<String> = ratios
-        .iter()
-        .map(|r| format!("{:.0}%", 100.0 * r))
-        .collect();
     let target = if decoder == "paper" {
         let verdict = if median >= PAIRED_TARGET {
             "met"
@@ -134,8 +130,8 @@ fn paired_line(decoder: &str, ratios: &[f64]) -> Option<String> {
     Some(format!(
         "      against a GEMM run just before each step: {} of GEMM (median of {}: {}{target})",
         percent_toward_zero(median),
-        each.len(),
-        each.join(", ")
+        ratios.len(),
+        percents(ratios)
     ))
 }
 
@@ -426,7 +422,8 @@ mod tests {
         // median 0.59996: just below 60%, printed as 59.9%, not met
         let below = paired_line("paper", &[0.7, 0.59996, 0.5]).unwrap();
         assert!(below.contains("59.9% of GEMM"), "{below}");
-        assert!(below.contains("median of 3: 70%, 60%, 50%"), "{below}");
+        // the ratio listed as 59%, not 60%, beside its median
+        assert!(below.contains("median of 3: 70%, 59%, 50%"), "{below}");
         assert!(below.ends_with("; target >= 60%: not met)"), "{below}");
         let met = paired_line("paper", &[0.61, 0.65, 0.58]).unwrap();
         assert!(met.contains("61.0% of GEMM"), "{met}");

@@ -654,11 +654,13 @@ pub fn percent_toward_zero(ratio: f64) -> String {
     format!("{:.1}%", (1000.0 * ratio).trunc() / 10.0)
 }
 
-/// Ratios as whole percentages, comma-separated.
-fn percents(ratios: &[f64]) -> String {
+/// Ratios as whole percentages, rounded toward zero as
+/// [`percent_toward_zero`] (so a round listed beside a median never reads
+/// higher than it), comma-separated.
+pub fn percents(ratios: &[f64]) -> String {
     let each: Vec<String> = ratios
         .iter()
-        .map(|r| format!("{:.0}%", 100.0 * r))
+        .map(|r| format!("{:.0}%", (100.0 * r).trunc()))
         .collect();
     each.join(", ")
 }
@@ -911,6 +913,7 @@ mod tests {
         assert_eq!(percent_toward_zero(0.60049), "60.0%");
         assert_eq!(percent_toward_zero(0.123456), "12.3%");
         assert_eq!(percent_toward_zero(1.0), "100.0%");
+        assert_eq!(percents(&[0.59996, 0.6, 0.705]), "59%, 60%, 70%");
     }
 
     /// The targets line prints each figure beside its verdict, and a
