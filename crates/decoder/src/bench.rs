@@ -336,10 +336,10 @@
 //! quarter of the size, slowed at batch 1 by the same factor as the paper
 //! width (0.65 -> 1.0 ms against 2.4 -> 3.7 ms, run alternately). So the
 //! slow phases are not the paper model's weights falling out of a shared
-//! L3. A
-//! memory-copy loop at 12 GB/s on the other core added only 5-10% to the
-//! one-thread pass. The process had no system time and no more than nine
-//! involuntary context switches in 3.7 s. In those phases two threads
+//! L3. A loop copying 64 MB (12.1 GB/s when run alone) on the other core
+//! added 4-16% to the one-thread pass (three alternated rounds). The
+//! process had 0.02 s of system time and nine involuntary context switches
+//! in 3.7 s. In those phases two threads
 //! gave batch 1 little or nothing (2.5-3.2 ms against 2.6-4.3 on one).
 //! Measured and left:
 //! * One chunk of 32 or 64 samples on both threads (faer's parallel
