@@ -1,6 +1,7 @@
 //! Profiling aid: times of the single layers of every decoder block at the
 //! paper's shapes (ms per call at one batch size, ms per sample in brackets).
-//! `cargo run --release -p aif-decoder --example profile_layers -- [batch] [threads]`
+//! `cargo run --release -p aif-decoder --example profile_layers -- [batch] [threads] [width divisor]`
+//! (divisor 8: the eighth-width fast-mode decoder's shapes).
 use aif_decoder::layers::*;
 use aif_decoder::Par;
 use std::time::Instant;
@@ -29,7 +30,9 @@ fn main() {
     } else {
         Par::Seq
     };
-    let widths = [32usize, 64, 128, 256, 512];
+    let div = (*args.get(2).unwrap_or(&1)).max(1);
+    let widths = [32usize, 64, 128, 256, 512].map(|w| (w / div).max(1));
+    let top = widths[0];
     let mut grand = 0.0;
     for j in 0..4 {
         let (cin, cout) = (widths[4 - j], widths[3 - j]);
@@ -130,21 +133,21 @@ fn main() {
     }
     let s = 32usize;
     let p = n * s * s;
-    println!("head: LN(32) + conv 3x3 32->3 at 32x32");
+    println!("head: LN({top}) + conv 3x3 {top}->3 at 32x32");
     let mut tot = 0.0;
-    let x: Vec<f32> = (0..32 * p).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
-    let ln = LayerNorm::<f32>::new(32);
-    let (mut y, mut mean, mut rs) = (vec![0.0; 32 * p], vec![0.0; p], vec![0.0; p]);
+    let x: Vec<f32> = (0..top * p).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
+    let ln = LayerNorm::<f32>::new(top);
+    let (mut y, mut mean, mut rs) = (vec![0.0; top * p], vec![0.0; p], vec![0.0; p]);
     t("LN+relu fwd", n, &mut tot, || {
         ln.forward_fused(&x, p, &mut y, &mut mean, &mut rs, true, par)
             .unwrap()
     });
-    let mut dx = vec![0.0; 32 * p];
+    let mut dx = vec![0.0; top * p];
     t("LN+relu bwd", n, &mut tot, || {
         ln.backward_fused(&x, Some(&y), &x, &mean, &rs, p, &mut dx, false, None, par)
             .unwrap()
     });
-    let cf = Conv2d::<f32>::new(32, 3, 3, 1, 1);
+    let cf = Conv2d::<f32>::new(top, 3, 3, 1, 1);
     let mut img = vec![0.0; 3 * p];
     let mut cols = vec![];
     t("conv 3x3 fwd", n, &mut tot, || {

@@ -21,6 +21,7 @@
 use crate::error::check_len;
 use crate::gemm::{gemm, gemm_raw, Op};
 use crate::lazy_copy::LazyCopy;
+use crate::narrow_conv::{self, NarrowShape};
 use crate::panels::Panels;
 use crate::par::{for_each, for_sample_chunks, threads, SyncPtr};
 use crate::{Result, Scalar};
@@ -1132,6 +1133,24 @@ impl<T: Scalar> Conv2d<T> {
         self.k > 1 && self.stride == 1 && 2 * self.pad + 1 == self.k && self.cout < self.cin
     }
 
+    /// The shape for [`crate::narrow_conv`]'s direct kernels where they
+    /// take this output-side convolution on `h x w` images (`f32` only,
+    /// checked by the callers' casts): the same bits as the GEMM path.
+    fn narrow_shape(&self, h: usize, w: usize) -> Option<NarrowShape> {
+        let s = NarrowShape {
+            cin: self.cin,
+            cout: self.cout,
+            k: self.k,
+            h,
+            w,
+        };
+        #[cfg(test)]
+        if tests::GEMM_ONLY.with(|g| g.get()) {
+            return None;
+        }
+        (self.output_side() && s.applies()).then_some(s)
+    }
+
     pub(crate) fn pointwise(&self) -> bool {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }
@@ -1318,6 +1337,30 @@ impl<T: Scalar> Conv2d<T> {
         let (k, hw) = (self.k, h * w);
         let okk = self.cout * k * k;
         let m = ns * hw;
+        if let (Some(shape), Some(wp), Some(xb32), Some(b32)) = (
+            self.narrow_shape(h, w),
+            T::as_f32(wperm),
+            T::as_f32(xb),
+            T::as_f32(&self.bias),
+        ) {
+            let y32 = yp.0 as *mut f32;
+            for s in 0..ns {
+                // SAFETY: T is f32 (the casts above); samples s0..s0 + ns of
+                // every output channel are the caller's.
+                unsafe {
+                    narrow_conv::forward_sample(
+                        &shape,
+                        wp,
+                        b32,
+                        &xb32[s * hw..],
+                        m,
+                        y32.add((s0 + s) * hw),
+                        n * hw,
+                    )
+                };
+            }
+            return;
+        }
         let t = &mut t[..okk * m];
         gemm(
             t,
@@ -1367,6 +1410,29 @@ impl<T: Scalar> Conv2d<T> {
         let hw = h * w;
         let okk = self.cout * self.k * self.k;
         let m = ns * hw;
+        if let (Some(shape), Some(wf), Some(dy32), Some(out32)) = (
+            self.narrow_shape(h, w),
+            T::as_f32(wperm_t),
+            T::as_f32(dy),
+            T::as_f32_mut(out),
+        ) {
+            let op = out32.as_mut_ptr();
+            for s in 0..ns {
+                // SAFETY: `out` holds cin x ns hw values; sample s's rows of
+                // every channel are written by this call alone.
+                unsafe {
+                    narrow_conv::vjp_sample(
+                        &shape,
+                        wf,
+                        &dy32[(s0 + s) * hw..],
+                        n * hw,
+                        op.add(s * hw),
+                        m,
+                    )
+                };
+            }
+            return;
+        }
         let g = self.grad_geom(n, h, w);
         let cols = &mut cols[..okk * m];
         im2col(dy, &g, s0, ns, cols, Par::Seq);
@@ -1613,6 +1679,31 @@ impl<T: Scalar> Conv2d<T> {
         let cn = chunk_samples(okk * hw, n);
         grow(cols, wlen);
         self.permuted_weights(false, &mut cols[..wlen]);
+        if let (Some(shape), Some(wp), Some(x32), Some(b32), Some(y32)) = (
+            self.narrow_shape(h, w),
+            T::as_f32(&cols[..wlen]),
+            T::as_f32(x),
+            T::as_f32(&self.bias),
+            T::as_f32_mut(y),
+        ) {
+            let yp = SyncPtr(y32.as_mut_ptr());
+            for_each(par, n, wlen * n * hw, |s| {
+                // SAFETY: `y` holds cout x n hw values (checked by the
+                // caller); sample s's rows of every channel are this task's.
+                unsafe {
+                    narrow_conv::forward_sample(
+                        &shape,
+                        wp,
+                        b32,
+                        &x32[s * hw..],
+                        n * hw,
+                        yp.at(s * hw),
+                        n * hw,
+                    )
+                }
+            });
+            return Ok(());
+        }
         let yp = SyncPtr(y.as_mut_ptr());
         for_sample_chunks(
             par,
@@ -1675,6 +1766,29 @@ impl<T: Scalar> Conv2d<T> {
         let wlen = okk * self.cin;
         grow(cols, wlen);
         self.permuted_weights(true, &mut cols[..wlen]);
+        if let (Some(shape), Some(wf), Some(dy32), Some(dx32)) = (
+            self.narrow_shape(h, w),
+            T::as_f32(&cols[..wlen]),
+            T::as_f32(dy),
+            T::as_f32_mut(dx),
+        ) {
+            let dxp = SyncPtr(dx32.as_mut_ptr());
+            for_each(par, n, wlen * n * hw, |s| {
+                // SAFETY: `dx` holds cin x n hw values (checked by the
+                // caller); sample s's rows of every channel are this task's.
+                unsafe {
+                    narrow_conv::vjp_sample(
+                        &shape,
+                        wf,
+                        &dy32[s * hw..],
+                        n * hw,
+                        dxp.at(s * hw),
+                        n * hw,
+                    )
+                }
+            });
+            return Ok(());
+        }
         let g = self.grad_geom(n, h, w);
         gemm_im2col(
             dy,
@@ -3462,6 +3576,171 @@ mod tests {
                 );
             }
         }
+    }
+
+    thread_local! {
+        /// Set by a test to take the GEMM paths where the direct kernels
+        /// of [`crate::narrow_conv`] would run (on this thread's calls).
+        pub(super) static GEMM_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+
+    /// Runs `f` with the narrow convolution's GEMM paths forced.
+    fn gemm_only<R>(f: impl FnOnce() -> R) -> R {
+        GEMM_ONLY.with(|g| g.set(true));
+        let r = f();
+        GEMM_ONLY.with(|g| g.set(false));
+        r
+    }
+
+    /// The direct kernels of the decoder's head conv (narrowing, stride-1
+    /// "same") give the bits of the output-side GEMM paths: forward and
+    /// input VJP, whole-batch and per block of samples (the fused head),
+    /// at the three shipped widths' head (4, 8, 32 -> 3 channels on
+    /// 32 x 32), at other channel counts, kernel sizes and row widths
+    /// (one vector, a partial register block), on one and two threads.
+    /// Half the inputs are exact zeros (the ReLU's outputs), and in the
+    /// last case the weights are all negative and the last sample's input
+    /// and upstream vanish, so every product there is `-0`: a sum started
+    /// from `-0` or from the first product instead of faer's `+0` would
+    /// leave `-0` in the VJP and be caught.
+    #[test]
+    fn narrow_conv_kernels_have_the_bits_of_the_gemm_paths() {
+        if !crate::narrow_conv::available() {
+            eprintln!("skipped: this CPU has no AVX2/FMA, the direct head kernels never run");
+            return;
+        }
+        let mut rng = Rng::new(5);
+        // (cin, cout, k, n, h, w)
+        let shapes = [
+            (4, 3, 3, 3, 32, 32),
+            (8, 3, 3, 2, 32, 32),
+            (32, 3, 3, 2, 32, 32),
+            (5, 2, 3, 2, 7, 8),
+            (6, 4, 5, 2, 9, 40),
+            (16, 1, 3, 1, 4, 16),
+            (4, 3, 3, 2, 8, 16),
+        ];
+        let last = shapes.len() - 1;
+        let mut sparse = |len: usize| -> Vec<f32> {
+            (0..len)
+                .map(|_| {
+                    let v = rng.normal() as f32;
+                    if v < 0.0 {
+                        0.0
+                    } else {
+                        v
+                    }
+                })
+                .collect()
+        };
+        for (case, &(ci, co, k, n, h, w)) in shapes.iter().enumerate() {
+            let mut m = Conv2d::<f32>::new(ci, co, k, 1, k / 2);
+            let wlen = m.weight.len();
+            let signed: Vec<f32> = sparse(2 * wlen + co);
+            for (i, v) in m.weight.iter_mut().enumerate() {
+                *v = signed[2 * i] - signed[2 * i + 1];
+                if case == last {
+                    *v = -v.abs() - 0.25;
+                }
+            }
+            for (i, v) in m.bias.iter_mut().enumerate() {
+                *v = signed[2 * wlen + i] - 0.5;
+            }
+            assert!(
+                m.narrow_shape(h, w).is_some(),
+                "case {case} takes the kernels"
+            );
+            let hw = h * w;
+            let (mut x, mut dy) = (sparse(ci * n * hw), sparse(co * n * hw));
+            if case == last {
+                for (c, buf) in [(ci, &mut x), (co, &mut dy)] {
+                    for i in 0..c {
+                        buf[(i * n + n - 1) * hw..][..hw].fill(0.0);
+                    }
+                }
+            }
+            for par in [Par::Seq, Par::rayon(2)] {
+                let mut want = vec![f32::NAN; co * n * hw];
+                gemm_only(|| m.forward(&x, n, h, w, &mut want, &mut vec![], par)).unwrap();
+                let mut got = vec![f32::NAN; co * n * hw];
+                m.forward(&x, n, h, w, &mut got, &mut vec![], par).unwrap();
+                assert_eq!(differing(&got, &want), 0, "forward, case {case}");
+                let mut want_dx = vec![f32::NAN; ci * n * hw];
+                gemm_only(|| m.backward_input(&dy, n, h, w, &mut want_dx, &mut vec![], par))
+                    .unwrap();
+                let mut got_dx = vec![f32::NAN; ci * n * hw];
+                m.backward_input(&dy, n, h, w, &mut got_dx, &mut vec![], par)
+                    .unwrap();
+                assert_eq!(differing(&got_dx, &want_dx), 0, "VJP, case {case}");
+                // the fused head's per-block calls: samples 1..n (or 0..1)
+                let (s0, ns) = if n > 1 { (1, n - 1) } else { (0, 1) };
+                let block: Vec<f32> = (0..ci)
+                    .flat_map(|i| x[i * n * hw + s0 * hw..][..ns * hw].to_vec())
+                    .collect();
+                for flip in [false, true] {
+                    let mut wts = vec![];
+                    let wl = m.output_side_weights(flip, &mut wts);
+                    let wts = &wts[..wl];
+                    let (mut a, mut b) =
+                        (vec![f32::NAN; ci * ns * hw], vec![f32::NAN; ci * ns * hw]);
+                    let t_len = co * k * k * ns * hw;
+                    if flip {
+                        let mut cols = vec![0.0; t_len];
+                        gemm_only(|| {
+                            m.output_side_block_vjp(wts, &dy, (n, h, w), s0, ns, &mut a, &mut cols)
+                        });
+                        m.output_side_block_vjp(wts, &dy, (n, h, w), s0, ns, &mut b, &mut cols);
+                        assert_eq!(differing(&a, &b), 0, "block VJP, case {case}");
+                        assert!(a.iter().all(|v| v.is_finite()), "block VJP, case {case}");
+                    } else {
+                        let (mut ya, mut yb) = (want.clone(), want.clone());
+                        ya.iter_mut().for_each(|v| *v = f32::NAN);
+                        yb.iter_mut().for_each(|v| *v = f32::NAN);
+                        let mut t = vec![0.0; t_len];
+                        // SAFETY: ya / yb hold cout x n hw values.
+                        unsafe {
+                            gemm_only(|| {
+                                m.output_side_block_forward(
+                                    wts,
+                                    &block,
+                                    (n, h, w),
+                                    s0,
+                                    ns,
+                                    SyncPtr(ya.as_mut_ptr()),
+                                    &mut t,
+                                )
+                            });
+                            m.output_side_block_forward(
+                                wts,
+                                &block,
+                                (n, h, w),
+                                s0,
+                                ns,
+                                SyncPtr(yb.as_mut_ptr()),
+                                &mut t,
+                            );
+                        }
+                        assert_eq!(differing(&ya, &yb), 0, "block forward, case {case}");
+                        // and both equal the whole-batch forward on those samples
+                        for o in 0..co {
+                            let r = (o * n + s0) * hw..(o * n + s0 + ns) * hw;
+                            assert_eq!(
+                                differing(&ya[r.clone()], &want[r]),
+                                0,
+                                "block vs batch, case {case}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        // rows that are not whole vectors, and widening convs, take the GEMM path
+        assert!(Conv2d::<f32>::new(4, 3, 3, 1, 1)
+            .narrow_shape(32, 12)
+            .is_none());
+        assert!(Conv2d::<f32>::new(3, 4, 3, 1, 1)
+            .narrow_shape(32, 32)
+            .is_none());
     }
 
     /// A transposed conv 4x4/s2/p1 with random `f32` weights, a random

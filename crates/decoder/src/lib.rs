@@ -83,6 +83,7 @@ mod gemm;
 pub mod import;
 pub mod layers;
 mod lazy_copy;
+mod narrow_conv;
 pub mod nets;
 mod panels;
 mod par;
