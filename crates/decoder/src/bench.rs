@@ -350,6 +350,28 @@
 //!   block of 128 KB instead of 512 KB): 2.50-2.99 against 2.57-3.11
 //!   ms/sample on one thread, four alternated rounds, which is noise.
 //!
+//! Session 21, same machine kind (AMD EPYC, AVX2 only, a slow day: faer's
+//! 2048^3 GEMM at 49-64 GFLOP/s on two threads). The head's 3x3 conv
+//! (narrowing to 3 channels on 32-pixel rows) now runs by the direct
+//! AVX2/FMA kernels of `narrow_conv`. At the eighth width (4 -> 3
+//! channels) its output-side product had depth 4 and wrote 27 rows per
+//! pixel that the shifted adds read back, and its VJP built an im2col of
+//! 27 rows: perf (one thread, batch 512 in chunks of 32) had the two at
+//! about a quarter of the decoder. The kernels sum each output in
+//! registers from a zero-padded copy of one sample, in faer's order, so
+//! the bits are unchanged (unit test; the fast reproduction's files are
+//! byte-identical). A first form that kept its register block in
+//! run-time-sized arrays took 18% of that profile; with const-size blocks
+//! (three output channels by 16 pixels forward, four input channels by 16
+//! pixels in the VJP, each loaded vector used for all of them) 7.7%.
+//! `examples/profile_step weights/vae-eighth.bin 512 reference 60 2`,
+//! three alternated pairs: agent step 71.4-74.5 against 79.0-81.3 ms
+//! (0.91); whole process (`... 40 2`, 8 pairs, wall median) 0.94
+//! (0.90-0.98). The paper width does not change (its head has depth 32,
+//! where faer's product was efficient): whole-process A/B at batch 256 in
+//! chunks of 32, 8 pairs, 1.00 (0.91-1.10); at batch 1 on two threads 1.02
+//! (0.91-1.12), noise.
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops
