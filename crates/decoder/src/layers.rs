@@ -1686,22 +1686,7 @@ impl<T: Scalar> Conv2d<T> {
             T::as_f32(&self.bias),
             T::as_f32_mut(y),
         ) {
-            let yp = SyncPtr(y32.as_mut_ptr());
-            for_each(par, n, wlen * n * hw, |s| {
-                // SAFETY: `y` holds cout x n hw values (checked by the
-                // caller); sample s's rows of every channel are this task's.
-                unsafe {
-                    narrow_conv::forward_sample(
-                        &shape,
-                        wp,
-                        b32,
-                        &x32[s * hw..],
-                        n * hw,
-                        yp.at(s * hw),
-                        n * hw,
-                    )
-                }
-            });
+            narrow_conv::forward_batch(&shape, wp, b32, x32, n, y32, par);
             return Ok(());
         }
         let yp = SyncPtr(y.as_mut_ptr());
@@ -1772,21 +1757,7 @@ impl<T: Scalar> Conv2d<T> {
             T::as_f32(dy),
             T::as_f32_mut(dx),
         ) {
-            let dxp = SyncPtr(dx32.as_mut_ptr());
-            for_each(par, n, wlen * n * hw, |s| {
-                // SAFETY: `dx` holds cin x n hw values (checked by the
-                // caller); sample s's rows of every channel are this task's.
-                unsafe {
-                    narrow_conv::vjp_sample(
-                        &shape,
-                        wf,
-                        &dy32[s * hw..],
-                        n * hw,
-                        dxp.at(s * hw),
-                        n * hw,
-                    )
-                }
-            });
+            narrow_conv::vjp_batch(&shape, wf, dy32, n, dx32, par);
             return Ok(());
         }
         let g = self.grad_geom(n, h, w);

@@ -25,6 +25,8 @@
 //! This module knows the layer's shape only; it does not know which layer
 //! of which network it serves.
 
+use crate::par::{for_each, SyncPtr};
+use faer::Par;
 use std::cell::RefCell;
 
 /// `f32` lanes of one 256-bit vector.
@@ -172,6 +174,50 @@ pub(crate) unsafe fn vjp_sample(
         unsafe {
             avx2::vjp(s, wflip, &buf, dx, dxcs)
         };
+    });
+}
+
+/// [`forward_sample`] over a batch: `x [cin][n][h w]` to `y [cout][n][h w]`,
+/// samples shared between the threads of `par`.
+pub(crate) fn forward_batch(
+    s: &NarrowShape,
+    wperm: &[f32],
+    bias: &[f32],
+    x: &[f32],
+    n: usize,
+    y: &mut [f32],
+    par: Par,
+) {
+    let np = n * s.h * s.w;
+    assert!(s.applies() && x.len() >= s.cin * np && y.len() >= s.cout * np);
+    let yp = SyncPtr(y.as_mut_ptr());
+    let macs = s.cout * s.k * s.k * s.cin * np;
+    for_each(par, n, macs, |smp| {
+        let off = smp * s.h * s.w;
+        // SAFETY: `y` holds cout x n h w values (asserted); sample smp's
+        // rows of every channel are this task's alone.
+        unsafe { forward_sample(s, wperm, bias, &x[off..], np, yp.at(off), np) }
+    });
+}
+
+/// [`vjp_sample`] over a batch: `dy [cout][n][h w]` to `dx [cin][n][h w]`,
+/// samples shared between the threads of `par`.
+pub(crate) fn vjp_batch(
+    s: &NarrowShape,
+    wflip: &[f32],
+    dy: &[f32],
+    n: usize,
+    dx: &mut [f32],
+    par: Par,
+) {
+    let np = n * s.h * s.w;
+    assert!(s.applies() && dy.len() >= s.cout * np && dx.len() >= s.cin * np);
+    let dp = SyncPtr(dx.as_mut_ptr());
+    let macs = s.cout * s.k * s.k * s.cin * np;
+    for_each(par, n, macs, |smp| {
+        let off = smp * s.h * s.w;
+        // SAFETY: as in `forward_batch`.
+        unsafe { vjp_sample(s, wflip, &dy[off..], np, dp.at(off), np) }
     });
 }
 
