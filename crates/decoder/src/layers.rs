@@ -1954,7 +1954,8 @@ impl<T: Scalar> ConvTranspose2d<T> {
         cols: &mut Vec<T>,
         par: Par,
     ) -> bool {
-        if !crate::direct::forward_applies(self.cin, self.cout, w) {
+        let wide = crate::direct::forward_applies(self.cin, self.cout, w);
+        if !wide && !crate::direct_avx2::forward_applies(self.cin, self.cout, w) {
             return false;
         }
         match (
@@ -1965,7 +1966,12 @@ impl<T: Scalar> ConvTranspose2d<T> {
             T::as_f32_vec(cols),
         ) {
             (Some(x), Some(wt), Some(b), Some(y), Some(cols)) => {
-                crate::direct::tconv_forward(x, self.cin, self.cout, n, h, wt, b, y, cols, par);
+                let (ci, co) = (self.cin, self.cout);
+                if wide {
+                    crate::direct::tconv_forward(x, ci, co, n, h, wt, b, y, cols, par);
+                } else {
+                    crate::direct_avx2::tconv_forward(x, ci, co, n, h, wt, b, y, cols, par);
+                }
                 true
             }
             _ => false,
@@ -2073,6 +2079,17 @@ impl<T: Scalar> ConvTranspose2d<T> {
                 T::as_f32_vec(cols),
             ) {
                 crate::direct::tconv_vjp(dy, self.cin, self.cout, n, h, wt, dx, cols, par);
+                return Ok(());
+            }
+            if let (true, Some(dy), Some(wt), Some(dx), Some(cols)) = (
+                crate::direct_avx2::vjp_applies(self.cin, self.cout, w),
+                T::as_f32(dy),
+                T::as_f32(&self.weight),
+                T::as_f32_mut(dx),
+                T::as_f32_vec(cols),
+            ) {
+                let (ci, co) = (self.cin, self.cout);
+                crate::direct_avx2::tconv_vjp(dy, ci, co, n, h, w, wt, dx, cols, par);
                 return Ok(());
             }
         }
@@ -3712,6 +3729,88 @@ mod tests {
         assert!(Conv2d::<f32>::new(3, 4, 3, 1, 1)
             .narrow_shape(32, 32)
             .is_none());
+    }
+
+    /// The AVX2 transposed-conv kernels (CPUs without AVX-512) give the
+    /// bits of the GEMM paths: forward by phases on 16-wide rows, VJP by
+    /// the stride-2 im2col on 8- and 16-wide rows, at the narrow decoders'
+    /// channel counts (4 and 8), the paper's last block (32 channels, the
+    /// VJP at depth 512) and others they take, on one and two threads. Half the inputs are exact zeros; in the last case the
+    /// weights are all negative and one sample's upstream vanishes, so a
+    /// VJP sum started anywhere but at faer's `+0` would leave `-0`.
+    #[test]
+    fn avx2_tconv_kernels_have_the_bits_of_the_gemm_paths() {
+        if !crate::direct_avx2::available() {
+            eprintln!(
+                "skipped: this CPU has AVX-512F (or no AVX2/FMA), the AVX2 tconv kernels never run"
+            );
+            return;
+        }
+        let mut rng = Rng::new(17);
+        // (cin, cout, n, h, w)
+        let shapes = [
+            (4, 4, 3, 16, 16),
+            (8, 8, 2, 8, 8),
+            (8, 4, 2, 16, 16),
+            (4, 8, 2, 5, 16),
+            (8, 2, 3, 4, 8),
+            (4, 6, 2, 8, 8),
+            (32, 32, 2, 16, 16),
+            (32, 16, 1, 8, 8),
+            (4, 4, 2, 3, 8),
+        ];
+        let last = shapes.len() - 1;
+        let mut sparse =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| (rng.normal() as f32).max(0.0)).collect() };
+        for (case, &(ci, co, n, h, w)) in shapes.iter().enumerate() {
+            let mut m = ConvTranspose2d::<f32>::new(ci, co, 4, 2, 1);
+            let signed = sparse(2 * (m.weight.len() + m.bias.len()));
+            for (v, pair) in m
+                .weight
+                .iter_mut()
+                .chain(m.bias.iter_mut())
+                .zip(signed.chunks_exact(2))
+            {
+                *v = pair[0] - pair[1];
+                if case == last {
+                    *v = -v.abs() - 0.25;
+                }
+            }
+            let x = sparse(ci * n * h * w);
+            let mut dy = sparse(co * n * 4 * h * w);
+            if case == last {
+                for o in 0..co {
+                    dy[(o * n + n - 1) * 4 * h * w..][..4 * h * w].fill(0.0);
+                }
+            }
+            for par in [Par::Seq, Par::rayon(2)] {
+                if w == 16 && crate::direct_avx2::forward_applies(ci, co, w) {
+                    let mut want = vec![f32::NAN; dy.len()];
+                    m.forward_phases(&x, n, h, w, &mut want, &mut vec![], par);
+                    let mut got = vec![f32::NAN; dy.len()];
+                    assert!(m.forward_direct(&x, n, h, w, &mut got, &mut vec![], par));
+                    assert_eq!(differing(&got, &want), 0, "forward, case {case}");
+                }
+                assert!(
+                    crate::direct_avx2::vjp_applies(ci, co, w),
+                    "case {case} takes the VJP kernel"
+                );
+                let mut want = vec![f32::NAN; x.len()];
+                m.backward_input_im2col(&dy, n, h, w, &mut want, &mut vec![], par);
+                let mut got = vec![f32::NAN; x.len()];
+                m.backward_input(&dy, n, h, w, &mut got, &mut vec![], par)
+                    .unwrap();
+                assert_eq!(differing(&got, &want), 0, "VJP, case {case}");
+            }
+        }
+        assert!(crate::direct_avx2::forward_applies(4, 4, 16));
+        assert!(
+            !crate::direct_avx2::forward_applies(4, 4, 8),
+            "8-wide rows run the 16-tap forward"
+        );
+        assert!(!crate::direct_avx2::vjp_applies(6, 4, 16));
+        let wide = crate::direct_avx2::MAX_CHANNELS * 2;
+        assert!(!crate::direct_avx2::vjp_applies(wide, wide, 16));
     }
 
     /// A transposed conv 4x4/s2/p1 with random `f32` weights, a random

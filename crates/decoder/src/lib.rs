@@ -77,6 +77,7 @@ pub mod bench;
 pub mod block;
 pub mod chunked;
 mod direct;
+mod direct_avx2;
 pub mod distill;
 pub mod error;
 mod gemm;
