@@ -372,6 +372,29 @@
 //! chunks of 32, 8 pairs, 1.00 (0.91-1.10); at batch 1 on two threads 1.02
 //! (0.91-1.12), noise.
 //!
+//! The same day, the 4x4 stride-2 transposed conv by direct AVX2/FMA
+//! kernels (`direct_avx2`) where the CPU has no AVX-512 (which runs
+//! `direct`): the forward by phases on 16-pixel rows (two vectors per
+//! row, both column phases of two output channels per register tile),
+//! the VJP from even/odd de-interleaved upstream rows on 8- and 16-pixel
+//! rows (four or eight input channels per tile), every sum in faer's
+//! order (unit test; a paper-width probe reproduction's `trials.csv` and
+//! the fast reproduction's files identical). Session 14's AVX2 form had
+//! been slower than im2col at the paper's 32 channels; these, in
+//! `profile_layers 32 1 D` (alternated runs against the build before,
+//! two at the eighth width, three at the others; a noisy host), took the
+//! last block's forward / VJP from 0.018-0.021 / 0.018-0.022 to
+//! 0.006-0.010 / 0.005-0.008 ms per sample at the eighth width (D = 8),
+//! 0.16-0.22 / 0.18-0.22 to 0.13-0.16 / 0.14-0.16 at half width, 0.61-0.66
+//! / 0.80-1.05 to 0.49-0.66 / 0.47-0.56 at the paper's; so
+//! they take up to 32 channels (the VJP's depth limit is 512 = 16 x 32).
+//! Whole-process A/B (8-10 pairs, wall median): eighth-width agent step
+//! at batch 512 (`profile_step`) 0.91 (0.86-1.05); quarter 0.98
+//! (0.92-1.06, measured with an 8-channel limit, before its block 2 VJP
+//! joined); paper decoder at batch 256 in chunks of 32 (`profile_decoder
+//! 256 4 2 1 32`) 0.94 (0.91-1.08); batch 1 on two threads 1.00
+//! (0.75-1.13), noise.
+//!
 //! Where the quarter-width decoder (fast mode) spends its time (perf, batch
 //! 512 in chunks of 32, two threads): the norms' backward 20% and forward
 //! 13%, faer's micro-kernels 29%, the im2col/col2im and element-wise loops

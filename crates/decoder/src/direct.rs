@@ -13,9 +13,9 @@
 //! Bits: each output is summed exactly as the im2col path's faer GEMM sums
 //! it (faer 0.24.4's micro-kernel: one fused multiply-add per depth index,
 //! in depth order, from zero, for depths up to 512), and the bias is added
-//! afterwards as there. The unit tests below compare both paths bit for
-//! bit; a machine without AVX-512 takes the im2col path and gets the same
-//! numbers.
+//! afterwards as there. Unit tests compare both paths bit for bit; a
+//! machine without AVX-512 takes `direct_avx2` or the GEMM path and gets
+//! the same numbers.
 //!
 //! This module knows the layer shapes only; it does not know which layer
 //! of which network it serves.
