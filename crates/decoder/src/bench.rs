@@ -356,8 +356,8 @@
 //! AVX2/FMA kernels of `narrow_conv`. At the eighth width (4 -> 3
 //! channels) its output-side product had depth 4 and wrote 27 rows per
 //! pixel that the shifted adds read back, and its VJP built an im2col of
-//! 27 rows: perf (one thread, batch 512 in chunks of 32) had the two at
-//! about a quarter of the decoder. The kernels sum each output in
+//! 27 rows: perf (one thread, batch 512 in chunks of 32, call graphs) had
+//! the two at about 29% of the decoder's samples. The kernels sum each output in
 //! registers from a zero-padded copy of one sample, in faer's order, so
 //! the bits are unchanged (unit test; the fast reproduction's files are
 //! byte-identical). A first form that kept its register block in

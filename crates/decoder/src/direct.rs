@@ -185,13 +185,7 @@ pub(crate) fn tconv_vjp(
         scratch.resize(wlen + dlen, 0.0);
     }
     let (packed, eo) = scratch.split_at_mut(wlen);
-    for g in 0..groups {
-        for k in 0..depth {
-            for ii in 0..vch {
-                packed[(g * depth + k) * vch + ii] = weight[(g * vch + ii) * depth + k];
-            }
-        }
-    }
+    pack_vjp_weights(weight, cin, depth, vch, packed);
     let eo = &mut eo[..dlen];
     let ep = SyncPtr(eo.as_mut_ptr());
     for_each(par, cout * n, dlen, |os| {
@@ -241,8 +235,27 @@ pub(crate) fn tconv_vjp(
     });
 }
 
+/// `packed[(g depth + k) vch + ii] = weight[(g vch + ii) depth + k]`: the
+/// VJP's weights `W[i][k]` (`k = (o 4 + ky) 4 + kx`) by groups of `vch`
+/// input channels, the group's values for one depth index side by side.
+pub(crate) fn pack_vjp_weights(
+    weight: &[f32],
+    cin: usize,
+    depth: usize,
+    vch: usize,
+    packed: &mut [f32],
+) {
+    for g in 0..cin / vch {
+        for k in 0..depth {
+            for ii in 0..vch {
+                packed[(g * depth + k) * vch + ii] = weight[(g * vch + ii) * depth + k];
+            }
+        }
+    }
+}
+
 /// `planes` images of `h x 16` into `h+2 x 18` with a zero border.
-fn pad_rows(x: &[f32], planes: usize, h: usize, xpad: &mut [f32]) {
+pub(crate) fn pad_rows(x: &[f32], planes: usize, h: usize, xpad: &mut [f32]) {
     let plane = (h + 2) * WP;
     for (src, dst) in x
         .chunks_exact(h * W)
@@ -260,12 +273,12 @@ fn pad_rows(x: &[f32], planes: usize, h: usize, xpad: &mut [f32]) {
     }
 }
 
-/// Shapes shared by the kernels.
-struct Geo {
-    n: usize,
-    h: usize,
-    cin: usize,
-    cout: usize,
+/// Shapes shared by the kernels (and by [`crate::direct_avx2`]'s).
+pub(crate) struct Geo {
+    pub n: usize,
+    pub h: usize,
+    pub cin: usize,
+    pub cout: usize,
 }
 
 // (index loops over the register tiles read more plainly than iterators)

@@ -22,6 +22,7 @@
 //! This module knows the layer shapes only; it does not know which layer
 //! of which network it serves.
 
+use crate::direct::{pack_vjp_weights, pad_rows, Geo};
 use crate::layers::TAPS;
 use crate::par::{for_each, SyncPtr};
 use faer::Par;
@@ -144,17 +145,7 @@ pub(crate) fn tconv_forward(
             }
         }
     }
-    let xpad = &mut xpad[..xlen];
-    for (src, dst) in x
-        .chunks_exact(h * w)
-        .zip(xpad.chunks_exact_mut(plane))
-        .take(cin * n)
-    {
-        dst.fill(0.0);
-        for (m, row) in src.chunks_exact(w).enumerate() {
-            dst[(m + 1) * wp + 1..][..w].copy_from_slice(row);
-        }
-    }
+    pad_rows(x, cin * n, h, &mut xpad[..xlen]);
     let (packed, xpad) = (&*packed, &*xpad);
     let rows = n * h;
     let yp = SyncPtr(y.as_mut_ptr());
@@ -213,19 +204,20 @@ pub(crate) fn tconv_vjp(
         scratch.resize(wlen + dlen, 0.0);
     }
     let (packed, eo) = scratch.split_at_mut(wlen);
-    for g in 0..groups {
-        for k in 0..depth {
-            for ii in 0..vch {
-                packed[(g * depth + k) * vch + ii] = weight[(g * vch + ii) * depth + k];
-            }
-        }
-    }
+    pack_vjp_weights(weight, cin, depth, vch, packed);
     let eo = &mut eo[..dlen];
     let ep = SyncPtr(eo.as_mut_ptr());
     for_each(par, cout * n, dlen, |os| {
         // SAFETY: task os owns plane os of `eo`.
         let dst = unsafe { ep.slice(os * plane, plane) };
-        dst.fill(0.0);
+        // zero the padding (first and last padded rows, both ends of
+        // every half-row); `split_even_odd` writes the rest
+        dst[..2 * hp].fill(0.0);
+        dst[(2 * h + 1) * 2 * hp..].fill(0.0);
+        for half in dst.chunks_exact_mut(hp) {
+            half[0] = 0.0;
+            half[hp - 1] = 0.0;
+        }
         let src = &dy[os * 4 * h * w..][..4 * h * w];
         for (yy, row) in src.chunks_exact(2 * w).enumerate() {
             let d = &mut dst[(yy + 1) * 2 * hp..][..2 * hp];
@@ -256,14 +248,6 @@ pub(crate) fn tconv_vjp(
             };
         }
     });
-}
-
-/// Shapes shared by the kernels.
-struct Geo {
-    n: usize,
-    h: usize,
-    cin: usize,
-    cout: usize,
 }
 
 // (index loops over the register tiles read more plainly than iterators)

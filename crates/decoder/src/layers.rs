@@ -3572,6 +3572,24 @@ mod tests {
         pub(super) static GEMM_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
     }
 
+    /// `len` standard normals with the negative ones set to exactly zero
+    /// (as a ReLU's outputs): half the values are `+0`.
+    fn relu_normals(rng: &mut Rng, len: usize) -> Vec<f32> {
+        (0..len).map(|_| (rng.normal() as f32).max(0.0)).collect()
+    }
+
+    /// Weights of both signs (a difference of two [`relu_normals`]), or,
+    /// `negative`, all at most -0.25 (every product with a `+0` is `-0`).
+    fn signed_weights(rng: &mut Rng, w: &mut [f32], negative: bool) {
+        let pairs = relu_normals(rng, 2 * w.len());
+        for (v, pair) in w.iter_mut().zip(pairs.chunks_exact(2)) {
+            *v = pair[0] - pair[1];
+            if negative {
+                *v = -v.abs() - 0.25;
+            }
+        }
+    }
+
     /// Runs `f` with the narrow convolution's GEMM paths forced.
     fn gemm_only<R>(f: impl FnOnce() -> R) -> R {
         GEMM_ONLY.with(|g| g.set(true));
@@ -3609,37 +3627,19 @@ mod tests {
             (4, 3, 3, 2, 8, 16),
         ];
         let last = shapes.len() - 1;
-        let mut sparse = |len: usize| -> Vec<f32> {
-            (0..len)
-                .map(|_| {
-                    let v = rng.normal() as f32;
-                    if v < 0.0 {
-                        0.0
-                    } else {
-                        v
-                    }
-                })
-                .collect()
-        };
         for (case, &(ci, co, k, n, h, w)) in shapes.iter().enumerate() {
             let mut m = Conv2d::<f32>::new(ci, co, k, 1, k / 2);
-            let wlen = m.weight.len();
-            let signed: Vec<f32> = sparse(2 * wlen + co);
-            for (i, v) in m.weight.iter_mut().enumerate() {
-                *v = signed[2 * i] - signed[2 * i + 1];
-                if case == last {
-                    *v = -v.abs() - 0.25;
-                }
-            }
-            for (i, v) in m.bias.iter_mut().enumerate() {
-                *v = signed[2 * wlen + i] - 0.5;
-            }
+            signed_weights(&mut rng, &mut m.weight, case == last);
+            signed_weights(&mut rng, &mut m.bias, false);
             assert!(
                 m.narrow_shape(h, w).is_some(),
                 "case {case} takes the kernels"
             );
             let hw = h * w;
-            let (mut x, mut dy) = (sparse(ci * n * hw), sparse(co * n * hw));
+            let (mut x, mut dy) = (
+                relu_normals(&mut rng, ci * n * hw),
+                relu_normals(&mut rng, co * n * hw),
+            );
             if case == last {
                 for (c, buf) in [(ci, &mut x), (co, &mut dy)] {
                     for i in 0..c {
@@ -3665,61 +3665,40 @@ mod tests {
                 let block: Vec<f32> = (0..ci)
                     .flat_map(|i| x[i * n * hw + s0 * hw..][..ns * hw].to_vec())
                     .collect();
-                for flip in [false, true] {
-                    let mut wts = vec![];
-                    let wl = m.output_side_weights(flip, &mut wts);
-                    let wts = &wts[..wl];
-                    let (mut a, mut b) =
-                        (vec![f32::NAN; ci * ns * hw], vec![f32::NAN; ci * ns * hw]);
-                    let t_len = co * k * k * ns * hw;
-                    if flip {
-                        let mut cols = vec![0.0; t_len];
-                        gemm_only(|| {
-                            m.output_side_block_vjp(wts, &dy, (n, h, w), s0, ns, &mut a, &mut cols)
-                        });
-                        m.output_side_block_vjp(wts, &dy, (n, h, w), s0, ns, &mut b, &mut cols);
-                        assert_eq!(differing(&a, &b), 0, "block VJP, case {case}");
-                        assert!(a.iter().all(|v| v.is_finite()), "block VJP, case {case}");
-                    } else {
-                        let (mut ya, mut yb) = (want.clone(), want.clone());
-                        ya.iter_mut().for_each(|v| *v = f32::NAN);
-                        yb.iter_mut().for_each(|v| *v = f32::NAN);
-                        let mut t = vec![0.0; t_len];
-                        // SAFETY: ya / yb hold cout x n hw values.
-                        unsafe {
-                            gemm_only(|| {
-                                m.output_side_block_forward(
-                                    wts,
-                                    &block,
-                                    (n, h, w),
-                                    s0,
-                                    ns,
-                                    SyncPtr(ya.as_mut_ptr()),
-                                    &mut t,
-                                )
-                            });
-                            m.output_side_block_forward(
-                                wts,
-                                &block,
-                                (n, h, w),
-                                s0,
-                                ns,
-                                SyncPtr(yb.as_mut_ptr()),
-                                &mut t,
-                            );
-                        }
-                        assert_eq!(differing(&ya, &yb), 0, "block forward, case {case}");
-                        // and both equal the whole-batch forward on those samples
-                        for o in 0..co {
-                            let r = (o * n + s0) * hw..(o * n + s0 + ns) * hw;
-                            assert_eq!(
-                                differing(&ya[r.clone()], &want[r]),
-                                0,
-                                "block vs batch, case {case}"
-                            );
-                        }
-                    }
+                let t_len = co * k * k * ns * hw;
+                let mut scratch = vec![0.0; t_len];
+                let (mut wf, mut wb) = (vec![], vec![]);
+                let (lf, lb) = (
+                    m.output_side_weights(false, &mut wf),
+                    m.output_side_weights(true, &mut wb),
+                );
+                let (wf, wb) = (&wf[..lf], &wb[..lb]);
+                let (mut ya, mut yb) = (vec![f32::NAN; want.len()], vec![f32::NAN; want.len()]);
+                // SAFETY: ya / yb hold cout x n hw values.
+                unsafe {
+                    let (sa, sb) = (SyncPtr(ya.as_mut_ptr()), SyncPtr(yb.as_mut_ptr()));
+                    gemm_only(|| {
+                        m.output_side_block_forward(wf, &block, (n, h, w), s0, ns, sa, &mut scratch)
+                    });
+                    m.output_side_block_forward(wf, &block, (n, h, w), s0, ns, sb, &mut scratch);
                 }
+                assert_eq!(differing(&ya, &yb), 0, "block forward, case {case}");
+                // and both equal the whole-batch forward on those samples
+                for o in 0..co {
+                    let r = (o * n + s0) * hw..(o * n + s0 + ns) * hw;
+                    assert_eq!(
+                        differing(&ya[r.clone()], &want[r]),
+                        0,
+                        "block vs batch, case {case}"
+                    );
+                }
+                let (mut a, mut b) = (vec![f32::NAN; ci * ns * hw], vec![f32::NAN; ci * ns * hw]);
+                gemm_only(|| {
+                    m.output_side_block_vjp(wb, &dy, (n, h, w), s0, ns, &mut a, &mut scratch)
+                });
+                m.output_side_block_vjp(wb, &dy, (n, h, w), s0, ns, &mut b, &mut scratch);
+                assert_eq!(differing(&a, &b), 0, "block VJP, case {case}");
+                assert!(a.iter().all(|v| v.is_finite()), "block VJP, case {case}");
             }
         }
         // rows that are not whole vectors, and widening convs, take the GEMM path
@@ -3760,31 +3739,23 @@ mod tests {
             (4, 4, 2, 3, 8),
         ];
         let last = shapes.len() - 1;
-        let mut sparse =
-            |len: usize| -> Vec<f32> { (0..len).map(|_| (rng.normal() as f32).max(0.0)).collect() };
         for (case, &(ci, co, n, h, w)) in shapes.iter().enumerate() {
             let mut m = ConvTranspose2d::<f32>::new(ci, co, 4, 2, 1);
-            let signed = sparse(2 * (m.weight.len() + m.bias.len()));
-            for (v, pair) in m
-                .weight
-                .iter_mut()
-                .chain(m.bias.iter_mut())
-                .zip(signed.chunks_exact(2))
-            {
-                *v = pair[0] - pair[1];
-                if case == last {
-                    *v = -v.abs() - 0.25;
-                }
-            }
-            let x = sparse(ci * n * h * w);
-            let mut dy = sparse(co * n * 4 * h * w);
+            signed_weights(&mut rng, &mut m.weight, case == last);
+            signed_weights(&mut rng, &mut m.bias, case == last);
+            let x = relu_normals(&mut rng, ci * n * h * w);
+            let mut dy = relu_normals(&mut rng, co * n * 4 * h * w);
             if case == last {
                 for o in 0..co {
                     dy[(o * n + n - 1) * 4 * h * w..][..4 * h * w].fill(0.0);
                 }
             }
             for par in [Par::Seq, Par::rayon(2)] {
-                if w == 16 && crate::direct_avx2::forward_applies(ci, co, w) {
+                if w == 16 {
+                    assert!(
+                        crate::direct_avx2::forward_applies(ci, co, w),
+                        "case {case} takes the forward kernel"
+                    );
                     let mut want = vec![f32::NAN; dy.len()];
                     m.forward_phases(&x, n, h, w, &mut want, &mut vec![], par);
                     let mut got = vec![f32::NAN; dy.len()];

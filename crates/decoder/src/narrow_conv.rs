@@ -9,7 +9,7 @@
 //! 4 (eighth width) or 8 (quarter), so the layer was bound by writing and
 //! re-reading those 27-row buffers, nine times the image (perf, one
 //! thread, batch 512 in chunks of 32, eighth width: the head's two
-//! products and their buffers took about a quarter of the decoder). Here
+//! products and their buffers took about 29% of the decoder's samples). Here
 //! every output vector is summed in registers from a zero-padded copy of
 //! one sample's input (a few KiB): a 3x3 tap is a shifted vector load.
 //!
@@ -95,12 +95,17 @@ impl NarrowShape {
 /// zero-padded planes.
 fn fill_padded(s: &NarrowShape, c: usize, src: &[f32], cs: usize, dst: &mut [f32]) {
     let (p, wp, plane) = (s.pad(), s.padded_w(), s.padded_plane());
-    dst[..c * plane].fill(0.0);
     for i in 0..c {
         let ch = &src[i * cs..][..s.h * s.w];
         let pl = &mut dst[i * plane..(i + 1) * plane];
+        // only the padding is zeroed; the rows are copied over the rest
+        pl[..p * wp].fill(0.0);
+        pl[(s.h + p) * wp..].fill(0.0);
         for (y, row) in ch.chunks_exact(s.w).enumerate() {
-            pl[(y + p) * wp + p..][..s.w].copy_from_slice(row);
+            let r = &mut pl[(y + p) * wp..][..wp];
+            r[..p].fill(0.0);
+            r[p..p + s.w].copy_from_slice(row);
+            r[p + s.w..].fill(0.0);
         }
     }
 }
