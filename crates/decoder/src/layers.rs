@@ -2420,6 +2420,10 @@ impl<T: Scalar> LayerNorm<T> {
         }
         // (the blocking never changes a value: statistics are per pixel)
         let pb = norm_block_for(self.c, p, par, true);
+        let mut dests = [(self, None), (self, None)];
+        for (d, &(norm, yp)) in dests.iter_mut().zip(outs) {
+            *d = (norm, Some(yp));
+        }
         self.forward_core(
             x,
             p,
@@ -2427,15 +2431,9 @@ impl<T: Scalar> LayerNorm<T> {
             mean_out,
             rstd,
             par,
+            &dests[..outs.len()],
+            relu,
             0,
-            |p0, len, ci, xh, _| {
-                for (norm, yp) in outs {
-                    // SAFETY: block p0 owns columns [p0, p0 + len) of every row
-                    // (every output holds c * p elements).
-                    let yy = unsafe { yp.slice(ci * p + p0, len) };
-                    affine_row(yy, xh, norm.gamma[ci], norm.beta[ci], relu);
-                }
-            },
             |_, _, _| {},
         )
     }
@@ -2476,6 +2474,10 @@ impl<T: Scalar> LayerNorm<T> {
         let k = norms.len();
         debug_assert!(k <= 2);
         let pb = whole_samples(norm_block(c), sample_px);
+        let mut dests = [(self, None), (self, None)];
+        for (d, &norm) in dests.iter_mut().zip(norms) {
+            *d = (norm, None);
+        }
         self.forward_core(
             x,
             p,
@@ -2483,13 +2485,9 @@ impl<T: Scalar> LayerNorm<T> {
             mean_out,
             rstd,
             par,
+            &dests[..k],
+            relu,
             k * c + scratch_per_px,
-            |_, len, ci, xh, extra| {
-                for (j, norm) in norms.iter().enumerate() {
-                    let yy = &mut extra[(j * c + ci) * len..][..len];
-                    affine_row(yy, xh, norm.gamma[ci], norm.beta[ci], relu);
-                }
-            },
             |p0, len, extra| {
                 let (ys, scratch) = extra.split_at_mut(k * c * len);
                 let rows = c * len;
@@ -2503,9 +2501,13 @@ impl<T: Scalar> LayerNorm<T> {
     }
 
     /// The blocked forward: per block of `pb` pixels (in parallel as `par`
-    /// says), the statistics, then `row(p0, len, ci, xhat_row, extra)` for
-    /// every channel in order, then `done(p0, len, extra)`, with `extra`
-    /// a scratch of `extra_per_px * len` values.
+    /// says), the statistics and the outputs of every `(norm, dest)` of
+    /// `outs` (its scale and shift, through a ReLU when `relu`), then
+    /// `done(p0, len, extra)`, with `extra` a scratch of `extra_per_px *
+    /// len` values. `dest = Some(y)`: row `ci` of the block goes to
+    /// `y[ci p + p0..][..len]` (a `[c][p]` buffer of the caller, checked by
+    /// it); `None`: output `k` goes to the scratch's rows `extra[(k c +
+    /// ci) len..][..len]` (the first `k` of `outs` are scratch outputs).
     #[allow(clippy::too_many_arguments)]
     fn forward_core(
         &self,
@@ -2515,14 +2517,24 @@ impl<T: Scalar> LayerNorm<T> {
         mean_out: &mut [T],
         rstd: &mut [T],
         par: Par,
+        outs: &[(&LayerNorm<T>, Option<SyncPtr<T>>)],
+        relu: bool,
         extra_per_px: usize,
-        row: impl Fn(usize, usize, usize, &[T], &mut [T]) + Sync,
         done: impl Fn(usize, usize, &mut [T]) + Sync,
     ) -> Result<()> {
         let c = self.c;
         check_len("layer-norm input", c * p, x.len())?;
         check_len("layer-norm mean cache", p, mean_out.len())?;
         check_len("layer-norm rstd cache", p, rstd.len())?;
+        for (k, (norm, dest)) in outs.iter().enumerate() {
+            self.check_affine(norm)?;
+            if dest.is_none() && (k + 1) * c > extra_per_px {
+                return Err(crate::Error::Config(format!(
+                    "layer-norm scratch output {k} needs {} values per pixel, {extra_per_px} given",
+                    (k + 1) * c
+                )));
+            }
+        }
         let inv_c = T::from_f64(1.0 / c as f64);
         let eps = T::from_f64(self.eps);
         let pb = pb.clamp(1, MAX_BLOCK);
@@ -2531,41 +2543,57 @@ impl<T: Scalar> LayerNorm<T> {
         for_each(par, nb, c * p, |b| {
             let p0 = b * pb;
             let len = pb.min(p - p0);
-            // SAFETY: block b owns columns [p0, p0 + len) of every row.
-            let rs = unsafe { rp.slice(p0, len) };
             // Stage the block's rows in a contiguous buffer: the rows of the
             // CNHW buffer are a power-of-two stride apart and would thrash
-            // the caches across the passes below (one row of xhat after them).
-            T::with_scratch((c + 1 + extra_per_px) * len, |scratch| {
-                let (buf, rest) = scratch.split_at_mut(c * len);
-                let (xh, extra) = rest.split_at_mut(len);
-                let mut mean = [T::ZERO; MAX_BLOCK];
-                let mean = &mut mean[..len];
-                for (ci, row) in buf.chunks_exact_mut(len).enumerate() {
-                    let src = &x[ci * p + p0..ci * p + p0 + len];
-                    for ((d, m), &v) in row.iter_mut().zip(mean.iter_mut()).zip(src) {
-                        *d = v;
-                        *m += v;
-                    }
+            // the caches across the strips below. Its rows are padded to a
+            // stride of an odd number of cache lines' worth of 16 values
+            // (`ld`), so that a strip's rows fall in different cache sets.
+            let ld = stage_stride(len);
+            T::with_scratch(c * ld + extra_per_px * len, |scratch| {
+                let (buf, extra) = scratch.split_at_mut(c * ld);
+                for (ci, row) in buf.chunks_exact_mut(ld).enumerate() {
+                    row[..len].copy_from_slice(&x[ci * p + p0..ci * p + p0 + len]);
                 }
-                for m in mean.iter_mut() {
-                    *m *= inv_c;
+                let ep = extra.as_mut_ptr();
+                let mut rows = [NormRows {
+                    gamma: &[][..],
+                    beta: &[][..],
+                    base: std::ptr::null_mut(),
+                    stride: 0,
+                }; 2];
+                for (k, (r, (norm, dest))) in rows.iter_mut().zip(outs).enumerate() {
+                    // SAFETY: block b owns columns [p0, p0 + len) of every row
+                    // of a caller's output (c * p values); scratch output k
+                    // lies within `extra` (checked above).
+                    let (base, stride) = match dest {
+                        Some(y) => (unsafe { y.at(p0) }, p),
+                        None => (unsafe { ep.add(k * c * len) }, len),
+                    };
+                    *r = NormRows {
+                        gamma: &norm.gamma,
+                        beta: &norm.beta,
+                        base,
+                        stride,
+                    };
                 }
-                rs.fill(T::ZERO);
-                for row in buf.chunks_exact(len) {
-                    for ((s, &v), &m) in rs.iter_mut().zip(row).zip(mean.iter()) {
-                        let dv = v - m;
-                        *s += dv * dv;
-                    }
+                let rows = &rows[..outs.len()];
+                // SAFETY: block b owns entries [p0, p0 + len) of `mean_out`
+                // and `rstd`.
+                let (mean, rs) = unsafe { (mp.slice(p0, len), rp.slice(p0, len)) };
+                let mut j0 = 0;
+                while j0 + NORM_STRIP <= len {
+                    // SAFETY: the rows' columns [j0, j0 + NORM_STRIP) lie in
+                    // the block (see above).
+                    unsafe {
+                        norm_strip(buf, ld, c, j0, NORM_STRIP, inv_c, eps, mean, rs, rows, relu)
+                    };
+                    j0 += NORM_STRIP;
                 }
-                for s in rs.iter_mut() {
-                    *s = T::ONE / (*s * inv_c + eps).sqrt_s();
-                }
-                // SAFETY: block b owns entries [p0, p0 + len) of `mean_out`.
-                unsafe { mp.slice(p0, len) }.copy_from_slice(mean);
-                for (ci, r) in buf.chunks_exact(len).enumerate() {
-                    normalize_row(xh, r, mean, rs);
-                    row(p0, len, ci, xh, extra);
+                if j0 < len {
+                    // SAFETY: as above, for the last `len - j0` columns.
+                    unsafe {
+                        norm_strip(buf, ld, c, j0, len - j0, inv_c, eps, mean, rs, rows, relu)
+                    };
                 }
                 done(p0, len, extra);
             });
@@ -2961,6 +2989,97 @@ fn normalize_row<T: Scalar>(xhat: &mut [T], x: &[T], mean: &[T], rstd: &[T]) {
     }
 }
 
+/// Pixels per strip of the blocked norm forward (two AVX2 vectors of f32):
+/// a strip's statistics stay in registers across the channels.
+const NORM_STRIP: usize = 16;
+
+/// The staged rows' stride for a block of `len` pixels: `len` rounded up
+/// to whole strips, plus one strip when that is an even number of strips
+/// (an odd stride in strips spreads a strip's rows over the cache sets).
+fn stage_stride(len: usize) -> usize {
+    let strips = len.div_ceil(NORM_STRIP);
+    (strips | 1) * NORM_STRIP
+}
+
+/// One output of [`norm_strip`]: its norm's `gamma`, `beta` (`[c]`) and
+/// row `ci` at `base + ci * stride`.
+#[derive(Clone, Copy)]
+struct NormRows<'a, T> {
+    gamma: &'a [T],
+    beta: &'a [T],
+    base: *mut T,
+    stride: usize,
+}
+
+/// The norm forward on the columns `j0..j0 + w` (`w <= NORM_STRIP`) of a
+/// block staged in `buf` (`c` rows of stride `ld`): the mean, the variance
+/// and `rstd` per pixel (written to `mean[j0..]`, `rstd[j0..]`), then for
+/// every channel `xhat = (x - mean) rstd` and each output's
+/// `xhat gamma + beta` (through a ReLU when `relu`). Per pixel the
+/// operations and their order of the row-by-row form it replaced: sums
+/// over the channels in order from zero, `mean *= 1/c`, `rstd = 1 /
+/// sqrt(var / c + eps)`.
+///
+/// # Safety
+/// Every output's rows `base + ci * stride + j0..+w` must be valid for
+/// writes and touched by no one else meanwhile.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn norm_strip<T: Scalar>(
+    buf: &[T],
+    ld: usize,
+    c: usize,
+    j0: usize,
+    w: usize,
+    inv_c: T,
+    eps: T,
+    mean_out: &mut [T],
+    rstd_out: &mut [T],
+    outs: &[NormRows<'_, T>],
+    relu: bool,
+) {
+    const S: usize = NORM_STRIP;
+    let w = w.min(S);
+    let row = |ci: usize| -> &[T] { &buf[ci * ld + j0..ci * ld + j0 + S] };
+    let mut m = [T::ZERO; S];
+    for ci in 0..c {
+        let r = row(ci);
+        for l in 0..w {
+            m[l] += r[l];
+        }
+    }
+    for v in m[..w].iter_mut() {
+        *v *= inv_c;
+    }
+    let mut var = [T::ZERO; S];
+    for ci in 0..c {
+        let r = row(ci);
+        for l in 0..w {
+            let dv = r[l] - m[l];
+            var[l] += dv * dv;
+        }
+    }
+    let mut rs = [T::ZERO; S];
+    for l in 0..w {
+        rs[l] = T::ONE / (var[l] * inv_c + eps).sqrt_s();
+    }
+    mean_out[j0..j0 + w].copy_from_slice(&m[..w]);
+    rstd_out[j0..j0 + w].copy_from_slice(&rs[..w]);
+    let mut xh = [T::ZERO; S];
+    for ci in 0..c {
+        let r = row(ci);
+        // `normalize_row`'s expression (the backward recomputes it)
+        for l in 0..w {
+            xh[l] = (r[l] - m[l]) * rs[l];
+        }
+        for o in outs {
+            // SAFETY: guaranteed by the caller.
+            let y = unsafe { std::slice::from_raw_parts_mut(o.base.add(ci * o.stride + j0), w) };
+            affine_row(y, &xh[..w], o.gamma[ci], o.beta[ci], relu);
+        }
+    }
+}
+
 /// `y = xhat * gamma + beta`, through a ReLU when `relu`.
 #[inline(always)]
 fn affine_row<T: Scalar>(y: &mut [T], xh: &[T], g: T, bt: T, relu: bool) {
@@ -3082,14 +3201,19 @@ fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
         // `normalize_row`'s expression (the forward's xhat, bit for bit)
         let xv = (x[j] - mean[j]) * rstd[j];
         xhat[j] = xv;
+        // The products are formed unconditionally and then selected: a
+        // conditional load here becomes `vmaskmovps`, slow on AMD cores (it
+        // took a quarter of this loop's samples); same values either way.
+        let m0 = d0[j] * g0;
         let mut gv = if !R0 || xv * g0 + b0 > T::ZERO {
-            d0[j] * g0
+            m0
         } else {
             T::ZERO
         };
         if TWO {
+            let m1 = d1[j] * g1;
             gv += if !R1 || xv * g1 + b1 > T::ZERO {
-                d1[j] * g1
+                m1
             } else {
                 T::ZERO
             };
@@ -3404,6 +3528,127 @@ mod tests {
                 gemm(&mut b, n, m, n, k, lhs, Op::n(&x, n), false, par);
                 let differing = a.iter().zip(&b).filter(|(p, q)| p.to_bits() != q.to_bits());
                 assert_eq!(differing.count(), 0, "{m} x {n} x {k}, {par:?}");
+            }
+        }
+    }
+
+    /// The norm forward by strips must give, per pixel, the bits of the
+    /// definition computed one pixel at a time (sums over the channels in
+    /// order from zero, `mean *= 1/c`, `rstd = 1/sqrt(var/c + eps)`, `xhat =
+    /// (x - mean) rstd`, `y = xhat gamma + beta`, ReLU by `max_s`), in all
+    /// three entry points (single, paired, by blocks of whole samples), for
+    /// channel counts from 1 to 512 and pixel counts with and without a
+    /// tail strip and over several blocks, on one thread and on two.
+    #[test]
+    fn norm_forward_has_the_bits_of_the_per_pixel_definition() {
+        fn by_definition(
+            norm: &LayerNorm<f32>,
+            x: &[f32],
+            p: usize,
+            relu: bool,
+        ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+            let c = norm.c;
+            let inv_c = f32::from_f64(1.0 / c as f64);
+            let eps = f32::from_f64(norm.eps);
+            let (mut y, mut mean, mut rstd) = (vec![0f32; c * p], vec![0f32; p], vec![0f32; p]);
+            for j in 0..p {
+                let mut m = 0f32;
+                for ci in 0..c {
+                    m += x[ci * p + j];
+                }
+                m *= inv_c;
+                let mut v = 0f32;
+                for ci in 0..c {
+                    let d = x[ci * p + j] - m;
+                    v += d * d;
+                }
+                let r = 1.0 / (v * inv_c + eps).sqrt_s();
+                for ci in 0..c {
+                    let o = (x[ci * p + j] - m) * r * norm.gamma[ci] + norm.beta[ci];
+                    y[ci * p + j] = if relu { o.max_s(0.0) } else { o };
+                }
+                (mean[j], rstd[j]) = (m, r);
+            }
+            (y, mean, rstd)
+        }
+        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits());
+        let mut rng = Rng::new(23);
+        let cases = [
+            (1usize, 40usize, 8usize),
+            (3, 17, 17),
+            (4, 4100, 1024),
+            (8, 1000, 100),
+            (16, 33, 1),
+            (64, 2048, 64),
+            (512, 300, 4),
+            (32, 16, 16),
+        ];
+        for (c, p, sample_px) in cases {
+            let mut norm = LayerNorm::<f32>::new(c);
+            let mut other = LayerNorm::<f32>::new(c);
+            for v in norm.gamma.iter_mut().chain(norm.beta.iter_mut()) {
+                *v = rng.normal() as f32;
+            }
+            for v in other.gamma.iter_mut().chain(other.beta.iter_mut()) {
+                *v = rng.normal() as f32;
+            }
+            let x: Vec<f32> = (0..c * p)
+                .map(|_| 3.0 * rng.normal() as f32 + 0.5)
+                .collect();
+            for relu in [false, true] {
+                let (ey, em, er) = by_definition(&norm, &x, p, relu);
+                let (ey2, _, _) = by_definition(&other, &x, p, relu);
+                for par in [Par::Seq, Par::rayon(2)] {
+                    let what = format!("c {c}, p {p}, relu {relu}, {par:?}");
+                    let (mut y, mut y2) = (vec![0f32; c * p], vec![0f32; c * p]);
+                    let (mut m, mut r) = (vec![0f32; p], vec![0f32; p]);
+                    norm.forward_fused(&x, p, &mut y, &mut m, &mut r, relu, par)
+                        .unwrap();
+                    assert!(
+                        same(&y, &ey) && same(&m, &em) && same(&r, &er),
+                        "single, {what}"
+                    );
+                    y.fill(0.0);
+                    norm.forward_fused_pair(
+                        &other, &x, p, &mut y, &mut y2, &mut m, &mut r, relu, par,
+                    )
+                    .unwrap();
+                    assert!(
+                        same(&y, &ey) && same(&y2, &ey2) && same(&r, &er),
+                        "pair, {what}"
+                    );
+                    if p % sample_px != 0 {
+                        continue;
+                    }
+                    let got = std::sync::Mutex::new((vec![0f32; c * p], vec![0f32; c * p]));
+                    norm.forward_blocks(
+                        &[&norm, &other],
+                        &x,
+                        p,
+                        sample_px,
+                        &mut m,
+                        &mut r,
+                        relu,
+                        par,
+                        3,
+                        |p0, len, ys, scratch| {
+                            assert_eq!(scratch.len(), 3 * len);
+                            let mut g = got.lock().unwrap();
+                            for ci in 0..c {
+                                g.0[ci * p + p0..][..len]
+                                    .copy_from_slice(&ys[0][ci * len..][..len]);
+                                g.1[ci * p + p0..][..len]
+                                    .copy_from_slice(&ys[1][ci * len..][..len]);
+                            }
+                        },
+                    )
+                    .unwrap();
+                    let g = got.into_inner().unwrap();
+                    assert!(
+                        same(&g.0, &ey) && same(&g.1, &ey2) && same(&m, &em),
+                        "blocks, {what}"
+                    );
+                }
             }
         }
     }
