@@ -2824,16 +2824,15 @@ impl<T: Scalar> LayerNorm<T> {
             let branches = branches_ref;
             let p0 = b * pb;
             let len = pb.min(p - p0);
-            let mut s1 = [T::ZERO; MAX_BLOCK];
-            let mut s2 = [T::ZERO; MAX_BLOCK];
-            let (s1, s2) = (&mut s1[..len], &mut s2[..len]);
             // Stage gamma * masked upstream (summed over the branches) and
             // xhat of the block contiguously (see forward_impl), reading
-            // every global row once.
+            // every global row once, row by row; then the per-pixel sums and
+            // the input gradient by strips (in registers, see `grad_strip`).
+            let ld = stage_stride(len);
             let extra = produce.map_or(0, |(_, sp)| (nbr * c + sp) * len);
-            T::with_scratch(2 * c * len + extra, |buf| {
-                let (gbuf, rest) = buf.split_at_mut(c * len);
-                let (xbuf, rest) = rest.split_at_mut(c * len);
+            T::with_scratch(2 * c * ld + extra, |buf| {
+                let (gbuf, rest) = buf.split_at_mut(c * ld);
+                let (xbuf, rest) = rest.split_at_mut(c * ld);
                 let dy_len = if produce.is_some() { nbr * c * len } else { 0 };
                 let (dyblk, pscratch) = rest.split_at_mut(dy_len);
                 if let Some((f, _)) = produce {
@@ -2841,10 +2840,11 @@ impl<T: Scalar> LayerNorm<T> {
                 }
                 let dyblk = &*dyblk;
                 for (ci, (grow_, xrow)) in gbuf
-                    .chunks_exact_mut(len)
-                    .zip(xbuf.chunks_exact_mut(len))
+                    .chunks_exact_mut(ld)
+                    .zip(xbuf.chunks_exact_mut(ld))
                     .enumerate()
                 {
+                    let (grow_, xrow) = (&mut grow_[..len], &mut xrow[..len]);
                     let upstream = |k: usize| -> &[T] {
                         if produce.is_some() {
                             &dyblk[(k * c + ci) * len..][..len]
@@ -2864,8 +2864,6 @@ impl<T: Scalar> LayerNorm<T> {
                         rstd: &rstd[p0..p0 + len],
                         xhat: xrow,
                         g: grow_,
-                        s1,
-                        s2,
                     };
                     stage_norm_grad_row(rows, branch(0), (nbr == 2).then(|| branch(1)));
                     let xrow = &*xrow;
@@ -2882,34 +2880,26 @@ impl<T: Scalar> LayerNorm<T> {
                         }
                     }
                 }
-                for (a, bb) in s1.iter_mut().zip(s2.iter_mut()) {
-                    *a *= inv_c;
-                    *bb *= inv_c;
+                let staged = GradStaged {
+                    g: gbuf,
+                    xhat: xbuf,
+                    ld,
+                    c,
+                    rstd: &rstd[p0..p0 + len],
+                    inv_c,
+                };
+                // SAFETY: block b owns columns [p0, p0 + len) of every row of
+                // `dx` (c * p values, checked above).
+                let dx0 = unsafe { dxp.at(p0) };
+                let mut j0 = 0;
+                while j0 + NORM_STRIP <= len {
+                    // SAFETY: as above, columns [j0, j0 + NORM_STRIP).
+                    unsafe { grad_strip(&staged, j0, NORM_STRIP, dx0, p, accumulate) };
+                    j0 += NORM_STRIP;
                 }
-                let rs = &rstd[p0..p0 + len];
-                for (ci, (grow_, xrow)) in gbuf
-                    .chunks_exact(len)
-                    .zip(xbuf.chunks_exact(len))
-                    .enumerate()
-                {
-                    // SAFETY: block b owns columns [p0, p0 + len) of every row.
-                    let o = unsafe { dxp.slice(ci * p + p0, len) };
-                    let it = o
-                        .iter_mut()
-                        .zip(xrow)
-                        .zip(rs)
-                        .zip(s1.iter())
-                        .zip(s2.iter())
-                        .zip(grow_);
-                    if accumulate {
-                        for (((((ov, &xv), &r), &a), &bb), &gv) in it {
-                            *ov += r * (gv - a - xv * bb);
-                        }
-                    } else {
-                        for (((((ov, &xv), &r), &a), &bb), &gv) in it {
-                            *ov = r * (gv - a - xv * bb);
-                        }
-                    }
+                if j0 < len {
+                    // SAFETY: as above, the last `len - j0` columns.
+                    unsafe { grad_strip(&staged, j0, len - j0, dx0, p, accumulate) };
                 }
             });
         });
@@ -3121,15 +3111,13 @@ struct LnBranch<'a, T> {
 
 /// One channel's row segments of a blocked layer-norm backward: the input
 /// `x` with the pixels' `mean` and `rstd`, the staged `xhat` and `g`
-/// (written), and the per-pixel sums `s1`, `s2` (added to).
+/// (written).
 struct StagedRows<'a, T> {
     x: &'a [T],
     mean: &'a [T],
     rstd: &'a [T],
     xhat: &'a mut [T],
     g: &'a mut [T],
-    s1: &'a mut [T],
-    s2: &'a mut [T],
 }
 
 /// One branch of a channel's row in [`stage_norm_grad_row`]: its upstream
@@ -3183,17 +3171,13 @@ fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
         rstd,
         xhat,
         g,
-        s1,
-        s2,
     } = rows;
     let len = xhat.len();
-    let (x, mean, rstd, g, s1, s2, d0) = (
+    let (x, mean, rstd, g, d0) = (
         &x[..len],
         &mean[..len],
         &rstd[..len],
         &mut g[..len],
-        &mut s1[..len],
-        &mut s2[..len],
         &d0[..len],
     );
     let d1 = if TWO { &d1[..len] } else { d0 };
@@ -3219,8 +3203,108 @@ fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
             };
         }
         g[j] = gv;
-        s1[j] += gv;
-        s2[j] += gv * xv;
+    }
+}
+
+/// A block staged by [`LayerNorm::backward_core`]: `g` and `xhat`, `c` rows
+/// of stride `ld` each, the block's `rstd` and `1 / c`.
+struct GradStaged<'a, T> {
+    g: &'a [T],
+    xhat: &'a [T],
+    ld: usize,
+    c: usize,
+    rstd: &'a [T],
+    inv_c: T,
+}
+
+/// The norm's input gradient on the columns `j0..j0 + w` (`w <=
+/// NORM_STRIP`) of a staged block: per pixel `s1 = sum g`, `s2 = sum g
+/// xhat` over the channels in order from zero, both times `1/c`, then per
+/// channel `dx = rstd (g - s1 - xhat s2)`, written (or with `accumulate`
+/// added) to row `ci` at `dx0 + ci * p + j0` (the operations and their order
+/// of the row-by-row form it replaced).
+///
+/// # Safety
+/// The rows `dx0 + ci * p + j0..+w` must be valid for writes and touched
+/// by no one else meanwhile.
+#[inline(always)]
+unsafe fn grad_strip<T: Scalar>(
+    st: &GradStaged<'_, T>,
+    j0: usize,
+    w: usize,
+    dx0: *mut T,
+    p: usize,
+    accumulate: bool,
+) {
+    const S: usize = NORM_STRIP;
+    let w = w.min(S);
+    // All S lanes are computed (a tail strip's padding lanes hold stale
+    // staged values and are never written out), so the loops have a fixed
+    // trip count and stay in vector registers.
+    let rows = |ci: usize| -> (&[T; S], &[T; S]) {
+        let o = ci * st.ld + j0;
+        (
+            first_lanes(&st.g[o..o + S]),
+            first_lanes(&st.xhat[o..o + S]),
+        )
+    };
+    let (mut s1, mut s2) = ([T::ZERO; S], [T::ZERO; S]);
+    for ci in 0..st.c {
+        let (g, xh) = rows(ci);
+        for l in 0..S {
+            s1[l] += g[l];
+            s2[l] += g[l] * xh[l];
+        }
+    }
+    for l in 0..S {
+        s1[l] *= st.inv_c;
+        s2[l] *= st.inv_c;
+    }
+    let mut r = [T::ZERO; S];
+    r[..w].copy_from_slice(&st.rstd[j0..j0 + w]);
+    for ci in 0..st.c {
+        let (g, xh) = rows(ci);
+        let mut v = [T::ZERO; S];
+        for l in 0..S {
+            v[l] = r[l] * (g[l] - s1[l] - xh[l] * s2[l]);
+        }
+        // SAFETY: guaranteed by the caller.
+        let o = unsafe { std::slice::from_raw_parts_mut(dx0.add(ci * p + j0), w) };
+        if w == S {
+            let o: &mut [T; S] = first_lanes_mut(o);
+            if accumulate {
+                for l in 0..S {
+                    o[l] += v[l];
+                }
+            } else {
+                *o = v;
+            }
+        } else if accumulate {
+            for (ov, &vv) in o.iter_mut().zip(&v[..w]) {
+                *ov += vv;
+            }
+        } else {
+            o.copy_from_slice(&v[..w]);
+        }
+    }
+}
+
+/// The first [`NORM_STRIP`] values of `s` as an array (`s` is at least that
+/// long: staged rows are padded to whole strips).
+#[inline(always)]
+fn first_lanes<T>(s: &[T]) -> &[T; NORM_STRIP] {
+    match s.first_chunk::<NORM_STRIP>() {
+        Some(a) => a,
+        None => panic!("a staged row shorter than one strip"),
+    }
+}
+
+/// [`first_lanes`] for a row written.
+#[inline(always)]
+fn first_lanes_mut<T>(s: &mut [T]) -> &mut [T; NORM_STRIP] {
+    match s.first_chunk_mut::<NORM_STRIP>() {
+        Some(a) => a,
+        None => panic!("a row shorter than one strip"),
     }
 }
 
@@ -3648,6 +3732,158 @@ mod tests {
                         same(&g.0, &ey) && same(&g.1, &ey2) && same(&m, &em),
                         "blocks, {what}"
                     );
+                }
+            }
+        }
+    }
+
+    /// The norm backward by strips must give, per pixel, the bits of the
+    /// definition computed one pixel at a time (`xhat = (x - mean) rstd`,
+    /// `g = gamma dy` masked by the forward's `xhat gamma + beta > 0` where a
+    /// ReLU followed, summed over the branches in order, `s1 = sum g`, `s2 =
+    /// sum g xhat` over the channels in order from zero, both times `1/c`,
+    /// `dx = rstd (g - s1 - xhat s2)`), written or added, in all three entry
+    /// points (single, paired, by blocks with the upstream produced per
+    /// block), for channel counts from 1 to 512, pixel counts with and
+    /// without a tail strip and over several blocks, on one thread and two.
+    #[test]
+    fn norm_backward_has_the_bits_of_the_per_pixel_definition() {
+        type Branch<'a> = (&'a LayerNorm<f32>, &'a [f32], bool);
+        fn by_definition(
+            branches: &[Branch<'_>],
+            x: &[f32],
+            mean: &[f32],
+            rstd: &[f32],
+            p: usize,
+            base: &[f32],
+        ) -> Vec<f32> {
+            let c = branches[0].0.c;
+            let inv_c = f32::from_f64(1.0 / c as f64);
+            let mut dx = base.to_vec();
+            let (mut g, mut xh) = (vec![0f32; c], vec![0f32; c]);
+            for j in 0..p {
+                let (mut s1, mut s2) = (0f32, 0f32);
+                for ci in 0..c {
+                    let xv = (x[ci * p + j] - mean[j]) * rstd[j];
+                    let mut gv = 0f32;
+                    for (k, &(norm, dy, relu)) in branches.iter().enumerate() {
+                        let (gm, bt) = (norm.gamma[ci], norm.beta[ci]);
+                        let passes = xv * gm + bt > 0.0;
+                        let v = if relu && !passes {
+                            0.0
+                        } else {
+                            dy[ci * p + j] * gm
+                        };
+                        gv = if k == 0 { v } else { gv + v };
+                    }
+                    (g[ci], xh[ci]) = (gv, xv);
+                    s1 += gv;
+                    s2 += gv * xv;
+                }
+                s1 *= inv_c;
+                s2 *= inv_c;
+                for ci in 0..c {
+                    dx[ci * p + j] += rstd[j] * (g[ci] - s1 - xh[ci] * s2);
+                }
+            }
+            dx
+        }
+        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits());
+        let mut rng = Rng::new(29);
+        let cases = [
+            (1usize, 40usize, 8usize),
+            (3, 17, 17),
+            (4, 4100, 1024),
+            (8, 1000, 100),
+            (16, 33, 1),
+            (64, 2048, 64),
+            (512, 300, 4),
+            (32, 16, 16),
+        ];
+        for (c, p, sample_px) in cases {
+            let mut norm = LayerNorm::<f32>::new(c);
+            let mut other = LayerNorm::<f32>::new(c);
+            for v in norm.gamma.iter_mut().chain(norm.beta.iter_mut()) {
+                *v = rng.normal() as f32;
+            }
+            for v in other.gamma.iter_mut().chain(other.beta.iter_mut()) {
+                *v = rng.normal() as f32;
+            }
+            let x: Vec<f32> = (0..c * p)
+                .map(|_| 3.0 * rng.normal() as f32 + 0.5)
+                .collect();
+            let dy: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
+            let dy2: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
+            let base: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
+            let zeros = vec![0f32; c * p];
+            let (mut y, mut mean, mut rstd) = (vec![0f32; c * p], vec![0f32; p], vec![0f32; p]);
+            norm.forward_fused(&x, p, &mut y, &mut mean, &mut rstd, false, Par::Seq)
+                .unwrap();
+            for (relu, relu2) in [(false, false), (true, false), (false, true), (true, true)] {
+                let one = by_definition(&[(&norm, &dy, relu)], &x, &mean, &rstd, p, &zeros);
+                let two = by_definition(
+                    &[(&norm, &dy, relu), (&other, &dy2, relu2)],
+                    &x,
+                    &mean,
+                    &rstd,
+                    p,
+                    &zeros,
+                );
+                let two_added = by_definition(
+                    &[(&norm, &dy, relu), (&other, &dy2, relu2)],
+                    &x,
+                    &mean,
+                    &rstd,
+                    p,
+                    &base,
+                );
+                let r1 = relu.then_some(&y[..]);
+                let r2 = relu2.then_some(&y[..]);
+                for par in [Par::Seq, Par::rayon(2)] {
+                    let what = format!("c {c}, p {p}, relu {relu} {relu2}, {par:?}");
+                    let mut dx = vec![0f32; c * p];
+                    norm.backward_fused(&dy, r1, &x, &mean, &rstd, p, &mut dx, false, None, par)
+                        .unwrap();
+                    assert!(same(&dx, &one), "single, {what}");
+                    norm.backward_fused_pair(
+                        &other, &dy, r1, &dy2, r2, &x, &mean, &rstd, p, &mut dx, false, None, None,
+                        par,
+                    )
+                    .unwrap();
+                    assert!(same(&dx, &two), "pair, {what}");
+                    dx.copy_from_slice(&base);
+                    norm.backward_fused_pair(
+                        &other, &dy, r1, &dy2, r2, &x, &mean, &rstd, p, &mut dx, true, None, None,
+                        par,
+                    )
+                    .unwrap();
+                    assert!(same(&dx, &two_added), "pair added, {what}");
+                    if p % sample_px != 0 {
+                        continue;
+                    }
+                    let produce = |p0: usize, len: usize, dys: &mut [f32], scratch: &mut [f32]| {
+                        assert_eq!(scratch.len(), 2 * len);
+                        for ci in 0..c {
+                            dys[ci * len..][..len].copy_from_slice(&dy[ci * p + p0..][..len]);
+                            dys[(c + ci) * len..][..len]
+                                .copy_from_slice(&dy2[ci * p + p0..][..len]);
+                        }
+                    };
+                    dx.fill(f32::NAN);
+                    norm.backward_blocks(
+                        &[(&norm, relu), (&other, relu2)],
+                        &x,
+                        &mean,
+                        &rstd,
+                        p,
+                        sample_px,
+                        &mut dx,
+                        par,
+                        2,
+                        &produce,
+                    )
+                    .unwrap();
+                    assert!(same(&dx, &two), "blocks, {what}");
                 }
             }
         }
