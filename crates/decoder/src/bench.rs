@@ -404,6 +404,38 @@
 //! five-minute fast mode at the paper's trial counts (about 11,700 agent
 //! steps/s against the 5,700-6,200 measured) needs it about three times
 //! faster, which these layers' layout does not offer.
+//!
+//! Sessions 22-23, same machine kind. Every layer norm now runs by
+//! 16-pixel strips over rows staged into a buffer padded to an odd number
+//! of strips (so a strip's rows do not alias in the caches): forward, the
+//! mean, variance and `1/std` of 16 pixels stay in registers over the
+//! channels (one pass per channel for each, instead of per-pixel arrays in
+//! memory); backward, the sums of `g` and `g xhat` likewise, all 16 lanes
+//! of a strip computed with fixed trip counts (a first form that looped
+//! to the strip's real width was scalarised by the compiler and took the
+//! norm backward from 13.5% to 19.4% of an eighth-width agent step; with
+//! fixed trip counts 12.6%). The backward's ReLU mask became a select of
+//! products formed unconditionally (it was a masked load, about a quarter
+//! of that loop's samples on this AMD host). Same bits: unit tests against
+//! the per-pixel definitions through every entry point. Whole-process A/B
+//! against the build before (8-10 pairs, wall median): eighth-width agent
+//! step at batch 512, 0.96 (the mask), 0.95 (forward strips), 1.01
+//! (backward strips, noise); paper decoder at batch 256 in chunks of 32
+//! 0.95 and 1.01, at batch 1 0.90 and 0.93. The fast reproduction took
+//! 4.6 min on a slow day (faer GEMM 53-61 GFLOP/s) and 2.8 min on a fast
+//! one (GEMM 124-164 GFLOP/s), the files byte-identical. On the fast day
+//! the paper decoder at batch 512 reached 81-91 GFLOP/s, 54-73% of the
+//! GEMM run just before it; on the slow day 48 GFLOP/s, 78%: the decoder
+//! does not speed up with the host as much as the GEMM does, its norms,
+//! im2col copies and element-wise passes being bound by memory.
+//! `cargo xtask bench decoder` that fast day: chunked batch 256 at 67.6%
+//! of GEMM (rounds 67/64/71, GEMM 131.8 GFLOP/s), batch 1 2.917 ms,
+//! training 232.1 images/s. Tried and left: im2col products of at least
+//! 128 columns (block 0's transposed-conv VJP in one chunk of 32 samples
+//! instead of two of 16): whole-process A/B 0.93 on the paper decoder at
+//! batch 256 in chunks (8 pairs, 0.75-1.07) but 1.04 (0.94-1.19) on the
+//! paper-width agent step at batch 512 and no change in `profile_layers
+//! 32 1 1`: noise.
 
 use crate::chunked::{ChunkedDecoderWorkspace, DEFAULT_CHUNK};
 use crate::nets::{DecoderWorkspace, Vae};
