@@ -2885,21 +2885,41 @@ impl<T: Scalar> LayerNorm<T> {
                     xhat: xbuf,
                     ld,
                     c,
-                    rstd: &rstd[p0..p0 + len],
                     inv_c,
                 };
-                // SAFETY: block b owns columns [p0, p0 + len) of every row of
-                // `dx` (c * p values, checked above).
-                let dx0 = unsafe { dxp.at(p0) };
+                let mut s1 = [T::ZERO; MAX_BLOCK];
+                let mut s2 = [T::ZERO; MAX_BLOCK];
                 let mut j0 = 0;
-                while j0 + NORM_STRIP <= len {
-                    // SAFETY: as above, columns [j0, j0 + NORM_STRIP).
-                    unsafe { grad_strip(&staged, j0, NORM_STRIP, dx0, p, accumulate) };
+                while j0 < len {
+                    let w = NORM_STRIP.min(len - j0);
+                    let (a, bb) = strip_sums(&staged, j0);
+                    s1[j0..j0 + w].copy_from_slice(&a[..w]);
+                    s2[j0..j0 + w].copy_from_slice(&bb[..w]);
                     j0 += NORM_STRIP;
                 }
-                if j0 < len {
-                    // SAFETY: as above, the last `len - j0` columns.
-                    unsafe { grad_strip(&staged, j0, len - j0, dx0, p, accumulate) };
+                let (s1, s2) = (&s1[..len], &s2[..len]);
+                let rs = &rstd[p0..p0 + len];
+                for (ci, (grow_, xrow)) in
+                    gbuf.chunks_exact(ld).zip(xbuf.chunks_exact(ld)).enumerate()
+                {
+                    // SAFETY: block b owns columns [p0, p0 + len) of every row.
+                    let o = unsafe { dxp.slice(ci * p + p0, len) };
+                    let it = o
+                        .iter_mut()
+                        .zip(&xrow[..len])
+                        .zip(rs)
+                        .zip(s1)
+                        .zip(s2)
+                        .zip(&grow_[..len]);
+                    if accumulate {
+                        for (((((ov, &xv), &r), &a), &bb), &gv) in it {
+                            *ov += r * (gv - a - xv * bb);
+                        }
+                    } else {
+                        for (((((ov, &xv), &r), &a), &bb), &gv) in it {
+                            *ov = r * (gv - a - xv * bb);
+                        }
+                    }
                 }
             });
         });
@@ -3207,50 +3227,30 @@ fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
 }
 
 /// A block staged by [`LayerNorm::backward_core`]: `g` and `xhat`, `c` rows
-/// of stride `ld` each, the block's `rstd` and `1 / c`.
+/// of stride `ld` each, and `1 / c`.
 struct GradStaged<'a, T> {
     g: &'a [T],
     xhat: &'a [T],
     ld: usize,
     c: usize,
-    rstd: &'a [T],
     inv_c: T,
 }
 
-/// The norm's input gradient on the columns `j0..j0 + w` (`w <=
-/// NORM_STRIP`) of a staged block: per pixel `s1 = sum g`, `s2 = sum g
-/// xhat` over the channels in order from zero, both times `1/c`, then per
-/// channel `dx = rstd (g - s1 - xhat s2)`, written (or with `accumulate`
-/// added) to row `ci` at `dx0 + ci * p + j0` (the operations and their order
-/// of the row-by-row form it replaced).
-///
-/// # Safety
-/// The rows `dx0 + ci * p + j0..+w` must be valid for writes and touched
-/// by no one else meanwhile.
+/// The per-pixel sums of the backward on the columns `j0..j0 +
+/// NORM_STRIP` of a staged block: `s1 = sum g`, `s2 = sum g xhat` over
+/// the channels in order from zero, both times `1/c` (the operations and
+/// their order of the row-by-row form they replaced). All lanes are
+/// computed (a tail strip's padding lanes hold stale staged values; the
+/// caller keeps only the real ones), so the loops have fixed trip counts
+/// and stay in vector registers.
 #[inline(always)]
-unsafe fn grad_strip<T: Scalar>(
-    st: &GradStaged<'_, T>,
-    j0: usize,
-    w: usize,
-    dx0: *mut T,
-    p: usize,
-    accumulate: bool,
-) {
+fn strip_sums<T: Scalar>(st: &GradStaged<'_, T>, j0: usize) -> ([T; NORM_STRIP], [T; NORM_STRIP]) {
     const S: usize = NORM_STRIP;
-    let w = w.min(S);
-    // All S lanes are computed (a tail strip's padding lanes hold stale
-    // staged values and are never written out), so the loops have a fixed
-    // trip count and stay in vector registers.
-    let rows = |ci: usize| -> (&[T; S], &[T; S]) {
-        let o = ci * st.ld + j0;
-        (
-            first_lanes(&st.g[o..o + S]),
-            first_lanes(&st.xhat[o..o + S]),
-        )
-    };
     let (mut s1, mut s2) = ([T::ZERO; S], [T::ZERO; S]);
     for ci in 0..st.c {
-        let (g, xh) = rows(ci);
+        let o = ci * st.ld + j0;
+        let g = first_lanes(&st.g[o..o + S]);
+        let xh = first_lanes(&st.xhat[o..o + S]);
         for l in 0..S {
             s1[l] += g[l];
             s2[l] += g[l] * xh[l];
@@ -3260,33 +3260,7 @@ unsafe fn grad_strip<T: Scalar>(
         s1[l] *= st.inv_c;
         s2[l] *= st.inv_c;
     }
-    let mut r = [T::ZERO; S];
-    r[..w].copy_from_slice(&st.rstd[j0..j0 + w]);
-    for ci in 0..st.c {
-        let (g, xh) = rows(ci);
-        let mut v = [T::ZERO; S];
-        for l in 0..S {
-            v[l] = r[l] * (g[l] - s1[l] - xh[l] * s2[l]);
-        }
-        // SAFETY: guaranteed by the caller.
-        let o = unsafe { std::slice::from_raw_parts_mut(dx0.add(ci * p + j0), w) };
-        if w == S {
-            let o: &mut [T; S] = first_lanes_mut(o);
-            if accumulate {
-                for l in 0..S {
-                    o[l] += v[l];
-                }
-            } else {
-                *o = v;
-            }
-        } else if accumulate {
-            for (ov, &vv) in o.iter_mut().zip(&v[..w]) {
-                *ov += vv;
-            }
-        } else {
-            o.copy_from_slice(&v[..w]);
-        }
-    }
+    (s1, s2)
 }
 
 /// The first [`NORM_STRIP`] values of `s` as an array (`s` is at least that
@@ -3296,15 +3270,6 @@ fn first_lanes<T>(s: &[T]) -> &[T; NORM_STRIP] {
     match s.first_chunk::<NORM_STRIP>() {
         Some(a) => a,
         None => panic!("a staged row shorter than one strip"),
-    }
-}
-
-/// [`first_lanes`] for a row written.
-#[inline(always)]
-fn first_lanes_mut<T>(s: &mut [T]) -> &mut [T; NORM_STRIP] {
-    match s.first_chunk_mut::<NORM_STRIP>() {
-        Some(a) => a,
-        None => panic!("a row shorter than one strip"),
     }
 }
 
@@ -3616,6 +3581,46 @@ mod tests {
         }
     }
 
+    /// `(channels, pixels, pixels per sample)` of the norms' strip tests:
+    /// one channel to 512, pixel counts with and without a tail strip,
+    /// shorter than one strip, and over several blocks.
+    const NORM_STRIP_CASES: [(usize, usize, usize); 8] = [
+        (1, 40, 8),
+        (3, 17, 17),
+        (4, 4100, 1024),
+        (8, 1000, 100),
+        (16, 33, 1),
+        (64, 2048, 64),
+        (512, 300, 4),
+        (32, 16, 16),
+    ];
+
+    /// `a` and `b` have the same length and the same bits.
+    fn same_bits(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits())
+    }
+
+    /// Two norms of `c` channels with random affine parameters and an
+    /// input of `c x p` values (mean 0.5, standard deviation 3).
+    fn random_norm_pair(
+        rng: &mut Rng,
+        c: usize,
+        p: usize,
+    ) -> (LayerNorm<f32>, LayerNorm<f32>, Vec<f32>) {
+        let mut norm = LayerNorm::<f32>::new(c);
+        let mut other = LayerNorm::<f32>::new(c);
+        for v in norm.gamma.iter_mut().chain(norm.beta.iter_mut()) {
+            *v = rng.normal() as f32;
+        }
+        for v in other.gamma.iter_mut().chain(other.beta.iter_mut()) {
+            *v = rng.normal() as f32;
+        }
+        let x = (0..c * p)
+            .map(|_| 3.0 * rng.normal() as f32 + 0.5)
+            .collect();
+        (norm, other, x)
+    }
+
     /// The norm forward by strips must give, per pixel, the bits of the
     /// definition computed one pixel at a time (sums over the channels in
     /// order from zero, `mean *= 1/c`, `rstd = 1/sqrt(var/c + eps)`, `xhat =
@@ -3655,30 +3660,10 @@ mod tests {
             }
             (y, mean, rstd)
         }
-        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits());
+        let same = same_bits;
         let mut rng = Rng::new(23);
-        let cases = [
-            (1usize, 40usize, 8usize),
-            (3, 17, 17),
-            (4, 4100, 1024),
-            (8, 1000, 100),
-            (16, 33, 1),
-            (64, 2048, 64),
-            (512, 300, 4),
-            (32, 16, 16),
-        ];
-        for (c, p, sample_px) in cases {
-            let mut norm = LayerNorm::<f32>::new(c);
-            let mut other = LayerNorm::<f32>::new(c);
-            for v in norm.gamma.iter_mut().chain(norm.beta.iter_mut()) {
-                *v = rng.normal() as f32;
-            }
-            for v in other.gamma.iter_mut().chain(other.beta.iter_mut()) {
-                *v = rng.normal() as f32;
-            }
-            let x: Vec<f32> = (0..c * p)
-                .map(|_| 3.0 * rng.normal() as f32 + 0.5)
-                .collect();
+        for (c, p, sample_px) in NORM_STRIP_CASES {
+            let (norm, other, x) = random_norm_pair(&mut rng, c, p);
             for relu in [false, true] {
                 let (ey, em, er) = by_definition(&norm, &x, p, relu);
                 let (ey2, _, _) = by_definition(&other, &x, p, relu);
@@ -3788,30 +3773,10 @@ mod tests {
             }
             dx
         }
-        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits());
+        let same = same_bits;
         let mut rng = Rng::new(29);
-        let cases = [
-            (1usize, 40usize, 8usize),
-            (3, 17, 17),
-            (4, 4100, 1024),
-            (8, 1000, 100),
-            (16, 33, 1),
-            (64, 2048, 64),
-            (512, 300, 4),
-            (32, 16, 16),
-        ];
-        for (c, p, sample_px) in cases {
-            let mut norm = LayerNorm::<f32>::new(c);
-            let mut other = LayerNorm::<f32>::new(c);
-            for v in norm.gamma.iter_mut().chain(norm.beta.iter_mut()) {
-                *v = rng.normal() as f32;
-            }
-            for v in other.gamma.iter_mut().chain(other.beta.iter_mut()) {
-                *v = rng.normal() as f32;
-            }
-            let x: Vec<f32> = (0..c * p)
-                .map(|_| 3.0 * rng.normal() as f32 + 0.5)
-                .collect();
+        for (c, p, sample_px) in NORM_STRIP_CASES {
+            let (norm, other, x) = random_norm_pair(&mut rng, c, p);
             let dy: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
             let dy2: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
             let base: Vec<f32> = (0..c * p).map(|_| rng.normal() as f32).collect();
