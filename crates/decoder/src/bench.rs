@@ -414,14 +414,20 @@
 //! of a strip computed with fixed trip counts (a first form that looped
 //! to the strip's real width was scalarised by the compiler and took the
 //! norm backward from 13.5% to 19.4% of an eighth-width agent step; with
-//! fixed trip counts 12.6%). The backward's ReLU mask became a select of
+//! fixed trip counts 12.6%), while the input gradient is written row by
+//! row (written by strips, its stores, 16 floats a power-of-two row
+//! stride apart, conflicted in the caches: about a third of that loop at
+//! the paper width, whose share of a paper-width agent step at batch 512
+//! went from 9.6 and 8.4% to 8.3 and 7.2% in two alternated perf runs
+//! when the rows came back). The backward's ReLU mask became a select of
 //! products formed unconditionally (it was a masked load, about a quarter
 //! of that loop's samples on this AMD host). Same bits: unit tests against
 //! the per-pixel definitions through every entry point. Whole-process A/B
 //! against the build before (8-10 pairs, wall median): eighth-width agent
 //! step at batch 512, 0.96 (the mask), 0.95 (forward strips), 1.01
 //! (backward strips, noise); paper decoder at batch 256 in chunks of 32
-//! 0.95 and 1.01, at batch 1 0.90 and 0.93. The fast reproduction took
+//! 0.95 and 1.01, at batch 1 0.90 and 0.93; the rows written back
+//! against the strips, 0.97 at batch 256. The fast reproduction took
 //! 4.6 min on a slow day (faer GEMM 53-61 GFLOP/s) and 2.8 min on a fast
 //! one (GEMM 124-164 GFLOP/s), the files byte-identical. On the fast day
 //! the paper decoder at batch 512 reached 81-91 GFLOP/s, 54-73% of the
@@ -430,7 +436,12 @@
 //! im2col copies and element-wise passes being bound by memory.
 //! `cargo xtask bench decoder` that fast day: chunked batch 256 at 67.6%
 //! of GEMM (rounds 67/64/71, GEMM 131.8 GFLOP/s), batch 1 2.917 ms,
-//! training 232.1 images/s. Tried and left: im2col products of at least
+//! training 232.1 images/s; with the rows written back, four runs: chunked
+//! 62.8, 62.2, 68.7, 60.3% of GEMM (GEMM 169.6, 180.0, 146.1, 142.9),
+//! batch 1 1.985, 1.155, 2.595, 1.778 ms, training 328.6, 329.0, 252.5,
+//! 249.8 images/s; `cargo xtask bench`, paper decoder at batch 512
+//! against the GEMM run before each step, five runs: 67.3, 62.9, 59.8,
+//! 62.6, 61.4% (740-871 agent steps/s). Tried and left: im2col products of at least
 //! 128 columns (block 0's transposed-conv VJP in one chunk of 32 samples
 //! instead of two of 16): whole-process A/B 0.93 on the paper decoder at
 //! batch 256 in chunks (8 pairs, 0.75-1.07) but 1.04 (0.94-1.19) on the
