@@ -3786,22 +3786,9 @@ mod tests {
                 .unwrap();
             for (relu, relu2) in [(false, false), (true, false), (false, true), (true, true)] {
                 let one = by_definition(&[(&norm, &dy, relu)], &x, &mean, &rstd, p, &zeros);
-                let two = by_definition(
-                    &[(&norm, &dy, relu), (&other, &dy2, relu2)],
-                    &x,
-                    &mean,
-                    &rstd,
-                    p,
-                    &zeros,
-                );
-                let two_added = by_definition(
-                    &[(&norm, &dy, relu), (&other, &dy2, relu2)],
-                    &x,
-                    &mean,
-                    &rstd,
-                    p,
-                    &base,
-                );
+                let pair = [(&norm, &dy[..], relu), (&other, &dy2[..], relu2)];
+                let two = by_definition(&pair, &x, &mean, &rstd, p, &zeros);
+                let two_added = by_definition(&pair, &x, &mean, &rstd, p, &base);
                 let r1 = relu.then_some(&y[..]);
                 let r2 = relu2.then_some(&y[..]);
                 for par in [Par::Seq, Par::rayon(2)] {
