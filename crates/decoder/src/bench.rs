@@ -430,10 +430,15 @@
 //! against the strips, 0.97 at batch 256. The fast reproduction took
 //! 4.6 min on a slow day (faer GEMM 53-61 GFLOP/s) and 2.8 min on a fast
 //! one (GEMM 124-164 GFLOP/s), the files byte-identical. On the fast day
-//! the paper decoder at batch 512 reached 81-91 GFLOP/s, 54-73% of the
-//! GEMM run just before it; on the slow day 48 GFLOP/s, 78%: the decoder
-//! does not speed up with the host as much as the GEMM does, its norms,
-//! im2col copies and element-wise passes being bound by memory.
+//! the paper decoder at batch 512 (the binary before the rows came back)
+//! reached 81-91 GFLOP/s, 55-72% of the GEMM run just before each step
+//! (54-73% of the run's own GEMM figure); on the slow day 48 GFLOP/s, 78%:
+//! the decoder does not speed up with the host as much as the GEMM does,
+//! its norms, im2col copies and element-wise passes being bound by memory.
+//! Left for later: the norm forward still writes its outputs by strips,
+//! and in a paper-width perf profile those strided stores are its hottest
+//! instructions (the forward is about 5% of the agent step), so writing
+//! them row by row, as the backward does, may pay there too.
 //! `cargo xtask bench decoder` that fast day: chunked batch 256 at 67.6%
 //! of GEMM (rounds 67/64/71, GEMM 131.8 GFLOP/s), batch 1 2.917 ms,
 //! training 232.1 images/s; with the rows written back, four runs: chunked

@@ -2826,8 +2826,9 @@ impl<T: Scalar> LayerNorm<T> {
             let len = pb.min(p - p0);
             // Stage gamma * masked upstream (summed over the branches) and
             // xhat of the block contiguously (see forward_impl), reading
-            // every global row once, row by row; then the per-pixel sums and
-            // the input gradient by strips (in registers, see `grad_strip`).
+            // every global row once, row by row; then the per-pixel sums by
+            // strips (in registers, see `strip_sums`) and the input gradient
+            // row by row.
             let ld = stage_stride(len);
             let extra = produce.map_or(0, |(_, sp)| (nbr * c + sp) * len);
             T::with_scratch(2 * c * ld + extra, |buf| {
@@ -3595,11 +3596,6 @@ mod tests {
         (32, 16, 16),
     ];
 
-    /// `a` and `b` have the same length and the same bits.
-    fn same_bits(a: &[f32], b: &[f32]) -> bool {
-        a.len() == b.len() && a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits())
-    }
-
     /// Two norms of `c` channels with random affine parameters and an
     /// input of `c x p` values (mean 0.5, standard deviation 3).
     fn random_norm_pair(
@@ -3660,7 +3656,6 @@ mod tests {
             }
             (y, mean, rstd)
         }
-        let same = same_bits;
         let mut rng = Rng::new(23);
         for (c, p, sample_px) in NORM_STRIP_CASES {
             let (norm, other, x) = random_norm_pair(&mut rng, c, p);
@@ -3674,7 +3669,9 @@ mod tests {
                     norm.forward_fused(&x, p, &mut y, &mut m, &mut r, relu, par)
                         .unwrap();
                     assert!(
-                        same(&y, &ey) && same(&m, &em) && same(&r, &er),
+                        differing(&y, &ey) == 0
+                            && differing(&m, &em) == 0
+                            && differing(&r, &er) == 0,
                         "single, {what}"
                     );
                     y.fill(0.0);
@@ -3683,7 +3680,9 @@ mod tests {
                     )
                     .unwrap();
                     assert!(
-                        same(&y, &ey) && same(&y2, &ey2) && same(&r, &er),
+                        differing(&y, &ey) == 0
+                            && differing(&y2, &ey2) == 0
+                            && differing(&r, &er) == 0,
                         "pair, {what}"
                     );
                     if p % sample_px != 0 {
@@ -3714,7 +3713,9 @@ mod tests {
                     .unwrap();
                     let g = got.into_inner().unwrap();
                     assert!(
-                        same(&g.0, &ey) && same(&g.1, &ey2) && same(&m, &em),
+                        differing(&g.0, &ey) == 0
+                            && differing(&g.1, &ey2) == 0
+                            && differing(&m, &em) == 0,
                         "blocks, {what}"
                     );
                 }
@@ -3773,7 +3774,6 @@ mod tests {
             }
             dx
         }
-        let same = same_bits;
         let mut rng = Rng::new(29);
         for (c, p, sample_px) in NORM_STRIP_CASES {
             let (norm, other, x) = random_norm_pair(&mut rng, c, p);
@@ -3796,20 +3796,20 @@ mod tests {
                     let mut dx = vec![0f32; c * p];
                     norm.backward_fused(&dy, r1, &x, &mean, &rstd, p, &mut dx, false, None, par)
                         .unwrap();
-                    assert!(same(&dx, &one), "single, {what}");
+                    assert_eq!(differing(&dx, &one), 0, "single, {what}");
                     norm.backward_fused_pair(
                         &other, &dy, r1, &dy2, r2, &x, &mean, &rstd, p, &mut dx, false, None, None,
                         par,
                     )
                     .unwrap();
-                    assert!(same(&dx, &two), "pair, {what}");
+                    assert_eq!(differing(&dx, &two), 0, "pair, {what}");
                     dx.copy_from_slice(&base);
                     norm.backward_fused_pair(
                         &other, &dy, r1, &dy2, r2, &x, &mean, &rstd, p, &mut dx, true, None, None,
                         par,
                     )
                     .unwrap();
-                    assert!(same(&dx, &two_added), "pair added, {what}");
+                    assert_eq!(differing(&dx, &two_added), 0, "pair added, {what}");
                     if p % sample_px != 0 {
                         continue;
                     }
@@ -3835,7 +3835,7 @@ mod tests {
                         &produce,
                     )
                     .unwrap();
-                    assert!(same(&dx, &two), "blocks, {what}");
+                    assert_eq!(differing(&dx, &two), 0, "blocks, {what}");
                 }
             }
         }
