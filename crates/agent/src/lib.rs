@@ -39,4 +39,4 @@ pub use networks::{
     DecoderChannel, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder, TimedDecoder,
     DECODER_MAX_BATCH,
 };
-pub use standin::{CentroidEncoder, SoftSphereDecoder};
+pub use standin::{CentroidEncoder, FaintSphereOverlay, SoftSphereDecoder};

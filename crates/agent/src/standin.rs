@@ -7,7 +7,9 @@ use crate::networks::{LatentDecoder, LatentEncoder};
 use aif_filtering::ComponentError;
 
 /// `g(z)`: the grey background with a red Gaussian blob at normalized
-/// `(z0, z1)`, mixed in with weight `p = sigmoid(gain z2)`:
+/// `(z0, z1)`, mixed in with weight
+/// `p = floor + (1 - floor) sigmoid(gain (z2 - mid))` (floor and mid 0 unless
+/// set with [`SoftSphereDecoder::with_presence`]):
 /// `pixel = (1 - p m) grey + p m red`, `m = exp(-|x - (z0, z1)|^2 / (2 sigma^2))`.
 /// Latents `z3..z7` are ignored.
 #[derive(Debug, Clone)]
@@ -18,6 +20,11 @@ pub struct SoftSphereDecoder {
     pub presence_gain: f64,
     /// Background grey.
     pub grey: f64,
+    /// Presence at which the sigmoid is half way (0).
+    pub presence_mid: f64,
+    /// Blob strength that no presence removes (0): a faint sphere drawn at
+    /// `(z0, z1)` even in an empty scene.
+    pub presence_floor: f64,
     size: usize,
     last_z: Vec<f32>,
 }
@@ -29,9 +36,29 @@ impl SoftSphereDecoder {
             sigma,
             presence_gain,
             grey: 0.8,
+            presence_mid: 0.0,
+            presence_floor: 0.0,
             size: 32,
             last_z: Vec::new(),
         }
+    }
+
+    /// The same stand-in with the sigmoid centred on `mid` and a blob
+    /// strength of at least `floor` (in `[0, 1)`) at every presence.
+    pub fn with_presence(mut self, mid: f64, floor: f64) -> Self {
+        self.presence_mid = mid;
+        self.presence_floor = floor;
+        self
+    }
+
+    /// Blob strength `p(z2)` and its derivative.
+    fn presence(&self, z2: f32) -> (f64, f64) {
+        let s = 1.0 / (1.0 + (-(self.presence_gain * (z2 as f64 - self.presence_mid))).exp());
+        let scale = 1.0 - self.presence_floor;
+        (
+            self.presence_floor + scale * s,
+            scale * self.presence_gain * s * (1.0 - s),
+        )
     }
 
     fn coord(&self, i: usize) -> f64 {
@@ -52,7 +79,7 @@ impl LatentDecoder for SoftSphereDecoder {
         self.last_z.extend_from_slice(z);
         for b in 0..batch {
             let zb = &z[b * 8..(b + 1) * 8];
-            let p = 1.0 / (1.0 + (-(self.presence_gain * zb[2] as f64)).exp());
+            let (p, _) = self.presence(zb[2]);
             let o = &mut out[b * 3 * n..(b + 1) * 3 * n];
             for row in 0..s {
                 for col in 0..s {
@@ -79,8 +106,7 @@ impl LatentDecoder for SoftSphereDecoder {
         }
         for b in 0..batch {
             let zb = &self.last_z[b * 8..(b + 1) * 8];
-            let p = 1.0 / (1.0 + (-(self.presence_gain * zb[2] as f64)).exp());
-            let dp = self.presence_gain * p * (1.0 - p);
+            let (p, dp) = self.presence(zb[2]);
             let up = &upstream[b * 3 * n..(b + 1) * 3 * n];
             let mut g = [0.0f64; 3];
             for row in 0..s {
@@ -105,6 +131,128 @@ impl LatentDecoder for SoftSphereDecoder {
             for k in 0..3 {
                 o[k] = g[k] as f32;
             }
+        }
+        Ok(())
+    }
+}
+
+/// Any decoder's picture with a faint red sphere of fixed strength blended
+/// over it at `(z0, z1)`, whatever the presence:
+/// `pixel = (1 - k) inner + k red`, `k = strength exp(-|x - (z0, z1)|^2 / (2 sigma^2))`
+/// on the 32 x 32 grid. A probe of how a decoder that never quite empties
+/// the scene moves the beliefs (`docs/findings-not-held.md`); with
+/// strength 0 it gives the inner decoder's values unchanged.
+pub struct FaintSphereOverlay<D> {
+    inner: D,
+    sigma: f64,
+    strength: f64,
+    last_z: Vec<f32>,
+    last_inner: Vec<f32>,
+    upstream: Vec<f32>,
+}
+
+impl<D: LatentDecoder> FaintSphereOverlay<D> {
+    /// Overlays a blob of width `sigma` (normalized units, positive) and
+    /// strength `strength` (in `[0, 1)`) on `inner`'s 3 x 32 x 32 pictures.
+    pub fn new(inner: D, sigma: f64, strength: f64) -> Result<Self, ComponentError> {
+        if !(sigma > 0.0 && sigma.is_finite()) {
+            return Err(format!("faint sphere: the width must be positive, not {sigma}").into());
+        }
+        if !(0.0..1.0).contains(&strength) {
+            return Err(
+                format!("faint sphere: the strength must be in [0, 1), not {strength}").into(),
+            );
+        }
+        if inner.image_len() != 3 * 32 * 32 || inner.latent_dim() < 2 {
+            return Err("faint sphere: the inner decoder must draw 3 x 32 x 32 images from at least 2 latents".into());
+        }
+        Ok(Self {
+            inner,
+            sigma,
+            strength,
+            last_z: Vec::new(),
+            last_inner: Vec::new(),
+            upstream: Vec::new(),
+        })
+    }
+
+    /// Calls `each(pixel, k, dx, dy)` for every pixel of one latent's blob.
+    fn blob(&self, z0: f32, z1: f32, mut each: impl FnMut(usize, f64, f64, f64)) {
+        let coord = |i: usize| 2.0 * (i as f64 + 0.5) / 32.0 - 1.0;
+        for row in 0..32 {
+            for col in 0..32 {
+                let (dx, dy) = (coord(col) - z0 as f64, coord(row) - z1 as f64);
+                let m = (-(dx * dx + dy * dy) / (2.0 * self.sigma * self.sigma)).exp();
+                each(row * 32 + col, self.strength * m, dx, dy);
+            }
+        }
+    }
+}
+
+impl<D: LatentDecoder> LatentDecoder for FaintSphereOverlay<D> {
+    fn latent_dim(&self) -> usize {
+        self.inner.latent_dim()
+    }
+    fn image_len(&self) -> usize {
+        self.inner.image_len()
+    }
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        let (dim, len, n) = (self.latent_dim(), self.image_len(), 32 * 32);
+        if z.len() != batch * dim || out.len() != batch * len {
+            return Err("faint sphere: buffer sizes do not match the batch".into());
+        }
+        self.inner.decode(z, batch, out)?;
+        self.last_z.clear();
+        self.last_z.extend_from_slice(z);
+        self.last_inner.clear();
+        self.last_inner.extend_from_slice(out);
+        for (zb, o) in z.chunks_exact(dim).zip(out.chunks_exact_mut(len)) {
+            self.blob(zb[0], zb[1], |c, k, _, _| {
+                o[c] = ((1.0 - k) * o[c] as f64 + k) as f32;
+                o[n + c] = ((1.0 - k) * o[n + c] as f64) as f32;
+                o[2 * n + c] = ((1.0 - k) * o[2 * n + c] as f64) as f32;
+            });
+        }
+        Ok(())
+    }
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        let (dim, len, n) = (self.latent_dim(), self.image_len(), 32 * 32);
+        let batch = self.last_z.len() / dim;
+        if upstream.len() != batch * len || out_z.len() != batch * dim {
+            return Err("faint sphere: VJP buffer sizes do not match the last decode".into());
+        }
+        // pixel = (1 - k) x + k r: d pixel / dx = 1 - k, d pixel / dk = r - x.
+        let mut through = std::mem::take(&mut self.upstream);
+        through.clear();
+        through.extend_from_slice(upstream);
+        let mut blob_grads = Vec::with_capacity(batch);
+        for b in 0..batch {
+            let x = &self.last_inner[b * len..(b + 1) * len];
+            let u = &mut through[b * len..(b + 1) * len];
+            let mut g = [0.0f64; 2];
+            let s2 = self.sigma * self.sigma;
+            self.blob(
+                self.last_z[b * dim],
+                self.last_z[b * dim + 1],
+                |c, k, dx, dy| {
+                    let dk = u[c] as f64 * (1.0 - x[c] as f64)
+                        - u[n + c] as f64 * x[n + c] as f64
+                        - u[2 * n + c] as f64 * x[2 * n + c] as f64;
+                    g[0] += dk * k * dx / s2;
+                    g[1] += dk * k * dy / s2;
+                    for ch in [c, n + c, 2 * n + c] {
+                        u[ch] = ((1.0 - k) * u[ch] as f64) as f32;
+                    }
+                },
+            );
+            blob_grads.push(g);
+        }
+        let result = self.inner.decode_vjp(&through, out_z);
+        self.upstream = through;
+        result?;
+        for (o, g) in out_z.chunks_exact_mut(dim).zip(blob_grads) {
+            o[0] += g[0] as f32;
+            o[1] += g[1] as f32;
         }
         Ok(())
     }

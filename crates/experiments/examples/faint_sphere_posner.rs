@@ -12,118 +12,24 @@
 //!
 //! `cargo run --release -p aif-experiments --example faint_sphere_posner -- --weights W TRIALS SIGMA FLOOR [CTOA ...]`
 //!
-//! The decoder draws grey 0.8 blended toward pure red by
+//! The analytic decoder ([`aif_agent::SoftSphereDecoder`] with
+//! `with_presence(MID, FLOOR)`) draws grey 0.8 blended toward pure red by
 //! `k(x) = p(z2) exp(-|x - (z0, z1)|^2 / (2 SIGMA^2))`, with
 //! `p(z2) = FLOOR + (1 - FLOOR) sigmoid(GAIN (z2 - MID))` (normalized image
-//! units; the image spans [-1, 1]). Beliefs start from the red-centroid
+//! units; the image spans [-1, 1]); the overlay on the VAE is
+//! [`aif_agent::FaintSphereOverlay`]. Beliefs start from the red-centroid
 //! encoder stand-in (`z2` = -1 on an empty image). Prints, per CTOA, each
 //! condition's mean RT over detected trials with its miss rate, and valid -
 //! invalid per cue type with a normal-approximation 95% interval (a probe,
 //! not the report's bootstrap).
 
 use aif_agent::{
-    Agent, AgentConfig, CentroidEncoder, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder,
+    Agent, AgentConfig, CentroidEncoder, FaintSphereOverlay, LatentDecoder, LatentEncoder,
+    NeuralDecoder, NeuralEncoder, SoftSphereDecoder,
 };
 use aif_decoder::{Par, Vae};
 use aif_experiments::protocol::posner_trials;
 use aif_experiments::*;
-use aif_filtering::ComponentError;
-
-struct FaintSphereDecoder {
-    sigma: f64,
-    gain: f64,
-    mid: f64,
-    floor: f64,
-    last_z: Vec<f32>,
-}
-
-const GREY: f64 = 0.8;
-const SIZE: usize = 32;
-
-impl FaintSphereDecoder {
-    fn strength(&self, z2: f64) -> (f64, f64) {
-        let s = 1.0 / (1.0 + (-(self.gain * (z2 - self.mid))).exp());
-        (
-            self.floor + (1.0 - self.floor) * s,
-            (1.0 - self.floor) * self.gain * s * (1.0 - s),
-        )
-    }
-    fn coord(i: usize) -> f64 {
-        2.0 * (i as f64 + 0.5) / SIZE as f64 - 1.0
-    }
-}
-
-impl LatentDecoder for FaintSphereDecoder {
-    fn latent_dim(&self) -> usize {
-        8
-    }
-    fn image_len(&self) -> usize {
-        3 * SIZE * SIZE
-    }
-    fn decode(
-        &mut self,
-        z: &[f32],
-        batch: usize,
-        out: &mut [f32],
-    ) -> std::result::Result<(), ComponentError> {
-        let n = SIZE * SIZE;
-        self.last_z.clear();
-        self.last_z.extend_from_slice(&z[..batch * 8]);
-        for b in 0..batch {
-            let zb = &z[b * 8..(b + 1) * 8];
-            let (p, _) = self.strength(zb[2] as f64);
-            let o = &mut out[b * 3 * n..(b + 1) * 3 * n];
-            for row in 0..SIZE {
-                for col in 0..SIZE {
-                    let dx = Self::coord(col) - zb[0] as f64;
-                    let dy = Self::coord(row) - zb[1] as f64;
-                    let m = (-(dx * dx + dy * dy) / (2.0 * self.sigma * self.sigma)).exp();
-                    let k = p * m;
-                    let c = row * SIZE + col;
-                    o[c] = ((1.0 - k) * GREY + k) as f32;
-                    o[n + c] = ((1.0 - k) * GREY) as f32;
-                    o[2 * n + c] = ((1.0 - k) * GREY) as f32;
-                }
-            }
-        }
-        Ok(())
-    }
-    fn decode_vjp(
-        &mut self,
-        upstream: &[f32],
-        out_z: &mut [f32],
-    ) -> std::result::Result<(), ComponentError> {
-        let n = SIZE * SIZE;
-        let batch = self.last_z.len() / 8;
-        if upstream.len() != batch * 3 * n || out_z.len() != batch * 8 {
-            return Err("faint-sphere VJP: buffer sizes do not match the last decode".into());
-        }
-        let s2 = self.sigma * self.sigma;
-        for b in 0..batch {
-            let zb = &self.last_z[b * 8..(b + 1) * 8];
-            let (p, dp) = self.strength(zb[2] as f64);
-            let up = &upstream[b * 3 * n..(b + 1) * 3 * n];
-            let mut g = [0.0f64; 3];
-            for row in 0..SIZE {
-                for col in 0..SIZE {
-                    let dx = Self::coord(col) - zb[0] as f64;
-                    let dy = Self::coord(row) - zb[1] as f64;
-                    let m = (-(dx * dx + dy * dy) / (2.0 * s2)).exp();
-                    let c = row * SIZE + col;
-                    let dk = up[c] as f64 * (1.0 - GREY)
-                        - (up[n + c] as f64 + up[2 * n + c] as f64) * GREY;
-                    g[0] += dk * p * m * dx / s2;
-                    g[1] += dk * p * m * dy / s2;
-                    g[2] += dk * dp * m;
-                }
-            }
-            let o = &mut out_z[b * 8..(b + 1) * 8];
-            o.iter_mut().for_each(|v| *v = 0.0);
-            o[..3].iter_mut().zip(g).for_each(|(o, g)| *o = g as f32);
-        }
-        Ok(())
-    }
-}
 
 /// The position belief at the last step before the target, projected on the
 /// cue's direction from the image centre (normalized image units): negative
@@ -151,97 +57,6 @@ impl Recorder for OnsetProjection {
             self.along.resize(id + 1, None);
         }
         self.along[id] = Some((r.belief[5] * c[0] + r.belief[6] * c[1]) / norm);
-    }
-}
-
-/// The trained decoder's picture with a faint sphere of fixed strength
-/// `floor` blended over it at `(z0, z1)`, whatever the presence.
-struct WithFaintSphere {
-    inner: NeuralDecoder,
-    sigma: f64,
-    floor: f64,
-    last_z: Vec<f32>,
-    last_inner: Vec<f32>,
-}
-
-impl WithFaintSphere {
-    fn blend(&self, zb: &[f32], mut each: impl FnMut(usize, f64, f64, f64)) {
-        for row in 0..SIZE {
-            for col in 0..SIZE {
-                let dx = FaintSphereDecoder::coord(col) - zb[0] as f64;
-                let dy = FaintSphereDecoder::coord(row) - zb[1] as f64;
-                let m = (-(dx * dx + dy * dy) / (2.0 * self.sigma * self.sigma)).exp();
-                each(row * SIZE + col, self.floor * m, dx, dy);
-            }
-        }
-    }
-}
-
-impl LatentDecoder for WithFaintSphere {
-    fn latent_dim(&self) -> usize {
-        8
-    }
-    fn image_len(&self) -> usize {
-        3 * SIZE * SIZE
-    }
-    fn decode(
-        &mut self,
-        z: &[f32],
-        batch: usize,
-        out: &mut [f32],
-    ) -> std::result::Result<(), ComponentError> {
-        let n = SIZE * SIZE;
-        self.inner.decode(z, batch, out)?;
-        self.last_z.clear();
-        self.last_z.extend_from_slice(&z[..batch * 8]);
-        self.last_inner.clear();
-        self.last_inner.extend_from_slice(&out[..batch * 3 * n]);
-        for b in 0..batch {
-            let o = &mut out[b * 3 * n..(b + 1) * 3 * n];
-            self.blend(&z[b * 8..(b + 1) * 8], |c, k, _, _| {
-                o[c] = ((1.0 - k) * o[c] as f64 + k) as f32;
-                o[n + c] = ((1.0 - k) * o[n + c] as f64) as f32;
-                o[2 * n + c] = ((1.0 - k) * o[2 * n + c] as f64) as f32;
-            });
-        }
-        Ok(())
-    }
-    fn decode_vjp(
-        &mut self,
-        upstream: &[f32],
-        out_z: &mut [f32],
-    ) -> std::result::Result<(), ComponentError> {
-        let n = SIZE * SIZE;
-        let batch = self.last_z.len() / 8;
-        if upstream.len() != batch * 3 * n || out_z.len() != batch * 8 {
-            return Err("faint-sphere VJP: buffer sizes do not match the last decode".into());
-        }
-        // y = (1 - k) x + k r: dy/dx = 1 - k, dy/dk = r - x.
-        let mut through = upstream.to_vec();
-        let mut extra = vec![0.0f64; batch * 2];
-        let s2 = self.sigma * self.sigma;
-        for b in 0..batch {
-            let x = &self.last_inner[b * 3 * n..(b + 1) * 3 * n];
-            let u = &mut through[b * 3 * n..(b + 1) * 3 * n];
-            let mut g = [0.0f64; 2];
-            self.blend(&self.last_z[b * 8..(b + 1) * 8], |c, k, dx, dy| {
-                let dk = u[c] as f64 * (1.0 - x[c] as f64)
-                    - u[n + c] as f64 * x[n + c] as f64
-                    - u[2 * n + c] as f64 * x[2 * n + c] as f64;
-                g[0] += dk * k * dx / s2;
-                g[1] += dk * k * dy / s2;
-                for ch in [c, n + c, 2 * n + c] {
-                    u[ch] = ((1.0 - k) * u[ch] as f64) as f32;
-                }
-            });
-            extra[b * 2..b * 2 + 2].copy_from_slice(&g);
-        }
-        self.inner.decode_vjp(&through, out_z)?;
-        for b in 0..batch {
-            out_z[b * 8] += extra[b * 2] as f32;
-            out_z[b * 8 + 1] += extra[b * 2 + 1] as f32;
-        }
-        Ok(())
     }
 }
 
@@ -280,13 +95,14 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let par = Par::rayon(2);
             println!("weights {path}: sigma {sigma} floor {floor}");
             (
-                Box::new(WithFaintSphere {
-                    inner: NeuralDecoder::new(vae.decoder.clone(), par),
-                    sigma,
-                    floor,
-                    last_z: Vec::new(),
-                    last_inner: Vec::new(),
-                }),
+                Box::new(
+                    FaintSphereOverlay::new(
+                        NeuralDecoder::new(vae.decoder.clone(), par),
+                        sigma,
+                        floor,
+                    )
+                    .map_err(|e| e.to_string())?,
+                ),
                 Box::new(NeuralEncoder::new(vae.encoder, par)),
             )
         }
@@ -296,13 +112,10 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 args[1], args[2], args[3], args[4]
             );
             (
-                Box::new(FaintSphereDecoder {
-                    sigma,
-                    gain: args[2].parse()?,
-                    mid: args[3].parse()?,
-                    floor,
-                    last_z: Vec::new(),
-                }),
+                Box::new(
+                    SoftSphereDecoder::new(sigma, args[2].parse()?)
+                        .with_presence(args[3].parse()?, floor),
+                ),
                 Box::new(CentroidEncoder),
             )
         }

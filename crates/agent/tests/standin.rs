@@ -1,0 +1,154 @@
+//! The analytic stand-in decoders: their vector-Jacobian products against
+//! central differences of `u . g(z)`, and the overlay's input checks.
+
+use aif_agent::{FaintSphereOverlay, LatentDecoder, SoftSphereDecoder};
+use proptest::prelude::*;
+
+/// `u . g(z)` in f64 from the decoder's f32 pixels.
+fn projected(d: &mut dyn LatentDecoder, z: &[f32], u: &[f32]) -> f64 {
+    let mut out = vec![0.0f32; d.image_len()];
+    d.decode(z, 1, &mut out).unwrap();
+    out.iter().zip(u).map(|(&g, &u)| g as f64 * u as f64).sum()
+}
+
+/// The decoder's `J^T u` at `z` against central differences of `u . g` in
+/// the first three latents, and zero for the rest (which the stand-ins
+/// ignore).
+///
+/// Tolerance: the pixels are f32 (relative rounding 6e-8 on values below
+/// 1), so `u . g` over 3072 terms with `|u| <= 1` carries a rounding error
+/// of at most about 3072 x 6e-8 = 2e-4 in the worst case and about
+/// sqrt(3072) x 6e-8 = 3e-6 typically; divided by `2h` = 1e-2 that is
+/// 3e-4 typical. The truncation error `h^2 / 6 |d^3 (u . g)|` is about
+/// 4e-6 x (1 / sigma^3 = 125 for the narrowest blob, 0.2) = 5e-4 of the
+/// gradient's scale. The analytic sums run in f64 and are stored as f32
+/// (6e-8). Tolerance: 5e-3 relative plus 2e-3 absolute, several times those
+/// errors, far below what a dropped factor changes: a missing `1 - floor`
+/// with floor up to 0.5, or a missing `1 - k` on the pass-through, moves
+/// the result by a tenth or more of its size in most cases.
+fn check_vjp(d: &mut dyn LatentDecoder, z: &[f32], u: &[f32]) -> Result<(), TestCaseError> {
+    let mut out = vec![0.0f32; d.image_len()];
+    d.decode(z, 1, &mut out).unwrap();
+    let mut vjp = vec![0.0f32; 8];
+    d.decode_vjp(u, &mut vjp).unwrap();
+    let h = 5e-3f32;
+    for i in 0..8 {
+        let (mut plus, mut minus) = (z.to_vec(), z.to_vec());
+        plus[i] += h;
+        minus[i] -= h;
+        let fd = (projected(d, &plus, u) - projected(d, &minus, u)) / (plus[i] - minus[i]) as f64;
+        let a = vjp[i] as f64;
+        prop_assert!(
+            (a - fd).abs() <= 5e-3 * fd.abs() + 2e-3,
+            "latent {i}: analytic {a} against central difference {fd}"
+        );
+    }
+    Ok(())
+}
+
+fn upstream(seed: u64) -> Vec<f32> {
+    // A fixed pseudo-random upstream in [-1, 1] (SplitMix64).
+    let mut s = seed;
+    (0..3072)
+        .map(|_| {
+            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut x = s;
+            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            x ^= x >> 31;
+            ((x >> 40) as f64 / (1u64 << 24) as f64 * 2.0 - 1.0) as f32
+        })
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(aif_testkit::proptest_config(48))]
+
+    /// The soft sphere with a presence floor and an offset sigmoid.
+    #[test]
+    fn soft_sphere_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        z2 in -2.0f32..2.0,
+        sigma in 0.2f64..0.5, gain in 0.5f64..4.0, mid in -1.0f64..2.0, floor in 0.0f64..0.5,
+        seed in any::<u64>(),
+    ) {
+        let mut d = SoftSphereDecoder::new(sigma, gain).with_presence(mid, floor);
+        let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
+    /// The faint-sphere overlay over a soft sphere: the inner decoder's VJP
+    /// reaches the latents through `1 - k`, and the blob adds its own.
+    #[test]
+    fn faint_sphere_overlay_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 2),
+        z2 in -2.0f32..2.0,
+        sigma in 0.2f64..0.5, strength in 0.0f64..0.5,
+        seed in any::<u64>(),
+    ) {
+        let inner = SoftSphereDecoder::new(0.25, 2.0);
+        let mut d = FaintSphereOverlay::new(inner, sigma, strength).unwrap();
+        let latents = [z[0], z[1], z2, 0.0, 0.0, 0.0, 0.0, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+}
+
+#[test]
+fn zero_floor_and_mid_give_the_plain_soft_sphere() {
+    let z = [0.3f32, -0.2, -0.7, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let (mut a, mut b) = (vec![0.0f32; 3072], vec![0.0f32; 3072]);
+    SoftSphereDecoder::new(0.2, 4.0)
+        .decode(&z, 1, &mut a)
+        .unwrap();
+    SoftSphereDecoder::new(0.2, 4.0)
+        .with_presence(0.0, 0.0)
+        .decode(&z, 1, &mut b)
+        .unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
+fn overlay_of_strength_zero_leaves_the_picture_and_vjp_unchanged() {
+    let z = [0.3f32, -0.2, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let u = upstream(7);
+    let mut plain = SoftSphereDecoder::new(0.2, 4.0);
+    let mut over = FaintSphereOverlay::new(SoftSphereDecoder::new(0.2, 4.0), 0.3, 0.0).unwrap();
+    let (mut a, mut b) = (vec![0.0f32; 3072], vec![0.0f32; 3072]);
+    plain.decode(&z, 1, &mut a).unwrap();
+    over.decode(&z, 1, &mut b).unwrap();
+    assert_eq!(a, b);
+    let (mut ga, mut gb) = (vec![0.0f32; 8], vec![0.0f32; 8]);
+    plain.decode_vjp(&u, &mut ga).unwrap();
+    over.decode_vjp(&u, &mut gb).unwrap();
+    assert_eq!(ga, gb);
+}
+
+#[test]
+fn overlay_draws_a_faint_red_sphere_on_an_empty_picture() {
+    // Presence -3: the inner soft sphere is nearly invisible (p = 6e-6).
+    let z = [0.5f32, -0.25, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let mut over = FaintSphereOverlay::new(SoftSphereDecoder::new(0.2, 4.0), 0.3, 0.05).unwrap();
+    let mut img = vec![0.0f32; 3072];
+    over.decode(&z, 1, &mut img).unwrap();
+    // Pixel nearest (0.5, -0.25): column 24 (centre 0.53), row 12 (-0.22).
+    let at = 12 * 32 + 24;
+    let red = img[at] - (img[1024 + at] + img[2048 + at]) / 2.0;
+    let far = img[31 * 32] - (img[1024 + 31 * 32] + img[2048 + 31 * 32]) / 2.0;
+    // At the centre k ~ 0.05 x 0.99: redness (1 - k) 0 + k = ~0.05 above grey.
+    assert!((red - 0.05).abs() < 0.005, "redness at the blob {red}");
+    assert!(far.abs() < 1e-3, "redness far from the blob {far}");
+}
+
+#[test]
+fn overlay_rejects_bad_parameters() {
+    for (sigma, strength) in [
+        (0.0, 0.1),
+        (-1.0, 0.1),
+        (f64::NAN, 0.1),
+        (0.3, 1.0),
+        (0.3, -0.1),
+    ] {
+        let e = FaintSphereOverlay::new(SoftSphereDecoder::new(0.2, 4.0), sigma, strength);
+        assert!(e.is_err(), "sigma {sigma}, strength {strength} accepted");
+    }
+}
