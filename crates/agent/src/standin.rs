@@ -60,9 +60,26 @@ impl SoftSphereDecoder {
             scale * self.presence_gain * s * (1.0 - s),
         )
     }
+}
 
-    fn coord(&self, i: usize) -> f64 {
-        2.0 * (i as f64 + 0.5) / self.size as f64 - 1.0
+/// Calls `each(pixel, m, dx, dy)` for every pixel of a `size x size` grid
+/// spanning `[-1, 1]^2` (row-major): `(dx, dy)` is the pixel's centre minus
+/// `(z0, z1)` and `m = exp(-(dx^2 + dy^2) / (2 sigma^2))` the blob's
+/// profile there. The one blob of both stand-ins, forward and VJP.
+fn for_each_blob_pixel(
+    size: usize,
+    z0: f32,
+    z1: f32,
+    sigma: f64,
+    mut each: impl FnMut(usize, f64, f64, f64),
+) {
+    let coord = |i: usize| 2.0 * (i as f64 + 0.5) / size as f64 - 1.0;
+    for row in 0..size {
+        for col in 0..size {
+            let (dx, dy) = (coord(col) - z0 as f64, coord(row) - z1 as f64);
+            let m = (-(dx * dx + dy * dy) / (2.0 * sigma * sigma)).exp();
+            each(row * size + col, m, dx, dy);
+        }
     }
 }
 
@@ -81,20 +98,13 @@ impl LatentDecoder for SoftSphereDecoder {
             let zb = &z[b * 8..(b + 1) * 8];
             let (p, _) = self.presence(zb[2]);
             let o = &mut out[b * 3 * n..(b + 1) * 3 * n];
-            for row in 0..s {
-                for col in 0..s {
-                    let (dx, dy) = (
-                        self.coord(col) - zb[0] as f64,
-                        self.coord(row) - zb[1] as f64,
-                    );
-                    let m = (-(dx * dx + dy * dy) / (2.0 * self.sigma * self.sigma)).exp();
-                    let k = p * m;
-                    let c = row * s + col;
-                    o[c] = ((1.0 - k) * self.grey + k) as f32;
-                    o[n + c] = ((1.0 - k) * self.grey) as f32;
-                    o[2 * n + c] = ((1.0 - k) * self.grey) as f32;
-                }
-            }
+            let grey = self.grey;
+            for_each_blob_pixel(s, zb[0], zb[1], self.sigma, |c, m, _, _| {
+                let k = p * m;
+                o[c] = ((1.0 - k) * grey + k) as f32;
+                o[n + c] = ((1.0 - k) * grey) as f32;
+                o[2 * n + c] = ((1.0 - k) * grey) as f32;
+            });
         }
         Ok(())
     }
@@ -109,23 +119,15 @@ impl LatentDecoder for SoftSphereDecoder {
             let (p, dp) = self.presence(zb[2]);
             let up = &upstream[b * 3 * n..(b + 1) * 3 * n];
             let mut g = [0.0f64; 3];
-            for row in 0..s {
-                for col in 0..s {
-                    let (dx, dy) = (
-                        self.coord(col) - zb[0] as f64,
-                        self.coord(row) - zb[1] as f64,
-                    );
-                    let m = (-(dx * dx + dy * dy) / (2.0 * self.sigma * self.sigma)).exp();
-                    let c = row * s + col;
-                    // d pixel / d k: red (1 - grey), green/blue (-grey).
-                    let dk = up[c] as f64 * (1.0 - self.grey)
-                        - (up[n + c] as f64 + up[2 * n + c] as f64) * self.grey;
-                    let s2 = self.sigma * self.sigma;
-                    g[0] += dk * p * m * dx / s2;
-                    g[1] += dk * p * m * dy / s2;
-                    g[2] += dk * dp * m;
-                }
-            }
+            let (grey, s2) = (self.grey, self.sigma * self.sigma);
+            for_each_blob_pixel(s, zb[0], zb[1], self.sigma, |c, m, dx, dy| {
+                // d pixel / d k: red (1 - grey), green/blue (-grey).
+                let dk =
+                    up[c] as f64 * (1.0 - grey) - (up[n + c] as f64 + up[2 * n + c] as f64) * grey;
+                g[0] += dk * p * m * dx / s2;
+                g[1] += dk * p * m * dy / s2;
+                g[2] += dk * dp * m;
+            });
             let o = &mut out_z[b * 8..(b + 1) * 8];
             o.iter_mut().for_each(|v| *v = 0.0);
             for k in 0..3 {
@@ -148,7 +150,10 @@ pub struct FaintSphereOverlay<D> {
     strength: f64,
     last_z: Vec<f32>,
     last_inner: Vec<f32>,
+    /// Reused buffers of the VJP: the upstream scaled by `1 - k` for the
+    /// inner decoder, and the blob's own `(z0, z1)` gradient per latent.
     upstream: Vec<f32>,
+    blob_grads: Vec<[f64; 2]>,
 }
 
 impl<D: LatentDecoder> FaintSphereOverlay<D> {
@@ -173,19 +178,8 @@ impl<D: LatentDecoder> FaintSphereOverlay<D> {
             last_z: Vec::new(),
             last_inner: Vec::new(),
             upstream: Vec::new(),
+            blob_grads: Vec::new(),
         })
-    }
-
-    /// Calls `each(pixel, k, dx, dy)` for every pixel of one latent's blob.
-    fn blob(&self, z0: f32, z1: f32, mut each: impl FnMut(usize, f64, f64, f64)) {
-        let coord = |i: usize| 2.0 * (i as f64 + 0.5) / 32.0 - 1.0;
-        for row in 0..32 {
-            for col in 0..32 {
-                let (dx, dy) = (coord(col) - z0 as f64, coord(row) - z1 as f64);
-                let m = (-(dx * dx + dy * dy) / (2.0 * self.sigma * self.sigma)).exp();
-                each(row * 32 + col, self.strength * m, dx, dy);
-            }
-        }
     }
 }
 
@@ -207,7 +201,8 @@ impl<D: LatentDecoder> LatentDecoder for FaintSphereOverlay<D> {
         self.last_inner.clear();
         self.last_inner.extend_from_slice(out);
         for (zb, o) in z.chunks_exact(dim).zip(out.chunks_exact_mut(len)) {
-            self.blob(zb[0], zb[1], |c, k, _, _| {
+            for_each_blob_pixel(32, zb[0], zb[1], self.sigma, |c, m, _, _| {
+                let k = self.strength * m;
                 o[c] = ((1.0 - k) * o[c] as f64 + k) as f32;
                 o[n + c] = ((1.0 - k) * o[n + c] as f64) as f32;
                 o[2 * n + c] = ((1.0 - k) * o[2 * n + c] as f64) as f32;
@@ -225,16 +220,20 @@ impl<D: LatentDecoder> LatentDecoder for FaintSphereOverlay<D> {
         let mut through = std::mem::take(&mut self.upstream);
         through.clear();
         through.extend_from_slice(upstream);
-        let mut blob_grads = Vec::with_capacity(batch);
+        let mut blob_grads = std::mem::take(&mut self.blob_grads);
+        blob_grads.clear();
+        let (strength, s2) = (self.strength, self.sigma * self.sigma);
         for b in 0..batch {
             let x = &self.last_inner[b * len..(b + 1) * len];
             let u = &mut through[b * len..(b + 1) * len];
             let mut g = [0.0f64; 2];
-            let s2 = self.sigma * self.sigma;
-            self.blob(
+            for_each_blob_pixel(
+                32,
                 self.last_z[b * dim],
                 self.last_z[b * dim + 1],
-                |c, k, dx, dy| {
+                self.sigma,
+                |c, m, dx, dy| {
+                    let k = strength * m;
                     let dk = u[c] as f64 * (1.0 - x[c] as f64)
                         - u[n + c] as f64 * x[n + c] as f64
                         - u[2 * n + c] as f64 * x[2 * n + c] as f64;
@@ -249,12 +248,14 @@ impl<D: LatentDecoder> LatentDecoder for FaintSphereOverlay<D> {
         }
         let result = self.inner.decode_vjp(&through, out_z);
         self.upstream = through;
-        result?;
-        for (o, g) in out_z.chunks_exact_mut(dim).zip(blob_grads) {
-            o[0] += g[0] as f32;
-            o[1] += g[1] as f32;
+        if result.is_ok() {
+            for (o, g) in out_z.chunks_exact_mut(dim).zip(&blob_grads) {
+                o[0] += g[0] as f32;
+                o[1] += g[1] as f32;
+            }
         }
-        Ok(())
+        self.blob_grads = blob_grads;
+        result
     }
 }
 
