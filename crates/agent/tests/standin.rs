@@ -107,6 +107,36 @@ fn zero_floor_and_mid_give_the_plain_soft_sphere() {
     assert_eq!(a, b);
 }
 
+/// The blob strength at the blob's centre pixel equals the documented
+/// `p(z2) = floor + (1 - floor) sigmoid(gain (z2 - mid))`; with floor and
+/// mid 0 that is the plain `sigmoid(gain z2)` of the stand-in before
+/// `with_presence` existed. Read off the green channel, `(1 - p) grey`.
+/// Tolerance 1e-6: the pixel is an f32 below 1 (rounding 6e-8), divided
+/// by grey 0.8. A dropped `1 - floor` moves `p` by `floor sigmoid(..)`,
+/// from 2.5e-6 (floor 0.02, z2 = -3) to 0.23 (floor 0.3, z2 = 1.2); a sign
+/// slip in `z2 - mid` by 0.046 at the first of those. Both were tried and
+/// fail this test.
+#[test]
+fn presence_follows_its_formula() {
+    // Pixel (16, 16) has its centre at 2 x 16.5 / 32 - 1 = 0.03125 in both
+    // axes (exact in f32), so the blob's profile there is exp(0) = 1.
+    let centre = 16 * 32 + 16;
+    for (gain, mid, floor) in [(4.0, 0.0, 0.0), (2.0, 1.5, 0.02), (0.5, -1.0, 0.3)] {
+        for z2 in [-3.0f32, -0.7, 0.0, 1.2] {
+            let z = [0.03125f32, 0.03125, z2, 0.0, 0.0, 0.0, 0.0, 0.0];
+            let mut d = SoftSphereDecoder::new(0.2, gain).with_presence(mid, floor);
+            let mut img = vec![0.0f32; 3072];
+            d.decode(&z, 1, &mut img).unwrap();
+            let p = 1.0 - img[1024 + centre] as f64 / d.grey;
+            let expected = floor + (1.0 - floor) / (1.0 + (-gain * (z2 as f64 - mid)).exp());
+            assert!(
+                (p - expected).abs() < 1e-6,
+                "gain {gain}, mid {mid}, floor {floor}, z2 {z2}: p {p} against {expected}"
+            );
+        }
+    }
+}
+
 #[test]
 fn overlay_of_strength_zero_leaves_the_picture_and_vjp_unchanged() {
     let z = [0.3f32, -0.2, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0];
