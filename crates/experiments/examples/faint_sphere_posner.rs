@@ -19,24 +19,28 @@
 //! units; the image spans [-1, 1]); the overlay on the VAE is
 //! [`aif_agent::FaintSphereOverlay`]. Beliefs start from the red-centroid
 //! encoder stand-in (`z2` = -1 on an empty image). Prints, per CTOA, each
-//! condition's mean RT over detected trials with its miss rate, and valid -
-//! invalid per cue type with a normal-approximation 95% interval (a probe,
-//! not the report's bootstrap).
+//! condition's mean RT over detected trials with its miss rate, valid -
+//! invalid per cue type with the report's bootstrap 95% interval
+//! (`stats::mean_difference`, seed 0), and the onset belief's mean and
+//! standard deviation along the cue direction.
 
 use aif_agent::{
     Agent, AgentConfig, CentroidEncoder, FaintSphereOverlay, LatentDecoder, LatentEncoder,
     NeuralDecoder, NeuralEncoder, SoftSphereDecoder,
 };
 use aif_decoder::{Par, Vae};
-use aif_experiments::protocol::posner_trials;
+use aif_experiments::protocol::{normalized_position, posner_trials};
+use aif_experiments::stats::{mean, mean_difference};
 use aif_experiments::*;
+use aif_scene::{Camera, Scene};
 
 /// The position belief at the last step before the target, projected on the
 /// cue's direction from the image centre (normalized image units): negative
 /// on the mirror-image side, where invalid targets appear.
-#[derive(Default)]
 struct OnsetProjection {
-    along: Vec<Option<f64>>,
+    camera: Camera,
+    /// Per trial: the unit cue direction and the latest projection.
+    along: Vec<Option<([f64; 2], f64)>>,
 }
 
 impl Recorder for OnsetProjection {
@@ -47,24 +51,28 @@ impl Recorder for OnsetProjection {
         if r.phase != Phase::Ctoa {
             return;
         }
-        // Zero orientation: u_n = f (-y) / (16 x), v_n = -f (z - 1) / (16 x).
-        let f = 32.0 / (2.0 * (1.396_263_4f64 / 2.0).tan());
-        let [x, y, z] = r.spec.cue_position;
-        let c = [f * -y / (16.0 * x), -f * (z - 1.0) / (16.0 * x)];
-        let norm = (c[0] * c[0] + c[1] * c[1]).sqrt().max(1e-12);
         let id = r.spec.id;
         if self.along.len() <= id {
             self.along.resize(id + 1, None);
         }
-        self.along[id] = Some((r.belief[5] * c[0] + r.belief[6] * c[1]) / norm);
+        let (c, _) = *self.along[id].get_or_insert_with(|| {
+            // The cue's place seen from the zero orientation (cues are in
+            // view: the protocol draws them there).
+            let c = normalized_position(&self.camera, r.spec.cue_position).unwrap_or([0.0; 2]);
+            let norm = c[0].hypot(c[1]).max(1e-12);
+            ([c[0] / norm, c[1] / norm], 0.0)
+        });
+        self.along[id] = Some((c, r.belief[5] * c[0] + r.belief[6] * c[1]));
     }
 }
 
-fn mean_and_variance(x: &[f64]) -> (f64, f64) {
-    let n = x.len().max(1) as f64;
-    let m = x.iter().sum::<f64>() / n;
-    let v = x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (n - 1.0).max(1.0);
-    (m, v / n)
+/// Sample standard deviation (0 for fewer than two values).
+fn standard_deviation(x: &[f64]) -> f64 {
+    if x.len() < 2 {
+        return 0.0;
+    }
+    let m = mean(x);
+    (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (x.len() - 1) as f64).sqrt()
 }
 
 fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
@@ -142,7 +150,10 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 specs.len(),
             ));
         }
-        let mut onset = OnsetProjection::default();
+        let mut onset = OnsetProjection {
+            camera: Scene::paper().camera,
+            along: Vec::new(),
+        };
         let outcomes = run_trials(
             &mut agent,
             &specs,
@@ -164,30 +175,25 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             (rt, misses)
         };
         let mut line = format!("CTOA {ctoa:4}:");
-        let mut means = Vec::new();
+        let mut rt_of = Vec::new();
         for c in Condition::ALL {
             let (rt, misses) = rts(c);
             if rt.is_empty() {
                 line += &format!(" {} all {misses} missed", c.name());
-                means.push(None);
             } else {
-                let (m, v) = mean_and_variance(&rt);
-                line += &format!(" {} {m:6.1} ({misses} missed)", c.name());
-                means.push(Some((m, v)));
+                line += &format!(" {} {:6.1} ({misses} missed)", c.name(), mean(&rt));
             }
+            rt_of.push(rt);
         }
         for (name, v, i) in [("endo", 0, 1), ("exo", 2, 3)] {
-            match (means[v], means[i]) {
-                (Some(v), Some(i)) => {
-                    let d = v.0 - i.0;
-                    let half = 1.96 * (v.1 + i.1).sqrt();
-                    line += &format!(
-                        " | {name} valid-invalid {d:+6.1} [{:+.1}, {:+.1}]",
-                        d - half,
-                        d + half
-                    );
-                }
-                _ => line += &format!(" | {name} valid-invalid undefined"),
+            if rt_of[v].is_empty() || rt_of[i].is_empty() {
+                line += &format!(" | {name} valid-invalid undefined");
+            } else {
+                let d = mean_difference(&rt_of[v], &rt_of[i], 0);
+                line += &format!(
+                    " | {name} valid-invalid {:+6.1} [{:+.1}, {:+.1}]",
+                    d.estimate, d.lo, d.hi
+                );
             }
         }
         println!("{line}");
@@ -197,13 +203,13 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 .filter(
                     |s| matches!(s.task, Task::Posner { condition, .. } if condition.cue == kind),
                 )
-                .filter_map(|s| onset.along.get(s.id).copied().flatten())
+                .filter_map(|s| onset.along.get(s.id).copied().flatten().map(|(_, a)| a))
                 .collect();
-            let (m, v) = mean_and_variance(&along);
             let mirror = along.iter().filter(|a| **a < 0.0).count();
             println!(
-                "  {kind:?}: belief at onset along the cue direction {m:+.3} +- {:.3}; on the mirror side in {mirror} of {}",
-                1.96 * v.sqrt(),
+                "  {kind:?}: belief at onset along the cue direction: mean {:+.3}, sd {:.3}; on the mirror side in {mirror} of {}",
+                mean(&along),
+                standard_deviation(&along),
                 along.len()
             );
         }

@@ -81,6 +81,10 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let n: usize = args.first().map_or(Ok(10), |s| s.parse())?;
     let ctoa: usize = args.get(1).map_or(Ok(600), |s| s.parse())?;
+    if n == 0 || ctoa == 0 {
+        // With no trial or no CTOA step there is no onset to measure.
+        return Err("trials and CTOA must both be at least 1".into());
+    }
     let config = AgentConfig::default();
     let specs = posner_trials(Condition::ALL[0], ctoa, n, 0, &PositionRange::default(), 0);
     let mut agent = Agent::new(
