@@ -83,8 +83,35 @@ pub struct UpdateRules {
     pub clip: Option<f64>,
     /// Euler step.
     pub dt: f64,
-    /// Bounds applied to 0-th order entries after every step: `(entry, lo, hi)`.
-    pub bounds: Vec<(usize, f64, f64)>,
+    /// Clip of the whole state after every Euler step: every entry of every
+    /// order to `[-bound, bound]` (`None`: no such clip). The reference's
+    /// code state of the Posner task had it with bound 1 (MODEL.md section 10).
+    pub state_clip: Option<f64>,
+    /// Bounds applied after every step (after `state_clip`).
+    pub bounds: Vec<Bound>,
+}
+
+/// Which temporal orders a [`Bound`] applies to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BoundOrders {
+    /// The 0-th order (the state itself) only.
+    Position,
+    /// Every temporal order of the entry.
+    All,
+}
+
+/// A bound `[lo, hi]` on one entry of the state, in the given orders.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Bound {
+    /// Entry index within one order.
+    pub entry: usize,
+    /// Lower bound.
+    pub lo: f64,
+    /// Upper bound.
+    pub hi: f64,
+    /// Orders it applies to.
+    pub orders: BoundOrders,
 }
 
 impl UpdateRules {
@@ -97,6 +124,7 @@ impl UpdateRules {
             error_gain: vec![1.0; dim],
             clip: None,
             dt,
+            state_clip: None,
             bounds: Vec::new(),
         }
     }
@@ -131,8 +159,25 @@ impl UpdateRules {
     }
 
     /// Adds a bound on a 0-th order entry.
-    pub fn with_bound(mut self, entry: usize, lo: f64, hi: f64) -> Self {
-        self.bounds.push((entry, lo, hi));
+    pub fn with_bound(self, entry: usize, lo: f64, hi: f64) -> Self {
+        self.with_bound_in(entry, lo, hi, BoundOrders::Position)
+    }
+
+    /// Adds a bound on an entry in the given orders.
+    pub fn with_bound_in(mut self, entry: usize, lo: f64, hi: f64, orders: BoundOrders) -> Self {
+        self.bounds.push(Bound {
+            entry,
+            lo,
+            hi,
+            orders,
+        });
+        self
+    }
+
+    /// Sets the clip of the whole state to `[-bound, bound]` after every
+    /// step (`None`: off).
+    pub fn with_state_clip(mut self, bound: Option<f64>) -> Self {
+        self.state_clip = bound;
         self
     }
 
@@ -204,7 +249,13 @@ impl UpdateRules {
                 return bad("clip", format!("must be finite and > 0, got {c}"));
             }
         }
-        for &(entry, lo, hi) in &self.bounds {
+        if let Some(c) = self.state_clip {
+            if !(c.is_finite() && c > 0.0) {
+                return bad("state_clip", format!("must be finite and > 0, got {c}"));
+            }
+        }
+        for b in &self.bounds {
+            let Bound { entry, lo, hi, .. } = *b;
             if entry >= dim || lo.is_nan() || hi.is_nan() || lo > hi {
                 return bad(
                     "bounds",

@@ -75,7 +75,9 @@ mod model;
 mod par;
 mod traits;
 
-pub use convention::{Convention, ErrorRule, TraceRule, UpdateRules, REFERENCE_CLIP};
+pub use convention::{
+    Bound, BoundOrders, Convention, ErrorRule, TraceRule, UpdateRules, REFERENCE_CLIP,
+};
 pub use error::{ComponentError, FilteringError, Result};
 pub use generalized::{shift, Beliefs};
 pub use identity::IdentityChannel;

@@ -1,7 +1,7 @@
 //! The Laplace-Gaussian free energy of a set of sensory channels and
 //! dynamics flows, and the belief and action updates that descend it.
 
-use crate::convention::UpdateRules;
+use crate::convention::{BoundOrders, UpdateRules};
 use crate::error::{check_finite, check_len, ComponentError, FilteringError, Result};
 use crate::generalized::{shift, Beliefs};
 use crate::par::Par;
@@ -893,7 +893,7 @@ impl GenerativeModel {
 
 /// Explicit Euler step of a batch of generalized beliefs (flat layout of
 /// [`Beliefs`]): `x += dt clip(x_dot)` elementwise (clip only if the rules
-/// set one), then the rules' bounds on 0-th order entries.
+/// set one), then the rules' whole-state clip (if set), then their bounds.
 pub fn integrate(
     values: &mut [f64],
     update: &[f64],
@@ -910,11 +910,23 @@ pub fn integrate(
         };
         *x += rules.dt * u;
     }
+    if let Some(c) = rules.state_clip {
+        for x in values.iter_mut() {
+            *x = x.clamp(-c, c);
+        }
+    }
     let n = dim * orders;
     if n > 0 {
         for sample in values.chunks_exact_mut(n) {
-            for &(entry, lo, hi) in &rules.bounds {
-                sample[entry] = sample[entry].clamp(lo, hi);
+            for b in &rules.bounds {
+                let count = match b.orders {
+                    BoundOrders::Position => 1,
+                    BoundOrders::All => orders,
+                };
+                for o in 0..count {
+                    let x = &mut sample[o * dim + b.entry];
+                    *x = x.clamp(b.lo, b.hi);
+                }
             }
         }
     }

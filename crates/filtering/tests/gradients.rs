@@ -500,6 +500,29 @@ fn integration_clips_then_bounds() {
     assert_eq!(values[1], 1.0, "bounded above");
 }
 
+/// The whole-state clip acts on every entry of every order after the Euler
+/// step, and a bound in all orders clamps the entry's velocity too, after
+/// the whole-state clip (MODEL.md section 6: clip the belief, then `A`).
+#[test]
+fn state_clip_and_all_order_bounds() {
+    let rules = UpdateRules::exact(2, 1.0)
+        .with_state_clip(Some(1.0))
+        .with_bound_in(1, 0.1, 0.5, BoundOrders::All);
+    // Two samples of two orders of two entries: [mu0, mu1, mu0', mu1'].
+    let mut values = vec![0.75, 0.0, -0.75, 0.0, 0.0, 0.75, 0.0, -3.0];
+    let update = [0.5, 0.0, -0.5, 0.0, -2.0, 0.0, 0.3, 0.0];
+    integrate(&mut values, &update, 2, 2, &rules).unwrap();
+    assert_eq!(values, vec![1.0, 0.1, -1.0, 0.1, -1.0, 0.5, 0.3, 0.1]);
+    // Without the clip and with a 0-th order bound, velocities are free.
+    let rules = UpdateRules::exact(2, 1.0).with_bound(1, 0.1, 0.5);
+    let mut values = vec![0.75, 0.0, -0.75, -3.0];
+    integrate(&mut values, &[0.5, 0.0, -0.5, 0.0], 2, 2, &rules).unwrap();
+    assert_eq!(values, vec![1.25, 0.1, -1.25, -3.0]);
+    // A non-positive clip is refused.
+    let bad = UpdateRules::exact(2, 1.0).with_state_clip(Some(0.0));
+    assert!(integrate(&mut values, &[0.0; 4], 2, 2, &bad).is_err());
+}
+
 #[test]
 fn bad_input_is_an_error_not_a_panic() {
     let Setup {
