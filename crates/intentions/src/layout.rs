@@ -1,6 +1,6 @@
 //! The paper's belief layout (MODEL.md section 2), in one place.
 
-use aif_filtering::{Convention, UpdateRules};
+use aif_filtering::{BoundOrders, Convention, UpdateRules};
 use std::ops::Range;
 
 /// Named indices of the 16-entry belief (each temporal order has this layout).
@@ -52,16 +52,30 @@ impl BeliefLayout {
     /// Bounds of the amplitude, applied after every step (both conventions).
     pub const AMPLITUDE_BOUNDS: (f64, f64) = (0.1, 1.0);
 
-    /// The update rules of a convention for this layout: the generic rules of
-    /// [`UpdateRules::for_convention`], the amplitude bounds, and under
-    /// `Reference` the dampers of MODEL.md section 6 (trace term x0.1 on `A`
-    /// and x0.01 on `(u_f, v_f)`; error term x0.001 on `A`).
+    /// The update rules of a convention for this layout, with the amplitude
+    /// bounded in the 0-th order only: [`update_rules_with`](Self::update_rules_with)
+    /// with [`BoundOrders::Position`].
     pub fn update_rules(convention: Convention, dt: f64) -> UpdateRules {
+        Self::update_rules_with(convention, dt, BoundOrders::Position)
+    }
+
+    /// The update rules of a convention for this layout: the generic rules of
+    /// [`UpdateRules::for_convention`], the amplitude bounds in the given
+    /// orders (the reference bounded both, MODEL.md section 10, which holds
+    /// `A` at 1), and under `Reference` the dampers of MODEL.md section 6
+    /// (trace term x0.1 on `A` and x0.01 on `(u_f, v_f)`; error term x0.001
+    /// on `A`).
+    pub fn update_rules_with(
+        convention: Convention,
+        dt: f64,
+        amplitude_orders: BoundOrders,
+    ) -> UpdateRules {
         let (lo, hi) = Self::AMPLITUDE_BOUNDS;
-        let rules = UpdateRules::for_convention(convention, Self::DIM, dt).with_bound(
+        let rules = UpdateRules::for_convention(convention, Self::DIM, dt).with_bound_in(
             Self::FOCUS_AMPLITUDE,
             lo,
             hi,
+            amplitude_orders,
         );
         match convention {
             Convention::Exact => rules,

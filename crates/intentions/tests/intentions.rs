@@ -252,7 +252,15 @@ fn reference_rules_are_those_of_model_section_6() {
         };
         assert_eq!((r.trace_gain[j], r.error_gain[j]), (t, e), "entry {j}");
     }
-    assert_eq!(r.bounds, vec![(13, 0.1, 1.0)]);
+    let a_bound = |orders| Bound {
+        entry: 13,
+        lo: 0.1,
+        hi: 1.0,
+        orders,
+    };
+    assert_eq!(r.bounds, vec![a_bound(BoundOrders::Position)]);
+    let both = BeliefLayout::update_rules_with(Convention::Reference, 0.4, BoundOrders::All);
+    assert_eq!(both.bounds, vec![a_bound(BoundOrders::All)]);
     let x = BeliefLayout::update_rules(Convention::Exact, 0.4);
     assert_eq!(
         (x.trace, x.error, x.clip),
@@ -261,7 +269,7 @@ fn reference_rules_are_those_of_model_section_6() {
     assert!(x.trace_gain.iter().chain(&x.error_gain).all(|g| *g == 1.0));
     assert_eq!(
         x.bounds,
-        vec![(13, 0.1, 1.0)],
+        vec![a_bound(BoundOrders::Position)],
         "A is clipped to [0.1, 1] in both"
     );
 }
