@@ -162,7 +162,13 @@ impl Agent {
         let grid = PixelGrid::paper();
         let visual: &VisualPrecisionConfig = &config.visual;
         let model = generative_model(&config, decoder)?;
-        let mut rules = L::update_rules(convention, config.dt);
+        let bounds = config.bounds;
+        let mut rules = L::update_rules_with(convention, config.dt, bounds.amplitude_clip)
+            .with_state_clip(
+                bounds
+                    .whole_belief_clip
+                    .then_some(bounds.whole_belief_bound),
+            );
         let limit = config.free_latent_limit;
         if limit.is_finite() {
             for j in L::LATENT.start + 3..L::LATENT.end {

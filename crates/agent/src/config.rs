@@ -1,7 +1,7 @@
 //! The agent's configuration: every constant of MODEL.md sections 4-6.
 
 use crate::error::{AgentError, Result};
-use aif_filtering::Convention;
+use aif_filtering::{BoundOrders, Convention};
 use aif_intentions::IntentionConfig;
 use aif_precision::VisualPrecisionConfig;
 use serde::{Deserialize, Serialize};
@@ -21,6 +21,36 @@ impl Default for ActionConfig {
         Self {
             limit: 2.0,
             noise_variance: 5e-5,
+        }
+    }
+}
+
+/// How the beliefs are bounded after every Euler step: the part of the
+/// reference implementation's code state that differed between its
+/// experiments (MODEL.md section 10).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BeliefBounds {
+    /// Clip every entry of both orders to `[-whole_belief_bound,
+    /// whole_belief_bound]` after every step (the reference's Posner code
+    /// state; it holds the presence belief `z2` at -1 while nothing is seen).
+    pub whole_belief_clip: bool,
+    /// Bound of the whole-belief clip (1).
+    pub whole_belief_bound: f64,
+    /// Orders in which the amplitude `A` is clipped to `[0.1, 1]`: `all`
+    /// (the reference: `mu'[A] >= 0.1` too, which holds `A` at 1) or
+    /// `position`.
+    pub amplitude_clip: BoundOrders,
+}
+
+impl Default for BeliefBounds {
+    /// The reference's reach-task code state: no whole-belief clip, the
+    /// amplitude clipped in both orders.
+    fn default() -> Self {
+        Self {
+            whole_belief_clip: false,
+            whole_belief_bound: 1.0,
+            amplitude_clip: BoundOrders::All,
         }
     }
 }
@@ -62,6 +92,12 @@ pub struct AgentConfig {
     /// (docs/findings-not-held.md). MODEL.md gives `z3..z7` no role in the
     /// task (the intention's targets for them are `h = z`).
     pub free_latent_limit: f64,
+    /// Bounds after every step. Part of an experiment's code state: the
+    /// experiment configuration sets it per task (its `[posner]` and
+    /// `[reach]` tables), so it is not read from or written to the agent's
+    /// TOML table.
+    #[serde(skip)]
+    pub bounds: BeliefBounds,
 }
 
 impl Default for AgentConfig {
@@ -78,6 +114,7 @@ impl Default for AgentConfig {
             intentions: IntentionConfig::default(),
             action: ActionConfig::default(),
             free_latent_limit: 0.0,
+            bounds: BeliefBounds::default(),
         }
     }
 }
@@ -128,6 +165,7 @@ impl AgentConfig {
             });
         }
         positive("action.limit", self.action.limit)?;
+        positive("whole_belief_bound", self.bounds.whole_belief_bound)?;
         let l = self.free_latent_limit;
         if l.is_nan() || l < 0.0 {
             return Err(AgentError::Config {

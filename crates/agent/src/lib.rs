@@ -32,11 +32,11 @@ mod networks;
 mod standin;
 
 pub use agent::{generative_model, ActionMode, Agent, SenseFrame};
-pub use aif_filtering::Par;
-pub use config::{ActionConfig, AgentConfig};
+pub use aif_filtering::{BoundOrders, Par};
+pub use config::{ActionConfig, AgentConfig, BeliefBounds};
 pub use error::{AgentError, Result};
 pub use networks::{
     DecoderChannel, LatentDecoder, LatentEncoder, NeuralDecoder, NeuralEncoder, TimedDecoder,
     DECODER_MAX_BATCH,
 };
-pub use standin::{CentroidEncoder, FaintSphereOverlay, SoftSphereDecoder};
+pub use standin::{CentroidEncoder, FaintSphereOverlay, RestRecentredDecoder, SoftSphereDecoder};

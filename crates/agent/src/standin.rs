@@ -298,3 +298,106 @@ impl LatentEncoder for CentroidEncoder {
         Ok(())
     }
 }
+
+/// A probe of the detection-profile calibration (docs/training.md): the
+/// inner decoder read at presence `gain z2 + offset`, minus its own picture
+/// at the resting presence `rest = offset - gain` (the belief's clip at
+/// `z2 = -1`) plus the background:
+/// `g(z) = D(z0, z1, gain z2 + offset, ...) - D(z0, z1, rest, ...) + grey`.
+/// At rest it draws exactly the background whatever the believed position
+/// (no empty-scene attractor, no pull), and its presence derivative there is
+/// `gain` times the inner decoder's at `rest`. Two inner decoders (one per
+/// reading) keep their own state for the VJP.
+pub struct RestRecentredDecoder<D> {
+    at_belief: D,
+    at_rest: D,
+    gain: f32,
+    offset: f32,
+    grey: f32,
+    z: Vec<f32>,
+    z_rest: Vec<f32>,
+    rest_image: Vec<f32>,
+    grad: Vec<f32>,
+}
+
+impl<D: LatentDecoder> RestRecentredDecoder<D> {
+    /// Wraps two copies of one decoder (`at_belief`, `at_rest`); `gain`
+    /// finite and positive, `offset` finite, the latent at least 3 long.
+    pub fn new(at_belief: D, at_rest: D, gain: f64, offset: f64) -> Result<Self, ComponentError> {
+        if !(gain.is_finite() && gain > 0.0 && offset.is_finite()) {
+            return Err(format!(
+                "recentred decoder: gain {gain} and offset {offset} must be finite, gain > 0"
+            )
+            .into());
+        }
+        if at_belief.latent_dim() < 3
+            || at_belief.latent_dim() != at_rest.latent_dim()
+            || at_belief.image_len() != at_rest.image_len()
+        {
+            return Err("recentred decoder: the two decoders must share a latent of at least 3 and an image size".into());
+        }
+        Ok(Self {
+            at_belief,
+            at_rest,
+            gain: gain as f32,
+            offset: offset as f32,
+            grey: 0.8,
+            z: Vec::new(),
+            z_rest: Vec::new(),
+            rest_image: Vec::new(),
+            grad: Vec::new(),
+        })
+    }
+}
+
+impl<D: LatentDecoder> LatentDecoder for RestRecentredDecoder<D> {
+    fn latent_dim(&self) -> usize {
+        self.at_belief.latent_dim()
+    }
+    fn image_len(&self) -> usize {
+        self.at_belief.image_len()
+    }
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        let dim = self.latent_dim();
+        if z.len() != batch * dim || out.len() != batch * self.image_len() {
+            return Err("recentred decoder: buffer sizes do not match the batch".into());
+        }
+        self.z.clear();
+        self.z.extend_from_slice(z);
+        self.z_rest.clear();
+        self.z_rest.extend_from_slice(z);
+        for (zb, rb) in self
+            .z
+            .chunks_exact_mut(dim)
+            .zip(self.z_rest.chunks_exact_mut(dim))
+        {
+            zb[2] = self.gain * zb[2] + self.offset;
+            rb[2] = self.offset - self.gain;
+        }
+        self.at_belief.decode(&self.z, batch, out)?;
+        self.rest_image.resize(out.len(), 0.0);
+        self.at_rest
+            .decode(&self.z_rest, batch, &mut self.rest_image)?;
+        for (o, r) in out.iter_mut().zip(&self.rest_image) {
+            *o = *o - *r + self.grey;
+        }
+        Ok(())
+    }
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        let dim = self.latent_dim();
+        self.at_belief.decode_vjp(upstream, out_z)?;
+        self.grad.resize(out_z.len(), 0.0);
+        self.at_rest.decode_vjp(upstream, &mut self.grad)?;
+        for (o, g) in out_z.chunks_exact_mut(dim).zip(self.grad.chunks_exact(dim)) {
+            for (j, (oj, gj)) in o.iter_mut().zip(g).enumerate() {
+                // The rest reading's presence is a constant.
+                if j == 2 {
+                    *oj *= self.gain;
+                } else {
+                    *oj -= gj;
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -189,6 +189,67 @@ fn init_sets_the_layout_and_amplitude_is_clipped() {
     assert_eq!(agent.view(0).focus_amplitude(), 1.0, "clipped to [0.1, 1]");
 }
 
+/// The belief bounds of the code states (MODEL.md section 10): the
+/// whole-belief clip holds every entry of both orders in `[-1, 1]` (the
+/// camera belief starts at 10 degrees, the presence at the encoder's 1);
+/// the amplitude clipped in all orders holds `mu'[A]` at 0.1 or more, where
+/// its 0-th order bound alone lets the intention's pull make it negative.
+#[test]
+fn whole_belief_clip_and_amplitude_orders() {
+    let images = vec![blob_image(0.25, -0.5, 3.0)];
+    let run = |bounds: BeliefBounds| {
+        let mut agent = standin_agent(AgentConfig {
+            bounds,
+            ..AgentConfig::default()
+        });
+        let f = vec![SenseFrame {
+            image: &images[0],
+            camera_deg: [10.0, -10.0],
+            cue: [0.2, 0.3, 1.0],
+        }];
+        agent.init(&f).unwrap();
+        agent.step(&f, &[ActionMode::None]).unwrap();
+        (
+            agent.beliefs().order(0, 0).to_vec(),
+            agent.beliefs().order(0, 1).to_vec(),
+        )
+    };
+    let clipped = run(BeliefBounds {
+        whole_belief_clip: true,
+        whole_belief_bound: 1.0,
+        amplitude_clip: BoundOrders::All,
+    });
+    for (k, x) in clipped.0.iter().chain(&clipped.1).enumerate() {
+        assert!((-1.0..=1.0).contains(x), "entry {k}: {x}");
+    }
+    assert_eq!(clipped.1[L::FOCUS_AMPLITUDE], 0.1, "mu'[A] at its floor");
+    let free = run(BeliefBounds {
+        whole_belief_clip: false,
+        whole_belief_bound: 1.0,
+        amplitude_clip: BoundOrders::Position,
+    });
+    assert!(
+        free.0[L::PITCH_DEG] > 9.0,
+        "no clip: {}",
+        free.0[L::PITCH_DEG]
+    );
+    assert!(
+        free.1[L::FOCUS_AMPLITUDE] < 0.0,
+        "0-th order bound only: mu'[A] = {}",
+        free.1[L::FOCUS_AMPLITUDE]
+    );
+    assert_eq!(free.0[L::FOCUS_AMPLITUDE], 1.0);
+    let bad = AgentConfig {
+        bounds: BeliefBounds {
+            whole_belief_bound: 0.0,
+            ..BeliefBounds::default()
+        },
+        ..AgentConfig::default()
+    };
+    let err = bad.validate().unwrap_err();
+    assert!(err.to_string().contains("whole_belief_bound"), "{err}");
+}
+
 /// Top-down action turns the camera toward a believed target to the right.
 #[test]
 fn top_down_action_turns_toward_the_target() {

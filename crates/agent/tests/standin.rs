@@ -1,7 +1,7 @@
 //! The analytic stand-in decoders: their vector-Jacobian products against
 //! central differences of `u . g(z)`, and the overlay's input checks.
 
-use aif_agent::{FaintSphereOverlay, LatentDecoder, SoftSphereDecoder};
+use aif_agent::{FaintSphereOverlay, LatentDecoder, RestRecentredDecoder, SoftSphereDecoder};
 use proptest::prelude::*;
 
 /// `u . g(z)` in f64 from the decoder's f32 pixels.
@@ -91,6 +91,47 @@ proptest! {
         let latents = [z[0], z[1], z2, 0.0, 0.0, 0.0, 0.0, 0.0];
         check_vjp(&mut d, &latents, &upstream(seed))?;
     }
+
+    /// The recentred decoder over a soft sphere with a presence floor (so
+    /// the rest reading draws a position-dependent faint blob that the
+    /// recentring removes): the presence part through `gain`, the position
+    /// part as the difference of the two readings. The tolerance reasoning
+    /// of `check_vjp` holds with the gain (below 2) on the presence slope.
+    #[test]
+    fn recentred_decoder_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 2),
+        z2 in -1.0f32..1.0,
+        gain in 0.3f64..2.0, offset in -1.0f64..1.0, floor in 0.0f64..0.3,
+        seed in any::<u64>(),
+    ) {
+        let inner = || SoftSphereDecoder::new(0.3, 2.0).with_presence(0.5, floor);
+        let mut d = RestRecentredDecoder::new(inner(), inner(), gain, offset).unwrap();
+        let latents = [z[0], z[1], z2, 0.0, 0.0, 0.0, 0.0, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+}
+
+/// At the resting presence (`z2 = -1`) the recentred decoder draws exactly
+/// the background wherever the believed position is, while the inner
+/// decoder draws its faint blob there; bad parameters are errors.
+#[test]
+fn recentred_decoder_draws_the_background_at_rest() {
+    let inner = || SoftSphereDecoder::new(0.3, 2.0).with_presence(0.5, 0.1);
+    let mut d = RestRecentredDecoder::new(inner(), inner(), 0.7, 0.3).unwrap();
+    for (u, v) in [(0.0f32, 0.0f32), (0.5, -0.3), (-0.9, 0.8)] {
+        let z = [u, v, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut out = vec![0.0f32; 3072];
+        d.decode(&z, 1, &mut out).unwrap();
+        assert!(out.iter().all(|&p| (p - 0.8).abs() < 1e-6), "at ({u}, {v})");
+        let mut plain = vec![0.0f32; 3072];
+        inner().decode(&z, 1, &mut plain).unwrap();
+        assert!(
+            plain.iter().any(|&p| (p - 0.8).abs() > 1e-2),
+            "the inner blob"
+        );
+    }
+    assert!(RestRecentredDecoder::new(inner(), inner(), 0.0, 0.0).is_err());
+    assert!(RestRecentredDecoder::new(inner(), inner(), 1.0, f64::NAN).is_err());
 }
 
 #[test]
