@@ -58,6 +58,12 @@ pub struct SamplingConfig {
     /// (instead of (0, 0)): nothing in the image tells the position, so the
     /// decoder learns to draw the empty background at every position.
     pub random_absent_position: bool,
+    /// Upper end of the presence label of absent images: absent images are
+    /// labelled `U(-1, absent_presence_max)` (default -1: exactly -1, and
+    /// no draw is made, so the data of earlier recipes are unchanged). A
+    /// range teaches the decoder to draw the empty scene, whatever the
+    /// position, over the whole range of low presence.
+    pub absent_presence_max: f64,
 }
 
 impl Default for SamplingConfig {
@@ -72,6 +78,7 @@ impl Default for SamplingConfig {
             faint_floor: -0.6,
             faint_blur_px: 0.0,
             random_absent_position: true,
+            absent_presence_max: -1.0,
         }
     }
 }
@@ -124,6 +131,14 @@ impl SamplingConfig {
             return bad(
                 "faint_blur_px",
                 format!("{} (need 0 ..= 16)", self.faint_blur_px),
+            );
+        }
+        if !(self.absent_presence_max.is_finite()
+            && (-1.0..1.0).contains(&self.absent_presence_max))
+        {
+            return bad(
+                "absent_presence_max",
+                format!("{} (need -1 <= max < 1)", self.absent_presence_max),
             );
         }
         if !(self.max_turn_deg.is_finite() && (0.0..=80.0).contains(&self.max_turn_deg)) {
@@ -235,7 +250,11 @@ impl TrainingSampler {
         let [u_n, v_n] = cam.to_normalized(pu, pv);
         let mut label = [0.0; LABEL_LEN];
         if absent {
-            label[2] = -1.0;
+            label[2] = if c.absent_presence_max > -1.0 {
+                self.rng.random_range(-1.0..=c.absent_presence_max) as f32
+            } else {
+                -1.0
+            };
             if c.random_absent_position {
                 label[0] = u_n as f32;
                 label[1] = v_n as f32;

@@ -8,7 +8,10 @@
 //! the red centroid `r(s)` ([`red_centroid`]), the cue sense ([`Cue`]), and
 //! the [`World`] trait with the simulated scene as its first implementation
 //! ([`SimulatedWorld`]), so that a recorded or live camera could take its
-//! place, and the labelled training images of the VAE ([`TrainingSampler`]).
+//! place; [`StagedWorld`], what an experiment runner stages trials through;
+//! [`RosTimedWorld`], the reference's ROS camera timing (a rate-limited
+//! controller, lagged alternating senses; [`RosTiming`]) over any staged
+//! world; and the labelled training images of the VAE ([`TrainingSampler`]).
 //!
 //! It must not know about: beliefs, free energy, networks, experiments. (The
 //! red centroid is the precision layer's salience detector, re-exported here
@@ -31,14 +34,16 @@
 mod camera;
 mod dataset;
 mod error;
+mod ros_timing;
 mod scene;
 mod world;
 
 pub use camera::{Camera, Orientation, PixelPoint};
 pub use dataset::{SampleInfo, SamplingConfig, TrainingSampler, LABEL_LEN};
 pub use error::{Result, SceneError};
+pub use ros_timing::{RosTimedWorld, RosTiming};
 pub use scene::{Scene, Sphere, ABSENT_POSITION, GREY, RED};
-pub use world::{Cue, Senses, SimulatedWorld, World, ACTION_NOISE_VARIANCE};
+pub use world::{Cue, Senses, SimulatedWorld, StagedWorld, World, ACTION_NOISE_VARIANCE};
 
 /// `r(s)`: the redness-weighted centroid of the largest connected red region
 /// of a channel-first RGB image, in normalized coordinates; `None` without

@@ -1,6 +1,6 @@
 //! The agent's senses and the `World` it acts on.
 
-use crate::camera::Orientation;
+use crate::camera::{Camera, Orientation};
 use crate::error::{finite, Result, SceneError};
 use crate::scene::{Scene, ABSENT_POSITION};
 use rand::SeedableRng;
@@ -59,6 +59,47 @@ pub trait World {
     /// Applies a camera velocity `a` (degrees per time unit) for `dt`:
     /// `orientation += dt (a + noise)`.
     fn act(&mut self, camera_velocity_deg: [f64; 2], dt: f64) -> Result<()>;
+}
+
+/// A [`World`] an experiment runner can stage trials in: place and park
+/// objects, set the cue, step time ([`refresh`](Self::refresh)) and read the
+/// senses of the step ([`senses`](Self::senses)); plus the camera access a
+/// timing decorator ([`RosTimedWorld`](crate::RosTimedWorld)) drives an
+/// inner world through.
+///
+/// One agent step is: stage the scene (object positions, cue), `refresh()`,
+/// read `senses()`, let the agent step, `act(...)`. For [`SimulatedWorld`]
+/// `refresh` only renders what changed; for a timed world it is also where
+/// one agent step of time passes.
+pub trait StagedWorld: World {
+    /// The scene's camera (intrinsics and position; its orientation is
+    /// [`orientation`](Self::orientation)).
+    fn camera(&self) -> Camera;
+    /// Moves object `index` to `centre` (world coordinates).
+    fn set_object_position(&mut self, index: usize, centre: [f64; 3]) -> Result<()>;
+    /// Parks object `index` behind the camera (absent).
+    fn park(&mut self, index: usize) -> Result<()> {
+        self.set_object_position(index, ABSENT_POSITION)
+    }
+    /// Sets the cue sense.
+    fn set_cue(&mut self, cue: Cue) -> Result<()>;
+    /// Ends the staging of one agent step: renders what changed (and, in a
+    /// timed world, advances its clock by one agent step).
+    fn refresh(&mut self) -> Result<()>;
+    /// The senses as of the last [`refresh`](Self::refresh); `None` when
+    /// there are none to give (nothing rendered yet, or, for
+    /// [`SimulatedWorld`], the scene changed since the last refresh).
+    fn senses(&self) -> Option<Senses<'_>>;
+    /// Where the camera points now (a timed world's sensed orientation lags
+    /// it).
+    fn orientation(&self) -> Orientation;
+    /// Puts the camera at `orientation` at once (no controller).
+    fn set_orientation(&mut self, orientation: Orientation) -> Result<()>;
+    /// Draws one action-noise sample per axis (degrees per time unit) from
+    /// the world's seeded generator: the draws [`World::act`] adds to the
+    /// velocity, in the same order (`[0, 0]` without noise, drawing
+    /// nothing).
+    fn draw_action_noise(&mut self) -> [f64; 2];
 }
 
 /// Variance of the reference's action noise per component (MODEL.md section 6).
@@ -144,6 +185,15 @@ impl SimulatedWorld {
         self.cue = cue;
         Ok(())
     }
+    /// Draws one action-noise sample per axis from the world's generator
+    /// (pitch first), as [`World::act`] does; `[0, 0]` without noise, and
+    /// then the generator is not touched.
+    pub fn draw_action_noise(&mut self) -> [f64; 2] {
+        match &self.noise {
+            Some(n) => [n.sample(&mut self.rng), n.sample(&mut self.rng)],
+            None => [0.0, 0.0],
+        }
+    }
 }
 
 impl SimulatedWorld {
@@ -186,13 +236,41 @@ impl World for SimulatedWorld {
                 reason: format!("must be finite and >= 0, got {dt}"),
             });
         }
-        let (n0, n1) = match &self.noise {
-            Some(n) => (n.sample(&mut self.rng), n.sample(&mut self.rng)),
-            None => (0.0, 0.0),
-        };
+        let [n0, n1] = self.draw_action_noise();
         self.orientation.pitch_deg += dt * (a[0] + n0);
         self.orientation.yaw_deg += dt * (a[1] + n1);
         self.dirty = true;
         Ok(())
+    }
+}
+
+/// The inherent methods of the same names, with their behaviour.
+impl StagedWorld for SimulatedWorld {
+    fn camera(&self) -> Camera {
+        self.scene.camera
+    }
+    fn set_object_position(&mut self, index: usize, centre: [f64; 3]) -> Result<()> {
+        SimulatedWorld::set_object_position(self, index, centre)
+    }
+    fn park(&mut self, index: usize) -> Result<()> {
+        SimulatedWorld::park(self, index)
+    }
+    fn set_cue(&mut self, cue: Cue) -> Result<()> {
+        SimulatedWorld::set_cue(self, cue)
+    }
+    fn refresh(&mut self) -> Result<()> {
+        SimulatedWorld::refresh(self)
+    }
+    fn senses(&self) -> Option<Senses<'_>> {
+        SimulatedWorld::senses(self)
+    }
+    fn orientation(&self) -> Orientation {
+        SimulatedWorld::orientation(self)
+    }
+    fn set_orientation(&mut self, orientation: Orientation) -> Result<()> {
+        SimulatedWorld::set_orientation(self, orientation)
+    }
+    fn draw_action_noise(&mut self) -> [f64; 2] {
+        SimulatedWorld::draw_action_noise(self)
     }
 }

@@ -341,6 +341,59 @@ fn training_sampler_is_seeded_and_labelled() {
     .is_err());
 }
 
+/// Absent images labelled over a range of presence: the labels fall in it
+/// and the images stay empty; the default range (exactly -1) draws nothing
+/// more, so the data of the default distribution are those of before.
+#[test]
+fn absent_presence_range() {
+    let ranged = SamplingConfig {
+        absent_fraction: 1.0,
+        absent_presence_max: -0.5,
+        ..SamplingConfig::default()
+    };
+    let (mut images, mut labels) = (vec![], vec![]);
+    TrainingSampler::new(ranged, 4)
+        .unwrap()
+        .batch(64, &mut images, &mut labels)
+        .unwrap();
+    let presence: Vec<f32> = labels.chunks_exact(8).map(|l| l[2]).collect();
+    assert!(
+        presence.iter().all(|p| (-1.0..=-0.5).contains(p)),
+        "{presence:?}"
+    );
+    let (lo, hi) = presence
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &p| (a.min(p), b.max(p)));
+    assert!(
+        lo < -0.9 && hi > -0.6,
+        "spread over the range: {lo} .. {hi}"
+    );
+    assert!(
+        images.iter().all(|&v| (v - 0.8).abs() < 1e-6),
+        "absent images are empty"
+    );
+    // Exactly -1 by default: one fewer draw, the same data as an explicit -1.
+    let plain = SamplingConfig {
+        absent_fraction: 1.0,
+        ..SamplingConfig::default()
+    };
+    assert_eq!(plain.absent_presence_max, -1.0);
+    let (mut i2, mut l2) = (vec![], vec![]);
+    TrainingSampler::new(plain, 4)
+        .unwrap()
+        .batch(8, &mut i2, &mut l2)
+        .unwrap();
+    assert!(l2.chunks_exact(8).all(|l| l[2] == -1.0));
+    for bad in [1.0, -1.5, f64::NAN] {
+        let c = SamplingConfig {
+            absent_presence_max: bad,
+            ..SamplingConfig::default()
+        };
+        let err = c.validate().unwrap_err();
+        assert!(err.to_string().contains("absent_presence_max"), "{err}");
+    }
+}
+
 #[test]
 fn faint_samples_scale_the_sphere_by_their_presence_label() {
     let cfg = SamplingConfig {
