@@ -1243,6 +1243,46 @@ impl<T: Scalar> Vae<T> {
         })
     }
 
+    /// Re-expresses latent `index` on an affine scale: the returned network's
+    /// decoder reads a latent `z` as the original read `gain z + offset`, and
+    /// its encoder's posterior of that latent is the original's mapped back,
+    /// mean `(mu - offset) / gain` and standard deviation divided by `gain`.
+    /// Exact in the first decoder layer and the encoder's head; every other
+    /// weight is unchanged. `gain` must be finite and positive, `offset`
+    /// finite.
+    pub fn rescale_latent(&mut self, index: usize, gain: f64, offset: f64) -> Result<()> {
+        let l = self.arch.latent;
+        if index >= l {
+            return Err(Error::Config(format!(
+                "latent index {index} out of range (latent size {l})"
+            )));
+        }
+        if !(gain.is_finite() && gain > 0.0 && offset.is_finite()) {
+            return Err(Error::Config(format!(
+                "latent rescaling needs a finite gain > 0 and a finite offset, got gain {gain}, offset {offset}"
+            )));
+        }
+        // Decoder: W z' + b with z' = gain z + offset.
+        let fc0 = &mut self.decoder.fc0;
+        let n_in = fc0.n_in;
+        let [w, b] = fc0.tensors_mut();
+        for (row, bias) in w.chunks_exact_mut(n_in).zip(b.iter_mut()) {
+            let c = row[index].to_f64();
+            *bias = T::from_f64(bias.to_f64() + offset * c);
+            row[index] = T::from_f64(gain * c);
+        }
+        // Encoder head: rows `index` (mean) and `l + index` (log std).
+        let fc2 = &mut self.encoder.fc2;
+        let n_in = fc2.n_in;
+        let [w, b] = fc2.tensors_mut();
+        for v in &mut w[index * n_in..(index + 1) * n_in] {
+            *v = T::from_f64(v.to_f64() / gain);
+        }
+        b[index] = T::from_f64((b[index].to_f64() - offset) / gain);
+        b[l + index] = T::from_f64(b[l + index].to_f64() - gain.ln());
+        Ok(())
+    }
+
     /// All tensors: encoder's, then decoder's.
     pub fn tensors(&self) -> Vec<TensorRef<'_, T>> {
         let mut v = self.encoder.tensors();
