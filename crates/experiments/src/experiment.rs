@@ -1,14 +1,19 @@
 //! The paper's experiment set: plan, run (in lockstep chunks), analyse.
 
+use crate::code_state::{CameraActuation, CodeState};
+use crate::eccentricity::{
+    eccentricity_profile, posner_main_ctoa_trials, profile_json, reference_profile,
+    EccentricityProfile,
+};
 use crate::error::{ExperimentError, Result};
 use crate::protocol::{
-    posner_trials, reach_trials, Condition, CueKind, PositionRange, Task, Timeline, TrialSpec,
-    Validity,
+    posner_trials, reach_trials, Condition, CueKind, Task, Timeline, TrialSpec, Validity,
 };
-use crate::runner::{run_trials_with, Recorder, RunOptions, StepRecord, TrialOutcome};
+use crate::runner::{run_trials_in, Recorder, RunOptions, StepRecord, TrialOutcome};
 use crate::stats::{mean, mean_difference, mean_spearman, paired_difference, slope_difference};
 use aif_agent::{ActionMode, Agent, AgentConfig};
 use aif_intentions::BeliefLayout as L;
+use aif_scene::{RosTimedWorld, Scene, SimulatedWorld};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -37,9 +42,13 @@ pub struct ExperimentConfig {
     pub share_histories: bool,
     /// Phase durations.
     pub timeline: Timeline,
-    /// Where cues and targets are drawn.
-    pub positions: PositionRange,
-    /// The agent.
+    /// The code state of the Posner task and the CTOA sweep (MODEL.md
+    /// section 10; default: the reference's, under the whole-belief clip).
+    pub posner: CodeState,
+    /// The code state of the reach task (default: the reference's, without
+    /// the whole-belief clip).
+    pub reach: CodeState,
+    /// The agent (its belief bounds come from the code state of each task).
     pub agent: AgentConfig,
 }
 
@@ -53,7 +62,8 @@ impl Default for ExperimentConfig {
             batch_size: ALL_TRIALS,
             share_histories: true,
             timeline: Timeline::default(),
-            positions: PositionRange::default(),
+            posner: CodeState::posner_reference(),
+            reach: CodeState::reach_reference(),
             agent: AgentConfig::default(),
         }
     }
@@ -84,17 +94,8 @@ impl ExperimentConfig {
         if self.batch_size == 0 {
             return bad("batch_size", "must be at least 1".into());
         }
-        let p = &self.positions;
-        if !(p.x.is_finite() && p.x > 0.5)
-            || p.y[0] > p.y[1]
-            || p.z[0] > p.z[1]
-            || !p.y.iter().chain(&p.z).all(|v| v.is_finite())
-        {
-            return bad(
-                "positions",
-                format!("{p:?} (need x > 0.5 and ordered finite ranges)"),
-            );
-        }
+        self.posner.validate("posner")?;
+        self.reach.validate("reach")?;
         self.timeline.validate()?;
         self.agent
             .validate()
@@ -117,7 +118,7 @@ impl ExperimentConfig {
                     ctoa,
                     self.trials_per_condition,
                     self.seed,
-                    &self.positions,
+                    &self.posner.positions,
                     first,
                 ));
             }
@@ -128,7 +129,7 @@ impl ExperimentConfig {
                 mode,
                 self.reach_trials,
                 self.seed,
-                &self.positions,
+                &self.reach.positions,
                 first,
             ));
         }
@@ -253,16 +254,88 @@ fn save_chunk(path: &std::path::Path, chunk: &ChunkFile) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
-/// Runs the plan on agents from `make_agent`: in one lockstep batch (the
-/// default `batch_size`), or in chunks of `batch_size` trials run one after
-/// another (same outcomes: a trial's numbers do not depend on the others in
-/// its batch); `progress(finished, total)`. With `checkpoints`, every
-/// finished chunk is written to its directory, and with `resume` a chunk
-/// whose file matches (same config, trials and key) is read instead of run.
+impl ExperimentConfig {
+    /// The code state a trial of `task` runs in.
+    pub fn code_state(&self, task: &Task) -> &CodeState {
+        match task {
+            Task::Posner { .. } => &self.posner,
+            Task::Reach { .. } => &self.reach,
+        }
+    }
+
+    /// The agent configuration of a trial of `task`: `agent` with the belief
+    /// bounds of the task's code state (under the agent's convention).
+    pub fn agent_for(&self, task: &Task) -> AgentConfig {
+        self.code_state(task).agent_config(&self.agent)
+    }
+}
+
+/// Runs `specs`, which must all be of one code state (all Posner or all
+/// reach trials), on `agent` in the worlds of that state's camera model.
+pub fn run_in_code_state(
+    config: &ExperimentConfig,
+    agent: &mut Agent,
+    specs: &[TrialSpec],
+    progress: &mut dyn FnMut(usize, usize),
+    recorder: Option<&mut dyn Recorder>,
+) -> Result<Vec<TrialOutcome>> {
+    let Some(first) = specs.first() else {
+        return Ok(Vec::new());
+    };
+    if specs
+        .iter()
+        .any(|s| !std::ptr::eq(config.code_state(&s.task), config.code_state(&first.task)))
+    {
+        return Err(ExperimentError::Invalid {
+            key: "run".into(),
+            reason: "the trials of one batch must share a code state (Posner or reach)".into(),
+        });
+    }
+    let state = config
+        .code_state(&first.task)
+        .effective(config.agent.convention);
+    let noise = config.agent.action.noise_variance;
+    let options = RunOptions {
+        share_histories: config.share_histories,
+    };
+    let simulated = |spec: &TrialSpec| -> Result<SimulatedWorld> {
+        Ok(SimulatedWorld::new(Scene::paper(), noise, spec.seed)?)
+    };
+    match state.camera {
+        CameraActuation::Ideal => run_trials_in(
+            agent,
+            specs,
+            &config.timeline,
+            &mut |spec| simulated(spec),
+            options,
+            progress,
+            recorder,
+        ),
+        CameraActuation::Ros => run_trials_in(
+            agent,
+            specs,
+            &config.timeline,
+            &mut |spec| Ok(RosTimedWorld::new(simulated(spec)?, state.ros_timing)?),
+            options,
+            progress,
+            recorder,
+        ),
+    }
+}
+
+/// Runs the plan on agents from `make_agent` (called with the agent
+/// configuration of the code state of the trials it will run: Posner and
+/// reach trials run in separate batches): each group in one lockstep batch
+/// (the default `batch_size`), or in chunks of `batch_size` trials run one
+/// after another (same outcomes: a trial's numbers do not depend on the
+/// others in its batch); `progress(finished, total)`. With `checkpoints`,
+/// every finished chunk is written to its directory, and with `resume` a
+/// chunk whose file matches (same config, trials and key) is read instead
+/// of run.
 pub fn run(
     config: &ExperimentConfig,
     specs: &[TrialSpec],
-    make_agent: &mut dyn FnMut() -> Result<Agent>,
+    make_agent: &mut dyn FnMut(&AgentConfig) -> Result<Agent>,
     progress: &mut dyn FnMut(usize, usize),
     recorder: &mut ShiftRecorder,
     checkpoints: Option<&Checkpoints>,
@@ -285,7 +358,13 @@ pub fn run(
     };
     let mut outcomes = Vec::with_capacity(specs.len());
     let total = specs.len();
-    for (k, chunk) in specs.chunks(config.batch_size).enumerate() {
+    // Consecutive runs of trials of one code state, each cut into chunks.
+    let is_reach = |s: &TrialSpec| matches!(s.task, Task::Reach { .. });
+    let chunks: Vec<&[TrialSpec]> = specs
+        .chunk_by(|a, b| is_reach(a) == is_reach(b))
+        .flat_map(|group| group.chunks(config.batch_size))
+        .collect();
+    for (k, chunk) in chunks.into_iter().enumerate() {
         let done = outcomes.len();
         let path = checkpoints.map(|c| c.dir.join(format!("chunk-{k:05}.json")));
         if let (Some(c), Some(path)) = (checkpoints, &path) {
@@ -302,16 +381,12 @@ pub fn run(
                 continue;
             }
         }
-        let mut agent = make_agent()?;
+        let mut agent = make_agent(&config.agent_for(&chunk[0].task))?;
         let mut chunk_recorder = ShiftRecorder::default();
-        let out = run_trials_with(
+        let out = run_in_code_state(
+            config,
             &mut agent,
             chunk,
-            &config.timeline,
-            config.agent.action.noise_variance,
-            RunOptions {
-                share_histories: config.share_histories,
-            },
             &mut |f, _| progress(done + f, total),
             Some(&mut chunk_recorder),
         )?;
@@ -369,6 +444,8 @@ pub struct Analysis {
     pub reach_rate: BTreeMap<String, f64>,
     /// The six findings.
     pub findings: Vec<Finding>,
+    /// Detection by target distance at CTOA 100, the four conditions pooled.
+    pub eccentricity: EccentricityProfile,
 }
 
 fn rts(outcomes: &[TrialOutcome], c: Condition, ctoa: usize) -> (Vec<f64>, Vec<f64>, usize) {
@@ -390,6 +467,16 @@ fn rts(outcomes: &[TrialOutcome], c: Condition, ctoa: usize) -> (Vec<f64>, Vec<f
         }
     }
     (rt, dist, n)
+}
+
+/// The reference's valid - invalid mean RT at CTOA 500-600 in its own
+/// per-trial logs (steps; not significant there, MODEL.md section 10).
+pub const REFERENCE_LATE_VALIDITY_EFFECT: (f64, f64) = (20.0, 35.0);
+
+/// Whether an interval of valid - invalid overlaps the reference's size.
+fn reaches_reference(i: &crate::stats::Interval) -> bool {
+    let (lo, hi) = REFERENCE_LATE_VALIDITY_EFFECT;
+    i.lo.is_finite() && i.hi.is_finite() && i.lo <= hi && i.hi >= lo
 }
 
 /// First step at which `x` reaches `level` (`None`: never).
@@ -509,11 +596,23 @@ pub fn analyse(
         claim: "at long CTOA invalid cues become faster than valid ones (inhibition-of-return-like)".into(),
         held: d_endo.positive() && d_exo.positive() && late_endo.positive() && late_exo.positive(),
         evidence: format!(
-            "valid faster at CTOA {MAIN_CTOA} (finding 1) and, at CTOA {longest}, mean RT valid - invalid: endogenous {}, exogenous {}; first CTOA with invalid faster: endogenous {}, exogenous {}",
+            "valid faster at CTOA {MAIN_CTOA} (finding 1) and, at CTOA {longest}, mean RT valid - invalid: endogenous {}, exogenous {}; first CTOA with invalid faster: endogenous {}, exogenous {}. The reference's own logs give valid - invalid of {}-{} steps at CTOA 500-600 with 95% intervals that include 0 (MODEL.md section 10): ours is {} with that size (both intervals reach into it: {})",
             late_endo.describe(2),
             late_exo.describe(2),
             show(first_flip(ev, ei)),
-            show(first_flip(xv, xi))
+            show(first_flip(xv, xi)),
+            REFERENCE_LATE_VALIDITY_EFFECT.0,
+            REFERENCE_LATE_VALIDITY_EFFECT.1,
+            if reaches_reference(&late_endo) && reaches_reference(&late_exo) {
+                "consistent"
+            } else {
+                "not consistent"
+            },
+            if reaches_reference(&late_endo) && reaches_reference(&late_exo) {
+                "yes"
+            } else {
+                "no"
+            }
         ),
     });
     // 5. Focus leads the position belief: paired difference of the steps
@@ -600,6 +699,7 @@ pub fn analyse(
         reach_time,
         reach_rate,
         findings,
+        eccentricity: eccentricity_profile(&posner_main_ctoa_trials(outcomes)),
     }
 }
 
@@ -642,6 +742,8 @@ pub fn summary_json(config: &ExperimentConfig, analysis: &Analysis) -> serde_jso
             "top_down": json_number(analysis.reach_time["top_down"]),
         },
         "findings": findings,
+        "eccentricity_profile": reference_profile()
+            .map_or(serde_json::Value::Null, |r| profile_json(&analysis.eccentricity, &r)),
     })
 }
 

@@ -372,3 +372,472 @@ pub fn write_image_grid(
     root.present().map_err(e)?;
     Ok(())
 }
+
+/// Bin edges (steps) of the reaction-time histogram: a 1-2-5 series, nearly
+/// even on a log axis, so that RTs from 1 to 1000 steps all get readable bins.
+pub const RT_HISTOGRAM_EDGES: [usize; 10] = [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000];
+
+/// Trials per reaction-time bin `[lo, hi)` of [`RT_HISTOGRAM_EDGES`] (an RT
+/// below 1 counts in the first bin, one at or above 1000 in the last), then
+/// the misses (`None`) as one more bin.
+pub fn rt_histogram_counts(rts: &[Option<usize>]) -> Vec<usize> {
+    let bins = RT_HISTOGRAM_EDGES.len() - 1;
+    let mut counts = vec![0; bins + 1];
+    for rt in rts {
+        let k = match rt {
+            None => bins,
+            Some(v) => RT_HISTOGRAM_EDGES[1..bins]
+                .iter()
+                .take_while(|&&edge| *v >= edge)
+                .count(),
+        };
+        counts[k] += 1;
+    }
+    counts
+}
+
+/// One set of bars of the RT histogram: legend label, share of trials per
+/// bin (misses last), colour.
+struct BarGroup {
+    label: String,
+    shares: Vec<f64>,
+    colour: (u8, u8, u8),
+}
+
+fn draw_rt_histogram<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    groups: &[BarGroup],
+) -> std::result::Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    // The x axis counts hundredths of a bin (integer coordinates take
+    // custom ticks): bin k spans [100 k, 100 (k + 1)), the miss bin is last.
+    const UNIT: i32 = 100;
+    let bins = RT_HISTOGRAM_EDGES.len() - 1;
+    let miss = bins as i32 * UNIT;
+    let top = groups
+        .iter()
+        .flat_map(|g| g.shares.iter())
+        .fold(0.05f64, |a, &b| a.max(b))
+        * 1.15;
+    // Ticks at the bin edges and one under the centre of the miss bin.
+    let mut ticks: Vec<i32> = (0..=bins as i32).map(|k| k * UNIT).collect();
+    ticks.push(miss + UNIT / 2);
+    let mut c = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(56)
+        .build_cartesian_2d((0..miss + UNIT).with_key_points(ticks), 0.0..top)
+        .map_err(|e| e.to_string())?;
+    let x_label = |x: &i32| match usize::try_from(x / UNIT) {
+        Ok(k) if x % UNIT == 0 && k <= bins => RT_HISTOGRAM_EDGES[k].to_string(),
+        _ => "miss".to_string(),
+    };
+    c.configure_mesh()
+        .disable_mesh()
+        .x_desc("reaction time (steps; each bin from its edge to the next)")
+        .y_desc("share of trials")
+        .x_label_formatter(&x_label)
+        .y_label_formatter(&|y| format!("{:.0}%", 100.0 * y))
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 16))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    c.draw_series(DashedLineSeries::new(
+        vec![(miss, 0.0), (miss, top)],
+        4,
+        4,
+        RGBColor(150, 150, 150).stroke_width(1),
+    ))
+    .map_err(|e| e.to_string())?;
+    // Side-by-side bars: each group gets an equal slice of the bin's middle 84%.
+    let slot = 84 / groups.len().max(1) as i32;
+    for (g, group) in groups.iter().enumerate() {
+        let colour = RGBColor(group.colour.0, group.colour.1, group.colour.2);
+        let x0 = 8 + g as i32 * slot;
+        c.draw_series(group.shares.iter().enumerate().map(|(k, &h)| {
+            let x = k as i32 * UNIT + x0;
+            Rectangle::new([(x, 0.0), (x + slot, h)], colour.filled())
+        }))
+        .map_err(|e| e.to_string())?
+        .label(group.label.clone())
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], colour.filled()));
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.75))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Writes `<stem>.svg` and `<stem>.png`: the reaction times of our trials
+/// beside the reference's, as side-by-side bars per bin of
+/// [`RT_HISTOGRAM_EDGES`], with the misses as a last bin labelled "miss".
+/// Each bar is the share of its own set's trials (misses included), so sets
+/// of different sizes compare and the miss bar is the miss rate.
+pub fn write_rt_histogram(
+    title: &str,
+    ours: &[Option<usize>],
+    reference: &[Option<usize>],
+    stem: &Path,
+) -> Result<()> {
+    register_font();
+    let group = |name: &str, rts: &[Option<usize>], colour| {
+        let n = rts.len();
+        let shares = rt_histogram_counts(rts)
+            .into_iter()
+            .map(|c| if n == 0 { 0.0 } else { c as f64 / n as f64 })
+            .collect();
+        BarGroup {
+            label: format!("{name} ({n} trials)"),
+            shares,
+            colour,
+        }
+    };
+    let groups = [
+        group("ours", ours, PALETTE[0]),
+        group("reference", reference, PALETTE[2]),
+    ];
+    let fail = |e: String, ext: &str| ExperimentError::Output {
+        path: format!("{}.{ext}", stem.display()),
+        reason: e,
+    };
+    let svg = stem.with_extension("svg");
+    draw_rt_histogram(
+        SVGBackend::new(&svg, (800, 480)).into_drawing_area(),
+        title,
+        &groups,
+    )
+    .map_err(|e| fail(e, "svg"))?;
+    let png = stem.with_extension("png");
+    draw_rt_histogram(
+        BitMapBackend::new(&png, (800, 480)).into_drawing_area(),
+        title,
+        &groups,
+    )
+    .map_err(|e| fail(e, "png"))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 == 1 {
+                    (c >> 1) ^ 0xEDB8_8320
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    struct Bits<'a> {
+        data: &'a [u8],
+        pos: usize,
+    }
+
+    impl Bits<'_> {
+        fn bits(&mut self, n: u32) -> u32 {
+            let mut v = 0;
+            for i in 0..n {
+                let b = (self.data[self.pos / 8] >> (self.pos % 8)) & 1;
+                self.pos += 1;
+                v |= u32::from(b) << i;
+            }
+            v
+        }
+    }
+
+    /// A canonical Huffman code: codes per length and symbols by code.
+    struct Huffman {
+        count: [i32; 16],
+        symbol: Vec<u16>,
+    }
+
+    impl Huffman {
+        fn new(lengths: &[u8]) -> Self {
+            let mut count = [0i32; 16];
+            for &l in lengths {
+                count[l as usize] += 1;
+            }
+            count[0] = 0;
+            let mut symbol: Vec<(u8, u16)> = lengths
+                .iter()
+                .enumerate()
+                .filter(|(_, &l)| l > 0)
+                .map(|(s, &l)| (l, s as u16))
+                .collect();
+            symbol.sort_unstable();
+            Huffman {
+                count,
+                symbol: symbol.into_iter().map(|(_, s)| s).collect(),
+            }
+        }
+
+        fn decode(&self, b: &mut Bits<'_>) -> u16 {
+            let (mut code, mut first, mut index) = (0i32, 0i32, 0i32);
+            for len in 1..16 {
+                code |= b.bits(1) as i32;
+                let count = self.count[len];
+                if code - first < count {
+                    return self.symbol[(index + code - first) as usize];
+                }
+                index += count;
+                first = (first + count) << 1;
+                code <<= 1;
+            }
+            panic!("invalid Huffman code");
+        }
+    }
+
+    /// DEFLATE (RFC 1951): stored, fixed and dynamic blocks.
+    fn inflate(data: &[u8]) -> Vec<u8> {
+        const LBASE: [usize; 29] = [
+            3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83, 99,
+            115, 131, 163, 195, 227, 258,
+        ];
+        const LEXT: [u32; 29] = [
+            0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 5, 5, 5, 5, 0,
+        ];
+        const DBASE: [usize; 30] = [
+            1, 2, 3, 4, 5, 7, 9, 13, 17, 25, 33, 49, 65, 97, 129, 193, 257, 385, 513, 769, 1025,
+            1537, 2049, 3073, 4097, 6145, 8193, 12289, 16385, 24577,
+        ];
+        const DEXT: [u32; 30] = [
+            0, 0, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8, 8, 9, 9, 10, 10, 11, 11, 12,
+            12, 13, 13,
+        ];
+        const ORDER: [usize; 19] = [
+            16, 17, 18, 0, 8, 7, 9, 6, 10, 5, 11, 4, 12, 3, 13, 2, 14, 1, 15,
+        ];
+        let mut b = Bits { data, pos: 0 };
+        let mut out = Vec::new();
+        loop {
+            let last = b.bits(1) == 1;
+            let (lit, dist) = match b.bits(2) {
+                0 => {
+                    let p = b.pos.div_ceil(8);
+                    let len = usize::from(u16::from_le_bytes([data[p], data[p + 1]]));
+                    out.extend_from_slice(&data[p + 4..p + 4 + len]);
+                    b.pos = (p + 4 + len) * 8;
+                    if last {
+                        return out;
+                    }
+                    continue;
+                }
+                1 => {
+                    let mut l = [8u8; 288];
+                    l[144..256].fill(9);
+                    l[256..280].fill(7);
+                    (Huffman::new(&l), Huffman::new(&[5; 30]))
+                }
+                2 => {
+                    let hlit = b.bits(5) as usize + 257;
+                    let hdist = b.bits(5) as usize + 1;
+                    let hclen = b.bits(4) as usize + 4;
+                    let mut cl = [0u8; 19];
+                    for &k in &ORDER[..hclen] {
+                        cl[k] = b.bits(3) as u8;
+                    }
+                    let clh = Huffman::new(&cl);
+                    let mut lengths = Vec::with_capacity(hlit + hdist);
+                    while lengths.len() < hlit + hdist {
+                        match clh.decode(&mut b) {
+                            s @ 0..=15 => lengths.push(s as u8),
+                            16 => {
+                                let prev = *lengths.last().expect("repeat without a length");
+                                let n = 3 + b.bits(2) as usize;
+                                lengths.extend(std::iter::repeat_n(prev, n));
+                            }
+                            17 => {
+                                let n = 3 + b.bits(3) as usize;
+                                lengths.extend(std::iter::repeat_n(0, n));
+                            }
+                            _ => {
+                                let n = 11 + b.bits(7) as usize;
+                                lengths.extend(std::iter::repeat_n(0, n));
+                            }
+                        }
+                    }
+                    (
+                        Huffman::new(&lengths[..hlit]),
+                        Huffman::new(&lengths[hlit..]),
+                    )
+                }
+                t => panic!("invalid block type {t}"),
+            };
+            loop {
+                let s = usize::from(lit.decode(&mut b));
+                if s < 256 {
+                    out.push(s as u8);
+                } else if s == 256 {
+                    break;
+                } else {
+                    let len = LBASE[s - 257] + b.bits(LEXT[s - 257]) as usize;
+                    let d = usize::from(dist.decode(&mut b));
+                    let back = DBASE[d] + b.bits(DEXT[d]) as usize;
+                    let start = out.len() - back;
+                    for i in 0..len {
+                        out.push(out[start + i]);
+                    }
+                }
+            }
+            if last {
+                return out;
+            }
+        }
+    }
+
+    /// Decodes an 8-bit RGB or RGBA PNG: checks the signature and every
+    /// chunk's CRC, inflates the image data (Adler-32 checked) and undoes
+    /// the row filters. Returns width, height, channels and the pixels.
+    fn decode_png(bytes: &[u8]) -> (usize, usize, usize, Vec<u8>) {
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "PNG signature");
+        let (mut p, mut header, mut idat, mut ended) = (8, None, Vec::new(), false);
+        while p + 12 <= bytes.len() {
+            let len = u32::from_be_bytes(bytes[p..p + 4].try_into().unwrap()) as usize;
+            let kind = &bytes[p + 4..p + 8];
+            let body = &bytes[p + 8..p + 8 + len];
+            let crc = u32::from_be_bytes(bytes[p + 8 + len..p + 12 + len].try_into().unwrap());
+            assert_eq!(crc32(&bytes[p + 4..p + 8 + len]), crc, "CRC of a chunk");
+            match kind {
+                b"IHDR" => header = Some(body.to_vec()),
+                b"IDAT" => idat.extend_from_slice(body),
+                b"IEND" => ended = true,
+                _ => {}
+            }
+            p += 12 + len;
+        }
+        assert!(ended, "IEND chunk");
+        let h = header.expect("IHDR chunk");
+        let w = u32::from_be_bytes(h[0..4].try_into().unwrap()) as usize;
+        let ht = u32::from_be_bytes(h[4..8].try_into().unwrap()) as usize;
+        assert_eq!(h[8], 8, "8-bit samples");
+        let ch = match h[9] {
+            2 => 3,
+            6 => 4,
+            t => panic!("colour type {t}"),
+        };
+        assert_eq!(
+            (u16::from(idat[0]) << 8 | u16::from(idat[1])) % 31,
+            0,
+            "zlib header"
+        );
+        let raw = inflate(&idat[2..]);
+        let (mut a, mut bsum) = (1u32, 0u32);
+        for &x in &raw {
+            a = (a + u32::from(x)) % 65521;
+            bsum = (bsum + a) % 65521;
+        }
+        let n = idat.len();
+        assert_eq!(
+            u32::from_be_bytes(idat[n - 4..].try_into().unwrap()),
+            bsum << 16 | a,
+            "Adler-32"
+        );
+        let stride = w * ch;
+        assert_eq!(raw.len(), ht * (stride + 1), "image data size");
+        let mut px = vec![0u8; ht * stride];
+        for y in 0..ht {
+            let filter = raw[y * (stride + 1)];
+            for x in 0..stride {
+                let v = raw[y * (stride + 1) + 1 + x];
+                let left = if x >= ch { px[y * stride + x - ch] } else { 0 };
+                let up = if y > 0 { px[(y - 1) * stride + x] } else { 0 };
+                let ul = if x >= ch && y > 0 {
+                    px[(y - 1) * stride + x - ch]
+                } else {
+                    0
+                };
+                let pred = match filter {
+                    0 => 0,
+                    1 => left,
+                    2 => up,
+                    3 => ((u16::from(left) + u16::from(up)) / 2) as u8,
+                    4 => {
+                        let (l, u, c) = (i16::from(left), i16::from(up), i16::from(ul));
+                        let e = l + u - c;
+                        let (dl, du, dc) = ((e - l).abs(), (e - u).abs(), (e - c).abs());
+                        if dl <= du && dl <= dc {
+                            left
+                        } else if du <= dc {
+                            up
+                        } else {
+                            ul
+                        }
+                    }
+                    f => panic!("row filter {f}"),
+                };
+                px[y * stride + x] = v.wrapping_add(pred);
+            }
+        }
+        (w, ht, ch, px)
+    }
+
+    #[test]
+    fn rt_histogram_counts_bin_by_edges_and_count_misses() {
+        let rts = [
+            Some(0),
+            Some(1),
+            Some(2),
+            Some(19),
+            Some(20),
+            Some(999),
+            Some(1500),
+            None,
+            None,
+        ];
+        assert_eq!(rt_histogram_counts(&rts), [2, 1, 0, 1, 1, 0, 0, 0, 2, 2]);
+        assert_eq!(rt_histogram_counts(&[]), [0; 10]);
+    }
+
+    #[test]
+    fn rt_histogram_writes_svg_and_a_png_that_decodes() {
+        let reference: Vec<Option<usize>> = crate::reference_data::posner_ctoa100_all()
+            .unwrap()
+            .into_iter()
+            .flat_map(|(_, rows)| rows)
+            .map(|r| r.reaction_time)
+            .collect();
+        let ours: Vec<Option<usize>> = (0..300)
+            .map(|i| (i % 10 != 0).then_some(5 + 3 * i))
+            .collect();
+        let dir = std::env::temp_dir().join(format!("aif-rt-histogram-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let stem = dir.join("rt_histogram_ctoa100");
+        write_rt_histogram("RT at CTOA 100", &ours, &reference, &stem).unwrap();
+        let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
+        for text in [
+            "miss",
+            "ours (300 trials)",
+            "reference (800 trials)",
+            "1000",
+        ] {
+            assert!(svg.contains(text), "SVG lacks '{text}'");
+        }
+        let (w, h, ch, px) = decode_png(&std::fs::read(stem.with_extension("png")).unwrap());
+        assert_eq!((w, h), (800, 480));
+        // Both sets' bars are drawn in their palette colours.
+        let has = |c: (u8, u8, u8)| {
+            px.chunks_exact(ch)
+                .filter(|p| (p[0], p[1], p[2]) == c)
+                .count()
+        };
+        assert!(has(PALETTE[0]) > 500 && has(PALETTE[2]) > 500);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -23,13 +23,17 @@
 //! assert!(mean_difference(&slow, &fast, 0).positive());
 //! ```
 
+pub mod code_state;
+pub mod eccentricity;
 mod error;
 pub mod experiment;
 pub mod figures;
 pub mod precision_demo;
 pub mod protocol;
+pub mod reference_data;
 pub mod report;
 pub mod runner;
+pub mod sensitivity;
 pub mod stats;
 pub mod viewer;
 

@@ -172,26 +172,44 @@ impl Timeline {
     }
 }
 
-/// Where targets and cues are drawn (MODEL.md section 8):
+/// Where targets and cues are drawn (MODEL.md sections 8 and 10):
 /// `(x, U(y_lo, y_hi), U(z_lo, z_hi))`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct PositionRange {
     /// Distance ahead (4).
     pub x: f64,
-    /// Lateral range (-3, 3).
+    /// Lateral range.
     pub y: [f64; 2],
-    /// Height range (-2, 4).
+    /// Height range.
     pub z: [f64; 2],
 }
 
-impl Default for PositionRange {
-    fn default() -> Self {
+impl PositionRange {
+    /// The Posner task's range `(4, U(-2, 2), U(-1, 3))`: every cue and
+    /// target within about 13.5 px of the image centre.
+    pub fn posner() -> Self {
+        Self {
+            x: 4.0,
+            y: [-2.0, 2.0],
+            z: [-1.0, 3.0],
+        }
+    }
+
+    /// The reach task's range `(4, U(-3, 3), U(-2, 4))`.
+    pub fn reach() -> Self {
         Self {
             x: 4.0,
             y: [-3.0, 3.0],
             z: [-2.0, 4.0],
         }
+    }
+}
+
+impl Default for PositionRange {
+    /// The Posner task's range.
+    fn default() -> Self {
+        Self::posner()
     }
 }
 

@@ -149,6 +149,20 @@ pub fn write_figures(
             .extend(smoothed_with_mean(c.name(), &x, &y, PALETTE[k], dashes[k]));
     }
     write_line_chart(&chart, &dir.join("rt_vs_distance"))?;
+    // RT histogram at CTOA 100, ours against the reference's logs.
+    if let Ok(reference) = crate::eccentricity::reference_trials() {
+        let ours: Vec<Option<usize>> = crate::eccentricity::posner_main_ctoa_trials(outcomes)
+            .into_iter()
+            .map(|(_, rt)| rt)
+            .collect();
+        let theirs: Vec<Option<usize>> = reference.into_iter().map(|(_, rt)| rt).collect();
+        crate::figures::write_rt_histogram(
+            &format!("Reaction times at CTOA {MAIN_CTOA}, four conditions pooled"),
+            &ours,
+            &theirs,
+            &dir.join("rt_histogram"),
+        )?;
+    }
     // RT vs CTOA.
     let mut chart = LineChart {
         title: "Mean reaction time vs CTOA".into(),
@@ -282,6 +296,10 @@ pub fn write_precision_figure(
     )
 }
 
+/// Relative tolerance of the eccentricity profile's medians against the
+/// reference's, in every bin up to 10 px (the fidelity target).
+pub const ECCENTRICITY_MEDIAN_TOLERANCE: f64 = 0.35;
+
 /// `report.md`: our numbers beside the paper's and the findings.
 pub fn report_markdown(
     config: &ExperimentConfig,
@@ -357,7 +375,24 @@ fn tables(config: &ExperimentConfig, a: &Analysis) -> String {
             );
         }
     }
-    let _ = writeln!(s, "\nThe paper reports misses of 5-13% per condition.\n\n### CTOA sweep (mean RT / miss rate)\n");
+    let _ = writeln!(s, "\nThe paper reports misses of 5-13% per condition.\n");
+    match crate::eccentricity::reference_profile() {
+        Ok(reference) => {
+            let _ = writeln!(
+                s,
+                "{}",
+                crate::eccentricity::eccentricity_markdown(
+                    &a.eccentricity,
+                    &reference,
+                    ECCENTRICITY_MEDIAN_TOLERANCE
+                )
+            );
+        }
+        Err(e) => {
+            let _ = writeln!(s, "(the reference's logs could not be read: {e})\n");
+        }
+    }
+    let _ = writeln!(s, "### CTOA sweep (mean RT / miss rate)\n");
     let _ = write!(s, "| CTOA |");
     for c in Condition::ALL {
         let _ = write!(s, " {} |", c.name());

@@ -13,12 +13,25 @@
 //! steps. A [`Recorder`] still sees every step of every trial it wants: a
 //! root's steps are recorded as those of its members not yet forked.
 //! [`RunOptions::share_histories`] turns sharing off.
+//!
+//! Worlds: [`run_trials`] and [`run_trials_with`] run every trial in a
+//! [`SimulatedWorld`] (the ideal camera); [`run_trials_in`] takes a world
+//! factory, so the caller decides the world of each trial (for example a
+//! [`RosTimedWorld`](aif_scene::RosTimedWorld), the reference's camera
+//! timing), any [`StagedWorld`]. A shared history's root world is made by
+//! the factory for the family's first member, and each member continues
+//! from a clone of it at its target onset (so a timed world keeps its clock,
+//! latched senses and controller state); sharing therefore assumes the
+//! factory gives the trials of one family (same cue) worlds that behave the
+//! same until their targets appear. Their seeds may differ: shared trials
+//! never act, so their worlds never draw action noise. Pass
+//! `share_histories: false` for a factory that breaks this.
 
 use crate::error::{ExperimentError, Result};
 use crate::protocol::{distance_px, normalized_position, CueKind, Task, Timeline, TrialSpec};
 use aif_agent::{ActionMode, Agent, Par, SenseFrame};
 use aif_intentions::BeliefView;
-use aif_scene::{Cue, Orientation, Scene, SimulatedWorld, World};
+use aif_scene::{Cue, Orientation, Scene, SimulatedWorld, StagedWorld};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -146,12 +159,12 @@ fn pre_target_phase(timeline: &Timeline, t: usize) -> Phase {
 
 /// One agent of the batch: a trial, or the root of a family of trials that
 /// share their history (module docs).
-struct Active {
+struct Active<W> {
     /// The trial's index in `specs`, or (root) the family's first member.
     index: usize,
     /// `Some(f)`: the root of family `f`, which is no trial.
     root_of: Option<usize>,
-    world: SimulatedWorld,
+    world: W,
     phase: Option<Phase>,
     mode: ActionMode,
 }
@@ -216,35 +229,15 @@ fn families(specs: &[TrialSpec], timeline: &Timeline, share: bool) -> (Vec<Famil
 
 /// The trials whose step agent `a`'s step is: its own, or (a root) those of
 /// its family not yet forked, which are recorded from it.
-fn stepped_for<'a>(families: &'a [Family], a: &'a Active) -> &'a [usize] {
+fn stepped_for<'a, W>(families: &'a [Family], a: &'a Active<W>) -> &'a [usize] {
     match a.root_of {
         Some(f) => &families[f].members[families[f].forked..],
         None => std::slice::from_ref(&a.index),
     }
 }
 
-/// A fresh world for trial `spec` taken through the phases it would have
-/// been through before step `t` (scene changes only; nothing is rendered).
-fn world_at(
-    spec: &TrialSpec,
-    timeline: &Timeline,
-    noise_variance: f64,
-    t: usize,
-) -> Result<(SimulatedWorld, Option<Phase>)> {
-    let mut world = SimulatedWorld::new(Scene::paper(), noise_variance, spec.seed)?;
-    let mut phase = None;
-    for s in 0..t {
-        let p = phase_at(timeline, &spec.task, s);
-        if phase != Some(p) {
-            enter_phase(&mut world, spec, p)?;
-            phase = Some(p);
-        }
-    }
-    Ok((world, phase))
-}
-
-fn enter_phase(world: &mut SimulatedWorld, spec: &TrialSpec, phase: Phase) -> Result<()> {
-    let camera = world.scene().camera;
+fn enter_phase<W: StagedWorld>(world: &mut W, spec: &TrialSpec, phase: Phase) -> Result<()> {
+    let camera = world.camera();
     match phase {
         Phase::Init | Phase::Ctoa => {
             world.park(0)?;
@@ -272,7 +265,7 @@ fn enter_phase(world: &mut SimulatedWorld, spec: &TrialSpec, phase: Phase) -> Re
 
 /// Renders every world whose scene changed (moving cameras re-render each
 /// step), split over the agent's tasks; the first error in trial order.
-fn refresh(active: &mut [Active], par: Par) -> Result<()> {
+fn refresh<W: StagedWorld + Send>(active: &mut [Active<W>], par: Par) -> Result<()> {
     let chunk = par.chunk(active.len());
     if par.degree() == 1 || active.len() < 2 {
         for a in active.iter_mut() {
@@ -322,26 +315,60 @@ pub fn run_trials_with(
     noise_variance: f64,
     options: RunOptions,
     progress: &mut dyn FnMut(usize, usize),
-    mut recorder: Option<&mut dyn Recorder>,
+    recorder: Option<&mut dyn Recorder>,
 ) -> Result<Vec<TrialOutcome>> {
+    run_trials_in(
+        agent,
+        specs,
+        timeline,
+        &mut |spec: &TrialSpec| {
+            Ok(SimulatedWorld::new(
+                Scene::paper(),
+                noise_variance,
+                spec.seed,
+            )?)
+        },
+        options,
+        progress,
+        recorder,
+    )
+}
+
+/// [`run_trials_with`] in the worlds `make_world` makes: one per trial that
+/// runs alone and one per shared-history root (made for the family's first
+/// member; its members continue from clones of it, module docs). The world
+/// owns the camera noise (a [`SimulatedWorld`]'s `noise_variance` and seed).
+/// `make_world` is called before the first step: for the roots (in the
+/// order their families first appear in `specs`), then for the trials that
+/// run alone, in plan order.
+pub fn run_trials_in<W>(
+    agent: &mut Agent,
+    specs: &[TrialSpec],
+    timeline: &Timeline,
+    make_world: &mut dyn FnMut(&TrialSpec) -> Result<W>,
+    options: RunOptions,
+    progress: &mut dyn FnMut(usize, usize),
+    mut recorder: Option<&mut dyn Recorder>,
+) -> Result<Vec<TrialOutcome>>
+where
+    W: StagedWorld + Clone + Send,
+{
     timeline.validate()?;
     if specs.is_empty() {
         return Ok(Vec::new());
     }
-    let camera = Scene::paper().camera;
     let mut outcomes: Vec<Option<TrialOutcome>> = vec![None; specs.len()];
     let wanted: Vec<bool> = specs
         .iter()
         .map(|s| recorder.as_ref().is_some_and(|r| r.wants(s)))
         .collect();
     let (mut families, single) = families(specs, timeline, options.share_histories);
-    let mut active: Vec<Active> = Vec::with_capacity(single.len() + families.len());
+    let mut active: Vec<Active<W>> = Vec::with_capacity(single.len() + families.len());
     for (f, family) in families.iter().enumerate() {
-        let spec = &specs[family.members[0]];
         active.push(Active {
             index: family.members[0],
             root_of: Some(f),
-            world: SimulatedWorld::new(Scene::paper(), noise_variance, spec.seed)?,
+            world: make_world(&specs[family.members[0]])?,
             phase: None,
             mode: ActionMode::None,
         });
@@ -350,7 +377,7 @@ pub fn run_trials_with(
         active.push(Active {
             index,
             root_of: None,
-            world: SimulatedWorld::new(Scene::paper(), noise_variance, specs[index].seed)?,
+            world: make_world(&specs[index])?,
             phase: None,
             mode: specs[index].task.action(),
         });
@@ -381,7 +408,9 @@ pub fn run_trials_with(
                     if timeline.target_onset(&specs[m].task) != t {
                         break;
                     }
-                    let (world, phase) = world_at(&specs[m], timeline, noise_variance, t)?;
+                    // The member continues from the root's world as it is
+                    // after step t - 1; it enters its target phase below.
+                    let (world, phase) = (active[b].world.clone(), active[b].phase);
                     active.push(Active {
                         index: m,
                         root_of: None,
@@ -502,7 +531,7 @@ pub fn run_trials_with(
                 };
                 outcomes[a.index] = Some(TrialOutcome {
                     spec: *spec,
-                    target_distance_px: distance_px(&camera, spec.target_position)
+                    target_distance_px: distance_px(&a.world.camera(), spec.target_position)
                         .unwrap_or(f64::NAN),
                     reaction_time,
                     reach_time,

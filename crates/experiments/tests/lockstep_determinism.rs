@@ -51,7 +51,7 @@ fn timeline() -> Timeline {
 }
 
 fn specs() -> Vec<TrialSpec> {
-    let range = PositionRange::default();
+    let range = PositionRange::reach();
     let mut specs = Vec::new();
     for (k, c) in Condition::ALL.into_iter().enumerate() {
         let ctoa = [0, 5, 10, 5][k];
@@ -63,11 +63,18 @@ fn specs() -> Vec<TrialSpec> {
     specs
 }
 
+/// An agent of the convention in the reach task's code state (the one
+/// without the whole-belief clip, so that its trials end at different steps).
 fn agent(convention: Convention) -> Agent {
-    let config = AgentConfig {
-        convention,
-        ..AgentConfig::default()
-    };
+    agent_of(
+        aif_experiments::code_state::CodeState::reach_reference().agent_config(&AgentConfig {
+            convention,
+            ..AgentConfig::default()
+        }),
+    )
+}
+
+fn agent_of(config: AgentConfig) -> Agent {
     Agent::new(
         config,
         Box::new(SoftSphereDecoder::new(0.2, 4.0)),
@@ -174,9 +181,9 @@ fn run_plan(
     checkpoints: Option<&experiment::Checkpoints>,
 ) -> PlanRun {
     let mut agents_made = 0;
-    let mut make = || {
+    let mut make = |agent_config: &AgentConfig| {
         agents_made += 1;
-        Ok(agent(config.agent.convention))
+        Ok(agent_of(agent_config.clone()))
     };
     let mut recorder = experiment::ShiftRecorder::default();
     let outcomes = experiment::run(
@@ -228,7 +235,12 @@ fn a_resumed_run_reads_its_chunks_and_equals_the_first() {
         resume,
     };
     let same = |a: &PlanRun, b: &PlanRun| (&a.outcomes, &a.traces) == (&b.outcomes, &b.traces);
-    let chunks = specs.len().div_ceil(3);
+    // Posner and reach trials are chunked separately (their code states differ).
+    let reach = specs
+        .iter()
+        .filter(|s| matches!(s.task, aif_experiments::Task::Reach { .. }))
+        .count();
+    let chunks = (specs.len() - reach).div_ceil(3) + reach.div_ceil(3);
     let first = run_plan(&config, &specs, Some(&checkpoints("w1", false)));
     assert_eq!(first.agents_made, chunks);
     assert!(!first.traces.is_empty(), "no covert-shift trace recorded");
@@ -318,4 +330,110 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
         .map(|o| o.iter().sum::<usize>() - o.iter().max().unwrap())
         .sum();
     assert_eq!(shared_rec.agent_steps + saved, alone_rec.agent_steps);
+}
+
+/// Posner trials at three CTOAs per condition (families that share their
+/// history, with target onsets on odd and even steps) and reach trials
+/// (which act); the plan of the timed-world tests.
+fn timed_specs() -> Vec<TrialSpec> {
+    let range = PositionRange::default();
+    let mut specs = Vec::new();
+    for c in Condition::ALL {
+        for ctoa in [0, 4, 9] {
+            specs.extend(posner_trials(c, ctoa, 3, 11, &range, specs.len()));
+        }
+    }
+    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
+        specs.extend(reach_trials(mode, 2, 11, &range, specs.len()));
+    }
+    specs
+}
+
+/// Per trial: id, reaction time, reach time.
+type Outcomes = Vec<(usize, Option<usize>, Option<usize>)>;
+
+/// Runs `specs` with `share` in the worlds `timing` makes (`None`: plain
+/// `SimulatedWorld`s through `run_trials_with`), camera noise 1e-4.
+fn run_timed(
+    specs: &[TrialSpec],
+    timing: Option<aif_scene::RosTiming>,
+    share: bool,
+) -> (Outcomes, LastBelief) {
+    use aif_scene::{RosTimedWorld, Scene, SimulatedWorld};
+    let mut a = agent(Convention::Reference);
+    let mut rec = LastBelief::default();
+    let options = RunOptions {
+        share_histories: share,
+    };
+    let out = match timing {
+        None => run_trials_with(
+            &mut a,
+            specs,
+            &timeline(),
+            1e-4,
+            options,
+            &mut |_, _| {},
+            Some(&mut rec),
+        ),
+        Some(timing) => aif_experiments::runner::run_trials_in(
+            &mut a,
+            specs,
+            &timeline(),
+            &mut |spec: &TrialSpec| {
+                let inner = SimulatedWorld::new(Scene::paper(), 1e-4, spec.seed)?;
+                Ok(RosTimedWorld::new(inner, timing)?)
+            },
+            options,
+            &mut |_, _| {},
+            Some(&mut rec),
+        ),
+    }
+    .unwrap();
+    let outcomes = out
+        .iter()
+        .map(|o| (o.spec.id, o.reaction_time, o.reach_time))
+        .collect();
+    (outcomes, rec)
+}
+
+#[test]
+fn a_ros_timed_run_gives_the_same_bits_with_and_without_shared_histories() {
+    let specs = timed_specs();
+    let timing = aif_scene::RosTiming::default();
+    let (shared, shared_rec) = pool(2).install(|| run_timed(&specs, Some(timing), true));
+    let (alone, alone_rec) = pool(2).install(|| run_timed(&specs, Some(timing), false));
+    assert_eq!(shared, alone, "outcomes");
+    assert_eq!(shared_rec.all, alone_rec.all, "per-step records");
+    assert!(
+        shared_rec.agent_steps < alone_rec.agent_steps,
+        "no history was shared; the test would be weak"
+    );
+    assert!(
+        shared.iter().any(|o| o.1.is_some()),
+        "no Posner trial detected its target; the test would be weak"
+    );
+    // The timing changes what the agents see (the lagged image at target
+    // onset, the rate-limited reach), so the comparison above is not that
+    // of two plain runs.
+    let (_, plain_rec) = pool(2).install(|| run_timed(&specs, None, true));
+    assert_ne!(shared_rec.all, plain_rec.all, "the timing changed nothing");
+}
+
+#[test]
+fn the_ideal_ros_timing_gives_the_bits_of_simulated_worlds() {
+    let specs = timed_specs();
+    for share in [true, false] {
+        let (plain, plain_rec) = pool(2).install(|| run_timed(&specs, None, share));
+        let (ideal, ideal_rec) =
+            pool(2).install(|| run_timed(&specs, Some(aif_scene::RosTiming::ideal()), share));
+        assert_eq!(plain, ideal, "outcomes, share {share}");
+        assert_eq!(
+            plain_rec.all, ideal_rec.all,
+            "per-step records, share {share}"
+        );
+        assert!(
+            plain.iter().any(|o| o.1.is_some()),
+            "no Posner trial detected its target; the test would be weak"
+        );
+    }
 }

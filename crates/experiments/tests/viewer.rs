@@ -120,7 +120,7 @@ fn bad_trajectories_are_errors() {
 
 #[test]
 fn gif_decodes_with_one_frame_per_stride() {
-    let spec = reach_trials(ActionMode::BottomUp, 1, 2, &PositionRange::default(), 0)[0];
+    let spec = reach_trials(ActionMode::BottomUp, 1, 2, &PositionRange::reach(), 0)[0];
     assert!(matches!(spec.task, Task::Reach { .. }));
     let trace = record(spec, true);
     let steps = trace.rows.len();

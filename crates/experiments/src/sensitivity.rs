@@ -1,0 +1,217 @@
+//! Which code-state correction moves which result: the experiment run with
+//! each of MODEL.md section 10's three corrections switched off, one at a
+//! time, beside the run with all of them.
+
+use crate::experiment::{Analysis, ExperimentConfig, MAIN_CTOA};
+use crate::protocol::{Condition, PositionRange};
+use aif_agent::BoundOrders;
+use serde::{Deserialize, Serialize};
+
+/// One of the three corrections of MODEL.md section 10.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Correction {
+    /// The Posner range `(4, U(-2, 2), U(-1, 3))` (off: the reach range).
+    PosnerRange,
+    /// The whole-belief clip of the Posner code state (off: no clip).
+    WholeBeliefClip,
+    /// The amplitude clipped in both orders (off: in the 0-th order only).
+    AmplitudeClip,
+}
+
+impl Correction {
+    /// The three, in report order.
+    pub const ALL: [Correction; 3] = [
+        Correction::PosnerRange,
+        Correction::WholeBeliefClip,
+        Correction::AmplitudeClip,
+    ];
+
+    /// What switching it off means, for the table.
+    pub fn off_label(&self) -> &'static str {
+        match self {
+            Correction::PosnerRange => "Posner targets in the reach range",
+            Correction::WholeBeliefClip => "no whole-belief clip",
+            Correction::AmplitudeClip => "amplitude clipped in the 0-th order only",
+        }
+    }
+
+    /// `config` with this correction switched off (every other value kept).
+    pub fn switched_off(&self, config: &ExperimentConfig) -> ExperimentConfig {
+        let mut c = config.clone();
+        match self {
+            Correction::PosnerRange => c.posner.positions = PositionRange::reach(),
+            Correction::WholeBeliefClip => c.posner.whole_belief_clip = false,
+            Correction::AmplitudeClip => {
+                c.posner.amplitude_clip = BoundOrders::Position;
+                c.reach.amplitude_clip = BoundOrders::Position;
+            }
+        }
+        c
+    }
+}
+
+/// One row of the sensitivity table.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SensitivityRow {
+    /// What was switched off (`None`: nothing, all corrections on).
+    pub off: Option<Correction>,
+    /// Posner trials per condition and CTOA of the run.
+    pub trials_per_condition: usize,
+    /// Reach trials per mode of the run.
+    pub reach_trials: usize,
+    /// CTOA-100 mean RT over detected trials, by condition key.
+    pub ctoa100_mean_rt: Vec<(String, f64)>,
+    /// CTOA-100 miss rate, by condition key.
+    pub ctoa100_miss_rate: Vec<(String, f64)>,
+    /// Reach times (bottom-up, top-down).
+    pub reach_time: Vec<(String, f64)>,
+    /// Each finding's key and whether it held.
+    pub findings: Vec<(String, bool)>,
+}
+
+impl SensitivityRow {
+    /// The row of a run's analysis.
+    pub fn of(off: Option<Correction>, config: &ExperimentConfig, analysis: &Analysis) -> Self {
+        let cells = analysis.cells.get(&MAIN_CTOA);
+        let cell = |c: &Condition| cells.and_then(|r| r.get(&c.key())).copied();
+        Self {
+            off,
+            trials_per_condition: config.trials_per_condition,
+            reach_trials: config.reach_trials,
+            ctoa100_mean_rt: Condition::ALL
+                .iter()
+                .map(|c| (c.key(), cell(c).map_or(f64::NAN, |x| x.mean_rt)))
+                .collect(),
+            ctoa100_miss_rate: Condition::ALL
+                .iter()
+                .map(|c| (c.key(), cell(c).map_or(f64::NAN, |x| x.miss_rate)))
+                .collect(),
+            reach_time: analysis
+                .reach_time
+                .iter()
+                .map(|(k, v)| (k.clone(), *v))
+                .collect(),
+            findings: analysis
+                .findings
+                .iter()
+                .map(|f| (f.key.clone(), f.held))
+                .collect(),
+        }
+    }
+}
+
+fn number(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "-".into()
+    }
+}
+
+/// The sensitivity table as markdown: one row per run, the CTOA-100 means
+/// (misses), the reach times and each finding held (`yes`) or not (`no`).
+pub fn sensitivity_markdown(rows: &[SensitivityRow]) -> String {
+    let mut s = String::new();
+    let Some(first) = rows.first() else {
+        return s;
+    };
+    s.push_str("| run | trials per condition (reach per mode) |");
+    for (k, _) in &first.ctoa100_mean_rt {
+        s.push_str(&format!(" {k} mean RT (misses) |"));
+    }
+    s.push_str(" reach bottom-up / top-down |");
+    for (k, _) in &first.findings {
+        s.push_str(&format!(" {k} |"));
+    }
+    s.push('\n');
+    let columns = 3 + first.ctoa100_mean_rt.len() + first.findings.len();
+    s.push_str(&"|---".repeat(columns));
+    s.push_str("|\n");
+    for r in rows {
+        let label = match r.off {
+            None => "all corrections on".to_string(),
+            Some(c) => c.off_label().to_string(),
+        };
+        s.push_str(&format!(
+            "| {label} | {} ({}) |",
+            r.trials_per_condition, r.reach_trials
+        ));
+        for ((_, m), (_, miss)) in r.ctoa100_mean_rt.iter().zip(&r.ctoa100_miss_rate) {
+            s.push_str(&format!(
+                " {} ({}%) |",
+                number(*m, 1),
+                number(100.0 * miss, 1)
+            ));
+        }
+        let reach = |key: &str| {
+            r.reach_time
+                .iter()
+                .find(|(k, _)| k == key)
+                .map_or("-".to_string(), |(_, v)| number(*v, 1))
+        };
+        s.push_str(&format!(
+            " {} / {} |",
+            reach("bottom_up"),
+            reach("top_down")
+        ));
+        for (_, held) in &r.findings {
+            s.push_str(if *held { " yes |" } else { " no |" });
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_correction_switches_off_only_its_own_fact() {
+        let base = ExperimentConfig::default();
+        let range = Correction::PosnerRange.switched_off(&base);
+        assert_eq!(range.posner.positions, PositionRange::reach());
+        assert_eq!(
+            range.posner.whole_belief_clip,
+            base.posner.whole_belief_clip
+        );
+        let clip = Correction::WholeBeliefClip.switched_off(&base);
+        assert!(base.posner.whole_belief_clip && !clip.posner.whole_belief_clip);
+        assert_eq!(clip.posner.positions, base.posner.positions);
+        let amp = Correction::AmplitudeClip.switched_off(&base);
+        assert_eq!(base.posner.amplitude_clip, BoundOrders::All);
+        assert_eq!(amp.posner.amplitude_clip, BoundOrders::Position);
+        assert_eq!(amp.reach.amplitude_clip, BoundOrders::Position);
+        assert_eq!(amp.posner.whole_belief_clip, base.posner.whole_belief_clip);
+        for c in Correction::ALL {
+            let off = c.switched_off(&base);
+            assert_ne!(off, base, "{c:?} changed nothing");
+            assert_eq!(off.agent, base.agent);
+        }
+    }
+
+    #[test]
+    fn the_table_has_a_row_per_run_and_a_cell_per_column() {
+        let row = |off| SensitivityRow {
+            off,
+            trials_per_condition: 40,
+            reach_trials: 20,
+            ctoa100_mean_rt: vec![("endo_valid".into(), 12.5), ("exo_valid".into(), f64::NAN)],
+            ctoa100_miss_rate: vec![("endo_valid".into(), 0.05), ("exo_valid".into(), 0.0)],
+            reach_time: vec![("bottom_up".into(), 99.0)],
+            findings: vec![("a".into(), true), ("b".into(), false)],
+        };
+        let md = sensitivity_markdown(&[row(None), row(Some(Correction::WholeBeliefClip))]);
+        let lines: Vec<&str> = md.lines().collect();
+        assert_eq!(lines.len(), 4);
+        let cells = |l: &str| l.matches('|').count();
+        assert!(lines.iter().all(|l| cells(l) == cells(lines[0])), "{md}");
+        assert!(
+            lines[3].starts_with(
+                "| no whole-belief clip | 40 (20) | 12.5 (5.0%) | - (0.0%) | 99.0 / - | yes | no |"
+            ),
+            "{md}"
+        );
+    }
+}
