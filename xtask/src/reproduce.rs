@@ -2,13 +2,14 @@
 
 use crate::args::{help, Args, Spec};
 use crate::progress::Progress;
-use aif_agent::{Agent, NeuralDecoder, NeuralEncoder};
+use aif_agent::{Agent, AgentConfig, NeuralDecoder, NeuralEncoder};
 use aif_decoder::{Par, Vae};
 use aif_experiments::experiment::{
-    analyse, run, Analysis, Checkpoints, ExperimentConfig, ShiftRecorder,
+    analyse, run, Analysis, Checkpoints, ExperimentConfig, ShiftRecorder, MAIN_CTOA,
 };
 use aif_experiments::precision_demo::precision_figure;
 use aif_experiments::report::{report_markdown, write_outputs, write_precision_figure};
+use aif_experiments::sensitivity::{sensitivity_markdown, Correction, SensitivityRow};
 use aif_filtering::Convention;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -22,9 +23,13 @@ const SPEC: Spec = &[
     ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-eighth.bin with --fast)"),
     ("fast", false, "use the eighth-width VAE (fast mode; weights/vae-quarter.bin via --weights is the quarter width)"),
     ("other-trials", true, "trials per condition for the other convention's table (default 25, or --trials if fewer; 0 skips it)"),
+    ("sensitivity-trials", true, "trials per condition (and reach trials per mode) of each run of the sensitivity table, one per code-state correction switched off (default 40, or --trials if fewer; 0 skips it)"),
     ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in <out>/checkpoints"),
     ("resume", false, "reuse the finished chunks in <out>/checkpoints (same config, trials and weights) instead of running them again"),
 ];
+
+/// Default trials per condition of each sensitivity run.
+const SENSITIVITY_TRIALS: usize = 40;
 
 /// Loads VAE weights and checks the agent can use them.
 pub fn load_vae(path: &Path) -> Result<Vae<f32>, String> {
@@ -56,9 +61,9 @@ fn run_one(
 ) -> Result<RunResult, String> {
     let specs = config.plan();
     let par = Par::rayon(rayon::current_num_threads());
-    let mut make_agent = || -> aif_experiments::Result<Agent> {
+    let mut make_agent = |agent: &AgentConfig| -> aif_experiments::Result<Agent> {
         Ok(Agent::new(
-            config.agent.clone(),
+            agent.clone(),
             Box::new(NeuralDecoder::new(vae.decoder.clone(), par)),
             Box::new(NeuralEncoder::new(vae.encoder.clone(), par)),
         )?)
@@ -226,6 +231,34 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         }
         other = Some((oc, o_an));
     }
+    // The sensitivity table: each correction of MODEL.md section 10 off.
+    let sens_n: usize = args.parse_or(
+        "sensitivity-trials",
+        config.trials_per_condition.min(SENSITIVITY_TRIALS),
+    )?;
+    let mut sensitivity = vec![SensitivityRow::of(None, &config, &analysis)];
+    if sens_n > 0 {
+        let longest = config.ctoas.iter().copied().max().unwrap_or(MAIN_CTOA);
+        for correction in Correction::ALL {
+            let mut sc = correction.switched_off(&config);
+            sc.trials_per_condition = sens_n;
+            sc.reach_trials = sens_n;
+            sc.ctoas = if longest > MAIN_CTOA {
+                vec![MAIN_CTOA, longest]
+            } else {
+                vec![MAIN_CTOA]
+            };
+            let label = format!("sensitivity: {}", correction.off_label());
+            let (_, _, s_an, _) = run_one(&sc, &vae, &label, None)?;
+            sensitivity.push(SensitivityRow::of(Some(correction), &sc, &s_an));
+        }
+    }
+    if sensitivity.len() > 1 {
+        let path = out.join("sensitivity.json");
+        let text = serde_json::to_string_pretty(&sensitivity).map_err(|e| e.to_string())?;
+        std::fs::write(&path, text)
+            .map_err(|e| format!("could not write {}: {e}", path.display()))?;
+    }
     let wall = started.elapsed().as_secs_f64();
     let header = format!(
         "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min{}; main run: {} agent steps at {:.0} agent steps/s. Precision figure: mu_dot_u = {:.3}, toward the error as in the paper (-0.839; the paper does not give its error's size, ours is a Gaussian dip of depth 0.5 and sigma 0.1 (the image spans [-1, 1]) at (-0.75, 0)).",
@@ -242,12 +275,39 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         main_rate,
         fig.mu_dot_u
     );
-    let md = report_markdown(
+    let states = format!(
+        "Code states (MODEL.md section 10), {} convention: Posner task and CTOA sweep: {}. Reach task: {}.{}",
+        config.agent.convention,
+        config.posner.effective(config.agent.convention).describe(),
+        config.reach.effective(config.agent.convention).describe(),
+        match &other {
+            Some((oc, _)) => format!(
+                " The {} convention's table: Posner: {}; reach: {} (the exact convention keeps its own choices: no whole-belief clip, the amplitude bounded as a state only, the ideal camera).",
+                oc.agent.convention,
+                oc.posner.effective(oc.agent.convention).describe(),
+                oc.reach.effective(oc.agent.convention).describe()
+            ),
+            None => String::new(),
+        }
+    );
+    let mut md = report_markdown(
         &config,
         &analysis,
         other.as_ref().map(|(c, a)| (c, a)),
-        &header,
+        &format!("{header}\n\n{states}"),
     );
+    if sensitivity.len() > 1 {
+        md.push_str(&format!(
+            "\n## Sensitivity to the code-state corrections\n\nEach row switches one of MODEL.md section 10's corrections off and keeps the rest (small trial counts, {sens_n} per condition at CTOAs {} and {sens_n} reach trials per mode, seed {}; the first row is the main run at its own counts). Findings: held at 95% (yes) or not (no) at that row's counts.\n\n{}",
+            if config.ctoas.iter().any(|&c| c > MAIN_CTOA) {
+                format!("{MAIN_CTOA} and {}", config.ctoas.iter().max().unwrap_or(&MAIN_CTOA))
+            } else {
+                MAIN_CTOA.to_string()
+            },
+            config.seed,
+            sensitivity_markdown(&sensitivity)
+        ));
+    }
     std::fs::write(out.join("report.md"), &md).map_err(|e| e.to_string())?;
     // The run is complete: its chunk checkpoints are no longer needed.
     if let Some(c) = &main_checkpoints {

@@ -5,10 +5,10 @@ use crate::args::{help, Args, Spec};
 use crate::progress::Progress;
 use aif_agent::{ActionMode, Agent, NeuralDecoder, NeuralEncoder};
 use aif_decoder::Par;
-use aif_experiments::experiment::ExperimentConfig;
+use aif_experiments::experiment::{run_in_code_state, ExperimentConfig};
 use aif_experiments::protocol::{posner_trials, reach_trials};
 use aif_experiments::viewer::{write_frames, write_gif, TrialTrace};
-use aif_experiments::{run_trials, Condition, Task, TrialSpec};
+use aif_experiments::{Condition, Task, TrialSpec};
 use std::path::{Path, PathBuf};
 
 const SPEC: Spec = &[
@@ -41,7 +41,14 @@ fn build_spec(args: &Args, config: &ExperimentConfig) -> Result<TrialSpec, Strin
                 .parse()
                 .map_err(|e: aif_experiments::ExperimentError| e.to_string())?;
             let ctoa: usize = args.parse_or("ctoa", 100)?;
-            let mut specs = posner_trials(condition, ctoa, index + 1, seed, &config.positions, 0);
+            let mut specs = posner_trials(
+                condition,
+                ctoa,
+                index + 1,
+                seed,
+                &config.posner.positions,
+                0,
+            );
             let mut spec = specs.pop().ok_or("no trial generated")?;
             if let Task::Posner { action: a, .. } = &mut spec.task {
                 *a = action;
@@ -55,7 +62,7 @@ fn build_spec(args: &Args, config: &ExperimentConfig) -> Result<TrialSpec, Strin
             if args.get("ctoa").is_some() {
                 return Err("--ctoa needs --condition (the reach task has no cue)".into());
             }
-            reach_trials(action, index + 1, seed, &config.positions, 0)
+            reach_trials(action, index + 1, seed, &config.reach.positions, 0)
                 .pop()
                 .ok_or("no trial generated")?
         }
@@ -153,7 +160,7 @@ pub fn trial(argv: &[String]) -> Result<(), String> {
     let vae = crate::reproduce::load_vae(&weights)?;
     let par = Par::rayon(rayon::current_num_threads());
     let mut agent = Agent::new(
-        config.agent.clone(),
+        config.agent_for(&spec.task),
         Box::new(NeuralDecoder::new(vae.decoder.clone(), par)),
         Box::new(NeuralEncoder::new(vae.encoder.clone(), par)),
     )
@@ -167,11 +174,10 @@ pub fn trial(argv: &[String]) -> Result<(), String> {
         config.agent.convention
     );
     let mut trace = TrialTrace::new(spec.id, gif.is_some() || frames.is_some());
-    let outcome = run_trials(
+    let outcome = run_in_code_state(
+        &config,
         &mut agent,
         std::slice::from_ref(&spec),
-        &config.timeline,
-        config.agent.action.noise_variance,
         &mut |_, _| {},
         Some(&mut trace),
     )

@@ -96,6 +96,11 @@ const TRAIN_SPEC: Spec = &[
         true,
         "blur (px) of the faintest sphere, scaled by 1 - opacity (default 0)",
     ),
+    (
+        "absent-presence-max",
+        true,
+        "label absent images with presence U(-1, this) (default -1: exactly -1)",
+    ),
     ("out", true, "weights file (default weights/vae-<arch>.bin)"),
     (
         "checkpoint",
@@ -328,6 +333,10 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     let sampling = SamplingConfig {
         faint_floor: args.parse_or("faint-floor", SamplingConfig::default().faint_floor)?,
         faint_blur_px: args.parse_or("faint-blur", SamplingConfig::default().faint_blur_px)?,
+        absent_presence_max: args.parse_or(
+            "absent-presence-max",
+            SamplingConfig::default().absent_presence_max,
+        )?,
         ..SamplingConfig::default()
     };
     sampling
