@@ -196,7 +196,7 @@ fn init_sets_the_layout_and_amplitude_is_clipped() {
 /// its 0-th order bound alone lets the intention's pull make it negative.
 #[test]
 fn whole_belief_clip_and_amplitude_orders() {
-    let images = vec![blob_image(0.25, -0.5, 3.0)];
+    let images = [blob_image(0.25, -0.5, 3.0)];
     let run = |bounds: BeliefBounds| {
         let mut agent = standin_agent(AgentConfig {
             bounds,

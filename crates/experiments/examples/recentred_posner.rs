@@ -18,8 +18,8 @@ use aif_decoder::{Par, Vae};
 use aif_experiments::eccentricity::{
     eccentricity_markdown, eccentricity_profile, posner_main_ctoa_trials, reference_profile,
 };
-use aif_experiments::experiment::{run, ExperimentConfig, ShiftRecorder, MAIN_CTOA};
-use aif_experiments::{Condition, Task};
+use aif_experiments::experiment::{analyse, run, ExperimentConfig, ShiftRecorder, MAIN_CTOA};
+use aif_experiments::Condition;
 
 type Error = Box<dyn std::error::Error>;
 
@@ -95,21 +95,15 @@ fn main() -> Result<(), Error> {
         "{}",
         eccentricity_markdown(&ours, &reference_profile()?, 0.35)
     );
+    let analysis = analyse(&config, &outcomes, &recorder);
     for c in Condition::ALL {
-        let rts: Vec<f64> = outcomes
-            .iter()
-            .filter(|o| matches!(o.spec.task, Task::Posner { condition, .. } if condition == c))
-            .filter_map(|o| o.reaction_time.map(|r| r as f64))
-            .collect();
-        let n = outcomes
-            .iter()
-            .filter(|o| matches!(o.spec.task, Task::Posner { condition, .. } if condition == c))
-            .count();
+        let cell = analysis.cells[&MAIN_CTOA][&c.key()];
         println!(
-            "{}: mean RT {:.1} over {} detected of {n}",
+            "{}: mean RT {:.1}, misses {:.1}% of {}",
             c.name(),
-            rts.iter().sum::<f64>() / rts.len().max(1) as f64,
-            rts.len()
+            cell.mean_rt,
+            100.0 * cell.miss_rate,
+            cell.trials
         );
     }
     Ok(())

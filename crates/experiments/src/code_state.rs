@@ -43,6 +43,48 @@ pub struct CodeState {
     pub ros_timing: RosTiming,
 }
 
+/// A code-state table as written in a config file: every key optional, the
+/// missing ones taken from the task's default state.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CodeStatePatch {
+    positions: Option<PositionRange>,
+    whole_belief_clip: Option<bool>,
+    whole_belief_bound: Option<f64>,
+    amplitude_clip: Option<BoundOrders>,
+    camera: Option<CameraActuation>,
+    ros_timing: Option<RosTiming>,
+}
+
+impl CodeStatePatch {
+    fn over(self, base: CodeState) -> CodeState {
+        CodeState {
+            positions: self.positions.unwrap_or(base.positions),
+            whole_belief_clip: self.whole_belief_clip.unwrap_or(base.whole_belief_clip),
+            whole_belief_bound: self.whole_belief_bound.unwrap_or(base.whole_belief_bound),
+            amplitude_clip: self.amplitude_clip.unwrap_or(base.amplitude_clip),
+            camera: self.camera.unwrap_or(base.camera),
+            ros_timing: self.ros_timing.unwrap_or(base.ros_timing),
+        }
+    }
+}
+
+/// Reads a `[posner]` table: the keys it gives over
+/// [`CodeState::posner_reference`].
+pub fn posner_table<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<CodeState, D::Error> {
+    Ok(CodeStatePatch::deserialize(d)?.over(CodeState::posner_reference()))
+}
+
+/// Reads a `[reach]` table: the keys it gives over
+/// [`CodeState::reach_reference`].
+pub fn reach_table<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<CodeState, D::Error> {
+    Ok(CodeStatePatch::deserialize(d)?.over(CodeState::reach_reference()))
+}
+
 impl CodeState {
     /// The state that made the reference's Posner data: targets in
     /// `(4, U(-2, 2), U(-1, 3))`, the whole belief clipped to `[-1, 1]`,
@@ -194,6 +236,31 @@ mod tests {
         assert!(!exact.bounds.whole_belief_clip);
         assert!(posner.describe().contains("U(-2, 2)"));
         assert!(reach.describe().contains("whole-belief clip off"));
+    }
+
+    #[test]
+    fn a_partial_table_keeps_the_tasks_defaults() {
+        let config: crate::experiment::ExperimentConfig =
+            toml::from_str("[posner]\ncamera = \"ideal\"\n[reach]\nwhole_belief_clip = true\n")
+                .unwrap();
+        let posner = CodeState {
+            camera: CameraActuation::Ideal,
+            ..CodeState::posner_reference()
+        };
+        assert_eq!(config.posner, posner);
+        let reach = CodeState {
+            whole_belief_clip: true,
+            ..CodeState::reach_reference()
+        };
+        assert_eq!(config.reach, reach);
+        let err = toml::from_str::<crate::experiment::ExperimentConfig>("[posner]\nclip = 1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("clip"), "{err}");
+        let config = crate::experiment::ExperimentConfig::default();
+        let back: crate::experiment::ExperimentConfig =
+            toml::from_str(&toml::to_string(&config).unwrap()).unwrap();
+        assert_eq!(back, config, "the printed default reads back");
     }
 
     #[test]

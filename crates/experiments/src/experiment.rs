@@ -44,9 +44,12 @@ pub struct ExperimentConfig {
     pub timeline: Timeline,
     /// The code state of the Posner task and the CTOA sweep (MODEL.md
     /// section 10; default: the reference's, under the whole-belief clip).
+    /// Keys a config leaves out keep these defaults.
+    #[serde(deserialize_with = "crate::code_state::posner_table")]
     pub posner: CodeState,
     /// The code state of the reach task (default: the reference's, without
     /// the whole-belief clip).
+    #[serde(deserialize_with = "crate::code_state::reach_table")]
     pub reach: CodeState,
     /// The agent (its belief bounds come from the code state of each task).
     pub agent: AgentConfig,

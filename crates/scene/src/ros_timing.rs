@@ -311,13 +311,7 @@ impl<W: StagedWorld> World for RosTimedWorld<W> {
     /// world ([`StagedWorld::draw_action_noise`]). The camera moves at the
     /// next ticks.
     fn act(&mut self, a: [f64; 2], dt: f64) -> Result<()> {
-        finite("camera velocity", &a)?;
-        if !(dt.is_finite() && dt >= 0.0) {
-            return Err(SceneError::InvalidParameter {
-                name: "dt".into(),
-                reason: format!("must be finite and >= 0, got {dt}"),
-            });
-        }
+        crate::world::check_action(a, dt)?;
         let [n0, n1] = self.inner.draw_action_noise();
         let desired = Orientation {
             pitch_deg: self.sensed.pitch_deg + dt * (a[0] + n0),

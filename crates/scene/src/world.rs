@@ -102,6 +102,18 @@ pub trait StagedWorld: World {
     fn draw_action_noise(&mut self) -> [f64; 2];
 }
 
+/// Checks an action and its time step: both finite, `dt >= 0`.
+pub(crate) fn check_action(a: [f64; 2], dt: f64) -> Result<()> {
+    finite("camera velocity", &a)?;
+    if !(dt.is_finite() && dt >= 0.0) {
+        return Err(SceneError::InvalidParameter {
+            name: "dt".into(),
+            reason: format!("must be finite and >= 0, got {dt}"),
+        });
+    }
+    Ok(())
+}
+
 /// Variance of the reference's action noise per component (MODEL.md section 6).
 pub const ACTION_NOISE_VARIANCE: f64 = 5e-5;
 
@@ -229,13 +241,7 @@ impl World for SimulatedWorld {
     }
 
     fn act(&mut self, a: [f64; 2], dt: f64) -> Result<()> {
-        finite("camera velocity", &a)?;
-        if !(dt.is_finite() && dt >= 0.0) {
-            return Err(SceneError::InvalidParameter {
-                name: "dt".into(),
-                reason: format!("must be finite and >= 0, got {dt}"),
-            });
-        }
+        check_action(a, dt)?;
         let [n0, n1] = self.draw_action_noise();
         self.orientation.pitch_deg += dt * (a[0] + n0);
         self.orientation.yaw_deg += dt * (a[1] + n1);
