@@ -5,7 +5,7 @@ use crate::progress::Progress;
 use aif_agent::{Agent, AgentConfig, NeuralDecoder, NeuralEncoder};
 use aif_decoder::{Par, Vae};
 use aif_experiments::experiment::{
-    analyse, run, Analysis, Checkpoints, ExperimentConfig, ShiftRecorder, MAIN_CTOA,
+    analyse, run, Analysis, Checkpoints, ExperimentConfig, ShiftRecorder,
 };
 use aif_experiments::precision_demo::precision_figure;
 use aif_experiments::report::{report_markdown, write_outputs, write_precision_figure};
@@ -238,16 +238,8 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     )?;
     let mut sensitivity = vec![SensitivityRow::of(None, &config, &analysis)];
     if sens_n > 0 {
-        let longest = config.ctoas.iter().copied().max().unwrap_or(MAIN_CTOA);
         for correction in Correction::ALL {
-            let mut sc = correction.switched_off(&config);
-            sc.trials_per_condition = sens_n;
-            sc.reach_trials = sens_n;
-            sc.ctoas = if longest > MAIN_CTOA {
-                vec![MAIN_CTOA, longest]
-            } else {
-                vec![MAIN_CTOA]
-            };
+            let sc = correction.probe(&config, sens_n);
             let label = format!("sensitivity: {}", correction.off_label());
             let (_, _, s_an, _) = run_one(&sc, &vae, &label, None)?;
             sensitivity.push(SensitivityRow::of(Some(correction), &sc, &s_an));
@@ -297,16 +289,8 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         &format!("{header}\n\n{states}"),
     );
     if sensitivity.len() > 1 {
-        md.push_str(&format!(
-            "\n## Sensitivity to the code-state corrections\n\nEach row switches one of MODEL.md section 10's corrections off and keeps the rest (small trial counts, {sens_n} per condition at CTOAs {} and {sens_n} reach trials per mode, seed {}; the first row is the main run at its own counts). Findings: held at 95% (yes) or not (no) at that row's counts.\n\n{}",
-            if config.ctoas.iter().any(|&c| c > MAIN_CTOA) {
-                format!("{MAIN_CTOA} and {}", config.ctoas.iter().max().unwrap_or(&MAIN_CTOA))
-            } else {
-                MAIN_CTOA.to_string()
-            },
-            config.seed,
-            sensitivity_markdown(&sensitivity)
-        ));
+        md.push('\n');
+        md.push_str(&sensitivity_markdown(&sensitivity));
     }
     std::fs::write(out.join("report.md"), &md).map_err(|e| e.to_string())?;
     // The run is complete: its chunk checkpoints are no longer needed.

@@ -28,8 +28,7 @@ impl Default for ActionConfig {
 /// How the beliefs are bounded after every Euler step: the part of the
 /// reference implementation's code state that differed between its
 /// experiments (MODEL.md section 10).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BeliefBounds {
     /// Clip every entry of both orders to `[-whole_belief_bound,
     /// whole_belief_bound]` after every step (the reference's Posner code

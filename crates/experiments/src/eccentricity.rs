@@ -115,24 +115,28 @@ pub fn eccentricity_profile(trials: &[(f64, Option<usize>)]) -> EccentricityProf
         }
     }
     let bins = groups
-        .into_iter()
+        .iter()
         .enumerate()
         .filter(|(k, g)| *k < CLOSED_BINS || !g.is_empty())
-        .map(|(k, g)| {
-            let lo = k as f64 * BIN_WIDTH_PX;
-            let rts: Vec<usize> = g.iter().flatten().copied().collect();
-            EccentricityBin {
-                label: bin_label(k),
-                lo_px: lo,
-                hi_px: (k < CLOSED_BINS).then_some(lo + BIN_WIDTH_PX),
-                trials: g.len(),
-                detected: rts.len(),
-                miss_rate: (!g.is_empty()).then(|| (g.len() - rts.len()) as f64 / g.len() as f64),
-                median_rt: median(rts),
-            }
-        })
+        .map(|(k, g)| make_bin(k, g))
         .collect();
     EccentricityProfile { bins, unplaced }
+}
+
+/// Bin `k` of the trials `rts` (reaction times; `None` = miss).
+fn make_bin(k: usize, rts: &[Option<usize>]) -> EccentricityBin {
+    let lo = k as f64 * BIN_WIDTH_PX;
+    let detected: Vec<usize> = rts.iter().flatten().copied().collect();
+    EccentricityBin {
+        label: bin_label(k),
+        lo_px: lo,
+        hi_px: (k < CLOSED_BINS).then_some(lo + BIN_WIDTH_PX),
+        trials: rts.len(),
+        detected: detected.len(),
+        miss_rate: (!rts.is_empty())
+            .then(|| (rts.len() - detected.len()) as f64 / rts.len() as f64),
+        median_rt: median(detected),
+    }
 }
 
 /// Our Posner trials at the main CTOA (100), the four conditions pooled, as
@@ -242,26 +246,13 @@ pub struct EccentricityComparison {
     pub checks: AcceptanceChecks,
 }
 
-fn empty_bin(k: usize) -> EccentricityBin {
-    let lo = k as f64 * BIN_WIDTH_PX;
-    EccentricityBin {
-        label: bin_label(k),
-        lo_px: lo,
-        hi_px: (k < CLOSED_BINS).then_some(lo + BIN_WIDTH_PX),
-        trials: 0,
-        detected: 0,
-        median_rt: None,
-        miss_rate: None,
-    }
-}
-
 fn bin_of(p: &EccentricityProfile, k: usize) -> EccentricityBin {
     let label = bin_label(k);
     p.bins
         .iter()
         .find(|b| b.label == label)
         .cloned()
-        .unwrap_or_else(|| empty_bin(k))
+        .unwrap_or_else(|| make_bin(k, &[]))
 }
 
 fn pooled_miss_rate<'a>(bins: impl Iterator<Item = &'a EccentricityBin>) -> (usize, Option<f64>) {

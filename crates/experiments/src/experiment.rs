@@ -594,27 +594,24 @@ pub fn analyse(
             })
     };
     let show = |k: Option<usize>| k.map_or("none".to_string(), |k| k.to_string());
+    let consistent = reaches_reference(&late_endo) && reaches_reference(&late_exo);
     findings.push(Finding {
         key: "ior_crossover".into(),
         claim: "at long CTOA invalid cues become faster than valid ones (inhibition-of-return-like)".into(),
         held: d_endo.positive() && d_exo.positive() && late_endo.positive() && late_exo.positive(),
         evidence: format!(
-            "valid faster at CTOA {MAIN_CTOA} (finding 1) and, at CTOA {longest}, mean RT valid - invalid: endogenous {}, exogenous {}; first CTOA with invalid faster: endogenous {}, exogenous {}. The reference's own logs give valid - invalid of {}-{} steps at CTOA 500-600 with 95% intervals that include 0 (MODEL.md section 10): ours is {} with that size (both intervals reach into it: {})",
+            "valid faster at CTOA {MAIN_CTOA} (finding 1) and, at CTOA {longest}, mean RT valid - invalid: endogenous {}, exogenous {}; first CTOA with invalid faster: endogenous {}, exogenous {}. The reference's own logs give valid - invalid of {}-{} steps at CTOA 500-600 with 95% intervals that include 0 (MODEL.md section 10): ours is {} with that size ({})",
             late_endo.describe(2),
             late_exo.describe(2),
             show(first_flip(ev, ei)),
             show(first_flip(xv, xi)),
             REFERENCE_LATE_VALIDITY_EFFECT.0,
             REFERENCE_LATE_VALIDITY_EFFECT.1,
-            if reaches_reference(&late_endo) && reaches_reference(&late_exo) {
-                "consistent"
+            if consistent { "consistent" } else { "not consistent" },
+            if consistent {
+                "both intervals reach into it"
             } else {
-                "not consistent"
-            },
-            if reaches_reference(&late_endo) && reaches_reference(&late_exo) {
-                "yes"
-            } else {
-                "no"
+                "an interval stays outside it"
             }
         ),
     });

@@ -60,36 +60,23 @@ pub struct ReferenceTrial {
     pub cue_target_distance_px: f64,
 }
 
-const ENDO_VALID: ReferenceLog = ReferenceLog {
-    file: "posner_ctoa100_endo_valid.csv",
-    kind: LogKind::Posner,
-    text: include_str!("../../../docs/reference-data/posner_ctoa100_endo_valid.csv"),
-};
-const ENDO_INVALID: ReferenceLog = ReferenceLog {
-    file: "posner_ctoa100_endo_invalid.csv",
-    kind: LogKind::Posner,
-    text: include_str!("../../../docs/reference-data/posner_ctoa100_endo_invalid.csv"),
-};
-const EXO_VALID: ReferenceLog = ReferenceLog {
-    file: "posner_ctoa100_exo_valid.csv",
-    kind: LogKind::Posner,
-    text: include_str!("../../../docs/reference-data/posner_ctoa100_exo_valid.csv"),
-};
-const EXO_INVALID: ReferenceLog = ReferenceLog {
-    file: "posner_ctoa100_exo_invalid.csv",
-    kind: LogKind::Posner,
-    text: include_str!("../../../docs/reference-data/posner_ctoa100_exo_invalid.csv"),
-};
-const REACH_BOTTOM_UP: ReferenceLog = ReferenceLog {
-    file: "reach_bottom_up.csv",
-    kind: LogKind::Reach,
-    text: include_str!("../../../docs/reference-data/reach_bottom_up.csv"),
-};
-const REACH_TOP_DOWN: ReferenceLog = ReferenceLog {
-    file: "reach_top_down.csv",
-    kind: LogKind::Reach,
-    text: include_str!("../../../docs/reference-data/reach_top_down.csv"),
-};
+/// An embedded log of `docs/reference-data/`.
+macro_rules! log {
+    ($file:literal, $kind:expr) => {
+        ReferenceLog {
+            file: $file,
+            kind: $kind,
+            text: include_str!(concat!("../../../docs/reference-data/", $file)),
+        }
+    };
+}
+
+const ENDO_VALID: ReferenceLog = log!("posner_ctoa100_endo_valid.csv", LogKind::Posner);
+const ENDO_INVALID: ReferenceLog = log!("posner_ctoa100_endo_invalid.csv", LogKind::Posner);
+const EXO_VALID: ReferenceLog = log!("posner_ctoa100_exo_valid.csv", LogKind::Posner);
+const EXO_INVALID: ReferenceLog = log!("posner_ctoa100_exo_invalid.csv", LogKind::Posner);
+const REACH_BOTTOM_UP: ReferenceLog = log!("reach_bottom_up.csv", LogKind::Reach);
+const REACH_TOP_DOWN: ReferenceLog = log!("reach_top_down.csv", LogKind::Reach);
 
 /// The embedded Posner log of a condition (CTOA 100, 200 rows).
 pub fn posner_log(condition: Condition) -> ReferenceLog {
@@ -229,16 +216,13 @@ pub fn mean_reaction_time(rows: &[ReferenceTrial]) -> Option<f64> {
         .iter()
         .filter_map(|r| r.reaction_time.map(|v| v as f64))
         .collect();
-    (!rts.is_empty()).then(|| rts.iter().sum::<f64>() / rts.len() as f64)
+    (!rts.is_empty()).then(|| crate::stats::mean(&rts))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn mean(v: &[f64]) -> f64 {
-        v.iter().sum::<f64>() / v.len() as f64
-    }
+    use crate::stats::mean;
 
     #[test]
     fn the_embedded_logs_parse_with_their_row_counts() {

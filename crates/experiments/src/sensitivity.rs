@@ -49,6 +49,23 @@ impl Correction {
         }
         c
     }
+
+    /// The small run of the sensitivity table: `config` with this
+    /// correction off, `trials` per condition and per reach mode, at the
+    /// main CTOA and the longest of `config` (where the inhibition-of-return
+    /// finding is decided).
+    pub fn probe(&self, config: &ExperimentConfig, trials: usize) -> ExperimentConfig {
+        let mut c = self.switched_off(config);
+        c.trials_per_condition = trials;
+        c.reach_trials = trials;
+        let longest = config.ctoas.iter().copied().max().unwrap_or(MAIN_CTOA);
+        c.ctoas = if longest > MAIN_CTOA {
+            vec![MAIN_CTOA, longest]
+        } else {
+            vec![MAIN_CTOA]
+        };
+        c
+    }
 }
 
 /// One row of the sensitivity table.
@@ -60,6 +77,8 @@ pub struct SensitivityRow {
     pub trials_per_condition: usize,
     /// Reach trials per mode of the run.
     pub reach_trials: usize,
+    /// CTOAs of the run.
+    pub ctoas: Vec<usize>,
     /// CTOA-100 mean RT over detected trials, by condition key.
     pub ctoa100_mean_rt: Vec<(String, f64)>,
     /// CTOA-100 miss rate, by condition key.
@@ -79,6 +98,7 @@ impl SensitivityRow {
             off,
             trials_per_condition: config.trials_per_condition,
             reach_trials: config.reach_trials,
+            ctoas: config.ctoas.clone(),
             ctoa100_mean_rt: Condition::ALL
                 .iter()
                 .map(|c| (c.key(), cell(c).map_or(f64::NAN, |x| x.mean_rt)))
@@ -109,14 +129,16 @@ fn number(v: f64, digits: usize) -> String {
     }
 }
 
-/// The sensitivity table as markdown: one row per run, the CTOA-100 means
-/// (misses), the reach times and each finding held (`yes`) or not (`no`).
+/// The report's sensitivity section: a paragraph on the runs, then the
+/// table (one row per run, the CTOA-100 means (misses), the reach times and
+/// each finding held (`yes`) or not (`no`)). Empty without rows.
 pub fn sensitivity_markdown(rows: &[SensitivityRow]) -> String {
     let mut s = String::new();
     let Some(first) = rows.first() else {
         return s;
     };
-    s.push_str("| run | trials per condition (reach per mode) |");
+    s.push_str("## Sensitivity to the code-state corrections\n\nEach row switches one of MODEL.md section 10's corrections off and keeps the rest; the first row is the run with all of them. Each row's trials per condition (reach trials per mode) and CTOAs are its own; findings: held at 95% (yes) or not (no) at that row's counts.\n\n");
+    s.push_str("| run | trials per condition (reach per mode) | CTOAs |");
     for (k, _) in &first.ctoa100_mean_rt {
         s.push_str(&format!(" {k} mean RT (misses) |"));
     }
@@ -125,7 +147,7 @@ pub fn sensitivity_markdown(rows: &[SensitivityRow]) -> String {
         s.push_str(&format!(" {k} |"));
     }
     s.push('\n');
-    let columns = 3 + first.ctoa100_mean_rt.len() + first.findings.len();
+    let columns = 4 + first.ctoa100_mean_rt.len() + first.findings.len();
     s.push_str(&"|---".repeat(columns));
     s.push_str("|\n");
     for r in rows {
@@ -133,9 +155,12 @@ pub fn sensitivity_markdown(rows: &[SensitivityRow]) -> String {
             None => "all corrections on".to_string(),
             Some(c) => c.off_label().to_string(),
         };
+        let ctoas: Vec<String> = r.ctoas.iter().map(usize::to_string).collect();
         s.push_str(&format!(
-            "| {label} | {} ({}) |",
-            r.trials_per_condition, r.reach_trials
+            "| {label} | {} ({}) | {} |",
+            r.trials_per_condition,
+            r.reach_trials,
+            ctoas.join(", ")
         ));
         for ((_, m), (_, miss)) in r.ctoa100_mean_rt.iter().zip(&r.ctoa100_miss_rate) {
             s.push_str(&format!(
@@ -188,7 +213,20 @@ mod tests {
             let off = c.switched_off(&base);
             assert_ne!(off, base, "{c:?} changed nothing");
             assert_eq!(off.agent, base.agent);
+            let probe = c.probe(&base, 7);
+            assert_eq!((probe.trials_per_condition, probe.reach_trials), (7, 7));
+            assert_eq!(probe.ctoas, vec![MAIN_CTOA, 600]);
+            assert_eq!(
+                (probe.posner.clone(), probe.reach.clone()),
+                (off.posner, off.reach)
+            );
         }
+        let mut short = base.clone();
+        short.ctoas = vec![MAIN_CTOA];
+        assert_eq!(
+            Correction::PosnerRange.probe(&short, 3).ctoas,
+            vec![MAIN_CTOA]
+        );
     }
 
     #[test]
@@ -197,21 +235,24 @@ mod tests {
             off,
             trials_per_condition: 40,
             reach_trials: 20,
+            ctoas: vec![100, 600],
             ctoa100_mean_rt: vec![("endo_valid".into(), 12.5), ("exo_valid".into(), f64::NAN)],
             ctoa100_miss_rate: vec![("endo_valid".into(), 0.05), ("exo_valid".into(), 0.0)],
             reach_time: vec![("bottom_up".into(), 99.0)],
             findings: vec![("a".into(), true), ("b".into(), false)],
         };
         let md = sensitivity_markdown(&[row(None), row(Some(Correction::WholeBeliefClip))]);
-        let lines: Vec<&str> = md.lines().collect();
+        let lines: Vec<&str> = md.lines().filter(|l| l.starts_with('|')).collect();
         assert_eq!(lines.len(), 4);
         let cells = |l: &str| l.matches('|').count();
         assert!(lines.iter().all(|l| cells(l) == cells(lines[0])), "{md}");
         assert!(
             lines[3].starts_with(
-                "| no whole-belief clip | 40 (20) | 12.5 (5.0%) | - (0.0%) | 99.0 / - | yes | no |"
+                "| no whole-belief clip | 40 (20) | 100, 600 | 12.5 (5.0%) | - (0.0%) | 99.0 / - | yes | no |"
             ),
             "{md}"
         );
+        assert!(md.starts_with("## Sensitivity"), "{md}");
+        assert!(sensitivity_markdown(&[]).is_empty());
     }
 }

@@ -268,39 +268,9 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
     // Every condition at three CTOAs (the plan's cue depends only on the
     // trial index, so each index's 12 Posner trials share a cue per cue
     // type) and reach trials, which share nothing.
-    let range = PositionRange::default();
-    let mut specs = Vec::new();
-    for c in Condition::ALL {
-        for ctoa in [0, 4, 9] {
-            specs.extend(posner_trials(c, ctoa, 3, 11, &range, specs.len()));
-        }
-    }
-    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
-        specs.extend(reach_trials(mode, 2, 11, &range, specs.len()));
-    }
-    let run = |share: bool| {
-        let mut a = agent(Convention::Reference);
-        let mut rec = LastBelief::default();
-        let out = run_trials_with(
-            &mut a,
-            &specs,
-            &timeline(),
-            1e-4,
-            RunOptions {
-                share_histories: share,
-            },
-            &mut |_, _| {},
-            Some(&mut rec),
-        )
-        .unwrap();
-        let outcomes: Vec<_> = out
-            .iter()
-            .map(|o| (o.spec.id, o.reaction_time, o.reach_time))
-            .collect();
-        (outcomes, rec)
-    };
-    let (shared, shared_rec) = pool(2).install(|| run(true));
-    let (alone, alone_rec) = pool(2).install(|| run(false));
+    let specs = mixed_specs();
+    let (shared, shared_rec) = pool(2).install(|| run_mixed(&specs, None, true));
+    let (alone, alone_rec) = pool(2).install(|| run_mixed(&specs, None, false));
     assert_eq!(shared, alone, "outcomes");
     // Every step of every trial, the shared steps included (recorded from
     // the root), has the same bits.
@@ -334,8 +304,8 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
 
 /// Posner trials at three CTOAs per condition (families that share their
 /// history, with target onsets on odd and even steps) and reach trials
-/// (which act); the plan of the timed-world tests.
-fn timed_specs() -> Vec<TrialSpec> {
+/// (which act).
+fn mixed_specs() -> Vec<TrialSpec> {
     let range = PositionRange::default();
     let mut specs = Vec::new();
     for c in Condition::ALL {
@@ -354,7 +324,7 @@ type Outcomes = Vec<(usize, Option<usize>, Option<usize>)>;
 
 /// Runs `specs` with `share` in the worlds `timing` makes (`None`: plain
 /// `SimulatedWorld`s through `run_trials_with`), camera noise 1e-4.
-fn run_timed(
+fn run_mixed(
     specs: &[TrialSpec],
     timing: Option<aif_scene::RosTiming>,
     share: bool,
@@ -398,10 +368,10 @@ fn run_timed(
 
 #[test]
 fn a_ros_timed_run_gives_the_same_bits_with_and_without_shared_histories() {
-    let specs = timed_specs();
+    let specs = mixed_specs();
     let timing = aif_scene::RosTiming::default();
-    let (shared, shared_rec) = pool(2).install(|| run_timed(&specs, Some(timing), true));
-    let (alone, alone_rec) = pool(2).install(|| run_timed(&specs, Some(timing), false));
+    let (shared, shared_rec) = pool(2).install(|| run_mixed(&specs, Some(timing), true));
+    let (alone, alone_rec) = pool(2).install(|| run_mixed(&specs, Some(timing), false));
     assert_eq!(shared, alone, "outcomes");
     assert_eq!(shared_rec.all, alone_rec.all, "per-step records");
     assert!(
@@ -415,17 +385,17 @@ fn a_ros_timed_run_gives_the_same_bits_with_and_without_shared_histories() {
     // The timing changes what the agents see (the lagged image at target
     // onset, the rate-limited reach), so the comparison above is not that
     // of two plain runs.
-    let (_, plain_rec) = pool(2).install(|| run_timed(&specs, None, true));
+    let (_, plain_rec) = pool(2).install(|| run_mixed(&specs, None, true));
     assert_ne!(shared_rec.all, plain_rec.all, "the timing changed nothing");
 }
 
 #[test]
 fn the_ideal_ros_timing_gives_the_bits_of_simulated_worlds() {
-    let specs = timed_specs();
+    let specs = mixed_specs();
     for share in [true, false] {
-        let (plain, plain_rec) = pool(2).install(|| run_timed(&specs, None, share));
+        let (plain, plain_rec) = pool(2).install(|| run_mixed(&specs, None, share));
         let (ideal, ideal_rec) =
-            pool(2).install(|| run_timed(&specs, Some(aif_scene::RosTiming::ideal()), share));
+            pool(2).install(|| run_mixed(&specs, Some(aif_scene::RosTiming::ideal()), share));
         assert_eq!(plain, ideal, "outcomes, share {share}");
         assert_eq!(
             plain_rec.all, ideal_rec.all,

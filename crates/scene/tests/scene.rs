@@ -341,9 +341,9 @@ fn training_sampler_is_seeded_and_labelled() {
     .is_err());
 }
 
-/// Absent images labelled over a range of presence: the labels fall in it
-/// and the images stay empty; the default range (exactly -1) draws nothing
-/// more, so the data of the default distribution are those of before.
+/// Absent images labelled over a range of presence: the labels fall in it,
+/// spread over it, and the images stay empty; by default the label is
+/// exactly -1; a value outside [-1, 1) is refused.
 #[test]
 fn absent_presence_range() {
     let ranged = SamplingConfig {
@@ -372,7 +372,7 @@ fn absent_presence_range() {
         images.iter().all(|&v| (v - 0.8).abs() < 1e-6),
         "absent images are empty"
     );
-    // Exactly -1 by default: one fewer draw, the same data as an explicit -1.
+    // Exactly -1 by default.
     let plain = SamplingConfig {
         absent_fraction: 1.0,
         ..SamplingConfig::default()
