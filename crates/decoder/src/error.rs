@@ -43,6 +43,28 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A weights file could not be loaded; `source` says why. Errors that
+    /// already name the file ([`Error::Io`]) are not wrapped.
+    #[error("{path}: {source}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        #[source]
+        source: Box<Error>,
+    },
+    /// A tensor in a weights or checkpoint file holds NaN or an infinity.
+    #[error("tensor `{name}` in {source_desc}: non-finite value {value} at index {index}")]
+    NonFinite {
+        /// Tensor name.
+        name: String,
+        /// What was read (weights file, checkpoint moments).
+        source_desc: String,
+        /// Index of the first non-finite value (row-major).
+        index: usize,
+        /// The value.
+        value: f32,
+    },
     /// A weights or checkpoint file is malformed (bad magic, truncated, ...).
     #[error("invalid weights file: {0}")]
     Format(String),
