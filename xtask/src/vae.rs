@@ -17,7 +17,6 @@ const RENDER_CHUNK: usize = 512;
 /// (training streams are `mix_seed(seed, chunk)` of the training seed).
 pub const EVAL_SEED: u64 = 0xE7A1_5EED_0000_0001;
 
-/// The architectures the project ships.
 /// The architectures shipped in `weights/`, by name (see [`architecture`]).
 pub const SHIPPED: [&str; 3] = ["paper", "quarter", "eighth"];
 
@@ -26,6 +25,7 @@ pub fn shipped_weights(name: &str) -> String {
     format!("weights/vae-{name}.bin")
 }
 
+/// The network of architecture `name` (one of [`SHIPPED`]).
 pub fn architecture(name: &str) -> Result<Architecture, String> {
     match name {
         "paper" => Ok(Architecture::paper()),
@@ -226,9 +226,9 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     }
     let args = Args::parse(argv, TRAIN_SPEC)?;
     let base = match args.get("init-from") {
-        Some(path) => Some(
-            Vae::<f32>::load(Path::new(path)).map_err(|e| format!("--init-from {path}: {e}"))?,
-        ),
+        Some(path) => {
+            Some(Vae::<f32>::load(Path::new(path)).map_err(|e| format!("--init-from: {e}"))?)
+        }
         None => None,
     };
     let arch_name = match (&base, args.get("arch")) {
@@ -510,7 +510,8 @@ fn shuffle(v: &mut [usize], seed: u64) {
     }
 }
 
-/// The figures of `eval-vae` (keys as the issue requires).
+/// The figures of `eval-vae` (the field names are the keys of its JSON
+/// output).
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
     /// Median encoder position error, px (present images).
@@ -783,12 +784,12 @@ fn encoder_figures(
 
 /// Evaluates a VAE on `n` fresh images of the seed `seed`.
 ///
-/// The encoder figures that decide issue 4's criteria are taken on renders
-/// of the scene (`SamplingConfig::scene_renders()`: opaque spheres, what a
-/// camera sees); the same figures on the training distribution, which adds
-/// the faint spheres (a training device whose labels run through the sign
-/// change of the presence, so their sign is ambiguous near opacity 1/2),
-/// are reported beside them.
+/// The encoder figures that the VAE's criteria judge (docs/training.md)
+/// are taken on renders of the scene (`SamplingConfig::scene_renders()`:
+/// opaque spheres, what a camera sees); the same figures on the training
+/// distribution, which adds the faint spheres (a training device whose
+/// labels run through the sign change of the presence, so their sign is
+/// ambiguous near opacity 1/2), are reported beside them.
 pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, String> {
     let err = |e: aif_decoder::Error| e.to_string();
     let l = vae.arch.latent;
@@ -1018,8 +1019,7 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
     if n == 0 {
         return Err("--images must be positive".into());
     }
-    let (vae, meta) =
-        Vae::load(&path).map_err(|e| format!("could not load {}: {e}", path.display()))?;
+    let (vae, meta) = Vae::load(&path).map_err(|e| format!("could not load: {e}"))?;
     let e = evaluate(&vae, n, EVAL_SEED)?;
     if args.flag("json") {
         println!("{}", serde_json::to_string(&e).map_err(|e| e.to_string())?);

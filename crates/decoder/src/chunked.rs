@@ -19,10 +19,9 @@ use crate::par::threads;
 use crate::{Error, Result, Scalar};
 use faer::Par;
 
-/// Default samples per chunk. Measured on the project machine (one thread,
-/// `examples/profile_decoder`, forward + VJP per sample): the paper decoder
-/// is fastest at 16-32 samples (1.95 ms at 32 against 2.12 at 4 and 2.04 at
-/// 64), the quarter-width one at 32 (0.29 ms against 0.35 at 4 and 0.40 at 64).
+/// Default samples per chunk: the paper decoder runs fastest at 16-32
+/// samples per chunk and the quarter-width one at 32 (figures in
+/// docs/performance.md).
 pub const DEFAULT_CHUNK: usize = 32;
 
 /// Workspaces of a chunked decoder pass (see the module docs).

@@ -8,12 +8,9 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 /// Products with fewer multiply-accumulates run sequentially whatever `par`
 /// says. 2^23 keeps every product of a batch-1 paper decoder pass (at most
-/// 4.2 M) on one core: waking the second core for each of them made that
-/// pass slower, not faster (batch-1 passes share their products through a
-/// [`crate::par::PairHelper`] instead, below). Whole-process A/B on the project machine
-/// (`examples/profile_decoder 1 300 2 1 0`, 8 pairs): this threshold
-/// together with `par::for_each`'s 2^17 against the former 2^20 and 2^15,
-/// wall ratio 0.80 (0.76-0.83).
+/// 4.2 M) on one core: waking the second core for each of them costs more
+/// than it saves (docs/performance.md); batch-1 passes share their products
+/// through a [`crate::par::PairHelper`] instead (below).
 const PAR_MIN_MACS: usize = 1 << 23;
 
 /// Products with at least this many multiply-accumulates split in two
@@ -48,16 +45,8 @@ const SCRATCH_MAX_N_256: usize = 8;
 /// (24 rows) it wins only for a transposed `lhs` and few columns. A
 /// row-major `lhs` in the scratch's orientation is packed by faer before
 /// every call (a transposing copy of the whole weight matrix at batch 1),
-/// which the direct orientation avoids. Measured on an AMD EPYC (Zen 3,
-/// AVX2), one thread, paper decoder at batch 1, median microseconds per
-/// product over 20 passes, scratch / direct: `256 x 4 x 4096` (row-major
-/// `lhs`) 580 / 370, `128 x 16 x 2048` (row-major) 220 / 100,
-/// `2048 x 16 x 128` (transposed) 217-258 / 143-146, `4096 x 4 x 256`
-/// (transposed) 293-308 / 678-680 (timings taken beside a running job;
-/// the ratios are what counts). Whole-process A/B of
-/// `examples/profile_decoder 1 300 2 1 0` (batch 1, two threads), this
-/// rule against the scratch for every few-column product, 8 pairs: wall
-/// 0.865 (0.82-0.93); on one thread 0.871 (0.77-0.96). Either way every element is the same
+/// which the direct orientation avoids (per-product timings in
+/// docs/performance.md). Either way every element is the same
 /// depth-ordered chain of fused multiply-adds in faer's main kernels, so
 /// the choice changes no bit (`tests/api.rs`, `batch_size_never_changes_a_samples_bits*`).
 fn few_columns_through_scratch(lhs_transposed: bool, n: usize) -> bool {

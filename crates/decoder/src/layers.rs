@@ -30,8 +30,8 @@ use faer::Par;
 /// Upper bound (elements) of an im2col buffer; larger batches are processed
 /// in chunks of samples, each chunk still one GEMM. 2^18 values (1 MiB in
 /// f32) keep a chunk's columns in the L2 cache between the GEMM and the
-/// gather/scatter that produces or consumes them (measured: 2^21 was up to
-/// 2x slower on the transposed-conv VJP).
+/// gather/scatter that produces or consumes them; much larger chunks slow
+/// the transposed-conv VJP (docs/performance.md).
 const COLS_CAP: usize = 1 << 18;
 
 pub(crate) fn grow<T: Scalar>(v: &mut Vec<T>, len: usize) {
@@ -378,14 +378,12 @@ fn im2col_s2_fixed<T: Scalar, const WO: usize>(
             if k == 4 && g.p == 1 {
                 // The 4x4/s2/p1 transposed conv's VJP: the four rows read
                 // source columns 2j - 1, 2j, 2j + 1 and 2j + 2, straight
-                // from the source row (staging it in `halves` made every
-                // copy wait for the scalar stores it overlaps). The offsets
-                // must be constants: the same direct read for any kernel,
-                // with each tap's range and offset computed at run time,
-                // took 8.7% of a chunked batch-256 profile against 3.4%
-                // for this case (`perf record ... profile_decoder 256 12 1
-                // 1 32`), so the other kernels (the encoder's) keep the
-                // halves.
+                // from the source row (staging it in `halves` would make
+                // every copy wait for the scalar stores it overlaps). The
+                // offsets must be constants: the same direct read with each
+                // tap's range and offset computed at run time is more than
+                // twice as slow (docs/performance.md), so the other kernels
+                // (the encoder's) keep the halves.
                 let (r0, rest) = rows[off..].split_at_mut(row_len);
                 let (r1, rest) = rest.split_at_mut(row_len);
                 let (r2, r3) = rest.split_at_mut(row_len);
@@ -437,7 +435,7 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
                 2 => im2col_s2_fixed::<T, 2>(x, g, n0, nc, ci, ky, rows),
                 4 => im2col_s2_fixed::<T, 4>(x, g, n0, nc, ci, ky, rows),
                 8 => im2col_s2_fixed::<T, 8>(x, g, n0, nc, ci, ky, rows),
-                // (measured: from 16 on the generic path is as fast)
+                // (from 16 on, the generic path is as fast)
                 _ => false,
             };
             if done {
@@ -543,13 +541,12 @@ pub(crate) const TAPS: [[(usize, isize); 2]; 2] = [[(1, 0), (3, -1)], [(2, 0), (
 
 /// The 4x4/s2/p1 transposed conv forward runs by phases
 /// ([`ConvTranspose2d`]) on input rows of at least `PHASE_MIN_WIDTH`
-/// pixels. Measured (one thread, paper widths): by phases is ~30% faster
-/// at 16x16 inputs from batch 2 up, but slower on narrower rows (per-row
-/// overheads of the shifted copies). The choice depends on the image
-/// geometry only, never on the batch size: the two paths sum in different
-/// orders, and a sample must get the same bits whatever batch it is
-/// decoded in (at batch 1 the phases cost a little more, for the weight
-/// permutation).
+/// pixels: by phases is faster at 16x16 inputs, but slower on narrower
+/// rows (per-row overheads of the shifted copies; docs/performance.md).
+/// The choice depends on the image geometry only, never on the batch size:
+/// the two paths sum in different orders, and a sample must get the same
+/// bits whatever batch it is decoded in (at batch 1 the phases cost a
+/// little more, for the weight permutation).
 const PHASE_MIN_WIDTH: usize = 16;
 
 /// `dst[y][x] = src[y + dy][x + dx]` over an `h x w` plane, 0 where the
@@ -768,8 +765,8 @@ unsafe fn col2im_k4s2p1<T: Scalar>(
         if (0..nc).all(|s| fixed(s, &mut dst[s * ohw..(s + 1) * ohw])) {
             return;
         }
-        // (thread-local scratch: a zeroed stack array per task cost a
-        // memset per channel at batch 1)
+        // (thread-local scratch: a zeroed stack array per task would cost
+        // a memset per channel at batch 1)
         T::with_scratch(2 * MAX_ROW, |hbuf| {
             let (h0, h1) = hbuf.split_at_mut(MAX_ROW);
             let mut acc = [h0, h1];
@@ -825,9 +822,9 @@ fn add_bias<T: Scalar>(y: &mut [T], bias: &[T], p: usize) {
 /// `gb[o] += sum of dy[o][0..p]`, each channel's sum one `f64` chain in
 /// order of the pixels, from `-0.0` as `f64`'s `Sum`. Channels go in groups
 /// of [`BIAS_GROUP`] whose chains advance together (one chain at a time
-/// waits on the latency of every add: 3.5% of a one-thread training step
-/// in `perf`), the groups shared between the threads of `par`; each
-/// channel's chain is unchanged, so are the bits.
+/// waits on the latency of every add; docs/performance.md), the groups
+/// shared between the threads of `par`; each channel's chain is
+/// unchanged, so are the bits.
 fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize, par: Par) {
     let c = gb.len();
     let gp = SyncPtr(gb.as_mut_ptr());
@@ -836,7 +833,7 @@ fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize, par: Par) {
         let cn = BIAS_GROUP.min(c - c0);
         // A short last group reads its first row again in the missing
         // places (those sums are dropped): one fixed-width loop, whose
-        // chains the compiler interleaves (a loop of `cn` was 3% slower).
+        // chains the compiler interleaves (a loop of `cn` is slower).
         let rows: [&[T]; BIAS_GROUP] = std::array::from_fn(|k| {
             let o = c0 + if k < cn { k } else { 0 };
             &dy[o * p..(o + 1) * p]
@@ -866,30 +863,19 @@ const BIAS_GROUP: usize = 8;
 /// `weight_mut` and `tensors_mut` reset them together, and the weight
 /// itself is private, so no stale copy can be read).
 ///
-/// Why the transpose: the products by `W^T` (the input VJPs of the linear and
-/// convolution layers, and the transposed convolution's forward) ran with
-/// `W` read transposed in place, which faer multiplies markedly slower
-/// than the same matrix stored row-major: measured on an AMD EPYC (Zen 3,
-/// AVX2), one thread (`examples/gemm_orientation`), the block-0..2
-/// transposed-convolution products
-/// `4096 x 64 x 256`, `2048 x 128 x 128` and `1024 x 256 x 64` at 72-74
-/// GFLOP/s transposed against 90-96 row-major, the 1x1 VJPs `256 x 256 x
-/// 256` 79 against 94 and `512 x 128 x 256` 78 against 91; in the whole
-/// chunked decoder (`examples/profile_decoder 256 8 1 1 32`, alternated
-/// with the former build) forward 0.858-0.866 against 0.921-0.930 ms per
-/// sample, the VJP unchanged within noise. faer's kernels
-/// sum every element over the depth in the same order whatever the storage
-/// of `lhs`, so the copy changes no bit (the unit test
-/// `transposed_copy_has_the_bits_of_the_in_place_read`; the fast
-/// reproduction gives the per-trial files of the former build byte for
-/// byte).
+/// Why the transpose: the products by `W^T` (the input VJPs of the linear
+/// and convolution layers, and the transposed convolution's forward) would
+/// otherwise read `W` transposed in place, which faer multiplies markedly
+/// slower than the same matrix stored row-major (`examples/gemm_orientation`;
+/// figures in docs/performance.md). faer's kernels sum every element over
+/// the depth in the same order whatever the storage of `lhs`, so the copy
+/// changes no bit (the unit test
+/// `transposed_copy_has_the_bits_of_the_in_place_read`).
 ///
 /// Only products of at least [`TRANSPOSED_COPY_MIN_N`] columns use the
 /// copy. A batch-1 pass, whose largest weights meet 4 or 16 columns
-/// (blocks 0 and 1), is bound by the bandwidth of the weights: a second
-/// row-major copy read by faer made it slower (one thread,
-/// `examples/profile_decoder 1 300 1 1 0`: forward 1.68-1.70 against
-/// 1.25-1.38 ms with copies for every product); it reads the weights'
+/// (blocks 0 and 1), is bound by the bandwidth of the weights, and a second
+/// row-major copy read by faer makes it slower; it reads the weights'
 /// panels instead, streamed by a kernel of its own.
 #[derive(Clone, Default, PartialEq, Debug)]
 pub(crate) struct WeightCopies<T> {
@@ -3027,8 +3013,8 @@ struct NormRows<'a, T> {
 /// and `rstd` per pixel (written to `mean[j0..]`, `rstd[j0..]`), then for
 /// every channel `xhat = (x - mean) rstd` and each output's
 /// `xhat gamma + beta` (through a ReLU when `relu`). Per pixel the
-/// operations and their order of the row-by-row form it replaced: sums
-/// over the channels in order from zero, `mean *= 1/c`, `rstd = 1 /
+/// operations and their order are the per-pixel definition's: sums over
+/// the channels in order from zero, `mean *= 1/c`, `rstd = 1 /
 /// sqrt(var / c + eps)`.
 ///
 /// # Safety
@@ -3156,8 +3142,8 @@ struct BranchRow<'a, T> {
 /// pixels: `xhat = (x - mean) rstd`, `g = sum over branches of gamma dy`
 /// (`dy` masked where a ReLU followed the norm and `xhat gamma + beta` is
 /// not positive, the forward's `r > 0` recomputed), `s1 += g`, `s2 += g
-/// xhat`: per element the operations, and their order, of the separate
-/// passes it replaced (same bits), reading and writing each row once.
+/// xhat`: per element the same operations, in the same order, as a pass
+/// of its own for each (same bits), reading and writing each row once.
 #[inline(always)]
 fn stage_norm_grad_row<T: Scalar>(
     rows: StagedRows<'_, T>,
@@ -3207,8 +3193,8 @@ fn stage_row<T: Scalar, const R0: bool, const TWO: bool, const R1: bool>(
         let xv = (x[j] - mean[j]) * rstd[j];
         xhat[j] = xv;
         // The products are formed unconditionally and then selected: a
-        // conditional load here becomes `vmaskmovps`, slow on AMD cores (it
-        // took a quarter of this loop's samples); same values either way.
+        // conditional load here becomes `vmaskmovps`, slow on AMD cores
+        // (docs/performance.md); same values either way.
         let m0 = d0[j] * g0;
         let mut gv = if !R0 || xv * g0 + b0 > T::ZERO {
             m0
@@ -3240,7 +3226,7 @@ struct GradStaged<'a, T> {
 /// The per-pixel sums of the backward on the columns `j0..j0 +
 /// NORM_STRIP` of a staged block: `s1 = sum g`, `s2 = sum g xhat` over
 /// the channels in order from zero, both times `1/c` (the operations and
-/// their order of the row-by-row form they replaced). All lanes are
+/// their order of the per-pixel definition). All lanes are
 /// computed (a tail strip's padding lanes hold stale staged values; the
 /// caller keeps only the real ones), so the loops have fixed trip counts
 /// and stay in vector registers.
@@ -3322,9 +3308,9 @@ type Lanes<T> = ([T; PARTIAL_LANES], [T; PARTIAL_LANES]);
 
 /// The lanes of [`param_partial`] over its whole runs, for `f32` with AVX
 /// (two 8-wide vectors per lane array); `None` for other types or without
-/// AVX. LLVM left the generic loop scalar: it paired `(sg[l], sb[l])` into
-/// two-element vectors and turned the ReLU mask into per-lane conditional
-/// loads (`perf`: 5.9% of a one-thread training step). The same operations
+/// AVX. LLVM leaves the generic loop scalar: it pairs `(sg[l], sb[l])` into
+/// two-element vectors and turns the ReLU mask into per-lane conditional
+/// loads (docs/performance.md). The same operations
 /// per element in the same order (a separate multiply and add for `x g +
 /// beta`, no fused multiply-add; the mask a bitwise and, which gives `d` or
 /// `+0` exactly as the select), so the same bits

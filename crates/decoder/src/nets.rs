@@ -211,10 +211,10 @@ pub struct DecoderWorkspace<T = f32> {
 }
 
 /// Batch-1 passes of decoders with at least this many forward MACs per
-/// sample share their work with a second core. The paper's decoder (26.2 M):
-/// 2.55 against 3.65 ms for forward + VJP (`examples/profile_decoder 1 500
-/// T`); the quarter-width one (1.8 M) got slower, 0.58 against 0.48 ms,
-/// even with no product split (the element-wise halves alone).
+/// sample share their work with a second core. The paper's decoder (26.2 M)
+/// gains from it; below this size the hand-offs cost more than the halves
+/// save: the quarter-width decoder (1.8 M) is slower with the helper even
+/// with no product split, the element-wise halves alone (docs/performance.md).
 const PAIR_MIN_PASS_MACS: u64 = 1 << 23;
 
 /// The workspace's [`PairHelper`] thread, started by the first batch-1 pass
