@@ -3,7 +3,8 @@
 
 use crate::args::{help, Args, Spec};
 use crate::progress::{hms, Progress};
-use aif_decoder::distill::{DistillConfig, DistillEval, Distiller};
+use aif_agent::{CalibrationSpec, LatentDecoder, NeuralDecoder, PresenceSplice, RestExcessDecoder};
+use aif_decoder::distill::{DecoderTeacher, DistillConfig, DistillEval, Distiller, Teacher};
 use aif_decoder::train::{TrainConfig, Trainer};
 use aif_decoder::{Par, Vae};
 use std::path::{Path, PathBuf};
@@ -13,6 +14,11 @@ const SPEC: Spec = &[
         "teacher",
         true,
         "weights whose decoder is copied (default weights/vae-paper.bin)",
+    ),
+    (
+        "calibration",
+        true,
+        "teach the calibration picture SIGMA:PGAIN:MID:GAIN:OFFSET[+...]@LOW:HIGH (analytic blobs below presence LOW spliced onto the --teacher decoder above HIGH; docs/training.md) instead of the --teacher decoder alone",
     ),
     (
         "student",
@@ -40,6 +46,11 @@ const SPEC: Spec = &[
         "relative-floor",
         true,
         "make the derivative term relative to the teacher's slope, with this floor on its mean squared slope per value (e.g. 1e-7; default: absolute)",
+    ),
+    (
+        "presence-range",
+        true,
+        "LO:HI, the presence latent's range in the latent box (default -3:2)",
     ),
     ("seed", true, "seed of the latent draws (default 0)"),
     (
@@ -79,6 +90,34 @@ fn eval_line(e: &DistillEval) -> String {
         "output rms {:.5} (max {:.3}); VJP relative error median {:.3}, p90 {:.3}; cosine median {:.4}",
         e.output_rms, e.output_max, e.vjp_rel_median, e.vjp_rel_p90, e.vjp_cos_median
     )
+}
+
+/// The calibration picture as a distillation teacher.
+struct CalibrationTeacher {
+    spec: CalibrationSpec,
+    picture: PresenceSplice<RestExcessDecoder, NeuralDecoder>,
+}
+
+impl Teacher for CalibrationTeacher {
+    fn latent(&self) -> usize {
+        self.picture.latent_dim()
+    }
+    fn image_len(&self) -> usize {
+        self.picture.image_len()
+    }
+    fn describe(&self) -> String {
+        format!("the calibration picture {}", self.spec)
+    }
+    fn forward(&mut self, z: &[f32], n: usize, out: &mut [f32]) -> aif_decoder::Result<()> {
+        self.picture
+            .decode(z, n, out)
+            .map_err(|e| aif_decoder::Error::Data(e.to_string()))
+    }
+    fn vjp_input(&mut self, upstream: &[f32], out: &mut [f32]) -> aif_decoder::Result<()> {
+        self.picture
+            .decode_vjp(upstream, out)
+            .map_err(|e| aif_decoder::Error::Data(e.to_string()))
+    }
 }
 
 /// The task.
@@ -128,12 +167,34 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("could not create {}: {e}", dir.display()))?;
     }
-    let (teacher, _) = Vae::<f32>::load(Path::new(teacher_path))
-        .map_err(|e| format!("--teacher {teacher_path}: {e}"))?;
-    let (student, student_meta) = Vae::<f32>::load(Path::new(student_path))
-        .map_err(|e| format!("--student {student_path}: {e}"))?;
+    let calibration: Option<CalibrationSpec> = args
+        .get("calibration")
+        .map(|s| s.parse().map_err(|e| format!("--calibration: {e}")))
+        .transpose()?;
+    let (teacher, _) =
+        Vae::<f32>::load(Path::new(teacher_path)).map_err(|e| format!("--teacher: {e}"))?;
+    let (student, student_meta) =
+        Vae::<f32>::load(Path::new(student_path)).map_err(|e| format!("--student: {e}"))?;
     let mut box_config = DistillConfig::agent_box(student.arch.latent);
     box_config.derivative_weight = lambda;
+    if let Some(r) = args.get("presence-range") {
+        let bounds: Vec<f64> = r
+            .split(':')
+            .map(str::parse)
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("--presence-range {r}: {e} (expected LO:HI)"))?;
+        let [lo, hi] = bounds[..] else {
+            return Err(format!("--presence-range {r}: expected LO:HI"));
+        };
+        if box_config.latent_low.len() < 3 {
+            return Err("--presence-range needs a latent of at least 3".into());
+        }
+        box_config.latent_low[2] = lo;
+        box_config.latent_high[2] = hi;
+        box_config
+            .validate(student.arch.latent)
+            .map_err(|e| format!("--presence-range {r}: {e}"))?;
+    }
     box_config.relative_floor = args
         .get("relative-floor")
         .map(|_| args.parse_or("relative-floor", 0.0f64))
@@ -154,6 +215,10 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
     meta.insert("command".into(), command.clone());
     meta.insert("recipe".into(), "distilled".into());
     meta.insert("teacher".into(), teacher_path.into());
+    let calibration_record = calibration
+        .as_ref()
+        .map_or("none".into(), |c| c.to_string());
+    meta.insert("calibration".into(), calibration_record.clone());
     meta.insert("distill_config".into(), box_record.clone());
     meta.insert("initialised_from".into(), student_path.into());
     if let Some(c) = student_meta.get("command") {
@@ -162,10 +227,23 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
     if let Some(a) = student_meta.get("arch") {
         meta.insert("arch".into(), a.clone());
     }
+    let teacher: Box<dyn Teacher> = match &calibration {
+        None => Box::new(DecoderTeacher::new(teacher.decoder, par)),
+        Some(spec) => Box::new(CalibrationTeacher {
+            spec: spec.clone(),
+            picture: spec
+                .splice(NeuralDecoder::new(teacher.decoder, par))
+                .map_err(|e| format!("--calibration: {e}"))?,
+        }),
+    };
     let mut distiller = if args.flag("resume") {
         let (t, ckpt_meta) = Trainer::load_checkpoint(&ckpt, par)
             .map_err(|e| format!("could not resume from {}: {e}", ckpt.display()))?;
-        for (key, given) in [("teacher", teacher_path), ("distill_config", &box_record)] {
+        for (key, given) in [
+            ("teacher", teacher_path),
+            ("calibration", &calibration_record),
+            ("distill_config", &box_record),
+        ] {
             if let Some(was) = ckpt_meta.get(key).filter(|was| was.as_str() != given) {
                 return Err(format!(
                     "checkpoint {} was made with {key} {was}, not {given}",
@@ -189,14 +267,15 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
             ));
         }
         eprintln!("resuming at step {} of {steps}", t.state.step);
-        Distiller::from_trainer(t, teacher.decoder, box_config)
+        Distiller::from_trainer(t, teacher, box_config)
     } else {
-        Distiller::new(student, teacher.decoder, train, box_config, par)
+        Distiller::new(student, teacher, train, box_config, par)
     }
     .map_err(|e| e.to_string())?;
     let record = serde_json::json!({
         "command": command,
         "teacher": teacher_path,
+        "calibration": calibration_record,
         "student": student_path,
         "steps": steps,
         "train_config": &distiller.trainer.config,
@@ -360,6 +439,30 @@ mod tests {
         );
         let other_schedule = run(&dir, &["--resume", "--steps", "6"]);
         assert!(other_schedule.is_err(), "{other_schedule:?}");
+        // another teacher (the calibration picture, whose 32 x 32 image these
+        // small models may not draw) is refused either way
+        let other_teacher = run(
+            &dir,
+            &["--resume", "--calibration", "0.2:4:0.5:0.1:-0.9@0.1:1"],
+        );
+        assert!(
+            other_teacher
+                .as_ref()
+                .is_err_and(|e| e.contains("calibration")),
+            "{other_teacher:?}"
+        );
+        for bad in [
+            ["--calibration", "0.2:4:0.5:0.1@0.1:1"],
+            ["--presence-range", "2:1"],
+            ["--presence-range", "1"],
+            ["--presence-range", "a:1"],
+        ] {
+            let r = run(&dir, &bad);
+            assert!(
+                r.as_ref().is_err_and(|e| e.contains(bad[0])),
+                "{bad:?}: {r:?}"
+            );
+        }
         run(&dir, &["--resume"]).unwrap();
         let rows = std::fs::read_to_string(dir.join("report/losses.csv")).unwrap();
         assert_eq!(rows.lines().count(), 1 + 4, "header and steps 0-3:\n{rows}");

@@ -26,6 +26,7 @@
 //! ```
 
 mod agent;
+mod calibration;
 mod config;
 mod error;
 mod networks;
@@ -33,6 +34,9 @@ mod standin;
 
 pub use agent::{generative_model, ActionMode, Agent, SenseFrame};
 pub use aif_filtering::{BoundOrders, Par};
+pub use calibration::{
+    CalibrationSpec, ExcessBlob, PresenceSplice, RestExcessDecoder, REST_PRESENCE,
+};
 pub use config::{ActionConfig, AgentConfig, BeliefBounds};
 pub use error::{AgentError, Result};
 pub use networks::{

@@ -28,6 +28,10 @@
 //! derivative = 1/(2n) sum_i |(b_i - a_i) / h|^2 / (L (T_i + tau))
 //! ```
 //!
+//! The teacher is anything that draws images from latents with its input
+//! VJP ([`Teacher`]): a trained decoder ([`DecoderTeacher`]) or, for the
+//! calibration of `docs/training.md`, a composite that is partly analytic.
+//!
 //! Every latent is drawn afresh from the trainer's RNG, so there is no data
 //! set to overfit and the run is deterministic for a seed. Only the
 //! student's decoder learns: its encoder (which the agent uses once, to read
@@ -206,29 +210,97 @@ pub struct DistillEval {
     pub vjp_cos_median: f64,
 }
 
+/// What a student learns from: a batched latent -> image map and the VJP of
+/// its last batch with respect to the latents.
+pub trait Teacher {
+    /// Latent size.
+    fn latent(&self) -> usize;
+    /// Values per image.
+    fn image_len(&self) -> usize;
+    /// What it is, for error messages.
+    fn describe(&self) -> String;
+    /// Images of the `n` latents `z` (row-major) into `out`.
+    fn forward(&mut self, z: &[f32], n: usize, out: &mut [f32]) -> Result<()>;
+    /// `J(z)^T u` for each latent of the last `forward`, into `out`.
+    fn vjp_input(&mut self, upstream: &[f32], out: &mut [f32]) -> Result<()>;
+}
+
+impl<T: Teacher + ?Sized> Teacher for Box<T> {
+    fn latent(&self) -> usize {
+        (**self).latent()
+    }
+    fn image_len(&self) -> usize {
+        (**self).image_len()
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+    fn forward(&mut self, z: &[f32], n: usize, out: &mut [f32]) -> Result<()> {
+        (**self).forward(z, n, out)
+    }
+    fn vjp_input(&mut self, upstream: &[f32], out: &mut [f32]) -> Result<()> {
+        (**self).vjp_input(upstream, out)
+    }
+}
+
+/// A trained decoder as a teacher.
+pub struct DecoderTeacher {
+    /// The teacher's decoder.
+    pub decoder: Decoder<f32>,
+    ws: DecoderWorkspace<f32>,
+}
+
+impl DecoderTeacher {
+    /// Wraps `decoder`, run with the parallelism `par`.
+    pub fn new(decoder: Decoder<f32>, par: Par) -> Self {
+        // the teacher only runs forward and its input VJP: same bits, less
+        // memory traffic than a training workspace
+        let mut ws = DecoderWorkspace::new(par);
+        ws.set_input_vjp_only(true);
+        DecoderTeacher { decoder, ws }
+    }
+}
+
+impl Teacher for DecoderTeacher {
+    fn latent(&self) -> usize {
+        self.decoder.arch.latent
+    }
+    fn image_len(&self) -> usize {
+        self.decoder.arch.image_len()
+    }
+    fn describe(&self) -> String {
+        self.decoder.arch.to_string()
+    }
+    fn forward(&mut self, z: &[f32], n: usize, out: &mut [f32]) -> Result<()> {
+        self.decoder.forward(z, n, &mut self.ws, out)
+    }
+    fn vjp_input(&mut self, upstream: &[f32], out: &mut [f32]) -> Result<()> {
+        self.decoder.vjp_input(&mut self.ws, upstream, out)
+    }
+}
+
 /// A student decoder learning from a teacher (see the module docs).
-pub struct Distiller {
+pub struct Distiller<T: Teacher = DecoderTeacher> {
     /// The student's trainer (AdamW moments, schedule, RNG, checkpoints).
     pub trainer: Trainer,
-    /// The teacher's decoder.
-    pub teacher: Decoder<f32>,
+    /// The teacher.
+    pub teacher: T,
     /// The latent box and the derivative term.
     pub config: DistillConfig,
-    teacher_ws: DecoderWorkspace<f32>,
     z: Vec<f32>,
     target: Vec<f32>,
     student: Vec<f32>,
     upstream: Vec<f32>,
 }
 
-impl Distiller {
+impl<T: Teacher> Distiller<T> {
     /// A distiller for `student` (a trained or fresh VAE; its encoder is kept)
     /// learning from `teacher`. The optimiser settings and the seed come from
     /// `train` (its VAE loss terms are not used); `train.batch_size` is the
     /// number of latent pairs per step.
     pub fn new(
         student: Vae<f32>,
-        teacher: Decoder<f32>,
+        teacher: T,
         train: TrainConfig,
         config: DistillConfig,
         par: Par,
@@ -237,28 +309,19 @@ impl Distiller {
     }
 
     /// Continues from a trainer restored from a distillation checkpoint.
-    pub fn from_trainer(
-        trainer: Trainer,
-        teacher: Decoder<f32>,
-        config: DistillConfig,
-    ) -> Result<Self> {
-        let (sa, ta) = (&trainer.vae.arch, &teacher.arch);
-        if sa.latent != ta.latent || sa.image_len() != ta.image_len() {
+    pub fn from_trainer(trainer: Trainer, teacher: T, config: DistillConfig) -> Result<Self> {
+        let sa = &trainer.vae.arch;
+        if sa.latent != teacher.latent() || sa.image_len() != teacher.image_len() {
             return Err(Error::ArchitectureMismatch {
                 expected: format!("a teacher with the student's latents and image ({sa})"),
-                found: ta.to_string(),
+                found: teacher.describe(),
             });
         }
         config.validate(sa.latent)?;
-        // the teacher only runs forward (and its input VJP in `evaluate`):
-        // same bits, less memory traffic than a training workspace
-        let mut teacher_ws = DecoderWorkspace::new(trainer.par());
-        teacher_ws.set_input_vjp_only(true);
         Ok(Distiller {
             trainer,
             teacher,
             config,
-            teacher_ws,
             z: vec![],
             target: vec![],
             student: vec![],
@@ -302,8 +365,7 @@ impl Distiller {
         self.target.resize(2 * n * il, 0.0);
         self.student.resize(2 * n * il, 0.0);
         self.upstream.resize(2 * n * il, 0.0);
-        self.teacher
-            .forward(&self.z, 2 * n, &mut self.teacher_ws, &mut self.target)?;
+        self.teacher.forward(&self.z, 2 * n, &mut self.target)?;
         let (student_vae, ws, grads) = self.trainer.parts_for_distillation();
         student_vae
             .decoder
@@ -357,11 +419,10 @@ impl Distiller {
         // the step's workspaces (a fresh paper-width one would cost more in
         // page faults than the evaluation's arithmetic); every step runs its
         // own forward passes first, so nothing cached here is reused
-        let t_ws = &mut self.teacher_ws;
         let (student, ws, _) = self.trainer.parts_for_distillation();
         let s_ws = &mut ws.dec;
         let (mut t, mut s) = (vec![0.0f32; points * il], vec![0.0f32; points * il]);
-        self.teacher.forward(&z, points, t_ws, &mut t)?;
+        self.teacher.forward(&z, points, &mut t)?;
         student.decoder.forward(&z, points, s_ws, &mut s)?;
         let (mut sq, mut max) = (0.0f64, 0.0f64);
         for (&x, &y) in s.iter().zip(&t) {
@@ -378,7 +439,7 @@ impl Distiller {
             }
         }
         let (mut gt, mut gs) = (vec![0.0f32; points * l], vec![0.0f32; points * l]);
-        self.teacher.vjp_input(t_ws, &u, &mut gt)?;
+        self.teacher.vjp_input(&u, &mut gt)?;
         student.decoder.vjp_input(s_ws, &u, &mut gs)?;
         let k = self.config.derivative_latents;
         let (mut rel, mut cos) = (Vec::with_capacity(points), Vec::with_capacity(points));
@@ -499,7 +560,7 @@ mod tests {
     }
 
     fn distiller(seed: u64) -> Distiller {
-        let teacher = small(vec![8, 16, 16], 1).decoder;
+        let teacher = DecoderTeacher::new(small(vec![8, 16, 16], 1).decoder, Par::Seq);
         let student = small(vec![4, 8, 8], 2);
         let mut train = TrainConfig::reference(8);
         train.batch_size = 16;
@@ -558,7 +619,7 @@ mod tests {
         train.batch_size = 4;
         let mut d = Distiller::new(
             vae.clone(),
-            vae.decoder.clone(),
+            DecoderTeacher::new(vae.decoder.clone(), Par::Seq),
             train,
             DistillConfig::agent_box(8),
             Par::Seq,
@@ -573,6 +634,33 @@ mod tests {
     }
 
     #[test]
+    fn a_boxed_teacher_teaches_what_it_wraps() {
+        let run = |boxed: bool| {
+            let vae = small(vec![4, 8, 8], 5);
+            let decoder = small(vec![8, 16, 16], 1).decoder;
+            let mut train = TrainConfig::reference(8);
+            train.batch_size = 4;
+            let teacher: Box<dyn Teacher> =
+                Box::new(DecoderTeacher::new(decoder.clone(), Par::Seq));
+            let config = DistillConfig::agent_box(8);
+            let (loss, eval) = if boxed {
+                let mut d = Distiller::new(vae, teacher, train, config, Par::Seq).unwrap();
+                (d.step().unwrap().loss, d.evaluate(8, 2).unwrap())
+            } else {
+                let t = DecoderTeacher::new(decoder, Par::Seq);
+                let mut d = Distiller::new(vae, t, train, config, Par::Seq).unwrap();
+                (d.step().unwrap().loss, d.evaluate(8, 2).unwrap())
+            };
+            (
+                loss.to_bits(),
+                eval.output_rms.to_bits(),
+                eval.vjp_rel_median.to_bits(),
+            )
+        };
+        assert_eq!(run(true), run(false));
+    }
+
+    #[test]
     fn resuming_from_a_checkpoint_continues_bit_identically() {
         let mut straight = distiller(7);
         for _ in 0..6 {
@@ -584,7 +672,7 @@ mod tests {
         }
         let bytes = first.trainer.checkpoint_bytes(&Metadata::new()).unwrap();
         let (trainer, _) = Trainer::from_checkpoint_bytes(&bytes, Par::Seq).unwrap();
-        let teacher = small(vec![8, 16, 16], 1).decoder;
+        let teacher = DecoderTeacher::new(small(vec![8, 16, 16], 1).decoder, Par::Seq);
         let mut resumed =
             Distiller::from_trainer(trainer, teacher, DistillConfig::agent_box(8)).unwrap();
         for _ in 0..3 {
@@ -615,7 +703,7 @@ mod tests {
         assert!(c.validate(8).is_err());
         assert!(DistillConfig::agent_box(8).validate(7).is_err());
         // a teacher drawing another image size
-        let teacher = small(vec![4, 8, 8, 8], 1).decoder;
+        let teacher = DecoderTeacher::new(small(vec![4, 8, 8, 8], 1).decoder, Par::Seq);
         let student = small(vec![4, 8, 8], 2);
         let r = Distiller::new(
             student,

@@ -1,0 +1,461 @@
+//! The calibration teacher of `docs/training.md`: an analytic picture at low
+//! presence, whose presence derivative at the belief's rest sets the
+//! detection-by-eccentricity profile, spliced onto a trained decoder's
+//! picture at high presence, where the agent tracks a visible sphere.
+//!
+//! [`RestExcessDecoder`] draws the background plus a sum of faint red
+//! Gaussian blobs at the believed position, each weighted by how far its
+//! presence sigmoid has risen above its value at the resting presence
+//! `z2 = -1`; so at rest the picture is exactly the background whatever the
+//! believed position. [`PresenceSplice`] blends two decoders along `z2`.
+//! [`CalibrationSpec`] names a teacher in one string (the `--teacher`
+//! option of `distill-decoder` and the calibration examples).
+
+use crate::networks::LatentDecoder;
+use aif_filtering::ComponentError;
+use std::fmt;
+use std::str::FromStr;
+
+/// Latents the calibration pictures read (`z0, z1` position, `z2` presence).
+const LATENT: usize = 8;
+/// Side of the square image.
+const SIZE: usize = 32;
+/// The belief's resting presence (the whole-belief clip's lower bound).
+pub const REST_PRESENCE: f64 = -1.0;
+/// The scene's background grey, the same in the three channels.
+const GREY: f64 = 0.8;
+
+/// One blob of a [`RestExcessDecoder`]: width `sigma` (normalized image
+/// units, 0.2 = 3.2 px) and strength
+/// `p(z2) - p(REST_PRESENCE)`, `p(z2) = sigmoid(presence_gain (gain z2 + offset - presence_mid))`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExcessBlob {
+    /// Blob width in normalized units.
+    pub sigma: f64,
+    /// Slope of the presence sigmoid.
+    pub presence_gain: f64,
+    /// Where the sigmoid is half way, in its own presence units.
+    pub presence_mid: f64,
+    /// Gain of the belief's presence onto the sigmoid's axis.
+    pub gain: f64,
+    /// Offset of the belief's presence onto the sigmoid's axis.
+    pub offset: f64,
+}
+
+impl ExcessBlob {
+    fn sigmoid_at(&self, z2: f64) -> (f64, f64) {
+        let s = 1.0
+            / (1.0
+                + (-(self.presence_gain * (self.gain * z2 + self.offset - self.presence_mid)))
+                    .exp());
+        (s, self.gain * self.presence_gain * s * (1.0 - s))
+    }
+    /// Strength `p(z2) - p(rest)` and its derivative in `z2`.
+    fn strength(&self, z2: f64) -> (f64, f64) {
+        let (s, ds) = self.sigmoid_at(z2);
+        (s - self.sigmoid_at(REST_PRESENCE).0, ds)
+    }
+}
+
+/// A teacher: blobs below the splice, a trained decoder above it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibrationSpec {
+    /// The low-presence blobs (at least one).
+    pub blobs: Vec<ExcessBlob>,
+    /// `z2` where the trained decoder starts to blend in.
+    pub splice_low: f64,
+    /// `z2` from which the picture is the trained decoder's alone.
+    pub splice_high: f64,
+}
+
+impl CalibrationSpec {
+    /// The teacher fitted to the reference's detection profile
+    /// (`docs/training.md`): a blob of 3.1 px and one of 0.8 px below
+    /// presence 0.1, the trained decoder from presence 1.
+    pub const FITTED: &'static str = "0.195:4:0.5:0.14:-0.86+0.05:4:0.5:0.05:-0.95@0.1:1";
+
+    /// [`CalibrationSpec::FITTED`], parsed.
+    pub fn fitted() -> Self {
+        // A constant known to parse (unit-tested), so no error can reach a user.
+        Self::FITTED.parse().unwrap_or_else(|_| Self {
+            blobs: Vec::new(),
+            splice_low: 0.0,
+            splice_high: 1.0,
+        })
+    }
+
+    /// Checks every number (finite; widths, gains and the splice's order positive).
+    pub fn validate(&self) -> Result<(), String> {
+        if self.blobs.is_empty() {
+            return Err("a calibration teacher needs at least one blob".into());
+        }
+        for (i, b) in self.blobs.iter().enumerate() {
+            let all = [b.sigma, b.presence_gain, b.presence_mid, b.gain, b.offset];
+            if all.iter().any(|v| !v.is_finite())
+                || b.sigma <= 0.0
+                || b.presence_gain <= 0.0
+                || b.gain <= 0.0
+            {
+                return Err(format!(
+                    "blob {i}: sigma {}, presence gain {} and gain {} must be finite and positive, mid {} and offset {} finite",
+                    b.sigma, b.presence_gain, b.gain, b.presence_mid, b.offset
+                ));
+            }
+        }
+        if !(self.splice_low.is_finite() && self.splice_high.is_finite())
+            || self.splice_high <= self.splice_low
+        {
+            return Err(format!(
+                "splice [{}, {}]: must be finite with low < high",
+                self.splice_low, self.splice_high
+            ));
+        }
+        Ok(())
+    }
+
+    /// The low-presence picture alone.
+    pub fn low_decoder(&self) -> RestExcessDecoder {
+        RestExcessDecoder::new(self.blobs.clone())
+    }
+
+    /// The teacher: the blobs spliced onto `high`.
+    pub fn splice<H: LatentDecoder>(
+        &self,
+        high: H,
+    ) -> Result<PresenceSplice<RestExcessDecoder, H>, ComponentError> {
+        self.validate()?;
+        PresenceSplice::new(self.low_decoder(), high, self.splice_low, self.splice_high)
+    }
+}
+
+impl FromStr for CalibrationSpec {
+    type Err = String;
+    /// `SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:...]@LOW:HIGH`, e.g.
+    /// `0.23:4:0.5:0.11:-0.89@0.1:1`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let usage = "SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:PGAIN:MID:GAIN:OFFSET...]@LOW:HIGH";
+        let (blobs, splice) = s
+            .split_once('@')
+            .ok_or_else(|| format!("calibration teacher {s:?}: expected {usage}"))?;
+        let numbers = |t: &str, n: usize| -> Result<Vec<f64>, String> {
+            let v: Vec<f64> = t
+                .split(':')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|e| format!("calibration teacher {s:?}: {t:?}: {e} (expected {usage})"))?;
+            if v.len() != n {
+                return Err(format!(
+                    "calibration teacher {s:?}: {t:?} has {} numbers, expected {n} ({usage})",
+                    v.len()
+                ));
+            }
+            Ok(v)
+        };
+        let blobs = blobs
+            .split('+')
+            .map(|b| {
+                numbers(b, 5).map(|v| ExcessBlob {
+                    sigma: v[0],
+                    presence_gain: v[1],
+                    presence_mid: v[2],
+                    gain: v[3],
+                    offset: v[4],
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let sp = numbers(splice, 2)?;
+        let spec = CalibrationSpec {
+            blobs,
+            splice_low: sp[0],
+            splice_high: sp[1],
+        };
+        spec.validate()
+            .map_err(|e| format!("calibration teacher {s:?}: {e}"))?;
+        Ok(spec)
+    }
+}
+
+impl serde::Serialize for CalibrationSpec {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for CalibrationSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+impl fmt::Display for CalibrationSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, b) in self.blobs.iter().enumerate() {
+            let sep = if i == 0 { "" } else { "+" };
+            write!(
+                f,
+                "{sep}{}:{}:{}:{}:{}",
+                b.sigma, b.presence_gain, b.presence_mid, b.gain, b.offset
+            )?;
+        }
+        write!(f, "@{}:{}", self.splice_low, self.splice_high)
+    }
+}
+
+/// The background grey plus red blobs at `(z0, z1)` of strengths
+/// [`ExcessBlob`]: `pixel = (1 - k) grey + k red`, `k = sum_j s_j(z2) m_j(x)`,
+/// `m_j = exp(-|x - (z0, z1)|^2 / (2 sigma_j^2))` on the 32 x 32 grid over
+/// `[-1, 1]^2`. `k = 0` at `z2 = -1`. Latents `z3..z7` are ignored.
+#[derive(Clone, Debug)]
+pub struct RestExcessDecoder {
+    blobs: Vec<ExcessBlob>,
+    grey: f64,
+    last_z: Vec<f32>,
+}
+
+impl RestExcessDecoder {
+    /// The picture of `blobs` over the scene's grey.
+    pub fn new(blobs: Vec<ExcessBlob>) -> Self {
+        Self {
+            blobs,
+            grey: GREY,
+            last_z: Vec::new(),
+        }
+    }
+
+    /// Calls `each(pixel, k, dk/dz0, dk/dz1, dk/dz2)` for one latent.
+    fn for_each_pixel(&self, z: &[f32], mut each: impl FnMut(usize, f64, [f64; 3])) {
+        let (z0, z1, z2) = (z[0] as f64, z[1] as f64, z[2] as f64);
+        let strengths: Vec<(f64, f64)> = self.blobs.iter().map(|b| b.strength(z2)).collect();
+        let coord = |i: usize| 2.0 * (i as f64 + 0.5) / SIZE as f64 - 1.0;
+        for row in 0..SIZE {
+            let dy = coord(row) - z1;
+            for col in 0..SIZE {
+                let dx = coord(col) - z0;
+                let r2 = dx * dx + dy * dy;
+                let (mut k, mut dk) = (0.0, [0.0; 3]);
+                for (b, &(s, ds)) in self.blobs.iter().zip(&strengths) {
+                    let s2 = b.sigma * b.sigma;
+                    let m = (-r2 / (2.0 * s2)).exp();
+                    k += s * m;
+                    dk[0] += s * m * dx / s2;
+                    dk[1] += s * m * dy / s2;
+                    dk[2] += ds * m;
+                }
+                each(row * SIZE + col, k, dk);
+            }
+        }
+    }
+}
+
+impl LatentDecoder for RestExcessDecoder {
+    fn latent_dim(&self) -> usize {
+        LATENT
+    }
+    fn image_len(&self) -> usize {
+        3 * SIZE * SIZE
+    }
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        let n = SIZE * SIZE;
+        if z.len() != batch * LATENT || out.len() != batch * 3 * n {
+            return Err("rest-excess decoder: buffer sizes do not match the batch".into());
+        }
+        self.last_z.clear();
+        self.last_z.extend_from_slice(z);
+        let grey = self.grey;
+        for (zb, o) in z.chunks_exact(LATENT).zip(out.chunks_exact_mut(3 * n)) {
+            self.for_each_pixel(zb, |c, k, _| {
+                o[c] = ((1.0 - k) * grey + k) as f32;
+                o[n + c] = ((1.0 - k) * grey) as f32;
+                o[2 * n + c] = ((1.0 - k) * grey) as f32;
+            });
+        }
+        Ok(())
+    }
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        let n = SIZE * SIZE;
+        let batch = self.last_z.len() / LATENT;
+        if upstream.len() != batch * 3 * n || out_z.len() != batch * LATENT {
+            return Err("rest-excess VJP: buffer sizes do not match the last decode".into());
+        }
+        let grey = self.grey;
+        for ((zb, up), o) in self
+            .last_z
+            .chunks_exact(LATENT)
+            .zip(upstream.chunks_exact(3 * n))
+            .zip(out_z.chunks_exact_mut(LATENT))
+        {
+            let mut g = [0.0f64; 3];
+            self.for_each_pixel(zb, |c, _, dk| {
+                // d pixel / d k: red 1 - grey, green and blue -grey
+                let du =
+                    up[c] as f64 * (1.0 - grey) - (up[n + c] as f64 + up[2 * n + c] as f64) * grey;
+                for (gj, dkj) in g.iter_mut().zip(dk) {
+                    *gj += du * dkj;
+                }
+            });
+            o.iter_mut().for_each(|v| *v = 0.0);
+            for (oj, gj) in o.iter_mut().zip(g) {
+                *oj = gj as f32;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Two decoders blended along the presence latent:
+/// `g(z) = (1 - w) low(z) + w high(z)`, `w = smoothstep((z2 - a) / (b - a))`
+/// (`w = 0` below `a`, 1 above `b`, continuously differentiable).
+pub struct PresenceSplice<L, H> {
+    low: L,
+    high: H,
+    a: f64,
+    b: f64,
+    low_image: Vec<f32>,
+    high_image: Vec<f32>,
+    weights: Vec<(f64, f64)>,
+    high_used: bool,
+    scaled: Vec<f32>,
+    grad: Vec<f32>,
+}
+
+impl<L: LatentDecoder, H: LatentDecoder> PresenceSplice<L, H> {
+    /// Splices `low` (below `a`) onto `high` (above `b`); both must share
+    /// their latent (at least 3) and image sizes.
+    pub fn new(low: L, high: H, a: f64, b: f64) -> Result<Self, ComponentError> {
+        if !(a.is_finite() && b.is_finite() && a < b) {
+            return Err(format!("presence splice [{a}, {b}]: must be finite with a < b").into());
+        }
+        if low.latent_dim() < 3
+            || low.latent_dim() != high.latent_dim()
+            || low.image_len() != high.image_len()
+        {
+            return Err(format!(
+                "presence splice: the decoders differ (latents {} / {}, image {} / {}; need equal, latents at least 3)",
+                low.latent_dim(),
+                high.latent_dim(),
+                low.image_len(),
+                high.image_len()
+            )
+            .into());
+        }
+        Ok(Self {
+            low,
+            high,
+            a,
+            b,
+            low_image: Vec::new(),
+            high_image: Vec::new(),
+            weights: Vec::new(),
+            high_used: false,
+            scaled: Vec::new(),
+            grad: Vec::new(),
+        })
+    }
+
+    /// `(w, dw/dz2)` at presence `z2`.
+    pub fn weight(&self, z2: f64) -> (f64, f64) {
+        let t = ((z2 - self.a) / (self.b - self.a)).clamp(0.0, 1.0);
+        (
+            t * t * (3.0 - 2.0 * t),
+            6.0 * t * (1.0 - t) / (self.b - self.a),
+        )
+    }
+}
+
+impl<L: LatentDecoder, H: LatentDecoder> LatentDecoder for PresenceSplice<L, H> {
+    fn latent_dim(&self) -> usize {
+        self.low.latent_dim()
+    }
+    fn image_len(&self) -> usize {
+        self.low.image_len()
+    }
+    fn decode(&mut self, z: &[f32], batch: usize, out: &mut [f32]) -> Result<(), ComponentError> {
+        let (dim, il) = (self.latent_dim(), self.image_len());
+        if z.len() != batch * dim || out.len() != batch * il {
+            return Err("presence splice: buffer sizes do not match the batch".into());
+        }
+        self.weights.clear();
+        for zb in z.chunks_exact(dim) {
+            let w = self.weight(zb[2] as f64);
+            self.weights.push(w);
+        }
+        self.low_image.resize(out.len(), 0.0);
+        self.low.decode(z, batch, &mut self.low_image)?;
+        // below the splice the high decoder adds nothing, not even to the VJP
+        self.high_used = self.weights.iter().any(|&(w, dw)| w > 0.0 || dw != 0.0);
+        if self.high_used {
+            self.high_image.resize(out.len(), 0.0);
+            self.high.decode(z, batch, &mut self.high_image)?;
+        } else {
+            self.high_image.clear();
+            self.high_image.extend_from_slice(&self.low_image);
+        }
+        for (((o, l), h), &(w, _)) in out
+            .chunks_exact_mut(il)
+            .zip(self.low_image.chunks_exact(il))
+            .zip(self.high_image.chunks_exact(il))
+            .zip(&self.weights)
+        {
+            for ((o, &l), &h) in o.iter_mut().zip(l).zip(h) {
+                *o = (l as f64 + w * (h as f64 - l as f64)) as f32;
+            }
+        }
+        Ok(())
+    }
+    fn decode_vjp(&mut self, upstream: &[f32], out_z: &mut [f32]) -> Result<(), ComponentError> {
+        let (dim, il) = (self.latent_dim(), self.image_len());
+        let batch = self.weights.len();
+        if upstream.len() != batch * il || out_z.len() != batch * dim {
+            return Err("presence splice VJP: buffer sizes do not match the last decode".into());
+        }
+        // (1 - w) J_low^T u + w J_high^T u + e_2 w' <u, high - low>
+        self.scaled.resize(upstream.len(), 0.0);
+        for ((s, u), &(w, _)) in self
+            .scaled
+            .chunks_exact_mut(il)
+            .zip(upstream.chunks_exact(il))
+            .zip(&self.weights)
+        {
+            for (s, &u) in s.iter_mut().zip(u) {
+                *s = ((1.0 - w) * u as f64) as f32;
+            }
+        }
+        self.low.decode_vjp(&self.scaled, out_z)?;
+        for ((s, u), &(w, _)) in self
+            .scaled
+            .chunks_exact_mut(il)
+            .zip(upstream.chunks_exact(il))
+            .zip(&self.weights)
+        {
+            for (s, &u) in s.iter_mut().zip(u) {
+                *s = (w * u as f64) as f32;
+            }
+        }
+        self.grad.resize(out_z.len(), 0.0);
+        if self.high_used {
+            self.high.decode_vjp(&self.scaled, &mut self.grad)?;
+        } else {
+            self.grad.iter_mut().for_each(|g| *g = 0.0);
+        }
+        for (b, (o, g)) in out_z
+            .chunks_exact_mut(dim)
+            .zip(self.grad.chunks_exact(dim))
+            .enumerate()
+        {
+            o.iter_mut().zip(g).for_each(|(o, g)| *o += g);
+            let dw = self.weights[b].1;
+            if dw != 0.0 {
+                let r = b * il..(b + 1) * il;
+                let dot: f64 = upstream[r.clone()]
+                    .iter()
+                    .zip(&self.high_image[r.clone()])
+                    .zip(&self.low_image[r])
+                    .map(|((&u, &h), &l)| u as f64 * (h as f64 - l as f64))
+                    .sum();
+                o[2] += (dw * dot) as f32;
+            }
+        }
+        Ok(())
+    }
+}

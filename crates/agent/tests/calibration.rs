@@ -1,0 +1,243 @@
+//! The calibration teacher's pieces: the rest-excess picture and the
+//! presence splice against central differences of `u . g(z)`, their exact
+//! values at rest and across the splice, and the spec's parser.
+
+use aif_agent::{
+    CalibrationSpec, ExcessBlob, LatentDecoder, PresenceSplice, RestExcessDecoder,
+    SoftSphereDecoder, REST_PRESENCE,
+};
+use proptest::prelude::*;
+
+/// `u . g(z)` in f64 from the decoder's f32 pixels.
+fn projected(d: &mut dyn LatentDecoder, z: &[f32], u: &[f32]) -> f64 {
+    let mut out = vec![0.0f32; d.image_len()];
+    d.decode(z, 1, &mut out).unwrap();
+    out.iter().zip(u).map(|(&g, &u)| g as f64 * u as f64).sum()
+}
+
+/// The decoder's `J^T u` at `z` against central differences of `u . g`.
+///
+/// Tolerance: as for the stand-ins (`tests/standin.rs`): f32 pixels below 1
+/// summed over 3072 terms with `|u| <= 1` give a rounding error of about
+/// sqrt(3072) x 6e-8 = 3e-6 typically (2e-4 at worst), 3e-4 after the
+/// division by `2h` = 1e-2; the truncation `h^2 / 6 |d^3 (u . g)|` is
+/// about 4e-6 / sigma^3 <= 1.2e-3 of the gradient's scale for the narrowest
+/// blob drawn (0.15), and the splice's weight is smooth away from its two
+/// knots, which the draws avoid. Tolerance 5e-3 relative plus 2e-3
+/// absolute; a dropped `w'` term, a missing gain or a wrong blob width moves
+/// the result by a tenth or more of its size.
+fn check_vjp(d: &mut dyn LatentDecoder, z: &[f32], u: &[f32]) -> Result<(), TestCaseError> {
+    let mut out = vec![0.0f32; d.image_len()];
+    d.decode(z, 1, &mut out).unwrap();
+    let mut vjp = vec![0.0f32; 8];
+    d.decode_vjp(u, &mut vjp).unwrap();
+    let h = 5e-3f32;
+    for i in 0..8 {
+        let (mut plus, mut minus) = (z.to_vec(), z.to_vec());
+        plus[i] += h;
+        minus[i] -= h;
+        let fd = (projected(d, &plus, u) - projected(d, &minus, u)) / (plus[i] - minus[i]) as f64;
+        let a = vjp[i] as f64;
+        prop_assert!(
+            (a - fd).abs() <= 5e-3 * fd.abs() + 2e-3,
+            "latent {i}: analytic {a} against central difference {fd}"
+        );
+    }
+    Ok(())
+}
+
+fn upstream(seed: u64) -> Vec<f32> {
+    // A fixed pseudo-random upstream in [-1, 1] (SplitMix64).
+    let mut s = seed;
+    (0..3072)
+        .map(|_| {
+            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut x = s;
+            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            x ^= x >> 31;
+            ((x >> 40) as f64 / (1u64 << 24) as f64 * 2.0 - 1.0) as f32
+        })
+        .collect()
+}
+
+fn blob(sigma: f64, presence_gain: f64, gain: f64) -> ExcessBlob {
+    ExcessBlob {
+        sigma,
+        presence_gain,
+        presence_mid: 0.5,
+        gain,
+        offset: 0.2,
+    }
+}
+
+proptest! {
+    #![proptest_config(aif_testkit::proptest_config(48))]
+
+    /// Two blobs whose sigmoids are steep enough for every term to matter.
+    #[test]
+    fn rest_excess_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        z2 in -2.0f32..2.0,
+        s1 in 0.15f64..0.5, s2 in 0.15f64..0.5,
+        g1 in 0.5f64..2.0, g2 in 0.5f64..2.0,
+        seed in any::<u64>(),
+    ) {
+        let mut d = RestExcessDecoder::new(vec![blob(s1, 2.0, g1), blob(s2, 1.0, g2)]);
+        let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
+    /// A rest-excess picture spliced onto a soft sphere, on both sides of
+    /// the splice and inside it (away from its knots).
+    #[test]
+    fn presence_splice_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        a in -1.0f64..0.5, width in 1.0f64..2.0, t in -0.4f64..1.4,
+        sigma in 0.15f64..0.5,
+        seed in any::<u64>(),
+    ) {
+        let b = a + width;
+        let z2 = a + t * width;
+        prop_assume!((z2 - a).abs() > 0.02 && (z2 - b).abs() > 0.02);
+        let low = RestExcessDecoder::new(vec![blob(sigma, 2.0, 1.0)]);
+        let high = SoftSphereDecoder::new(0.25, 2.0);
+        let mut d = PresenceSplice::new(low, high, a, b).unwrap();
+        let latents = [z[0], z[1], z2 as f32, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
+    /// At the resting presence the picture is the background, wherever the
+    /// sphere is believed to be.
+    #[test]
+    fn rest_excess_draws_the_background_at_rest(
+        z0 in -1.2f32..1.2, z1 in -1.2f32..1.2,
+        s1 in 0.05f64..0.5, g1 in 0.01f64..2.0, off in -2.0f64..1.0,
+    ) {
+        let b = ExcessBlob { sigma: s1, presence_gain: 4.0, presence_mid: 0.5, gain: g1, offset: off };
+        let mut d = RestExcessDecoder::new(vec![b, blob(0.2, 1.0, 0.3)]);
+        let mut out = vec![0.0f32; 3072];
+        d.decode(&[z0, z1, REST_PRESENCE as f32, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out).unwrap();
+        prop_assert!(out.iter().all(|&v| v == 0.8f32));
+    }
+}
+
+#[test]
+fn the_excess_is_red_at_the_believed_position_and_falls_with_distance() {
+    let mut d = RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.2)]);
+    let mut out = vec![0.0f32; 3072];
+    // believed at the centre of pixel (row 16, col 16), presence above rest
+    let c = 2.0 * 16.5 / 32.0 - 1.0;
+    d.decode(&[c, c, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out)
+        .unwrap();
+    let red: Vec<f32> = (16..32).map(|col| out[16 * 32 + col]).collect();
+    let green: Vec<f32> = (16..32).map(|col| out[1024 + 16 * 32 + col]).collect();
+    assert!(red[0] > 0.8 && green[0] < 0.8, "{} {}", red[0], green[0]);
+    assert!(red.windows(2).all(|w| w[0] > w[1] || w[1] == 0.8));
+    assert!(green.windows(2).all(|w| w[0] < w[1] || w[1] == 0.8));
+}
+
+#[test]
+fn the_splice_is_the_low_picture_below_and_the_high_one_above() {
+    let make = || {
+        PresenceSplice::new(
+            RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]),
+            SoftSphereDecoder::new(0.25, 2.0),
+            0.1,
+            1.0,
+        )
+        .unwrap()
+    };
+    let picture = |d: &mut dyn LatentDecoder, z2: f32| {
+        let mut out = vec![0.0f32; 3072];
+        d.decode(&[0.2, -0.1, z2, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out)
+            .unwrap();
+        out
+    };
+    let mut low = RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]);
+    let mut high = SoftSphereDecoder::new(0.25, 2.0);
+    let mut s = make();
+    assert_eq!(picture(&mut s, 0.05), picture(&mut low, 0.05));
+    assert_eq!(picture(&mut s, 1.2), picture(&mut high, 1.2));
+    let (mid, l, h) = (
+        picture(&mut s, 0.55),
+        picture(&mut low, 0.55),
+        picture(&mut high, 0.55),
+    );
+    // half way the weight is 1/2
+    for k in 0..3072 {
+        let want = 0.5 * (l[k] as f64 + h[k] as f64);
+        assert!((mid[k] as f64 - want).abs() < 1e-6, "value {k}");
+    }
+    assert!((s.weight(0.55).0 - 0.5).abs() < 1e-12);
+}
+
+#[test]
+fn a_batch_across_the_splice_gives_each_latent_its_own_vjp() {
+    // one latent below the splice (where the high decoder is skipped alone)
+    // and one inside it: the batch must give what each gives alone
+    let z = [
+        [0.1f32, 0.2, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [-0.3, 0.1, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0],
+    ];
+    let u = upstream(3);
+    let make = || {
+        PresenceSplice::new(
+            RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]),
+            SoftSphereDecoder::new(0.25, 2.0),
+            0.1,
+            1.0,
+        )
+        .unwrap()
+    };
+    let mut alone = Vec::new();
+    for zb in &z {
+        let mut d = make();
+        let mut out = vec![0.0f32; 3072];
+        d.decode(zb, 1, &mut out).unwrap();
+        let mut g = vec![0.0f32; 8];
+        d.decode_vjp(&u, &mut g).unwrap();
+        alone.extend(g);
+    }
+    let mut d = make();
+    let mut out = vec![0.0f32; 2 * 3072];
+    d.decode(&z.concat(), 2, &mut out).unwrap();
+    let mut g = vec![0.0f32; 16];
+    d.decode_vjp(&[u.clone(), u].concat(), &mut g).unwrap();
+    assert_eq!(g, alone);
+    assert!(alone[2] != 0.0 && alone[10] != 0.0);
+}
+
+#[test]
+fn the_fitted_spec_parses() {
+    let f = CalibrationSpec::fitted();
+    assert_eq!(f.to_string(), CalibrationSpec::FITTED);
+    assert_eq!(f.blobs.len(), 2);
+    assert!(f.validate().is_ok());
+}
+
+#[test]
+fn specs_parse_print_and_refuse_bad_numbers() {
+    let s: CalibrationSpec = "0.23:4:0.5:0.11:-0.89+0.1:4:0.5:0.2:-0.8@0.1:1"
+        .parse()
+        .unwrap();
+    assert_eq!(s.blobs.len(), 2);
+    assert_eq!(s.blobs[1].gain, 0.2);
+    assert_eq!((s.splice_low, s.splice_high), (0.1, 1.0));
+    assert_eq!(s.to_string().parse::<CalibrationSpec>().unwrap(), s);
+    for bad in [
+        "0.23:4:0.5:0.11:-0.89",
+        "0.23:4:0.5:0.11@0.1:1",
+        "0.23:4:0.5:0.11:x@0.1:1",
+        "-0.23:4:0.5:0.11:-0.89@0.1:1",
+        "0.23:4:0.5:0:-0.89@0.1:1",
+        "0.23:4:0.5:0.11:NaN@0.1:1",
+        "0.23:4:0.5:0.11:-0.89@1:0.1",
+        "0.23:4:0.5:0.11:-0.89@0.1",
+        "@0.1:1",
+    ] {
+        assert!(bad.parse::<CalibrationSpec>().is_err(), "{bad} parsed");
+    }
+    let low = RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]);
+    assert!(PresenceSplice::new(low, SoftSphereDecoder::new(0.25, 2.0), 1.0, 1.0).is_err());
+}
