@@ -33,8 +33,7 @@ const SENSITIVITY_TRIALS: usize = 40;
 
 /// Loads VAE weights and checks the agent can use them.
 pub fn load_vae(path: &Path) -> Result<Vae<f32>, String> {
-    let (vae, _) = Vae::load(path)
-        .map_err(|e| format!("could not load the VAE weights {}: {e}", path.display()))?;
+    let (vae, _) = Vae::load(path).map_err(|e| format!("could not load the VAE weights: {e}"))?;
     if vae.arch.latent != 8 || vae.arch.image_len() != 3072 {
         return Err(format!(
             "the weights {} are of another architecture ({}); the agent needs latent 8 and 3 x 32 x 32 images",
@@ -64,7 +63,9 @@ fn run_one(
     let mut make_agent = |agent: &AgentConfig| -> aif_experiments::Result<Agent> {
         Ok(Agent::new(
             agent.clone(),
-            Box::new(NeuralDecoder::new(vae.decoder.clone(), par)),
+            config
+                .decoder
+                .build(NeuralDecoder::new(vae.decoder.clone(), par))?,
             Box::new(NeuralEncoder::new(vae.encoder.clone(), par)),
         )?)
     };
@@ -268,7 +269,8 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         fig.mu_dot_u
     );
     let states = format!(
-        "Code states (MODEL.md section 10), {} convention: Posner task and CTOA sweep: {}. Reach task: {}.{}",
+        "Decoder: {}.\n\nCode states (MODEL.md section 10), {} convention: Posner task and CTOA sweep: {}. Reach task: {}.{}",
+        config.decoder.describe(),
         config.agent.convention,
         config.posner.effective(config.agent.convention).describe(),
         config.reach.effective(config.agent.convention).describe(),

@@ -159,9 +159,13 @@ pub fn trial(argv: &[String]) -> Result<(), String> {
     let weights = crate::reproduce::weights_path(&args);
     let vae = crate::reproduce::load_vae(&weights)?;
     let par = Par::rayon(rayon::current_num_threads());
+    let decoder = config
+        .decoder
+        .build(NeuralDecoder::new(vae.decoder.clone(), par))
+        .map_err(|e| e.to_string())?;
     let mut agent = Agent::new(
         config.agent_for(&spec.task),
-        Box::new(NeuralDecoder::new(vae.decoder.clone(), par)),
+        decoder,
         Box::new(NeuralEncoder::new(vae.encoder.clone(), par)),
     )
     .map_err(|e| e.to_string())?;

@@ -1,6 +1,7 @@
 //! The paper's experiment set: plan, run (in lockstep chunks), analyse.
 
 use crate::code_state::{CameraActuation, CodeState};
+use crate::decoder_config::DecoderConfig;
 use crate::eccentricity::{
     eccentricity_profile, posner_main_ctoa_trials, profile_json, reference_profile,
     EccentricityProfile,
@@ -51,6 +52,8 @@ pub struct ExperimentConfig {
     /// the whole-belief clip).
     #[serde(deserialize_with = "crate::code_state::reach_table")]
     pub reach: CodeState,
+    /// How the agent's decoder is built from the trained network.
+    pub decoder: DecoderConfig,
     /// The agent (its belief bounds come from the code state of each task).
     pub agent: AgentConfig,
 }
@@ -67,6 +70,7 @@ impl Default for ExperimentConfig {
             timeline: Timeline::default(),
             posner: CodeState::posner_reference(),
             reach: CodeState::reach_reference(),
+            decoder: DecoderConfig::default(),
             agent: AgentConfig::default(),
         }
     }

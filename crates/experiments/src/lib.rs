@@ -24,6 +24,7 @@
 //! ```
 
 pub mod code_state;
+pub mod decoder_config;
 pub mod eccentricity;
 mod error;
 pub mod experiment;
