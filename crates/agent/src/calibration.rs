@@ -26,7 +26,7 @@ pub const REST_PRESENCE: f64 = -1.0;
 const GREY: f64 = 0.8;
 
 /// One blob of a [`RestExcessDecoder`]: width `sigma` (normalized image
-/// units, 0.2 = 3.2 px) and strength
+/// units, 0.2 = 3.2 px; infinite: a uniform tint) and strength
 /// `p(z2) - p(REST_PRESENCE)`, `p(z2) = sigmoid(presence_gain (gain z2 + offset - presence_mid))`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExcessBlob {
@@ -70,9 +70,13 @@ pub struct CalibrationSpec {
 
 impl CalibrationSpec {
     /// The teacher fitted to the reference's detection profile
-    /// (`docs/training.md`): a blob of 3.1 px and one of 0.8 px below
-    /// presence 0.1, the trained decoder from presence 1.
-    pub const FITTED: &'static str = "0.195:4:0.5:0.14:-0.86+0.05:4:0.5:0.05:-0.95@0.1:1";
+    /// (`docs/training.md`): below presence 0.1 a faint blob of 3.1 px and
+    /// one of 0.8 px that set the detection profile, and a steep one of
+    /// 2.4 px (the sphere's size) that the empty scene contradicts above
+    /// presence -0.5, so that the presence a visible cue raised falls back
+    /// below the threshold; the trained decoder from presence 1.
+    pub const FITTED: &'static str =
+        "0.195:4:0.5:0.14:-0.86+0.05:4:0.5:0.05:-0.95+0.15:8:0.5:1:0@0.1:1";
 
     /// [`CalibrationSpec::FITTED`], parsed.
     pub fn fitted() -> Self {
@@ -90,14 +94,16 @@ impl CalibrationSpec {
             return Err("a calibration teacher needs at least one blob".into());
         }
         for (i, b) in self.blobs.iter().enumerate() {
-            let all = [b.sigma, b.presence_gain, b.presence_mid, b.gain, b.offset];
+            let all = [b.presence_gain, b.presence_mid, b.gain, b.offset];
+            // an infinite width is a uniform tint
             if all.iter().any(|v| !v.is_finite())
+                || b.sigma.is_nan()
                 || b.sigma <= 0.0
                 || b.presence_gain <= 0.0
                 || b.gain <= 0.0
             {
                 return Err(format!(
-                    "blob {i}: sigma {}, presence gain {} and gain {} must be finite and positive, mid {} and offset {} finite",
+                    "blob {i}: sigma {} must be positive (inf: a uniform tint), presence gain {} and gain {} finite and positive, mid {} and offset {} finite",
                     b.sigma, b.presence_gain, b.gain, b.presence_mid, b.offset
                 ));
             }

@@ -212,8 +212,31 @@ fn a_batch_across_the_splice_gives_each_latent_its_own_vjp() {
 fn the_fitted_spec_parses() {
     let f = CalibrationSpec::fitted();
     assert_eq!(f.to_string(), CalibrationSpec::FITTED);
-    assert_eq!(f.blobs.len(), 2);
+    assert_eq!(f.blobs.len(), 3);
     assert!(f.validate().is_ok());
+}
+
+#[test]
+fn an_infinite_width_is_a_uniform_tint_without_a_position_gradient() {
+    let tint = ExcessBlob {
+        sigma: f64::INFINITY,
+        presence_gain: 2.0,
+        presence_mid: 0.5,
+        gain: 1.0,
+        offset: 0.0,
+    };
+    let mut d = RestExcessDecoder::new(vec![tint]);
+    let mut out = vec![0.0f32; 3072];
+    d.decode(&[0.4, -0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out)
+        .unwrap();
+    assert!(out[..1024].iter().all(|&v| v == out[0]) && out[0] > 0.8);
+    let mut g = vec![0.0f32; 8];
+    d.decode_vjp(&upstream(7), &mut g).unwrap();
+    assert_eq!((g[0], g[1]), (0.0, 0.0));
+    assert!(g[2] != 0.0);
+    let spec: CalibrationSpec = "inf:2:0.5:1:0@0.1:1".parse().unwrap();
+    assert!(spec.blobs[0].sigma.is_infinite());
+    assert!("NaN:2:0.5:1:0@0.1:1".parse::<CalibrationSpec>().is_err());
 }
 
 #[test]

@@ -73,6 +73,13 @@ fn main() -> Result<(), Error> {
         "{}",
         eccentricity_markdown(&ours, &reference_profile()?, 0.35)
     );
+    // a detection within the first steps after onset comes from a presence
+    // belief already at the threshold, not from the target
+    let at_once = posner_main_ctoa_trials(&outcomes)
+        .iter()
+        .filter(|(_, rt)| rt.is_some_and(|rt| rt <= 2))
+        .count();
+    println!("detected within 2 steps of target onset: {at_once} trials");
     let analysis = analyse(&config, &outcomes, &recorder);
     for c in Condition::ALL {
         let cell = analysis.cells[&MAIN_CTOA][&c.key()];
