@@ -29,6 +29,9 @@ impl Args {
             let Some(&(_, takes_value, _)) = spec.iter().find(|(n, _, _)| *n == name) else {
                 return Err(format!("unknown option '--{name}'"));
             };
+            if values.contains_key(name) || flags.iter().any(|f| f == name) {
+                return Err(format!("option '--{name}' is given twice"));
+            }
             if takes_value {
                 let v = match inline {
                     Some(v) => v,
@@ -38,6 +41,10 @@ impl Args {
                         .ok_or_else(|| format!("option '--{name}' needs a value"))?,
                 };
                 values.insert(name.to_string(), v);
+            } else if let Some(v) = inline {
+                return Err(format!(
+                    "'--{name}' is a flag and takes no value (got '{v}'); leave it out to turn it off"
+                ));
             } else {
                 flags.push(name.to_string());
             }
@@ -82,4 +89,35 @@ pub fn help(task: &str, summary: &str, spec: Spec) -> String {
     }
     s.push_str("  --help                       this text\n");
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SPEC: Spec = &[("seed", true, "a value"), ("fast", false, "a flag")];
+
+    fn parse(args: &[&str]) -> Result<Args, String> {
+        let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+        Args::parse(&args, SPEC)
+    }
+
+    #[test]
+    fn options_flags_and_their_errors() {
+        let a = parse(&["--seed", "3", "--fast"]).unwrap();
+        assert_eq!(a.get("seed"), Some("3"));
+        assert!(a.flag("fast"));
+        assert_eq!(parse(&["--seed=4"]).unwrap().parse_or("seed", 0u64), Ok(4));
+        let twice = parse(&["--seed", "3", "--seed", "4"]).err().unwrap();
+        assert!(twice.contains("twice"), "{twice}");
+        let twice = parse(&["--fast", "--fast"]).err().unwrap();
+        assert!(twice.contains("twice"), "{twice}");
+        let valued = parse(&["--fast=no"]).err().unwrap();
+        assert!(valued.contains("takes no value"), "{valued}");
+        assert!(parse(&["--seed"]).is_err());
+        assert!(parse(&["--other"]).is_err());
+        assert!(parse(&["seed"]).is_err());
+        let big = parse(&["--seed", "18446744073709551616"]).unwrap();
+        assert!(big.parse_or("seed", 0u64).is_err());
+    }
 }

@@ -413,6 +413,15 @@ mod tests {
         .iter()
         .map(|s| s.to_string())
         .collect();
+        // an option in `extra` replaces the default pair (options may not repeat)
+        let mut i = 0;
+        while i + 1 < argv.len() {
+            if extra.contains(&argv[i].as_str()) {
+                argv.drain(i..i + 2);
+            } else {
+                i += 2;
+            }
+        }
         argv.extend(extra.iter().map(|s| s.to_string()));
         distill(&argv)
     }
@@ -438,7 +447,12 @@ mod tests {
             "{other_floor:?}"
         );
         let other_schedule = run(&dir, &["--resume", "--steps", "6"]);
-        assert!(other_schedule.is_err(), "{other_schedule:?}");
+        assert!(
+            other_schedule
+                .as_ref()
+                .is_err_and(|e| e.contains("schedule")),
+            "{other_schedule:?}"
+        );
         // another teacher (the calibration picture, whose 32 x 32 image these
         // small models may not draw) is refused either way
         let other_teacher = run(

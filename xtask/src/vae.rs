@@ -255,8 +255,8 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     let batch: usize = args.parse_or("batch", 256)?;
     let seed: u64 = args.parse_or("seed", 0)?;
     let every: u64 = args.parse_or("checkpoint-every", 100)?;
-    if n == 0 || epochs == 0 || batch == 0 {
-        return Err("--images, --epochs and --batch must be positive".into());
+    if n == 0 || epochs == 0 || batch == 0 || every == 0 {
+        return Err("--images, --epochs, --batch and --checkpoint-every must be positive".into());
     }
     let out = PathBuf::from(
         args.get("out")
@@ -793,6 +793,14 @@ fn encoder_figures(
 pub fn evaluate(vae: &Vae<f32>, n: usize, seed: u64) -> Result<Evaluation, String> {
     let err = |e: aif_decoder::Error| e.to_string();
     let l = vae.arch.latent;
+    // the figures read z0, z1 as the position and z2 as the presence of a
+    // sphere in the scene's 3 x 32 x 32 renders
+    if l < 3 || vae.arch.image_len() != IMAGE_LEN {
+        return Err(format!(
+            "eval-vae needs a latent of at least 3 (position z0, z1 and presence z2) and 3 x 32 x 32 images; this model has {}",
+            vae.arch
+        ));
+    }
     let par = Par::rayon(rayon::current_num_threads());
     let mut dws = DecoderWorkspace::new(par);
     let (images, labels) = render_dataset(n, seed, SamplingConfig::scene_renders())?;
@@ -1103,6 +1111,28 @@ mod tests {
         }
         let other = architecture("sixteenth").unwrap_err();
         assert!(other.contains("paper, quarter or eighth"), "{other}");
+    }
+
+    #[test]
+    fn models_the_figures_cannot_read_and_bad_arguments_are_errors_before_any_work() {
+        // a latent of 2 has no presence entry: an error, not an index panic
+        let arch = Architecture::new(vec![2, 4, 4, 4, 4], 8, 2).unwrap();
+        let vae = Vae::<f32>::zeros(&arch).unwrap();
+        let e = evaluate(&vae, 4, EVAL_SEED).unwrap_err();
+        assert!(e.contains("latent of at least 3"), "{e}");
+        let argv: Vec<String> = [
+            "--arch",
+            "eighth",
+            "--checkpoint-every",
+            "0",
+            "--images",
+            "8",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let e = train(&argv).unwrap_err();
+        assert!(e.contains("--checkpoint-every"), "{e}");
     }
 
     #[test]
