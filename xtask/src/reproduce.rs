@@ -300,7 +300,11 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         let _ = std::fs::remove_dir_all(&c.dir);
     }
     for f in &analysis.findings {
-        println!("{:<36} {}", f.key, if f.held { "held" } else { "NOT held" });
+        let verdict = match f.verdict() {
+            "not held" => "NOT held",
+            v => v,
+        };
+        println!("{:<36} {verdict}", f.key);
     }
     println!("wrote {} (wall time {:.1} min)", out.display(), wall / 60.0);
     Ok(())

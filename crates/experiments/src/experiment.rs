@@ -423,10 +423,24 @@ pub struct Finding {
     pub key: String,
     /// The paper's claim.
     pub claim: String,
-    /// Held at 95%?
+    /// Held at 95%? (false when not tested)
     pub held: bool,
+    /// Whether the run had the trials that decide it (the reach finding
+    /// without reach trials has none).
+    pub tested: bool,
     /// The deciding statistics, described.
     pub evidence: String,
+}
+
+impl Finding {
+    /// `held`, `not held` or `not tested`.
+    pub fn verdict(&self) -> &'static str {
+        match (self.tested, self.held) {
+            (false, _) => "not tested",
+            (true, true) => "held",
+            (true, false) => "not held",
+        }
+    }
 }
 
 /// Mean RT and miss rate of one cell (condition x CTOA).
@@ -536,6 +550,7 @@ pub fn analyse(
     let d_exo = mean_difference(&main(xi).0, &main(xv).0, seed + 2);
     findings.push(Finding {
         key: "valid_faster_than_invalid".into(),
+        tested: true,
         claim: "valid cues give faster reactions than invalid ones, for both cue types".into(),
         held: d_endo.positive() && d_exo.positive(),
         evidence: format!(
@@ -549,6 +564,7 @@ pub fn analyse(
     let d_invalid = mean_difference(&main(ei).0, &main(xi).0, seed + 4);
     findings.push(Finding {
         key: "exogenous_faster_than_endogenous".into(),
+        tested: true,
         claim: "exogenous cues give faster reactions than endogenous ones".into(),
         held: d_valid.positive() && d_invalid.positive(),
         evidence: format!(
@@ -568,6 +584,7 @@ pub fn analyse(
     let rho = mean_spearman(&groups, seed + 5);
     findings.push(Finding {
         key: "rt_grows_with_eccentricity".into(),
+        tested: true,
         claim: "reaction time grows with the target's distance from the image centre".into(),
         held: rho.positive(),
         evidence: format!(
@@ -601,6 +618,7 @@ pub fn analyse(
     let consistent = reaches_reference(&late_endo) && reaches_reference(&late_exo);
     findings.push(Finding {
         key: "ior_crossover".into(),
+        tested: true,
         claim: "at long CTOA invalid cues become faster than valid ones (inhibition-of-return-like)".into(),
         held: d_endo.positive() && d_exo.positive() && late_endo.positive() && late_exo.positive(),
         evidence: format!(
@@ -639,6 +657,7 @@ pub fn analyse(
     let lx = lead[&CueKind::Exogenous];
     findings.push(Finding {
         key: "focus_leads_belief".into(),
+        tested: true,
         claim: "the covert focus moves to the cue well before the position belief".into(),
         held: le.positive() && lx.positive(),
         evidence: format!(
@@ -671,8 +690,9 @@ pub fn analyse(
     let flatter = slope_difference((&td_d, &td_t), (&bu_d, &bu_t), seed + 21);
     findings.push(Finding {
         key: "bottom_up_reach_faster".into(),
+        tested: bu_n > 0 && td_n > 0,
         claim: "bottom-up reaching is faster than top-down and rises less with distance".into(),
-        held: faster.positive() && flatter.positive(),
+        held: bu_n > 0 && td_n > 0 && faster.positive() && flatter.positive(),
         evidence: format!(
             "mean reach time top-down - bottom-up {}; slope (steps/px) top-down - bottom-up {}",
             faster.describe(2),
@@ -732,7 +752,13 @@ pub fn summary_json(config: &ExperimentConfig, analysis: &Analysis) -> serde_jso
     };
     let mut findings = serde_json::Map::new();
     for f in &analysis.findings {
-        findings.insert(f.key.clone(), serde_json::Value::Bool(f.held));
+        // null: the run had no trials to decide it
+        let v = if f.tested {
+            serde_json::Value::Bool(f.held)
+        } else {
+            serde_json::Value::Null
+        };
+        findings.insert(f.key.clone(), v);
     }
     serde_json::json!({
         "convention": config.agent.convention.to_string(),

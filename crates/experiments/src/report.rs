@@ -315,9 +315,22 @@ pub fn report_markdown(
     let not_held: Vec<&str> = analysis
         .findings
         .iter()
-        .filter(|f| !f.held)
+        .filter(|f| f.tested && !f.held)
         .map(|f| f.claim.as_str())
         .collect();
+    let not_tested: Vec<&str> = analysis
+        .findings
+        .iter()
+        .filter(|f| !f.tested)
+        .map(|f| f.claim.as_str())
+        .collect();
+    if !not_tested.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nNot tested in this run (no trials decide them): {}.",
+            not_tested.join("; ")
+        );
+    }
     if !not_held.is_empty() {
         let _ = writeln!(
             s,
@@ -433,7 +446,10 @@ fn tables(config: &ExperimentConfig, a: &Analysis) -> String {
             s,
             "| {} | {} | {} |",
             f.claim,
-            if f.held { "**held**" } else { "not held" },
+            match f.verdict() {
+                "held" => "**held**",
+                other => other,
+            },
             f.evidence
         );
     }

@@ -86,7 +86,7 @@ pub struct SensitivityRow {
     /// Reach times (bottom-up, top-down).
     pub reach_time: Vec<(String, f64)>,
     /// Each finding's key and whether it held.
-    pub findings: Vec<(String, bool)>,
+    pub findings: Vec<(String, Option<bool>)>,
 }
 
 impl SensitivityRow {
@@ -115,7 +115,7 @@ impl SensitivityRow {
             findings: analysis
                 .findings
                 .iter()
-                .map(|f| (f.key.clone(), f.held))
+                .map(|f| (f.key.clone(), f.tested.then_some(f.held)))
                 .collect(),
         }
     }
@@ -137,7 +137,7 @@ pub fn sensitivity_markdown(rows: &[SensitivityRow]) -> String {
     let Some(first) = rows.first() else {
         return s;
     };
-    s.push_str("## Sensitivity to the code-state corrections\n\nEach row switches one of MODEL.md section 10's corrections off and keeps the rest; the first row is the run with all of them. Each row's trials per condition (reach trials per mode) and CTOAs are its own; findings: held at 95% (yes) or not (no) at that row's counts.\n\n");
+    s.push_str("## Sensitivity to the code-state corrections\n\nEach row switches one of MODEL.md section 10's corrections off and keeps the rest; the first row is the run with all of them. Each row's trials per condition (reach trials per mode) and CTOAs are its own; findings: held at 95% (yes) or not (no) at that row's counts, - where the row has no trials to decide it.\n\n");
     s.push_str("| run | trials per condition (reach per mode) | CTOAs |");
     for (k, _) in &first.ctoa100_mean_rt {
         s.push_str(&format!(" {k} mean RT (misses) |"));
@@ -181,7 +181,11 @@ pub fn sensitivity_markdown(rows: &[SensitivityRow]) -> String {
             reach("top_down")
         ));
         for (_, held) in &r.findings {
-            s.push_str(if *held { " yes |" } else { " no |" });
+            s.push_str(match held {
+                Some(true) => " yes |",
+                Some(false) => " no |",
+                None => " - |",
+            });
         }
         s.push('\n');
     }
@@ -239,7 +243,11 @@ mod tests {
             ctoa100_mean_rt: vec![("endo_valid".into(), 12.5), ("exo_valid".into(), f64::NAN)],
             ctoa100_miss_rate: vec![("endo_valid".into(), 0.05), ("exo_valid".into(), 0.0)],
             reach_time: vec![("bottom_up".into(), 99.0)],
-            findings: vec![("a".into(), true), ("b".into(), false)],
+            findings: vec![
+                ("a".into(), Some(true)),
+                ("b".into(), Some(false)),
+                ("c".into(), None),
+            ],
         };
         let md = sensitivity_markdown(&[row(None), row(Some(Correction::WholeBeliefClip))]);
         let lines: Vec<&str> = md.lines().filter(|l| l.starts_with('|')).collect();
@@ -248,7 +256,7 @@ mod tests {
         assert!(lines.iter().all(|l| cells(l) == cells(lines[0])), "{md}");
         assert!(
             lines[3].starts_with(
-                "| no whole-belief clip | 40 (20) | 100, 600 | 12.5 (5.0%) | - (0.0%) | 99.0 / - | yes | no |"
+                "| no whole-belief clip | 40 (20) | 100, 600 | 12.5 (5.0%) | - (0.0%) | 99.0 / - | yes | no | - |"
             ),
             "{md}"
         );

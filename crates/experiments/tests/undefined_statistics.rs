@@ -82,3 +82,57 @@ fn a_run_without_a_single_detection_reports_no_nan() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_finding_without_its_trials_is_not_tested_rather_than_not_held() {
+    let config = ExperimentConfig {
+        trials_per_condition: 3,
+        ctoas: vec![100, 600],
+        reach_trials: 0,
+        ..ExperimentConfig::default()
+    };
+    let outcomes: Vec<TrialOutcome> = config
+        .plan()
+        .into_iter()
+        .map(|spec| TrialOutcome {
+            spec,
+            target_distance_px: 5.0,
+            reaction_time: Some(20),
+            reach_time: None,
+        })
+        .collect();
+    let analysis = analyse(&config, &outcomes, &ShiftRecorder::default());
+    let reach = analysis
+        .findings
+        .iter()
+        .find(|f| f.key == "bottom_up_reach_faster")
+        .unwrap();
+    assert!(!reach.tested && !reach.held);
+    assert_eq!(reach.verdict(), "not tested");
+    assert!(analysis
+        .findings
+        .iter()
+        .filter(|f| f.key != "bottom_up_reach_faster")
+        .all(|f| f.tested));
+    let json = summary_json(&config, &analysis);
+    assert!(
+        json["findings"]["bottom_up_reach_faster"].is_null(),
+        "{json}"
+    );
+    assert!(
+        json["findings"]["rt_grows_with_eccentricity"].is_boolean(),
+        "{json}"
+    );
+    let report = report_markdown(&config, &analysis, None, "header");
+    assert!(report.contains("| not tested |"), "{report}");
+    let note = report
+        .lines()
+        .find(|l| l.starts_with("Not tested in this run"))
+        .unwrap_or_else(|| panic!("no not-tested note:\n{report}"));
+    assert!(note.contains("bottom-up reaching"), "{note}");
+    let not_held = report
+        .lines()
+        .find(|l| l.starts_with("Not held in this run: "))
+        .unwrap_or("");
+    assert!(!not_held.contains("bottom-up reaching"), "{not_held}");
+}
