@@ -217,6 +217,7 @@ pub struct RestExcessDecoder {
     blobs: Vec<ExcessBlob>,
     grey: f64,
     last_z: Vec<f32>,
+    strengths: Vec<(f64, f64)>,
 }
 
 impl RestExcessDecoder {
@@ -226,13 +227,19 @@ impl RestExcessDecoder {
             blobs,
             grey: GREY,
             last_z: Vec::new(),
+            strengths: Vec::new(),
         }
     }
 
-    /// Calls `each(pixel, k, dk/dz0, dk/dz1, dk/dz2)` for one latent.
-    fn for_each_pixel(&self, z: &[f32], mut each: impl FnMut(usize, f64, [f64; 3])) {
-        let (z0, z1, z2) = (z[0] as f64, z[1] as f64, z[2] as f64);
-        let strengths: Vec<(f64, f64)> = self.blobs.iter().map(|b| b.strength(z2)).collect();
+    /// Calls `each(pixel, k, dk/dz0, dk/dz1, dk/dz2)` for one latent, with
+    /// `strengths` the blobs' `(s, ds/dz2)` at its presence.
+    fn for_each_pixel(
+        blobs: &[ExcessBlob],
+        strengths: &[(f64, f64)],
+        z: &[f32],
+        mut each: impl FnMut(usize, f64, [f64; 3]),
+    ) {
+        let (z0, z1) = (z[0] as f64, z[1] as f64);
         let coord = |i: usize| 2.0 * (i as f64 + 0.5) / SIZE as f64 - 1.0;
         for row in 0..SIZE {
             let dy = coord(row) - z1;
@@ -240,7 +247,7 @@ impl RestExcessDecoder {
                 let dx = coord(col) - z0;
                 let r2 = dx * dx + dy * dy;
                 let (mut k, mut dk) = (0.0, [0.0; 3]);
-                for (b, &(s, ds)) in self.blobs.iter().zip(&strengths) {
+                for (b, &(s, ds)) in blobs.iter().zip(strengths) {
                     let s2 = b.sigma * b.sigma;
                     let m = (-r2 / (2.0 * s2)).exp();
                     k += s * m;
@@ -251,6 +258,14 @@ impl RestExcessDecoder {
                 each(row * SIZE + col, k, dk);
             }
         }
+    }
+
+    /// The blobs' strengths at presence `z2`, into the reused buffer.
+    fn strengths_at(&mut self, z2: f32) {
+        self.strengths.clear();
+        let z2 = z2 as f64;
+        self.strengths
+            .extend(self.blobs.iter().map(|b| b.strength(z2)));
     }
 }
 
@@ -270,7 +285,8 @@ impl LatentDecoder for RestExcessDecoder {
         self.last_z.extend_from_slice(z);
         let grey = self.grey;
         for (zb, o) in z.chunks_exact(LATENT).zip(out.chunks_exact_mut(3 * n)) {
-            self.for_each_pixel(zb, |c, k, _| {
+            self.strengths_at(zb[2]);
+            Self::for_each_pixel(&self.blobs, &self.strengths, zb, |c, k, _| {
                 o[c] = ((1.0 - k) * grey + k) as f32;
                 o[n + c] = ((1.0 - k) * grey) as f32;
                 o[2 * n + c] = ((1.0 - k) * grey) as f32;
@@ -285,14 +301,15 @@ impl LatentDecoder for RestExcessDecoder {
             return Err("rest-excess VJP: buffer sizes do not match the last decode".into());
         }
         let grey = self.grey;
-        for ((zb, up), o) in self
-            .last_z
-            .chunks_exact(LATENT)
-            .zip(upstream.chunks_exact(3 * n))
+        for (b, (up, o)) in upstream
+            .chunks_exact(3 * n)
             .zip(out_z.chunks_exact_mut(LATENT))
+            .enumerate()
         {
+            self.strengths_at(self.last_z[b * LATENT + 2]);
+            let zb = &self.last_z[b * LATENT..(b + 1) * LATENT];
             let mut g = [0.0f64; 3];
-            self.for_each_pixel(zb, |c, _, dk| {
+            Self::for_each_pixel(&self.blobs, &self.strengths, zb, |c, _, dk| {
                 // d pixel / d k: red 1 - grey, green and blue -grey
                 let du =
                     up[c] as f64 * (1.0 - grey) - (up[n + c] as f64 + up[2 * n + c] as f64) * grey;
@@ -300,12 +317,33 @@ impl LatentDecoder for RestExcessDecoder {
                     *gj += du * dkj;
                 }
             });
-            o.iter_mut().for_each(|v| *v = 0.0);
+            o.fill(0.0);
             for (oj, gj) in o.iter_mut().zip(g) {
                 *oj = gj as f32;
             }
         }
         Ok(())
+    }
+}
+
+/// `scaled[b] = factor(w_b) upstream[b]` for each image `b` of `rows` values.
+fn scale_rows(
+    scaled: &mut Vec<f32>,
+    upstream: &[f32],
+    rows: usize,
+    weights: &[(f64, f64)],
+    factor: impl Fn(f64) -> f64,
+) {
+    scaled.resize(upstream.len(), 0.0);
+    for ((s, u), &(w, _)) in scaled
+        .chunks_exact_mut(rows)
+        .zip(upstream.chunks_exact(rows))
+        .zip(weights)
+    {
+        let f = factor(w);
+        for (s, &u) in s.iter_mut().zip(u) {
+            *s = (f * u as f64) as f32;
+        }
     }
 }
 
@@ -388,15 +426,14 @@ impl<L: LatentDecoder, H: LatentDecoder> LatentDecoder for PresenceSplice<L, H> 
         }
         self.low_image.resize(out.len(), 0.0);
         self.low.decode(z, batch, &mut self.low_image)?;
-        // below the splice the high decoder adds nothing, not even to the VJP
+        // below the splice the picture is the low decoder's alone, VJP included
         self.high_used = self.weights.iter().any(|&(w, dw)| w > 0.0 || dw != 0.0);
-        if self.high_used {
-            self.high_image.resize(out.len(), 0.0);
-            self.high.decode(z, batch, &mut self.high_image)?;
-        } else {
-            self.high_image.clear();
-            self.high_image.extend_from_slice(&self.low_image);
+        if !self.high_used {
+            out.copy_from_slice(&self.low_image);
+            return Ok(());
         }
+        self.high_image.resize(out.len(), 0.0);
+        self.high.decode(z, batch, &mut self.high_image)?;
         for (((o, l), h), &(w, _)) in out
             .chunks_exact_mut(il)
             .zip(self.low_image.chunks_exact(il))
@@ -415,35 +452,15 @@ impl<L: LatentDecoder, H: LatentDecoder> LatentDecoder for PresenceSplice<L, H> 
         if upstream.len() != batch * il || out_z.len() != batch * dim {
             return Err("presence splice VJP: buffer sizes do not match the last decode".into());
         }
+        if !self.high_used {
+            return self.low.decode_vjp(upstream, out_z);
+        }
         // (1 - w) J_low^T u + w J_high^T u + e_2 w' <u, high - low>
-        self.scaled.resize(upstream.len(), 0.0);
-        for ((s, u), &(w, _)) in self
-            .scaled
-            .chunks_exact_mut(il)
-            .zip(upstream.chunks_exact(il))
-            .zip(&self.weights)
-        {
-            for (s, &u) in s.iter_mut().zip(u) {
-                *s = ((1.0 - w) * u as f64) as f32;
-            }
-        }
+        scale_rows(&mut self.scaled, upstream, il, &self.weights, |w| 1.0 - w);
         self.low.decode_vjp(&self.scaled, out_z)?;
-        for ((s, u), &(w, _)) in self
-            .scaled
-            .chunks_exact_mut(il)
-            .zip(upstream.chunks_exact(il))
-            .zip(&self.weights)
-        {
-            for (s, &u) in s.iter_mut().zip(u) {
-                *s = (w * u as f64) as f32;
-            }
-        }
+        scale_rows(&mut self.scaled, upstream, il, &self.weights, |w| w);
         self.grad.resize(out_z.len(), 0.0);
-        if self.high_used {
-            self.high.decode_vjp(&self.scaled, &mut self.grad)?;
-        } else {
-            self.grad.iter_mut().for_each(|g| *g = 0.0);
-        }
+        self.high.decode_vjp(&self.scaled, &mut self.grad)?;
         for (b, (o, g)) in out_z
             .chunks_exact_mut(dim)
             .zip(self.grad.chunks_exact(dim))

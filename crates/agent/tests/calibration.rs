@@ -8,57 +8,19 @@ use aif_agent::{
 };
 use proptest::prelude::*;
 
-/// `u . g(z)` in f64 from the decoder's f32 pixels.
-fn projected(d: &mut dyn LatentDecoder, z: &[f32], u: &[f32]) -> f64 {
-    let mut out = vec![0.0f32; d.image_len()];
-    d.decode(z, 1, &mut out).unwrap();
-    out.iter().zip(u).map(|(&g, &u)| g as f64 * u as f64).sum()
-}
+mod common;
 
-/// The decoder's `J^T u` at `z` against central differences of `u . g`.
-///
-/// Tolerance: as for the stand-ins (`tests/standin.rs`): f32 pixels below 1
-/// summed over 3072 terms with `|u| <= 1` give a rounding error of about
-/// sqrt(3072) x 6e-8 = 3e-6 typically (2e-4 at worst), 3e-4 after the
-/// division by `2h` = 1e-2; the truncation `h^2 / 6 |d^3 (u . g)|` is
-/// about 4e-6 / sigma^3 <= 1.2e-3 of the gradient's scale for the narrowest
-/// blob drawn (0.15), and the splice's weight is smooth away from its two
-/// knots, which the draws avoid. Tolerance 5e-3 relative plus 2e-3
-/// absolute; a dropped `w'` term, a missing gain or a wrong blob width moves
-/// the result by a tenth or more of its size.
-fn check_vjp(d: &mut dyn LatentDecoder, z: &[f32], u: &[f32]) -> Result<(), TestCaseError> {
-    let mut out = vec![0.0f32; d.image_len()];
-    d.decode(z, 1, &mut out).unwrap();
-    let mut vjp = vec![0.0f32; 8];
-    d.decode_vjp(u, &mut vjp).unwrap();
-    let h = 5e-3f32;
-    for i in 0..8 {
-        let (mut plus, mut minus) = (z.to_vec(), z.to_vec());
-        plus[i] += h;
-        minus[i] -= h;
-        let fd = (projected(d, &plus, u) - projected(d, &minus, u)) / (plus[i] - minus[i]) as f64;
-        let a = vjp[i] as f64;
-        prop_assert!(
-            (a - fd).abs() <= 5e-3 * fd.abs() + 2e-3,
-            "latent {i}: analytic {a} against central difference {fd}"
-        );
-    }
-    Ok(())
-}
+use common::{check_vjp, upstream};
 
-fn upstream(seed: u64) -> Vec<f32> {
-    // A fixed pseudo-random upstream in [-1, 1] (SplitMix64).
-    let mut s = seed;
-    (0..3072)
-        .map(|_| {
-            s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut x = s;
-            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            x ^= x >> 31;
-            ((x >> 40) as f64 / (1u64 << 24) as f64 * 2.0 - 1.0) as f32
-        })
-        .collect()
+/// A rest-excess picture spliced onto a soft sphere over presence 0.1 .. 1.
+fn spliced() -> PresenceSplice<RestExcessDecoder, SoftSphereDecoder> {
+    PresenceSplice::new(
+        RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]),
+        SoftSphereDecoder::new(0.25, 2.0),
+        0.1,
+        1.0,
+    )
+    .unwrap()
 }
 
 fn blob(sigma: f64, presence_gain: f64, gain: f64) -> ExcessBlob {
@@ -139,15 +101,6 @@ fn the_excess_is_red_at_the_believed_position_and_falls_with_distance() {
 
 #[test]
 fn the_splice_is_the_low_picture_below_and_the_high_one_above() {
-    let make = || {
-        PresenceSplice::new(
-            RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]),
-            SoftSphereDecoder::new(0.25, 2.0),
-            0.1,
-            1.0,
-        )
-        .unwrap()
-    };
     let picture = |d: &mut dyn LatentDecoder, z2: f32| {
         let mut out = vec![0.0f32; 3072];
         d.decode(&[0.2, -0.1, z2, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out)
@@ -156,7 +109,7 @@ fn the_splice_is_the_low_picture_below_and_the_high_one_above() {
     };
     let mut low = RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]);
     let mut high = SoftSphereDecoder::new(0.25, 2.0);
-    let mut s = make();
+    let mut s = spliced();
     assert_eq!(picture(&mut s, 0.05), picture(&mut low, 0.05));
     assert_eq!(picture(&mut s, 1.2), picture(&mut high, 1.2));
     let (mid, l, h) = (
@@ -181,25 +134,16 @@ fn a_batch_across_the_splice_gives_each_latent_its_own_vjp() {
         [-0.3, 0.1, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0],
     ];
     let u = upstream(3);
-    let make = || {
-        PresenceSplice::new(
-            RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]),
-            SoftSphereDecoder::new(0.25, 2.0),
-            0.1,
-            1.0,
-        )
-        .unwrap()
-    };
     let mut alone = Vec::new();
     for zb in &z {
-        let mut d = make();
+        let mut d = spliced();
         let mut out = vec![0.0f32; 3072];
         d.decode(zb, 1, &mut out).unwrap();
         let mut g = vec![0.0f32; 8];
         d.decode_vjp(&u, &mut g).unwrap();
         alone.extend(g);
     }
-    let mut d = make();
+    let mut d = spliced();
     let mut out = vec![0.0f32; 2 * 3072];
     d.decode(&z.concat(), 2, &mut out).unwrap();
     let mut g = vec![0.0f32; 16];

@@ -15,11 +15,10 @@ use aif_agent::{
     NeuralEncoder, RestRecentredDecoder, SoftSphereDecoder,
 };
 use aif_decoder::{Par, Vae};
-use aif_experiments::eccentricity::{
-    eccentricity_markdown, eccentricity_profile, posner_main_ctoa_trials, reference_profile,
-};
-use aif_experiments::experiment::{analyse, run, ExperimentConfig, ShiftRecorder, MAIN_CTOA};
-use aif_experiments::Condition;
+use aif_experiments::experiment::{ExperimentConfig, MAIN_CTOA};
+
+#[path = "common/posner_probe.rs"]
+mod posner_probe;
 
 type Error = Box<dyn std::error::Error>;
 
@@ -46,7 +45,6 @@ fn main() -> Result<(), Error> {
         reach_trials: 0,
         ..ExperimentConfig::default()
     };
-    let specs = config.plan();
     let par = Par::rayon(rayon::current_num_threads());
     let invalid = |e: String| aif_experiments::ExperimentError::Invalid {
         key: "decoder".into(),
@@ -81,30 +79,5 @@ fn main() -> Result<(), Error> {
             };
         Ok(Agent::new(agent.clone(), decoder, encoder)?)
     };
-    let mut recorder = ShiftRecorder::default();
-    let outcomes = run(
-        &config,
-        &specs,
-        &mut make,
-        &mut |_, _| {},
-        &mut recorder,
-        None,
-    )?;
-    let ours = eccentricity_profile(&posner_main_ctoa_trials(&outcomes));
-    println!(
-        "{}",
-        eccentricity_markdown(&ours, &reference_profile()?, 0.35)
-    );
-    let analysis = analyse(&config, &outcomes, &recorder);
-    for c in Condition::ALL {
-        let cell = analysis.cells[&MAIN_CTOA][&c.key()];
-        println!(
-            "{}: mean RT {:.1}, misses {:.1}% of {}",
-            c.name(),
-            cell.mean_rt,
-            100.0 * cell.miss_rate,
-            cell.trials
-        );
-    }
-    Ok(())
+    posner_probe::run_and_print(&config, &mut make)
 }

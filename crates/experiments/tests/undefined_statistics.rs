@@ -15,6 +15,20 @@ fn assert_no_nan(what: &str, text: &str) {
     }
 }
 
+/// Every trial of `config`'s plan 5 px away, with reaction time `rt` and no reach.
+fn every_trial(config: &ExperimentConfig, rt: Option<usize>) -> Vec<TrialOutcome> {
+    config
+        .plan()
+        .into_iter()
+        .map(|spec| TrialOutcome {
+            spec,
+            target_distance_px: 5.0,
+            reaction_time: rt,
+            reach_time: None,
+        })
+        .collect()
+}
+
 #[test]
 fn intervals_of_missing_groups_are_described_in_words() {
     let none: [f64; 0] = [];
@@ -38,16 +52,7 @@ fn a_run_without_a_single_detection_reports_no_nan() {
         reach_trials: 2,
         ..ExperimentConfig::default()
     };
-    let outcomes: Vec<TrialOutcome> = config
-        .plan()
-        .into_iter()
-        .map(|spec| TrialOutcome {
-            spec,
-            target_distance_px: 5.0,
-            reaction_time: None,
-            reach_time: None,
-        })
-        .collect();
+    let outcomes = every_trial(&config, None);
     let traces = ShiftRecorder::default();
     let analysis = analyse(&config, &outcomes, &traces);
     assert!(analysis.findings.iter().all(|f| !f.held));
@@ -91,16 +96,7 @@ fn a_finding_without_its_trials_is_not_tested_rather_than_not_held() {
         reach_trials: 0,
         ..ExperimentConfig::default()
     };
-    let outcomes: Vec<TrialOutcome> = config
-        .plan()
-        .into_iter()
-        .map(|spec| TrialOutcome {
-            spec,
-            target_distance_px: 5.0,
-            reaction_time: Some(20),
-            reach_time: None,
-        })
-        .collect();
+    let outcomes = every_trial(&config, Some(20));
     let analysis = analyse(&config, &outcomes, &ShiftRecorder::default());
     let reach = analysis
         .findings

@@ -1,0 +1,53 @@
+//! The calibration examples' shared run: the Posner task at CTOA 100 (and
+//! the reach task if the config asks for it) with the agents of `make`,
+//! printing the eccentricity profile beside the reference's, the
+//! detections that came at once, the mean RTs and the reach times.
+
+use aif_agent::{Agent, AgentConfig};
+use aif_experiments::eccentricity::{
+    eccentricity_markdown, eccentricity_profile, posner_main_ctoa_trials, reference_profile,
+};
+use aif_experiments::experiment::{analyse, run, ExperimentConfig, ShiftRecorder, MAIN_CTOA};
+use aif_experiments::Condition;
+
+pub fn run_and_print(
+    config: &ExperimentConfig,
+    make: &mut dyn FnMut(&AgentConfig) -> aif_experiments::Result<Agent>,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let specs = config.plan();
+    let mut recorder = ShiftRecorder::default();
+    let outcomes = run(config, &specs, make, &mut |_, _| {}, &mut recorder, None)?;
+    let trials = posner_main_ctoa_trials(&outcomes);
+    println!(
+        "{}",
+        eccentricity_markdown(&eccentricity_profile(&trials), &reference_profile()?, 0.35)
+    );
+    // a detection within the first steps after onset comes from a presence
+    // belief already at the threshold, not from the target
+    let at_once = trials
+        .iter()
+        .filter(|(_, rt)| rt.is_some_and(|rt| rt <= 2))
+        .count();
+    println!("detected within 2 steps of target onset: {at_once} trials");
+    let analysis = analyse(config, &outcomes, &recorder);
+    for c in Condition::ALL {
+        let cell = analysis.cells[&MAIN_CTOA][&c.key()];
+        println!(
+            "{}: mean RT {:.1}, misses {:.1}% of {}",
+            c.name(),
+            cell.mean_rt,
+            100.0 * cell.miss_rate,
+            cell.trials
+        );
+    }
+    if config.reach_trials > 0 {
+        for (mode, time) in &analysis.reach_time {
+            let rate = analysis.reach_rate.get(mode).copied().unwrap_or(f64::NAN);
+            println!(
+                "reach {mode}: mean time {time:.1}, reached {:.0}%",
+                100.0 * rate
+            );
+        }
+    }
+    Ok(())
+}
