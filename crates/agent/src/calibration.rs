@@ -25,35 +25,219 @@ pub const REST_PRESENCE: f64 = -1.0;
 /// The scene's background grey, the same in the three channels.
 const GREY: f64 = 0.8;
 
+/// Normalized coordinate of pixel `i`'s centre along either axis, in `[-1, 1]`.
+fn coord(i: usize) -> f64 {
+    2.0 * (i as f64 + 0.5) / SIZE as f64 - 1.0
+}
+
+/// How a blob's strength grows with the belief's presence `z2` above the
+/// rest `z2 = -1`; zero at rest either way.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PresenceLaw {
+    /// `p(z2) - p(REST_PRESENCE)`, `p(z2) = sigmoid(presence_gain (gain z2 + offset - presence_mid))`:
+    /// a slope at rest, so the blob answers a target at once.
+    Sigmoid {
+        /// Slope of the presence sigmoid.
+        presence_gain: f64,
+        /// Where the sigmoid is half way, in its own presence units.
+        presence_mid: f64,
+        /// Gain of the belief's presence onto the sigmoid's axis.
+        gain: f64,
+        /// Offset of the belief's presence onto the sigmoid's axis.
+        offset: f64,
+    },
+    /// `coefficient d^exponent / (1 + (d / half)^exponent)` at `d = z2 -
+    /// REST_PRESENCE` above rest, 0 below (a Hill curve that saturates at
+    /// `coefficient half^exponent`; a pure power law for an infinite
+    /// `half`): with an exponent above 1 no slope at rest, so the blob leaves
+    /// the response to a target at rest alone and pulls a presence above
+    /// rest back down in an empty scene.
+    Power {
+        /// Strength one presence unit above rest (before saturation).
+        coefficient: f64,
+        /// Exponent (at least 1).
+        exponent: f64,
+        /// Distance above rest where the curve is half way to saturation
+        /// (positive; infinite: no saturation).
+        half: f64,
+    },
+}
+
+impl PresenceLaw {
+    /// Strength and its derivative in `z2`.
+    fn strength(&self, z2: f64) -> (f64, f64) {
+        match *self {
+            PresenceLaw::Sigmoid {
+                presence_gain,
+                presence_mid,
+                gain,
+                offset,
+            } => {
+                let sigmoid = |z: f64| {
+                    1.0 / (1.0 + (-(presence_gain * (gain * z + offset - presence_mid))).exp())
+                };
+                let p = sigmoid(z2);
+                (
+                    p - sigmoid(REST_PRESENCE),
+                    gain * presence_gain * p * (1.0 - p),
+                )
+            }
+            PresenceLaw::Power {
+                coefficient,
+                exponent,
+                half,
+            } => {
+                let d = z2 - REST_PRESENCE;
+                if d <= 0.0 {
+                    (0.0, 0.0)
+                } else {
+                    let u = 1.0 + (d / half).powf(exponent);
+                    (
+                        coefficient * d.powf(exponent) / u,
+                        coefficient * exponent * d.powf(exponent - 1.0) / (u * u),
+                    )
+                }
+            }
+        }
+    }
+}
+
+/// The sphere's colour, toward which a blob blends by default.
+pub const RED: [f64; 3] = [1.0, 0.0, 0.0];
+
 /// One blob of a [`RestExcessDecoder`]: width `sigma` (normalized image
-/// units, 0.2 = 3.2 px; infinite: a uniform tint) and strength
-/// `p(z2) - p(REST_PRESENCE)`, `p(z2) = sigmoid(presence_gain (gain z2 + offset - presence_mid))`.
+/// units, 0.2 = 3.2 px; infinite: a uniform tint), a strength that follows
+/// `law`, and the colour the background blends toward under it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExcessBlob {
     /// Blob width in normalized units.
     pub sigma: f64,
-    /// Slope of the presence sigmoid.
-    pub presence_gain: f64,
-    /// Where the sigmoid is half way, in its own presence units.
-    pub presence_mid: f64,
-    /// Gain of the belief's presence onto the sigmoid's axis.
-    pub gain: f64,
-    /// Offset of the belief's presence onto the sigmoid's axis.
-    pub offset: f64,
+    /// Strength against presence.
+    pub law: PresenceLaw,
+    /// RGB in [0, 1]: [`RED`], the sphere's, for a blob a target matches;
+    /// another colour for one that a red target does not explain.
+    pub colour: [f64; 3],
 }
 
 impl ExcessBlob {
-    fn sigmoid_at(&self, z2: f64) -> (f64, f64) {
-        let s = 1.0
-            / (1.0
-                + (-(self.presence_gain * (self.gain * z2 + self.offset - self.presence_mid)))
-                    .exp());
-        (s, self.gain * self.presence_gain * s * (1.0 - s))
+    /// A blob with a sigmoid strength ([`PresenceLaw::Sigmoid`]).
+    pub fn sigmoid(
+        sigma: f64,
+        presence_gain: f64,
+        presence_mid: f64,
+        gain: f64,
+        offset: f64,
+    ) -> Self {
+        Self {
+            sigma,
+            law: PresenceLaw::Sigmoid {
+                presence_gain,
+                presence_mid,
+                gain,
+                offset,
+            },
+            colour: RED,
+        }
     }
-    /// Strength `p(z2) - p(rest)` and its derivative in `z2`.
+
+    /// A blob with a power-law strength ([`PresenceLaw::Power`]).
+    pub fn power(sigma: f64, coefficient: f64, exponent: f64, half: f64) -> Self {
+        Self {
+            sigma,
+            law: PresenceLaw::Power {
+                coefficient,
+                exponent,
+                half,
+            },
+            colour: RED,
+        }
+    }
+
+    /// The same blob blending toward `colour`.
+    pub fn with_colour(self, colour: [f64; 3]) -> Self {
+        Self { colour, ..self }
+    }
+
+    /// Strength above rest and its derivative in `z2`.
     fn strength(&self, z2: f64) -> (f64, f64) {
-        let (s, ds) = self.sigmoid_at(z2);
-        (s - self.sigmoid_at(REST_PRESENCE).0, ds)
+        self.law.strength(z2)
+    }
+
+    /// Checks every number; `Err` names what is wrong.
+    fn validate(&self) -> Result<(), String> {
+        // an infinite width is a uniform tint
+        if self.sigma.is_nan() || self.sigma <= 0.0 {
+            return Err(format!(
+                "sigma {} must be positive (inf: a uniform tint)",
+                self.sigma
+            ));
+        }
+        if self.colour.iter().any(|c| !(0.0..=1.0).contains(c)) {
+            return Err(format!(
+                "colour {:?} must have its three channels in [0, 1]",
+                self.colour
+            ));
+        }
+        match self.law {
+            PresenceLaw::Sigmoid {
+                presence_gain,
+                presence_mid,
+                gain,
+                offset,
+            } => {
+                let all = [presence_gain, presence_mid, gain, offset];
+                if all.iter().any(|v| !v.is_finite()) || presence_gain <= 0.0 || gain <= 0.0 {
+                    return Err(format!(
+                        "presence gain {presence_gain} and gain {gain} must be finite and positive, mid {presence_mid} and offset {offset} finite"
+                    ));
+                }
+            }
+            PresenceLaw::Power {
+                coefficient,
+                exponent,
+                half,
+            } => {
+                let finite = coefficient.is_finite() && exponent.is_finite();
+                if !(finite && coefficient > 0.0 && exponent >= 1.0 && half > 0.0) {
+                    return Err(format!(
+                        "power law: coefficient {coefficient} must be finite and positive, exponent {exponent} finite and at least 1, half {half} positive (inf: no saturation)"
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl fmt::Display for ExcessBlob {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.law {
+            PresenceLaw::Sigmoid {
+                presence_gain,
+                presence_mid,
+                gain,
+                offset,
+            } => write!(
+                f,
+                "{}:{presence_gain}:{presence_mid}:{gain}:{offset}",
+                self.sigma
+            ),
+            PresenceLaw::Power {
+                coefficient,
+                exponent,
+                half,
+            } if half.is_infinite() => write!(f, "{}:{coefficient}:{exponent}", self.sigma),
+            PresenceLaw::Power {
+                coefficient,
+                exponent,
+                half,
+            } => write!(f, "{}:{coefficient}:{exponent}:{half}", self.sigma),
+        }?;
+        if self.colour != RED {
+            let [r, g, b] = self.colour;
+            write!(f, "~{r},{g},{b}")?;
+        }
+        Ok(())
     }
 }
 
@@ -71,12 +255,15 @@ pub struct CalibrationSpec {
 impl CalibrationSpec {
     /// The teacher fitted to the reference's detection profile
     /// (`docs/training.md`): below presence 0.1 a faint blob of 3.1 px and
-    /// one of 0.8 px that set the detection profile, and a steep one of
-    /// 2.4 px (the sphere's size) that the empty scene contradicts above
-    /// presence -0.5, so that the presence a visible cue raised falls back
-    /// below the threshold; the trained decoder from presence 1.
+    /// one of 0.8 px that set the detection profile; a steep one of 2.4 px
+    /// (the sphere's size) that the empty scene contradicts above presence
+    /// -0.5, so that the presence a visible cue raised falls back below the
+    /// threshold; and a uniform green-magenta tint, growing with the cube of
+    /// the presence above rest, that a red target does not explain, so that
+    /// the empty scene draws the presence back toward rest through the CTOA
+    /// (a presence drag); the trained decoder from presence 1.
     pub const FITTED: &'static str =
-        "0.195:4:0.5:0.14:-0.86+0.05:4:0.5:0.05:-0.95+0.15:8:0.5:1:0@0.1:1";
+        "0.195:4:0.5:0.16:-0.84+0.05:4:0.5:0.05:-0.95+0.15:8:0.5:1:0+inf:0.5:3:0.3~0.8,1,0.6@0.1:1";
 
     /// [`CalibrationSpec::FITTED`], parsed.
     pub fn fitted() -> Self {
@@ -94,19 +281,7 @@ impl CalibrationSpec {
             return Err("a calibration teacher needs at least one blob".into());
         }
         for (i, b) in self.blobs.iter().enumerate() {
-            let all = [b.presence_gain, b.presence_mid, b.gain, b.offset];
-            // an infinite width is a uniform tint
-            if all.iter().any(|v| !v.is_finite())
-                || b.sigma.is_nan()
-                || b.sigma <= 0.0
-                || b.presence_gain <= 0.0
-                || b.gain <= 0.0
-            {
-                return Err(format!(
-                    "blob {i}: sigma {} must be positive (inf: a uniform tint), presence gain {} and gain {} finite and positive, mid {} and offset {} finite",
-                    b.sigma, b.presence_gain, b.gain, b.presence_mid, b.offset
-                ));
-            }
+            b.validate().map_err(|e| format!("blob {i}: {e}"))?;
         }
         if !(self.splice_low.is_finite() && self.splice_high.is_finite())
             || self.splice_high <= self.splice_low
@@ -139,37 +314,62 @@ impl FromStr for CalibrationSpec {
     /// `SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:...]@LOW:HIGH`, e.g.
     /// `0.23:4:0.5:0.11:-0.89@0.1:1`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let usage = "SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:PGAIN:MID:GAIN:OFFSET...]@LOW:HIGH";
+        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF] (power law, saturating at HALF), optionally followed by ~R,G,B (its colour; red when left out)";
         let (blobs, splice) = s
             .split_once('@')
             .ok_or_else(|| format!("calibration teacher {s:?}: expected {usage}"))?;
-        let numbers = |t: &str, n: usize| -> Result<Vec<f64>, String> {
-            let v: Vec<f64> = t
-                .split(':')
+        let numbers = |t: &str| -> Result<Vec<f64>, String> {
+            t.split(':')
                 .map(|x| x.trim().parse::<f64>())
                 .collect::<Result<_, _>>()
-                .map_err(|e| format!("calibration teacher {s:?}: {t:?}: {e} (expected {usage})"))?;
-            if v.len() != n {
-                return Err(format!(
-                    "calibration teacher {s:?}: {t:?} has {} numbers, expected {n} ({usage})",
-                    v.len()
-                ));
-            }
-            Ok(v)
+                .map_err(|e| format!("calibration teacher {s:?}: {t:?}: {e} (expected {usage})"))
+        };
+        let count = |t: &str, v: &[f64]| {
+            format!(
+                "calibration teacher {s:?}: {t:?} has {} numbers (expected {usage})",
+                v.len()
+            )
         };
         let blobs = blobs
             .split('+')
             .map(|b| {
-                numbers(b, 5).map(|v| ExcessBlob {
-                    sigma: v[0],
-                    presence_gain: v[1],
-                    presence_mid: v[2],
-                    gain: v[3],
-                    offset: v[4],
-                })
+                let (b, colour) = match b.split_once('~') {
+                    None => (b, RED),
+                    Some((b, c)) => {
+                        let v: Vec<f64> = c
+                            .split(',')
+                            .map(|x| x.trim().parse::<f64>())
+                            .collect::<Result<_, _>>()
+                            .map_err(|e| format!("calibration teacher {s:?}: colour {c:?}: {e} (expected {usage})"))?;
+                        match v[..] {
+                            [r, g, b2] => (b, [r, g, b2]),
+                            _ => return Err(format!("calibration teacher {s:?}: colour {c:?} needs three channels (expected {usage})")),
+                        }
+                    }
+                };
+                let v = numbers(b)?;
+                let blob = match v[..] {
+                    [sigma, pgain, mid, gain, offset] => {
+                        Ok(ExcessBlob::sigmoid(sigma, pgain, mid, gain, offset))
+                    }
+                    [sigma, coefficient, exponent] => Ok(ExcessBlob::power(
+                        sigma,
+                        coefficient,
+                        exponent,
+                        f64::INFINITY,
+                    )),
+                    [sigma, coefficient, exponent, half] => {
+                        Ok(ExcessBlob::power(sigma, coefficient, exponent, half))
+                    }
+                    _ => Err(count(b, &v)),
+                }?;
+                Ok(blob.with_colour(colour))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let sp = numbers(splice, 2)?;
+        let sp = numbers(splice)?;
+        if sp.len() != 2 {
+            return Err(count(splice, &sp));
+        }
         let spec = CalibrationSpec {
             blobs,
             splice_low: sp[0],
@@ -198,26 +398,27 @@ impl fmt::Display for CalibrationSpec {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         for (i, b) in self.blobs.iter().enumerate() {
             let sep = if i == 0 { "" } else { "+" };
-            write!(
-                f,
-                "{sep}{}:{}:{}:{}:{}",
-                b.sigma, b.presence_gain, b.presence_mid, b.gain, b.offset
-            )?;
+            write!(f, "{sep}{b}")?;
         }
         write!(f, "@{}:{}", self.splice_low, self.splice_high)
     }
 }
 
-/// The background grey plus red blobs at `(z0, z1)` of strengths
-/// [`ExcessBlob`]: `pixel = (1 - k) grey + k red`, `k = sum_j s_j(z2) m_j(x)`,
-/// `m_j = exp(-|x - (z0, z1)|^2 / (2 sigma_j^2))` on the 32 x 32 grid over
-/// `[-1, 1]^2`. `k = 0` at `z2 = -1`. Latents `z3..z7` are ignored.
+/// The background grey plus blobs at `(z0, z1)` of strengths
+/// [`ExcessBlob`]: `pixel = grey + sum_j k_j (colour_j - grey)`,
+/// `k_j = s_j(z2) m_j(x)`, `m_j = exp(-|x - (z0, z1)|^2 / (2 sigma_j^2))` on
+/// the 32 x 32 grid over `[-1, 1]^2`. Every `k_j = 0` at `z2 = -1`. Latents
+/// `z3..z7` are ignored.
 #[derive(Clone, Debug)]
 pub struct RestExcessDecoder {
     blobs: Vec<ExcessBlob>,
     grey: f64,
     last_z: Vec<f32>,
     strengths: Vec<(f64, f64)>,
+    /// One latent's Gaussians along the columns and the rows, blob-major:
+    /// `m_j(row, col) = along_cols[j SIZE + col] along_rows[j SIZE + row]`.
+    along_cols: Vec<f64>,
+    along_rows: Vec<f64>,
 }
 
 impl RestExcessDecoder {
@@ -228,35 +429,27 @@ impl RestExcessDecoder {
             grey: GREY,
             last_z: Vec::new(),
             strengths: Vec::new(),
+            along_cols: Vec::new(),
+            along_rows: Vec::new(),
         }
     }
 
-    /// Calls `each(pixel, k, dk/dz0, dk/dz1, dk/dz2)` for one latent, with
-    /// `strengths` the blobs' `(s, ds/dz2)` at its presence.
-    fn for_each_pixel(
-        blobs: &[ExcessBlob],
-        strengths: &[(f64, f64)],
-        z: &[f32],
-        mut each: impl FnMut(usize, f64, [f64; 3]),
-    ) {
+    /// The blobs' strengths and separable Gaussians at one latent: the
+    /// Gaussian is the product of one along the columns and one along the
+    /// rows, so each image takes 64 exponentials per blob, not 1024.
+    fn prepare(&mut self, z: &[f32]) {
+        self.strengths_at(z[2]);
         let (z0, z1) = (z[0] as f64, z[1] as f64);
-        let coord = |i: usize| 2.0 * (i as f64 + 0.5) / SIZE as f64 - 1.0;
-        for row in 0..SIZE {
-            let dy = coord(row) - z1;
-            for col in 0..SIZE {
-                let dx = coord(col) - z0;
-                let r2 = dx * dx + dy * dy;
-                let (mut k, mut dk) = (0.0, [0.0; 3]);
-                for (b, &(s, ds)) in blobs.iter().zip(strengths) {
-                    let s2 = b.sigma * b.sigma;
-                    let m = (-r2 / (2.0 * s2)).exp();
-                    k += s * m;
-                    dk[0] += s * m * dx / s2;
-                    dk[1] += s * m * dy / s2;
-                    dk[2] += ds * m;
-                }
-                each(row * SIZE + col, k, dk);
-            }
+        self.along_cols.clear();
+        self.along_rows.clear();
+        for b in &self.blobs {
+            // an infinite width gives exp(0) = 1: a uniform tint
+            let inv = 1.0 / (2.0 * b.sigma * b.sigma);
+            let gauss = |d: f64| (-d * d * inv).exp();
+            self.along_cols
+                .extend((0..SIZE).map(|i| gauss(coord(i) - z0)));
+            self.along_rows
+                .extend((0..SIZE).map(|i| gauss(coord(i) - z1)));
         }
     }
 
@@ -285,12 +478,23 @@ impl LatentDecoder for RestExcessDecoder {
         self.last_z.extend_from_slice(z);
         let grey = self.grey;
         for (zb, o) in z.chunks_exact(LATENT).zip(out.chunks_exact_mut(3 * n)) {
-            self.strengths_at(zb[2]);
-            Self::for_each_pixel(&self.blobs, &self.strengths, zb, |c, k, _| {
-                o[c] = ((1.0 - k) * grey + k) as f32;
-                o[n + c] = ((1.0 - k) * grey) as f32;
-                o[2 * n + c] = ((1.0 - k) * grey) as f32;
-            });
+            self.prepare(zb);
+            for row in 0..SIZE {
+                for col in 0..SIZE {
+                    let mut delta = [0.0f64; 3];
+                    for (j, (b, &(s, _))) in self.blobs.iter().zip(&self.strengths).enumerate() {
+                        let k =
+                            s * self.along_cols[j * SIZE + col] * self.along_rows[j * SIZE + row];
+                        for (dc, colour) in delta.iter_mut().zip(b.colour) {
+                            *dc += k * (colour - grey);
+                        }
+                    }
+                    let c = row * SIZE + col;
+                    for (ch, dc) in delta.iter().enumerate() {
+                        o[ch * n + c] = (grey + dc) as f32;
+                    }
+                }
+            }
         }
         Ok(())
     }
@@ -306,17 +510,30 @@ impl LatentDecoder for RestExcessDecoder {
             .zip(out_z.chunks_exact_mut(LATENT))
             .enumerate()
         {
-            self.strengths_at(self.last_z[b * LATENT + 2]);
-            let zb = &self.last_z[b * LATENT..(b + 1) * LATENT];
+            let zb: [f32; LATENT] = std::array::from_fn(|i| self.last_z[b * LATENT + i]);
+            self.prepare(&zb);
+            let (z0, z1) = (zb[0] as f64, zb[1] as f64);
+            // g = sum over pixels and blobs of (d k_j / d(z0, z1, z2)) u . (colour_j - grey),
+            // with k_j = s_j m_j and dm_j/dz0 = m_j (x - z0) / sigma_j^2
             let mut g = [0.0f64; 3];
-            Self::for_each_pixel(&self.blobs, &self.strengths, zb, |c, _, dk| {
-                // d pixel / d k: red 1 - grey, green and blue -grey
-                let du =
-                    up[c] as f64 * (1.0 - grey) - (up[n + c] as f64 + up[2 * n + c] as f64) * grey;
-                for (gj, dkj) in g.iter_mut().zip(dk) {
-                    *gj += du * dkj;
+            for row in 0..SIZE {
+                let dy = coord(row) - z1;
+                for col in 0..SIZE {
+                    let dx = coord(col) - z0;
+                    let c = row * SIZE + col;
+                    let u = [up[c] as f64, up[n + c] as f64, up[2 * n + c] as f64];
+                    for (j, (bl, &(s, ds))) in self.blobs.iter().zip(&self.strengths).enumerate() {
+                        let m = self.along_cols[j * SIZE + col] * self.along_rows[j * SIZE + row];
+                        let along_colour: f64 =
+                            (0..3).map(|ch| u[ch] * (bl.colour[ch] - grey)).sum();
+                        let w = m * along_colour;
+                        let inv_s2 = 1.0 / (bl.sigma * bl.sigma);
+                        g[0] += s * w * dx * inv_s2;
+                        g[1] += s * w * dy * inv_s2;
+                        g[2] += ds * w;
+                    }
                 }
-            });
+            }
             o.fill(0.0);
             for (oj, gj) in o.iter_mut().zip(g) {
                 *oj = gj as f32;

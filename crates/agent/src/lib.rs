@@ -35,7 +35,7 @@ mod standin;
 pub use agent::{generative_model, ActionMode, Agent, SenseFrame};
 pub use aif_filtering::{BoundOrders, Par};
 pub use calibration::{
-    CalibrationSpec, ExcessBlob, PresenceSplice, RestExcessDecoder, REST_PRESENCE,
+    CalibrationSpec, ExcessBlob, PresenceLaw, PresenceSplice, RestExcessDecoder, REST_PRESENCE,
 };
 pub use config::{ActionConfig, AgentConfig, BeliefBounds};
 pub use error::{AgentError, Result};

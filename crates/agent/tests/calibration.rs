@@ -24,13 +24,7 @@ fn spliced() -> PresenceSplice<RestExcessDecoder, SoftSphereDecoder> {
 }
 
 fn blob(sigma: f64, presence_gain: f64, gain: f64) -> ExcessBlob {
-    ExcessBlob {
-        sigma,
-        presence_gain,
-        presence_mid: 0.5,
-        gain,
-        offset: 0.2,
-    }
+    ExcessBlob::sigmoid(sigma, presence_gain, 0.5, gain, 0.2)
 }
 
 proptest! {
@@ -46,6 +40,27 @@ proptest! {
         seed in any::<u64>(),
     ) {
         let mut d = RestExcessDecoder::new(vec![blob(s1, 2.0, g1), blob(s2, 1.0, g2)]);
+        let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
+    /// A sigmoid blob, a saturating power-law one and a pure power-law tint,
+    /// each in its own colour, above rest (the power law's only kink is at
+    /// rest, which the draws keep clear of).
+    #[test]
+    fn power_law_and_coloured_blobs_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        z2 in -0.95f32..1.0,
+        s1 in 0.15f64..0.5, s2 in 0.15f64..0.5,
+        c in 0.05f64..1.0, e in 1.5f64..3.0, half in 0.2f64..1.0,
+        colour in prop::array::uniform3(0.0f64..1.0),
+        seed in any::<u64>(),
+    ) {
+        let mut d = RestExcessDecoder::new(vec![
+            blob(s1, 2.0, 1.0).with_colour(colour),
+            ExcessBlob::power(s2, c, e, half),
+            ExcessBlob::power(f64::INFINITY, c, e, f64::INFINITY).with_colour([0.8, 1.0, 0.6]),
+        ]);
         let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
         check_vjp(&mut d, &latents, &upstream(seed))?;
     }
@@ -76,8 +91,9 @@ proptest! {
         z0 in -1.2f32..1.2, z1 in -1.2f32..1.2,
         s1 in 0.05f64..0.5, g1 in 0.01f64..2.0, off in -2.0f64..1.0,
     ) {
-        let b = ExcessBlob { sigma: s1, presence_gain: 4.0, presence_mid: 0.5, gain: g1, offset: off };
-        let mut d = RestExcessDecoder::new(vec![b, blob(0.2, 1.0, 0.3)]);
+        let b = ExcessBlob::sigmoid(s1, 4.0, 0.5, g1, off);
+        let p = ExcessBlob::power(s1, 0.3, 2.0, 0.4).with_colour([0.8, 1.0, 0.6]);
+        let mut d = RestExcessDecoder::new(vec![b, blob(0.2, 1.0, 0.3), p]);
         let mut out = vec![0.0f32; 3072];
         d.decode(&[z0, z1, REST_PRESENCE as f32, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out).unwrap();
         prop_assert!(out.iter().all(|&v| v == 0.8f32));
@@ -156,19 +172,13 @@ fn a_batch_across_the_splice_gives_each_latent_its_own_vjp() {
 fn the_fitted_spec_parses() {
     let f = CalibrationSpec::fitted();
     assert_eq!(f.to_string(), CalibrationSpec::FITTED);
-    assert_eq!(f.blobs.len(), 3);
+    assert_eq!(f.blobs.len(), 4);
     assert!(f.validate().is_ok());
 }
 
 #[test]
 fn an_infinite_width_is_a_uniform_tint_without_a_position_gradient() {
-    let tint = ExcessBlob {
-        sigma: f64::INFINITY,
-        presence_gain: 2.0,
-        presence_mid: 0.5,
-        gain: 1.0,
-        offset: 0.0,
-    };
+    let tint = ExcessBlob::sigmoid(f64::INFINITY, 2.0, 0.5, 1.0, 0.0);
     let mut d = RestExcessDecoder::new(vec![tint]);
     let mut out = vec![0.0f32; 3072];
     d.decode(&[0.4, -0.3, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out)
@@ -189,7 +199,7 @@ fn specs_parse_print_and_refuse_bad_numbers() {
         .parse()
         .unwrap();
     assert_eq!(s.blobs.len(), 2);
-    assert_eq!(s.blobs[1].gain, 0.2);
+    assert_eq!(s.blobs[1], ExcessBlob::sigmoid(0.1, 4.0, 0.5, 0.2, -0.8));
     assert_eq!((s.splice_low, s.splice_high), (0.1, 1.0));
     assert_eq!(s.to_string().parse::<CalibrationSpec>().unwrap(), s);
     for bad in [
@@ -202,9 +212,102 @@ fn specs_parse_print_and_refuse_bad_numbers() {
         "0.23:4:0.5:0.11:-0.89@1:0.1",
         "0.23:4:0.5:0.11:-0.89@0.1",
         "@0.1:1",
+        "0.2:0.1@0.1:1",
+        "0.2:0.1:0.5@0.1:1",
+        "0.2:0.1:2:0@0.1:1",
+        "0.2:-0.1:2@0.1:1",
+        "0.2:0.1:2~1,1@0.1:1",
+        "0.2:0.1:2~1,1,1.5@0.1:1",
+        "0.2:0.1:2~red@0.1:1",
     ] {
         assert!(bad.parse::<CalibrationSpec>().is_err(), "{bad} parsed");
     }
     let low = RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]);
     assert!(PresenceSplice::new(low, SoftSphereDecoder::new(0.25, 2.0), 1.0, 1.0).is_err());
+}
+
+#[test]
+fn power_law_specs_and_colours_round_trip() {
+    let text = "0.2:4:0.5:0.1:-0.9+inf:0.1:2:0.4~0.8,1,0.6+0.15:0.3:2.5@0.1:1";
+    let s: CalibrationSpec = text.parse().unwrap();
+    assert_eq!(s.blobs[0], ExcessBlob::sigmoid(0.2, 4.0, 0.5, 0.1, -0.9));
+    assert_eq!(
+        s.blobs[1],
+        ExcessBlob::power(f64::INFINITY, 0.1, 2.0, 0.4).with_colour([0.8, 1.0, 0.6])
+    );
+    assert_eq!(s.blobs[2], ExcessBlob::power(0.15, 0.3, 2.5, f64::INFINITY));
+    assert_eq!(s.to_string(), text);
+}
+
+/// The power law has neither strength nor slope at rest, so it leaves the
+/// response to a target at rest to the sigmoid blobs; it saturates at
+/// `coefficient half^exponent`.
+#[test]
+fn a_power_law_blob_is_flat_at_rest_and_saturates() {
+    let strength_at = |d: &mut RestExcessDecoder, z2: f32| {
+        let mut out = vec![0.0f32; 3072];
+        d.decode(&[0.0, 0.0, z2, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out)
+            .unwrap();
+        // a uniform tint toward green: the green channel's excess
+        (out[1024] as f64 - 0.8f32 as f64) / 0.2
+    };
+    let mut d = RestExcessDecoder::new(vec![
+        ExcessBlob::power(f64::INFINITY, 0.5, 2.0, 0.3).with_colour([0.8, 1.0, 0.8])
+    ]);
+    assert_eq!(strength_at(&mut d, REST_PRESENCE as f32), 0.0);
+    assert_eq!(strength_at(&mut d, -1.5), 0.0);
+    let mut g = vec![0.0f32; 8];
+    let mut out = vec![0.0f32; 3072];
+    d.decode(&[0.0, 0.0, -0.999, 0.0, 0.0, 0.0, 0.0, 0.0], 1, &mut out)
+        .unwrap();
+    d.decode_vjp(&upstream(5), &mut g).unwrap();
+    assert!(g[2].abs() < 1e-3, "slope just above rest: {}", g[2]);
+    // half way to saturation at `half` above rest: 0.5 x 0.09 / 2
+    let at_half = strength_at(&mut d, (REST_PRESENCE + 0.3) as f32);
+    assert!((at_half - 0.0225).abs() < 1e-6, "{at_half}");
+    let far = strength_at(&mut d, 30.0);
+    assert!((far - 0.045).abs() < 1e-4, "{far}");
+}
+
+/// A blob in a colour orthogonal to the sphere's contrast with the
+/// background gets no push from a red target under it: its presence
+/// gradient is its own empty-scene pull, `sum k dk/dz2 |colour - grey|^2`.
+#[test]
+fn a_target_does_not_push_a_blob_orthogonal_to_its_colour() {
+    let mut d = RestExcessDecoder::new(vec![ExcessBlob::power(
+        f64::INFINITY,
+        0.5,
+        2.0,
+        f64::INFINITY,
+    )
+    .with_colour([0.8, 1.0, 0.6])]);
+    let z = [0.0f32, 0.0, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let mut out = vec![0.0f32; 3072];
+    d.decode(&z, 1, &mut out).unwrap();
+    // upstream = sensed - predicted, with a red square on the grey scene
+    let error = |red_square: bool| -> Vec<f32> {
+        (0..3072)
+            .map(|i| {
+                let (ch, px) = (i / 1024, i % 1024);
+                let inside = red_square && (px / 32) / 4 == 4 && (px % 32) / 4 == 4;
+                let sensed = if inside { [1.0, 0.0, 0.0][ch] } else { 0.8 };
+                sensed - out[i]
+            })
+            .collect()
+    };
+    let mut empty = vec![0.0f32; 8];
+    let mut target = vec![0.0f32; 8];
+    d.decode_vjp(&error(false), &mut empty).unwrap();
+    d.decode_vjp(&error(true), &mut target).unwrap();
+    assert!(
+        empty[2] < 0.0,
+        "the empty scene pulls presence down: {}",
+        empty[2]
+    );
+    assert!(
+        (target[2] - empty[2]).abs() < 1e-4 * empty[2].abs(),
+        "{} against {}",
+        target[2],
+        empty[2]
+    );
 }

@@ -8,6 +8,7 @@ use aif_experiments::eccentricity::{
     eccentricity_markdown, eccentricity_profile, posner_main_ctoa_trials, reference_profile,
 };
 use aif_experiments::experiment::{analyse, run, ExperimentConfig, ShiftRecorder, MAIN_CTOA};
+use aif_experiments::protocol::Task;
 use aif_experiments::Condition;
 
 pub fn run_and_print(
@@ -29,6 +30,39 @@ pub fn run_and_print(
         .filter(|(_, rt)| rt.is_some_and(|rt| rt <= 2))
         .count();
     println!("detected within 2 steps of target onset: {at_once} trials");
+    // the same medians per condition, our trials against the reference's
+    let reference = aif_experiments::reference_data::posner_ctoa100_all()?;
+    for c in Condition::ALL {
+        let ours: Vec<_> = outcomes
+            .iter()
+            .filter(|o| {
+                matches!(o.spec.task, Task::Posner { condition, ctoa, .. } if ctoa == MAIN_CTOA && condition == c)
+            })
+            .map(|o| (o.target_distance_px, o.reaction_time))
+            .collect();
+        let theirs: Vec<_> = reference
+            .iter()
+            .filter(|(rc, _)| *rc == c)
+            .flat_map(|(_, rows)| rows.iter().map(|r| (r.target_distance_px, r.reaction_time)))
+            .collect();
+        let cells: Vec<String> = eccentricity_profile(&ours)
+            .bins
+            .iter()
+            .zip(eccentricity_profile(&theirs).bins.iter())
+            .take(6)
+            .map(|(o, t)| {
+                let m = |b: &aif_experiments::eccentricity::EccentricityBin| {
+                    b.median_rt.map_or("-".to_string(), |m| format!("{m}"))
+                };
+                format!("{}/{}", m(o), m(t))
+            })
+            .collect();
+        println!(
+            "{:>12} medians by bin (ours/ref): {}",
+            c.name(),
+            cells.join("  ")
+        );
+    }
     let analysis = analyse(config, &outcomes, &recorder);
     for c in Condition::ALL {
         let cell = analysis.cells[&MAIN_CTOA][&c.key()];
