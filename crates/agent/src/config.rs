@@ -129,6 +129,14 @@ fn positive(key: &str, v: f64) -> Result<()> {
     }
 }
 
+/// The Euler step's bounds: below [`MIN_DT`] a trial of 1000 steps does
+/// not move the belief by a representable amount; above [`MAX_DT`] one
+/// clipped update (0.25 per unit of time) crosses the whole [-1, 1] range of
+/// the belief several times over.
+pub const MIN_DT: f64 = 1e-6;
+/// See [`MIN_DT`].
+pub const MAX_DT: f64 = 10.0;
+
 impl AgentConfig {
     /// Parses a TOML document (unknown keys are errors).
     pub fn from_toml(text: &str) -> Result<Self> {
@@ -145,7 +153,12 @@ impl AgentConfig {
     /// Checks every value's range, naming the key of the first bad one
     /// (keys are relative to the agent table, e.g. `visual.rbf_width`).
     pub fn validate(&self) -> Result<()> {
-        positive("dt", self.dt)?;
+        if !(MIN_DT..=MAX_DT).contains(&self.dt) {
+            return Err(AgentError::Config {
+                key: "dt".into(),
+                reason: format!("must lie in [{MIN_DT:?}, {MAX_DT:?}], got {:?}", self.dt),
+            });
+        }
         positive("cue_precision", self.cue_precision)?;
         positive("proprioceptive_precision", self.proprioceptive_precision)?;
         for (i, w) in self.channel_weights.iter().enumerate() {
@@ -156,11 +169,22 @@ impl AgentConfig {
                 });
             }
         }
+        if self.channel_weights.iter().all(|&w| w == 0.0) {
+            return Err(AgentError::Config {
+                key: "channel_weights".into(),
+                reason:
+                    "at least one channel needs a positive weight (all 0: the agent sees nothing)"
+                        .into(),
+            });
+        }
         positive("initial_amplitude", self.initial_amplitude)?;
-        if !self.detection_threshold.is_finite() {
+        // the presence belief rests at -1 (the whole-belief clip's bound): a
+        // threshold at or below it is crossed before any target appears
+        let t = self.detection_threshold;
+        if !(t.is_finite() && t > -1.0 && t <= 1.0) {
             return Err(AgentError::Config {
                 key: "detection_threshold".into(),
-                reason: format!("must be finite, got {}", self.detection_threshold),
+                reason: format!("must lie in (-1, 1] (the presence rests at -1), got {t:?}"),
             });
         }
         positive("action.limit", self.action.limit)?;

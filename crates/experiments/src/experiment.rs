@@ -83,6 +83,17 @@ pub const ALL_TRIALS: usize = 1_000_000_000;
 /// The CTOA of the main Posner task and of the covert-shift traces.
 pub const MAIN_CTOA: usize = 100;
 
+/// Most Posner trials per condition and CTOA (500 times the paper's 200).
+pub const MAX_TRIALS_PER_CONDITION: usize = 100_000;
+/// Most reach trials per action mode (500 times the paper's 500).
+pub const MAX_REACH_TRIALS: usize = 250_000;
+/// Most CTOAs in a sweep (the paper's has 7).
+pub const MAX_CTOAS: usize = 100;
+/// Longest phase of a trial, steps (init, cue, each CTOA, the wait after
+/// target onset; the paper's longest is 1000): a trial of four such phases
+/// takes under a minute of one core.
+pub const MAX_PHASE_STEPS: usize = 100_000;
+
 impl ExperimentConfig {
     /// Checks every value, naming the key of the first bad one.
     pub fn validate(&self) -> Result<()> {
@@ -92,11 +103,59 @@ impl ExperimentConfig {
                 reason,
             })
         };
-        if self.trials_per_condition == 0 {
-            return bad("trials_per_condition", "must be at least 1".into());
+        if !(1..=MAX_TRIALS_PER_CONDITION).contains(&self.trials_per_condition) {
+            return bad(
+                "trials_per_condition",
+                format!(
+                    "must lie in 1..={MAX_TRIALS_PER_CONDITION}, got {}",
+                    self.trials_per_condition
+                ),
+            );
+        }
+        if self.seed > i64::MAX as u64 {
+            return bad(
+                "seed",
+                format!(
+                    "must be at most {} (a TOML integer), got {}",
+                    i64::MAX,
+                    self.seed
+                ),
+            );
+        }
+        if self.reach_trials > MAX_REACH_TRIALS {
+            return bad(
+                "reach_trials",
+                format!(
+                    "must be at most {MAX_REACH_TRIALS}, got {}",
+                    self.reach_trials
+                ),
+            );
         }
         if !self.ctoas.contains(&MAIN_CTOA) {
             return bad("ctoas", format!("must include the main CTOA {MAIN_CTOA}"));
+        }
+        if self.ctoas.len() > MAX_CTOAS {
+            return bad(
+                "ctoas",
+                format!("at most {MAX_CTOAS} CTOAs, got {}", self.ctoas.len()),
+            );
+        }
+        if let Some(&k) = self.ctoas.iter().find(|&&k| k > MAX_PHASE_STEPS) {
+            return bad(
+                "ctoas",
+                format!("each CTOA must be at most {MAX_PHASE_STEPS} steps, got {k}"),
+            );
+        }
+        let mut sorted = self.ctoas.clone();
+        sorted.sort_unstable();
+        if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+            return bad(
+                "ctoas",
+                format!(
+                    "CTOA {} is listed twice (each CTOA's trials would run twice)",
+                    w[0]
+                ),
+            );
         }
         if self.batch_size == 0 {
             return bad("batch_size", "must be at least 1".into());
@@ -727,6 +786,59 @@ pub fn analyse(
     }
 }
 
+/// The findings that the reference's own per-trial logs decide, by the
+/// same statistics as ours ([`analyse`]): 1-3 from its CTOA-100 logs and 6
+/// from its reach logs, each log without its first row as the paper's plot
+/// script has it. Finding 4 needs other CTOAs and 5 step traces, which the
+/// logs do not hold: those two are not tested.
+pub fn reference_findings(config: &ExperimentConfig) -> Result<Vec<Finding>> {
+    let mut outcomes = Vec::new();
+    let mut add = |task: Task, r: &crate::reference_data::ReferenceTrial| {
+        outcomes.push(TrialOutcome {
+            spec: TrialSpec {
+                id: outcomes.len(),
+                task,
+                cue_position: [0.0; 3],
+                target_position: [0.0; 3],
+                seed: 0,
+            },
+            target_distance_px: r.target_distance_px,
+            reaction_time: r.reaction_time,
+            reach_time: r.reach_time,
+        })
+    };
+    for (condition, rows) in crate::reference_data::posner_ctoa100_all()? {
+        let task = Task::Posner {
+            condition,
+            ctoa: MAIN_CTOA,
+            action: ActionMode::None,
+        };
+        rows.iter().skip(1).for_each(|r| add(task, r));
+    }
+    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
+        let rows = crate::reference_data::reach(mode)?;
+        rows.iter()
+            .skip(1)
+            .for_each(|r| add(Task::Reach { mode }, r));
+    }
+    let logs = ExperimentConfig {
+        ctoas: vec![MAIN_CTOA],
+        ..config.clone()
+    };
+    let mut findings = analyse(&logs, &outcomes, &ShiftRecorder::default()).findings;
+    for f in &mut findings {
+        let why = match f.key.as_str() {
+            "ior_crossover" => "the logs hold CTOA 100 only",
+            "focus_leads_belief" => "the logs hold no step traces",
+            _ => continue,
+        };
+        f.tested = false;
+        f.held = false;
+        f.evidence = why.into();
+    }
+    Ok(findings)
+}
+
 /// The paper's CTOA-100 means (MODEL.md section 8).
 pub fn paper_mean_rt(c: Condition) -> f64 {
     match (c.cue, c.validity) {
@@ -772,6 +884,19 @@ pub fn summary_json(config: &ExperimentConfig, analysis: &Analysis) -> serde_jso
             "top_down": json_number(analysis.reach_time["top_down"]),
         },
         "findings": findings,
+        "reference_findings": reference_findings(config).map_or(serde_json::Value::Null, |r| {
+            r.iter()
+                .map(|f| {
+                    let v = if f.tested {
+                        serde_json::Value::Bool(f.held)
+                    } else {
+                        serde_json::Value::Null
+                    };
+                    (f.key.clone(), v)
+                })
+                .collect::<serde_json::Map<_, _>>()
+                .into()
+        }),
         "eccentricity_profile": reference_profile()
             .map_or(serde_json::Value::Null, |r| profile_json(&analysis.eccentricity, &r)),
     })

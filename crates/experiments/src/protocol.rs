@@ -148,11 +148,24 @@ impl Default for Timeline {
 impl Timeline {
     /// Checks the durations.
     pub fn validate(&self) -> Result<()> {
+        use crate::experiment::MAX_PHASE_STEPS;
         if self.max_target_steps == 0 {
             return Err(ExperimentError::Invalid {
                 key: "timeline.max_target_steps".into(),
                 reason: "must be at least 1".into(),
             });
+        }
+        for (key, v) in [
+            ("timeline.init_steps", self.init_steps),
+            ("timeline.cue_steps", self.cue_steps),
+            ("timeline.max_target_steps", self.max_target_steps),
+        ] {
+            if v > MAX_PHASE_STEPS {
+                return Err(ExperimentError::Invalid {
+                    key: key.into(),
+                    reason: format!("must be at most {MAX_PHASE_STEPS} steps, got {v}"),
+                });
+            }
         }
         if !(self.reach_radius.is_finite() && self.reach_radius > 0.0) {
             return Err(ExperimentError::Invalid {

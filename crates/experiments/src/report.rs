@@ -3,7 +3,8 @@
 
 use crate::error::{ExperimentError, Result};
 use crate::experiment::{
-    paper_mean_rt, summary_json, Analysis, ExperimentConfig, ShiftRecorder, MAIN_CTOA,
+    paper_mean_rt, reference_findings, summary_json, Analysis, ExperimentConfig, ShiftRecorder,
+    MAIN_CTOA,
 };
 use crate::figures::{write_heat_map, write_line_chart, Dash, LineChart, Series, PALETTE};
 use crate::protocol::{Condition, CueKind, Task};
@@ -312,6 +313,7 @@ pub fn report_markdown(
     let _ = writeln!(s, "Default convention: **{}**. Posner: {} trials per condition and CTOA, CTOAs {:?}; reach: {} trials per action mode; seed {}.\n",
         config.agent.convention, config.trials_per_condition, config.ctoas, config.reach_trials, config.seed);
     s.push_str(&tables(config, analysis));
+    s.push_str(&reference_findings_table(config, analysis));
     let not_held: Vec<&str> = analysis
         .findings
         .iter()
@@ -454,6 +456,32 @@ fn tables(config: &ExperimentConfig, a: &Analysis) -> String {
         );
     }
     let _ = config;
+    s
+}
+
+/// Our findings beside the same statistics on the reference's own logs.
+fn reference_findings_table(config: &ExperimentConfig, analysis: &Analysis) -> String {
+    let mut s = String::from(
+        "\n### The same statistics on the reference's own logs (CTOA 100 and the reach task)\n\n",
+    );
+    let reference = match reference_findings(config) {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = writeln!(s, "The reference's logs could not be read: {e}.");
+            return s;
+        }
+    };
+    s.push_str("| finding | ours | the reference's logs | the reference's statistic |\n|---|---|---|---|\n");
+    for (ours, theirs) in analysis.findings.iter().zip(&reference) {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} |",
+            ours.claim,
+            ours.verdict(),
+            theirs.verdict(),
+            theirs.evidence
+        );
+    }
     s
 }
 
