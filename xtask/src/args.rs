@@ -91,6 +91,20 @@ pub fn help(task: &str, summary: &str, spec: Spec) -> String {
     s
 }
 
+/// Refuses, before any work, an option that names a file but is given a
+/// directory or nothing (found only when the file is written otherwise).
+pub fn file_paths(paths: &[(&str, &std::path::Path)]) -> Result<(), String> {
+    for (option, path) in paths {
+        if path.as_os_str().is_empty() || path.is_dir() {
+            return Err(format!(
+                "{option} {:?}: give a file path, not a directory",
+                path.display().to_string()
+            ));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,5 +133,17 @@ mod tests {
         assert!(parse(&["seed"]).is_err());
         let big = parse(&["--seed", "18446744073709551616"]).unwrap();
         assert!(big.parse_or("seed", 0u64).is_err());
+    }
+
+    #[test]
+    fn file_options_refuse_directories_and_empty_paths() {
+        let dir = std::env::temp_dir();
+        let e = file_paths(&[("--out", dir.as_path())]).unwrap_err();
+        assert!(
+            e.starts_with("--out") && e.contains("not a directory"),
+            "{e}"
+        );
+        assert!(file_paths(&[("--checkpoint", std::path::Path::new(""))]).is_err());
+        assert!(file_paths(&[("--out", std::path::Path::new("weights/new.bin"))]).is_ok());
     }
 }

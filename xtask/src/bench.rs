@@ -54,8 +54,9 @@ pub fn bench(argv: &[String]) -> Result<(), String> {
     }
 }
 
-/// The speed issue's target: the paper decoder's work at the large batch at
-/// this fraction of a GEMM run just before each step (the median of the steps).
+/// The performance target (`docs/performance.md`): the paper decoder's work
+/// at the large batch at this fraction of a GEMM run just before each step
+/// (the median of the steps).
 const PAIRED_TARGET: f64 = 0.6;
 
 const DECODER_SUMMARY: &str = "bench decoder: forward + input VJP at batch 1 and at a large batch, training images/s, faer f32 GEMM GFLOP/s and the ratios";
@@ -114,7 +115,7 @@ fn median(values: &[f64]) -> Option<f64> {
 /// The line of the large batch's ratios against a GEMM run just before each
 /// step (`None` without such runs): their median, rounded toward zero so a
 /// figure just below the target never prints as the target, the ratios, and
-/// for the paper decoder the speed issue's target and whether it is met.
+/// for the paper decoder the performance target and whether it is met.
 fn paired_line(decoder: &str, ratios: &[f64]) -> Option<String> {
     let median = median(ratios)?;
     let target = if decoder == "paper" {

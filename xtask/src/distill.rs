@@ -160,6 +160,7 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
         args.get("report")
             .unwrap_or("docs/training/quarter-distilled"),
     );
+    crate::args::file_paths(&[("--out", &out), ("--checkpoint", &ckpt)])?;
     for dir in [ckpt.parent(), out.parent(), Some(report.as_path())]
         .into_iter()
         .flatten()

@@ -6,6 +6,8 @@ mod args;
 mod bench;
 mod config;
 mod distill;
+mod memory;
+mod output_dir;
 mod progress;
 mod reproduce;
 mod trial;
@@ -63,7 +65,20 @@ fn usage() -> String {
     s
 }
 
+/// A closed stdout (`cargo xtask trial ... | head -1`) ends the process
+/// quietly, as it does any Unix command-line tool, instead of a panic in
+/// `println!` (Rust ignores SIGPIPE by default).
+fn default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first in `main`, before any other thread exists;
+    // SIG_DFL is a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    default_sigpipe();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let Some(name) = args.first() else {
         print!("{}", usage());

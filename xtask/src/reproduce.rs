@@ -1,6 +1,7 @@
 //! `cargo xtask reproduce`: every experiment of the paper in one command.
 
 use crate::args::{help, Args, Spec};
+use crate::output_dir::{RunIdentity, StagedOutput};
 use crate::progress::Progress;
 use aif_agent::{Agent, AgentConfig, NeuralDecoder, NeuralEncoder};
 use aif_decoder::{Par, Vae};
@@ -17,15 +18,16 @@ use std::time::Instant;
 const SPEC: Spec = &[
     ("trials", true, "Posner trials per condition and CTOA (default 200; reach trials are 2.5x this, 500)"),
     ("seed", true, "seed of every random draw (default 0)"),
-    ("out", true, "output directory (default results/)"),
+    ("out", true, "output directory (default results/); written only when the run has finished, into a staging directory .<out>.partial until then"),
     ("convention", true, "exact or reference (default: the config's, reference)"),
     ("config", true, "experiment config TOML (see `cargo xtask config --print-default`)"),
     ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-eighth.bin with --fast)"),
     ("fast", false, "use the eighth-width VAE (fast mode; weights/vae-quarter.bin via --weights is the quarter width)"),
     ("other-trials", true, "trials per condition for the other convention's table (default 25, or --trials if fewer; 0 skips it)"),
     ("sensitivity-trials", true, "trials per condition (and reach trials per mode) of each run of the sensitivity table, one per code-state correction switched off (default 40, or --trials if fewer; 0 skips it)"),
-    ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in <out>/checkpoints"),
-    ("resume", false, "reuse the finished chunks in <out>/checkpoints (same config, trials and weights) instead of running them again"),
+    ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in the staging directory (see --resume)"),
+    ("resume", false, "continue the unfinished chunked run that a killed run left beside <out> (.<out>.partial), reusing its finished chunks; refused, naming what differs, unless config, seed, trials and weights are the same"),
+    ("force", false, "replace a non-empty <out>, and discard an unfinished run left beside it"),
 ];
 
 /// Default trials per condition of each sensitivity run.
@@ -142,6 +144,10 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         None => ExperimentConfig::default(),
     };
     if let Some(n) = positive_count(&args, "trials")? {
+        let max = aif_experiments::experiment::MAX_TRIALS_PER_CONDITION;
+        if n > max {
+            return Err(format!("--trials must be at most {max}, got {n}"));
+        }
         config.trials_per_condition = n;
         config.reach_trials = (n * 5).div_ceil(2);
     }
@@ -153,10 +159,18 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         config.agent.convention = c.parse::<Convention>().map_err(|e| e.to_string())?;
     }
     config.validate().map_err(|e| e.to_string())?;
+    crate::memory::check_fits(
+        crate::memory::reproduce_bytes(&config),
+        "this run (a smaller --batch-size bounds it)",
+    )?;
     let weights = weights_path(&args);
     let out = PathBuf::from(args.get("out").unwrap_or("results"));
-    std::fs::create_dir_all(&out)
-        .map_err(|e| format!("could not create {}: {e}", out.display()))?;
+    // every option is read before any work starts
+    let other_n: usize = args.parse_or("other-trials", config.trials_per_condition.min(25))?;
+    let sens_n: usize = args.parse_or(
+        "sensitivity-trials",
+        config.trials_per_condition.min(SENSITIVITY_TRIALS),
+    )?;
     let vae = load_vae(&weights)?;
     // The checkpoints' key: the FNV-1a hash of the weights file.
     let weights_key = format!(
@@ -167,6 +181,35 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         )
     );
     let chunked = config.batch_size < config.plan().len();
+    if args.flag("resume") && !chunked {
+        return Err(
+            "--resume needs a chunked run: give the --batch-size of the run to resume".into(),
+        );
+    }
+    let config_toml = crate::config::to_toml(&config)?;
+    let plan_json = serde_json::to_string(&config.plan()).map_err(|e| e.to_string())?;
+    let identity = RunIdentity::default()
+        .with("config", config_toml.clone())
+        .with("weights", weights.display().to_string())
+        .with("weights fnv1a64", weights_key.clone())
+        .with(
+            "trial plan fnv1a64",
+            format!(
+                "{:016x}",
+                aif_decoder::weights::fnv1a64(plan_json.as_bytes())
+            ),
+        )
+        .with("other-trials", other_n.to_string())
+        .with("sensitivity-trials", sens_n.to_string());
+    // a chunked run keeps its staging directory on failure: --resume continues it
+    let staged = StagedOutput::begin(
+        &out,
+        &identity,
+        args.flag("force"),
+        args.flag("resume"),
+        chunked,
+    )?;
+    let dir = staged.dir().to_path_buf();
     let checkpoints = |dir: PathBuf| {
         chunked.then(|| Checkpoints {
             dir,
@@ -174,22 +217,17 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
             resume: args.flag("resume"),
         })
     };
-    if args.flag("resume") && !chunked {
-        return Err(
-            "--resume needs a chunked run: give the --batch-size of the run to resume".into(),
-        );
-    }
     // The output directory records the config and seed that made it.
     std::fs::write(
-        out.join("config.toml"),
+        dir.join("config.toml"),
         format!(
             "# Made by `cargo xtask reproduce {}` with weights {}.\n{}",
             argv.join(" "),
             weights.display(),
-            crate::config::to_toml(&config)?
+            config_toml
         ),
     )
-    .map_err(|e| format!("could not write {}: {e}", out.join("config.toml").display()))?;
+    .map_err(|e| format!("could not write {}: {e}", dir.join("config.toml").display()))?;
     eprintln!(
         "weights {} ({}), convention {}, {} trials per condition",
         weights.display(),
@@ -197,20 +235,19 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         config.agent.convention,
         config.trials_per_condition
     );
-    let main_checkpoints = checkpoints(out.join("checkpoints"));
+    let main_checkpoints = checkpoints(dir.join("checkpoints"));
     let (outcomes, traces, analysis, main_seconds) =
         run_one(&config, &vae, "reproduce", main_checkpoints.as_ref())?;
     let main_rate = traces.agent_steps as f64 / main_seconds.max(1e-9);
     let main_steps = traces.agent_steps;
-    write_outputs(&config, &outcomes, &traces, &analysis, &out).map_err(|e| e.to_string())?;
+    write_outputs(&config, &outcomes, &traces, &analysis, &dir).map_err(|e| e.to_string())?;
     let fig = precision_figure(&config.agent).map_err(|e| e.to_string())?;
-    write_precision_figure(&fig.precision, fig.focus, fig.error, fig.mu_dot_u, &out)
+    write_precision_figure(&fig.precision, fig.focus, fig.error, fig.mu_dot_u, &dir)
         .map_err(|e| e.to_string())?;
     // The other convention.
     // 25 per condition (or --trials if fewer), fast mode or not: at the
     // paper's counts (200) an early quarter-width fast mode's other table
     // took 42 of its 62.5 min (part of it on cores shared with a training).
-    let other_n: usize = args.parse_or("other-trials", config.trials_per_condition.min(25))?;
     let mut other = None;
     if other_n > 0 {
         let mut oc = config.clone();
@@ -220,23 +257,19 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         };
         oc.trials_per_condition = other_n;
         oc.reach_trials = (other_n * 5).div_ceil(2);
-        let dir = out.join(format!("other-{}", oc.agent.convention));
-        let other_checkpoints = checkpoints(dir.join("checkpoints"));
+        let odir = dir.join(format!("other-{}", oc.agent.convention));
+        let other_checkpoints = checkpoints(odir.join("checkpoints"));
         let (o_out, o_tr, o_an, _) =
             run_one(&oc, &vae, "other convention", other_checkpoints.as_ref())?;
-        write_outputs(&oc, &o_out, &o_tr, &o_an, &dir).map_err(|e| e.to_string())?;
-        std::fs::write(dir.join("config.toml"), crate::config::to_toml(&oc)?)
-            .map_err(|e| format!("could not write {}: {e}", dir.display()))?;
+        write_outputs(&oc, &o_out, &o_tr, &o_an, &odir).map_err(|e| e.to_string())?;
+        std::fs::write(odir.join("config.toml"), crate::config::to_toml(&oc)?)
+            .map_err(|e| format!("could not write {}: {e}", odir.display()))?;
         if let Some(c) = &other_checkpoints {
             let _ = std::fs::remove_dir_all(&c.dir);
         }
         other = Some((oc, o_an));
     }
     // The sensitivity table: each correction of MODEL.md section 10 off.
-    let sens_n: usize = args.parse_or(
-        "sensitivity-trials",
-        config.trials_per_condition.min(SENSITIVITY_TRIALS),
-    )?;
     let mut sensitivity = vec![SensitivityRow::of(None, &config, &analysis)];
     if sens_n > 0 {
         for correction in Correction::ALL {
@@ -247,7 +280,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         }
     }
     if sensitivity.len() > 1 {
-        let path = out.join("sensitivity.json");
+        let path = dir.join("sensitivity.json");
         let text = serde_json::to_string_pretty(&sensitivity).map_err(|e| e.to_string())?;
         std::fs::write(&path, text)
             .map_err(|e| format!("could not write {}: {e}", path.display()))?;
@@ -294,7 +327,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         md.push('\n');
         md.push_str(&sensitivity_markdown(&sensitivity));
     }
-    std::fs::write(out.join("report.md"), &md).map_err(|e| e.to_string())?;
+    std::fs::write(dir.join("report.md"), &md).map_err(|e| e.to_string())?;
     // The run is complete: its chunk checkpoints are no longer needed.
     if let Some(c) = &main_checkpoints {
         let _ = std::fs::remove_dir_all(&c.dir);
@@ -306,6 +339,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         };
         println!("{:<36} {verdict}", f.key);
     }
+    let out = staged.finish()?;
     println!("wrote {} (wall time {:.1} min)", out.display(), wall / 60.0);
     Ok(())
 }

@@ -30,6 +30,12 @@ const SPEC: Spec = &[
 
 fn build_spec(args: &Args, config: &ExperimentConfig) -> Result<TrialSpec, String> {
     let index: usize = args.parse_or("index", 0)?;
+    let most = aif_experiments::experiment::MAX_TRIALS_PER_CONDITION;
+    if index >= most {
+        return Err(format!(
+            "--index must be below {most} (a run's most trials per condition), got {index}"
+        ));
+    }
     let action = match args.get("action") {
         Some(a) => a.parse::<ActionMode>().map_err(|e| e.to_string())?,
         None => ActionMode::None,
@@ -41,6 +47,12 @@ fn build_spec(args: &Args, config: &ExperimentConfig) -> Result<TrialSpec, Strin
                 .parse()
                 .map_err(|e: aif_experiments::ExperimentError| e.to_string())?;
             let ctoa: usize = args.parse_or("ctoa", 100)?;
+            let longest = aif_experiments::experiment::MAX_PHASE_STEPS;
+            if ctoa > longest {
+                return Err(format!(
+                    "--ctoa must be at most {longest} steps, got {ctoa}"
+                ));
+            }
             let mut specs = posner_trials(
                 condition,
                 ctoa,

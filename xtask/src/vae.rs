@@ -258,6 +258,10 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     if n == 0 || epochs == 0 || batch == 0 || every == 0 {
         return Err("--images, --epochs, --batch and --checkpoint-every must be positive".into());
     }
+    crate::memory::check_fits(
+        crate::memory::images_bytes(n),
+        &format!("rendering {n} training images"),
+    )?;
     let out = PathBuf::from(
         args.get("out")
             .map_or(format!("weights/vae-{arch_name}.bin"), str::to_string),
@@ -270,6 +274,7 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         args.get("report")
             .map_or(format!("docs/training/{arch_name}"), str::to_string),
     );
+    crate::args::file_paths(&[("--out", &out), ("--checkpoint", &ckpt)])?;
     for dir in [ckpt.parent(), out.parent(), Some(report.as_path())]
         .into_iter()
         .flatten()
@@ -1027,6 +1032,10 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
     if n == 0 {
         return Err("--images must be positive".into());
     }
+    crate::memory::check_fits(
+        crate::memory::images_bytes(n),
+        &format!("rendering {n} images to evaluate"),
+    )?;
     let (vae, meta) = Vae::load(&path).map_err(|e| format!("could not load: {e}"))?;
     let e = evaluate(&vae, n, EVAL_SEED)?;
     if args.flag("json") {
