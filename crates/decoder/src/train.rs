@@ -822,11 +822,12 @@ impl Trainer {
         ))
     }
 
-    /// Restores a trainer from a checkpoint file.
+    /// Restores a trainer from a checkpoint file; errors name the file.
     pub fn load_checkpoint(
         path: &std::path::Path,
         par: Par,
     ) -> Result<(Self, crate::weights::Metadata)> {
         Self::from_checkpoint_bytes(&crate::weights::read_path(path)?, par)
+            .map_err(|e| crate::weights::in_file(path, e))
     }
 }

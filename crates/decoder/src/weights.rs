@@ -568,7 +568,7 @@ fn read_file(path: &Path) -> Result<Vec<u8>> {
 }
 
 /// Names `path` in an error about its contents (i/o errors already do).
-fn in_file(path: &Path, e: Error) -> Error {
+pub(crate) fn in_file(path: &Path, e: Error) -> Error {
     match e {
         Error::Io { .. } | Error::File { .. } => e,
         e => Error::File {

@@ -82,6 +82,14 @@ fn deterministic_and_resumable() {
     let k = bad.len() / 2;
     bad[k] ^= 0x40;
     assert!(Trainer::from_checkpoint_bytes(&bad, Par::Seq).is_err());
+    // ... and from a file, the error names the file
+    let path = std::env::temp_dir().join(format!("aif-damaged-{}.ckpt", std::process::id()));
+    std::fs::write(&path, &bad).unwrap();
+    let e = Trainer::load_checkpoint(&path, Par::Seq)
+        .unwrap_err()
+        .to_string();
+    let _ = std::fs::remove_file(&path);
+    assert!(e.contains(&path.display().to_string()), "{e}");
 }
 
 #[test]
