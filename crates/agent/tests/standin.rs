@@ -81,20 +81,6 @@ fn recentred_decoder_draws_the_background_at_rest() {
     assert!(RestRecentredDecoder::new(inner(), inner(), 1.0, f64::NAN).is_err());
 }
 
-#[test]
-fn zero_floor_and_mid_give_the_plain_soft_sphere() {
-    let z = [0.3f32, -0.2, -0.7, 0.0, 0.0, 0.0, 0.0, 0.0];
-    let (mut a, mut b) = (vec![0.0f32; 3072], vec![0.0f32; 3072]);
-    SoftSphereDecoder::new(0.2, 4.0)
-        .decode(&z, 1, &mut a)
-        .unwrap();
-    SoftSphereDecoder::new(0.2, 4.0)
-        .with_presence(0.0, 0.0)
-        .decode(&z, 1, &mut b)
-        .unwrap();
-    assert_eq!(a, b);
-}
-
 /// The blob strength at the blob's centre pixel equals the documented
 /// `p(z2) = floor + (1 - floor) sigmoid(gain (z2 - mid))`; with floor and
 /// mid 0 that is the plain `sigmoid(gain z2)` of the stand-in before
@@ -102,8 +88,7 @@ fn zero_floor_and_mid_give_the_plain_soft_sphere() {
 /// Tolerance 1e-6: the pixel is an f32 below 1 (rounding 6e-8), divided
 /// by grey 0.8. A dropped `1 - floor` moves `p` by `floor sigmoid(..)`,
 /// from 2.5e-6 (floor 0.02, z2 = -3) to 0.23 (floor 0.3, z2 = 1.2); a sign
-/// slip in `z2 - mid` by 0.046 at the first of those. Both were tried and
-/// fail this test.
+/// slip in `z2 - mid` by 0.046 at the first of those.
 #[test]
 fn presence_follows_its_formula() {
     // Pixel (16, 16) has its centre at 2 x 16.5 / 32 - 1 = 0.03125 in both

@@ -3,6 +3,17 @@
 use aif_scene::*;
 use proptest::prelude::*;
 
+/// `r(s)`: the precision layer's redness-weighted centroid of the largest
+/// red region, in normalized coordinates (`None` without red).
+fn red_centroid(image: &[f32], camera: &Camera) -> Option<[f64; 2]> {
+    use aif_precision::{
+        GridConvention, PixelGrid, RedRegionCentroid, SalienceLocator, REDNESS_THRESHOLD,
+    };
+    let grid = PixelGrid::new(camera.width, camera.height, GridConvention::PixelCentres).ok()?;
+    let image: Vec<f64> = image.iter().map(|&v| v as f64).collect();
+    RedRegionCentroid::new(grid, REDNESS_THRESHOLD).locate(&image)
+}
+
 /// Centre of the image ellipse of a sphere (exact perspective): a sphere of
 /// angular radius alpha whose centre is theta off the optical axis images to
 /// an ellipse centred at f (tan(theta + alpha) + tan(theta - alpha)) / 2 from
