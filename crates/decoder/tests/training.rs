@@ -85,9 +85,10 @@ fn deterministic_and_resumable() {
     // ... and from a file, the error names the file
     let path = std::env::temp_dir().join(format!("aif-damaged-{}.ckpt", std::process::id()));
     std::fs::write(&path, &bad).unwrap();
-    let e = Trainer::load_checkpoint(&path, Par::Seq)
-        .unwrap_err()
-        .to_string();
+    let e = match Trainer::load_checkpoint(&path, Par::Seq) {
+        Ok(_) => panic!("a damaged checkpoint loaded"),
+        Err(e) => e.to_string(),
+    };
     let _ = std::fs::remove_file(&path);
     assert!(e.contains(&path.display().to_string()), "{e}");
 }
