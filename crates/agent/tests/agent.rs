@@ -79,6 +79,63 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(aif_testkit::proptest_config(48))]
+
+    /// The top-down action is `-dF/da` through the next proprioceptive
+    /// sense: the camera turns by `dt a` degrees a step, so `ds/da = dt I`
+    /// and `-dF/da = -dt dF/ds_prop`, which is the reference's formula
+    /// `a_dot = -dt pi_prop (s_prop - mu_prop)` (MODEL.md section 6) with its
+    /// channel weight 1. Checked in both conventions against central
+    /// differences of the agent's own F in the sensed camera angles, after
+    /// a few steps of turning. F is quadratic in `s_prop`, so the central
+    /// difference is exact up to rounding: F (about 1e3 from the image
+    /// term) carries 1e-13 absolute rounding, 5e-11 after dividing by
+    /// `2h = 2e-3`; the action's own arithmetic is exact to 1e-15. Tolerance
+    /// 1e-7 absolute plus 1e-7 relative; a dropped `dt` moves the result by
+    /// 60% and a sign slip by 200%.
+    #[test]
+    fn top_down_action_is_minus_the_free_energy_gradient_in_the_action(
+        pitch in -5.0f64..5.0, yaw in -5.0f64..5.0,
+        u in -0.6f64..0.6, v in -0.6f64..0.6,
+        steps in 0usize..4, reference in any::<bool>(),
+    ) {
+        let convention = if reference { Convention::Reference } else { Convention::Exact };
+        let images = vec![blob_image(u, v, 3.0)];
+        let at = |camera_deg: [f64; 2]| {
+            vec![SenseFrame { image: &images[0], camera_deg, cue: [0.0; 3] }]
+        };
+        let mut agent = standin_agent(AgentConfig { convention, ..AgentConfig::default() });
+        agent.init(&at([0.0, 0.0])).unwrap();
+        for _ in 0..steps {
+            agent.step(&at([0.5 * pitch, 0.5 * yaw]), &[ActionMode::TopDown]).unwrap();
+        }
+        let before = agent.actions()[0];
+        let dt = agent.config().dt;
+        let h = 1e-3;
+        let mut d_f = [0.0; 2];
+        for (k, g) in d_f.iter_mut().enumerate() {
+            let (mut plus, mut minus) = ([pitch, yaw], [pitch, yaw]);
+            plus[k] += h;
+            minus[k] -= h;
+            let f_plus = agent.free_energy(&at(plus)).unwrap()[0];
+            let f_minus = agent.free_energy(&at(minus)).unwrap()[0];
+            *g = (f_plus - f_minus) / (2.0 * h);
+        }
+        let after = agent.step(&at([pitch, yaw]), &[ActionMode::TopDown]).unwrap()[0];
+        let limit = agent.config().action.limit;
+        prop_assume!(after.iter().all(|a| a.abs() < limit));
+        for k in 0..2 {
+            let a_dot = (after[k] - before[k]) / dt;
+            let want = -dt * d_f[k];
+            prop_assert!(
+                (a_dot - want).abs() <= 1e-7 + 1e-7 * want.abs(),
+                "{convention}, axis {k}: a_dot {a_dot} against -dt dF/ds {want}"
+            );
+        }
+    }
+}
+
 fn frames<'a>(images: &'a [Vec<f32>], cue: [f64; 3]) -> Vec<SenseFrame<'a>> {
     images
         .iter()
