@@ -103,7 +103,7 @@ impl PresenceLaw {
 }
 
 /// The sphere's colour, toward which a blob blends by default.
-pub const RED: [f64; 3] = [1.0, 0.0, 0.0];
+const RED: [f64; 3] = [1.0, 0.0, 0.0];
 
 /// One blob of a [`RestExcessDecoder`]: width `sigma` (normalized image
 /// units, 0.2 = 3.2 px; infinite: a uniform tint), a strength that follows
@@ -114,7 +114,7 @@ pub struct ExcessBlob {
     pub sigma: f64,
     /// Strength against presence.
     pub law: PresenceLaw,
-    /// RGB in [0, 1]: [`RED`], the sphere's, for a blob a target matches;
+    /// RGB in [0, 1]: red (1, 0, 0), the sphere's, for a blob a target matches;
     /// another colour for one that a red target does not explain.
     pub colour: [f64; 3],
 }

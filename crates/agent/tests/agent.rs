@@ -101,9 +101,9 @@ proptest! {
         steps in 0usize..4, reference in any::<bool>(),
     ) {
         let convention = if reference { Convention::Reference } else { Convention::Exact };
-        let images = vec![blob_image(u, v, 3.0)];
+        let image = blob_image(u, v, 3.0);
         let at = |camera_deg: [f64; 2]| {
-            vec![SenseFrame { image: &images[0], camera_deg, cue: [0.0; 3] }]
+            vec![SenseFrame { image: &image, camera_deg, cue: [0.0; 3] }]
         };
         let mut agent = standin_agent(AgentConfig { convention, ..AgentConfig::default() });
         agent.init(&at([0.0, 0.0])).unwrap();
