@@ -32,23 +32,29 @@ fn counted_here() -> bool {
     ON.load(Ordering::Relaxed) && COUNTED.with(|c| c.get())
 }
 
+// SAFETY: every method forwards its arguments unchanged to `System`, which
+// upholds the `GlobalAlloc` contract; the counting touches only an atomic and
+// a const-initialised thread-local, and never allocates.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if counted_here() {
             COUNT.fetch_add(1, Ordering::Relaxed);
         }
-        // SAFETY: forwarded unchanged to the system allocator.
+        // SAFETY: our caller upholds `alloc`'s contract (non-zero-size
+        // `layout`), and we pass `layout` to `System` unchanged.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
+        // SAFETY: `ptr` came from this allocator, i.e. from `System` (every
+        // allocation is forwarded there), with this same `layout`.
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         if counted_here() {
             COUNT.fetch_add(1, Ordering::Relaxed);
         }
-        // SAFETY: forwarded unchanged to the system allocator.
+        // SAFETY: `ptr` was allocated by `System` (all allocations are
+        // forwarded there) with `layout`; the caller's `new_size` is valid.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }

@@ -139,7 +139,8 @@ unsafe fn upsample_add_samples<T: Scalar>(
     for o in 0..c {
         for s in s0..s0 + ns {
             let src = &side[(o * n + s) * hw..][..hw];
-            // SAFETY: as documented.
+            // SAFETY: `outp` holds c x n x 4hw values (caller's contract) and
+            // o < c, s < s0 + ns <= n; sample s of channel o is the caller's own.
             let dst = unsafe { outp.slice((o * n + s) * 4 * hw, 4 * hw) };
             for yy in 0..2 * h {
                 let srow = &src[(yy / 2) * w..][..w];
@@ -369,8 +370,9 @@ impl<T: Scalar> ResBlock<T> {
             true,
             par,
             0,
-            // SAFETY: h1 (mid x p) and tmp (cout x p) were sized above; each
-            // block writes its own pixel columns.
+            // SAFETY: h1 (mid x p) and tmp (cout x p) were sized above, both
+            // convs are pointwise (checked above), and `forward_blocks` hands
+            // each call its own disjoint pixel columns p0..p0 + len.
             |p0, len, ys, _| unsafe {
                 conv2.pointwise_block_forward(ys[0], len, h1p, p, p0);
                 id_conv.pointwise_block_forward(ys[1], len, sp, p, p0);
@@ -389,8 +391,9 @@ impl<T: Scalar> ResBlock<T> {
             true,
             par,
             0,
-            // SAFETY: `out` holds cout x p2 (checked by the caller); each
-            // block (whole samples) writes its own pixel columns.
+            // SAFETY: `out` holds cout x p2 (`check_len` in `forward`), and
+            // `forward_blocks` hands each call disjoint whole samples
+            // p0 / ohw.. (its `sample_px` is ohw), so writes never overlap.
             |p0, len, ys, _| unsafe {
                 conv8.pointwise_block_forward(ys[0], len, outp, p2, p0);
                 upsample_add_samples(side, cout, n, h, w, p0 / ohw, len / ohw, outp);

@@ -133,9 +133,10 @@ pub(crate) fn tconv_forward(
         for a in 0..2 {
             for g in 0..groups {
                 let wv = &packed[(a * groups + g) * depth * 8..][..depth * 8];
-                // SAFETY: AVX-512F is present (`forward_applies`); the task
-                // owns output rows 2m + a of rows r0..r0+nr of every channel,
-                // and every read lies in `xpad`, `wv` (lengths above).
+                // SAFETY: AVX-512F was detected (`is_x86_feature_detected!` in
+                // `gemm::avx512f`, via the `forward_applies` assert above); `y`'s
+                // length is asserted, and this task alone owns global rows
+                // r0..r0 + nr (nr <= FWD_ROWS matches R) of every channel.
                 unsafe {
                     #[cfg(target_arch = "x86_64")]
                     match nr {
@@ -189,7 +190,8 @@ pub(crate) fn tconv_vjp(
     let eo = &mut eo[..dlen];
     let ep = SyncPtr(eo.as_mut_ptr());
     for_each(par, cout * n, dlen, |os| {
-        // SAFETY: task os owns plane os of `eo`.
+        // SAFETY: os < cout n and `eo` is exactly cout n planes (`dlen`),
+        // borrowed exclusively; task os alone takes plane os.
         let dst = unsafe { ep.slice(os * plane, plane) };
         dst[..2 * WP].fill(0.0);
         dst[(2 * h + 1) * 2 * WP..].fill(0.0);
@@ -200,9 +202,10 @@ pub(crate) fn tconv_vjp(
             d[WP - 1] = 0.0;
             d[WP] = 0.0;
             d[2 * WP - 1] = 0.0;
-            // SAFETY: AVX-512F is present (`vjp_applies`); `row` holds 32
-            // values, `d` 36 (the halves go to 1..17 and 19..35).
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: AVX-512F was detected (`gemm::avx512f`, via the
+            // `vjp_applies` assert above); `row` holds 2 W = 32 values
+            // (`chunks_exact`), `d` 2 WP = 36 (the halves go to 1..17, 19..35).
             unsafe {
                 avx512::split_even_odd(row, d)
             };
@@ -218,8 +221,9 @@ pub(crate) fn tconv_vjp(
         let nr = VJP_ROWS.min(rows - r0);
         for g in 0..groups {
             let wv = &packed[g * depth * vch..][..depth * vch];
-            // SAFETY: AVX-512F is present (`vjp_applies`); the task owns
-            // rows r0..r0+nr of every channel of `dx`; reads lie in `eo`, `wv`.
+            // SAFETY: AVX-512F was detected (`gemm::avx512f`, via the
+            // `vjp_applies` assert above), V matches `vch` (8 or 4), `dx`'s
+            // length is asserted, and this task alone owns rows r0..r0 + nr.
             unsafe {
                 #[cfg(target_arch = "x86_64")]
                 match (vch, nr) {
@@ -324,14 +328,18 @@ mod avx512 {
             let dxs = [TAPS[0][t % 2].1, TAPS[1][t % 2].1];
             for i in 0..cin {
                 let chan = (i * n) as isize * plane as isize + dy * WP as isize;
-                // SAFETY (whole block): offsets stay inside `xpad`, `wv`:
-                // padded rows m+1+dy in 0..h+2, columns 1+dx.. in 0..18-16+1.
+                // SAFETY: `wv` holds depth 8 = 4 cin 8 values and t < 4, i < cin,
+                // so (t cin + i) 8 + 8 <= wv.len().
                 let w8 = unsafe { wp.add((t * cin + i) * 8) };
                 for (b, &dx) in dxs.iter().enumerate() {
                     for r in 0..R {
                         let off = base[r] as isize + chan + dx;
+                        // SAFETY: AVX-512F is enabled here; TAPS offsets dy, dx
+                        // are in -1..=1, so padded row m + 1 + dy < h + 2 of
+                        // plane (i n + s) and columns 1 + dx..17 + dx <= 18 = WP.
                         let v = unsafe { _mm512_loadu_ps(xp.offset(off)) };
                         for oo in 0..CH {
+                            // SAFETY: b CH + oo < 8, within the 8 values at `w8`.
                             let wgt = unsafe { _mm512_set1_ps(*w8.add(b * CH + oo)) };
                             acc[b][r][oo] = _mm512_fmadd_ps(v, wgt, acc[b][r][oo]);
                         }
@@ -351,6 +359,9 @@ mod avx512 {
                 let y0 = _mm512_add_ps(_mm512_permutex2var_ps(even, lo, odd), bv);
                 let y1 = _mm512_add_ps(_mm512_permutex2var_ps(even, hi, odd), bv);
                 let row = ((o * n + s) * 2 * h + 2 * m + a) * 2 * W;
+                // SAFETY: o < cout, s < n, 2m + a < 2h: the 32 values from `row`
+                // are inside `y` (cout n 2h 32, asserted by the caller) and
+                // belong to this tile's own rows.
                 unsafe {
                     _mm512_storeu_ps(yp.at(row), y0);
                     _mm512_storeu_ps(yp.at(row + W), y1);
@@ -369,7 +380,9 @@ mod avx512 {
         debug_assert!(row.len() >= 2 * W && d.len() >= 2 * WP);
         let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
         let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
-        // SAFETY: lengths as documented.
+        // SAFETY: AVX-512F is enabled on this fn; the caller guarantees
+        // `row` >= 2 W values (loads at 0 and W) and `d` >= 2 WP (stores of 16
+        // at 1 and WP + 1 end at 2 WP - 1).
         unsafe {
             let u = _mm512_loadu_ps(row.as_ptr());
             let v = _mm512_loadu_ps(row.as_ptr().add(W));
@@ -415,12 +428,15 @@ mod avx512 {
             for ky in 0..4 {
                 let rowoff = chan + ky * 2 * WP;
                 for (kx, &tap) in TAP.iter().enumerate() {
-                    // SAFETY (whole block): offsets stay inside `eo`
-                    // (padded rows 2m + ky in 0..2h+2) and `wv`.
+                    // SAFETY: `wv` holds 16 cout V values and o < cout, ky, kx < 4,
+                    // so the V values at `w4` are inside it.
                     let w4 = unsafe { wp.add(((o * 4 + ky) * 4 + kx) * V) };
                     for r in 0..R {
+                        // SAFETY: AVX-512F is enabled here; padded row 2m + ky <=
+                        // 2h + 1 of plane (o n + s) in `eo`, and tap + 16 <= 2 WP.
                         let v = unsafe { _mm512_loadu_ps(ep.add(base[r] + rowoff + tap)) };
                         for ii in 0..V {
+                            // SAFETY: ii < V, within the V weights at `w4`.
                             let wgt = unsafe { _mm512_set1_ps(*w4.add(ii)) };
                             acc[r][ii] = _mm512_fmadd_ps(v, wgt, acc[r][ii]);
                         }
@@ -432,6 +448,8 @@ mod avx512 {
             let (s, m) = ((r0 + r) / h, (r0 + r) % h);
             for ii in 0..V {
                 let i = g * V + ii;
+                // SAFETY: i < cin (g < cin / V), s < n, m < h: the 16 values are
+                // row (i, s, m) of `dx` (length asserted), this tile's own row.
                 unsafe { _mm512_storeu_ps(dp.at(((i * n + s) * h + m) * W), acc[r][ii]) };
             }
         }

@@ -154,10 +154,11 @@ pub(crate) fn tconv_forward(
         for a in 0..2 {
             for g in 0..groups {
                 let wv = &packed[(a * groups + g) * depth * 2 * CH..][..depth * 2 * CH];
-                // SAFETY: AVX2 and FMA are present (`forward_applies`); the
-                // task owns output rows 2m + a of row r of every channel;
-                // every read lies in `xpad`, `wv` (lengths above).
                 #[cfg(target_arch = "x86_64")]
+                // SAFETY: AVX2 and FMA were detected (`is_x86_feature_detected!`
+                // in `available`, via the `forward_applies` assert above); `y`'s
+                // length is asserted and task r alone owns output rows 2m, 2m + 1
+                // of image row r; `xpad`, `wv` are the padded input and weights.
                 unsafe {
                     avx2::fwd_row(&geo, xpad, wv, bias, yp, r, a, g)
                 };
@@ -208,7 +209,8 @@ pub(crate) fn tconv_vjp(
     let eo = &mut eo[..dlen];
     let ep = SyncPtr(eo.as_mut_ptr());
     for_each(par, cout * n, dlen, |os| {
-        // SAFETY: task os owns plane os of `eo`.
+        // SAFETY: os < cout n and `eo` is exactly cout n planes (`dlen`),
+        // borrowed exclusively; task os alone takes plane os.
         let dst = unsafe { ep.slice(os * plane, plane) };
         // zero the padding (first and last padded rows, both ends of
         // every half-row); `split_even_odd` writes the rest
@@ -221,9 +223,10 @@ pub(crate) fn tconv_vjp(
         let src = &dy[os * 4 * h * w..][..4 * h * w];
         for (yy, row) in src.chunks_exact(2 * w).enumerate() {
             let d = &mut dst[(yy + 1) * 2 * hp..][..2 * hp];
-            // SAFETY: AVX2 is present (`vjp_applies`); `row` holds 2w
-            // values, `d` 2w + 4.
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: AVX2 was detected (`available`, via the `vjp_applies`
+            // assert above); `row` holds 2w values (`chunks_exact`) and `d`
+            // 2 hp = 2w + 4, with w 8 or 16 (`vjp_group`).
             unsafe {
                 avx2::split_even_odd(row, w, d)
             };
@@ -236,9 +239,10 @@ pub(crate) fn tconv_vjp(
     for_each(par, rows, cin * cout * 16 * rows * w / 4, |r| {
         for g in 0..groups {
             let wv = &packed[g * depth * vch..][..depth * vch];
-            // SAFETY: AVX2 and FMA are present (`vjp_applies`); the task
-            // owns row r of every channel of `dx`; reads lie in `eo`, `wv`.
             #[cfg(target_arch = "x86_64")]
+            // SAFETY: AVX2 and FMA were detected (`available`, via the
+            // `vjp_applies` assert above); (V, 8 NV) matches (vch, w) of
+            // `vjp_group`, `dx`'s length is asserted, task r alone owns row r.
             unsafe {
                 match (w, vch) {
                     (16, _) => avx2::vjp_row::<4, 2>(&geo, eo, wv, dp, r, g),
@@ -291,15 +295,18 @@ mod avx2 {
             let dxs = [TAPS[0][t % 2].1, TAPS[1][t % 2].1];
             for i in 0..cin {
                 let chan = (i * n * plane) as isize + dy * WP as isize;
-                // SAFETY (whole block): offsets stay inside `xpad`, `wv`:
-                // padded rows m + 1 + dy in 0..h+2, columns 1 + dx.. in
-                // 0..=2 plus 16.
+                // SAFETY: `wv` holds depth 2 CH = 4 cin 2 CH values and t < 4,
+                // i < cin, so the 2 CH values at `w4` are inside it.
                 let w4 = unsafe { wp.add((t * cin + i) * 2 * CH) };
                 for (b, &dx) in dxs.iter().enumerate() {
                     let off = base + chan + dx;
                     for v in 0..2 {
+                        // SAFETY: AVX is enabled here; TAPS offsets dy, dx are
+                        // in -1..=1: padded row m + 1 + dy < h + 2 of plane
+                        // (i n + s), columns 1 + dx + 8 v..+8 within 0..WP.
                         let x = unsafe { _mm256_loadu_ps(xp.offset(off + (v * LANES) as isize)) };
                         for oo in 0..CH {
+                            // SAFETY: b CH + oo < 2 CH, within the weights at `w4`.
                             let wgt = unsafe { _mm256_broadcast_ss(&*w4.add(b * CH + oo)) };
                             acc[b][v][oo] = _mm256_fmadd_ps(x, wgt, acc[b][v][oo]);
                         }
@@ -317,8 +324,9 @@ mod avx2 {
                 let hi = _mm256_unpackhi_ps(even, odd);
                 let y0 = _mm256_add_ps(_mm256_permute2f128_ps(lo, hi, 0x20), bv);
                 let y1 = _mm256_add_ps(_mm256_permute2f128_ps(lo, hi, 0x31), bv);
-                // SAFETY: output row (o, s, 2m + a) is the caller's; its
-                // columns 16 v .. 16 v + 16.
+                // SAFETY: o < cout, s < n, 2m + a < 2h: the 32-value output row
+                // (o, s, 2m + a) lies in `y` (asserted by the caller) and is
+                // this task's; v < 2 writes its columns 16 v .. 16 v + 16.
                 unsafe {
                     _mm256_storeu_ps(yp.at(row + 2 * LANES * v), y0);
                     _mm256_storeu_ps(yp.at(row + 2 * LANES * v + LANES), y1);
@@ -338,7 +346,9 @@ mod avx2 {
         debug_assert!(row.len() >= 2 * w && d.len() >= 2 * w + 4 && w.is_multiple_of(LANES));
         let hp = w + 2;
         for v in 0..w / LANES {
-            // SAFETY: lengths as documented.
+            // SAFETY: AVX2 is enabled on this fn; v < w / 8 keeps the loads
+            // (16 v + 16 <= 2w) in `row` and the stores (hp + 1 + 8 v + 8 <=
+            // 2w + 3) in `d`, whose lengths the caller guarantees.
             unsafe {
                 let u = _mm256_loadu_ps(row.as_ptr().add(2 * LANES * v));
                 let z = _mm256_loadu_ps(row.as_ptr().add(2 * LANES * v + LANES));
@@ -390,14 +400,17 @@ mod avx2 {
             for ky in 0..4 {
                 let rowoff = base + chan + ky * 2 * hp;
                 for (kx, &tp) in tap.iter().enumerate() {
-                    // SAFETY (whole block): offsets stay inside `eo`
-                    // (padded rows 2m + ky in 0..2h+2) and `wv`.
+                    // SAFETY: `wv` holds 16 cout V values and o < cout, ky, kx < 4,
+                    // so the V values at `wk` are inside it.
                     let wk = unsafe { wp.add(((o * 4 + ky) * 4 + kx) * V) };
                     let mut d = [_mm256_setzero_ps(); NV];
                     for v in 0..NV {
+                        // SAFETY: AVX is enabled here; padded row 2m + ky <= 2h + 1
+                        // of plane (o n + s) in `eo`, and tp + 8 NV <= 2 hp.
                         d[v] = unsafe { _mm256_loadu_ps(ep.add(rowoff + tp + v * LANES)) };
                     }
                     for ii in 0..V {
+                        // SAFETY: ii < V, within the V weights at `wk`.
                         let wgt = unsafe { _mm256_broadcast_ss(&*wk.add(ii)) };
                         for v in 0..NV {
                             acc[ii][v] = _mm256_fmadd_ps(d[v], wgt, acc[ii][v]);
@@ -409,7 +422,8 @@ mod avx2 {
         for ii in 0..V {
             let i = g * V + ii;
             for v in 0..NV {
-                // SAFETY: row (i, s, m) of `dx` is the caller's.
+                // SAFETY: i < cin (g < cin / V), s < n, m < h, 8 v + 8 <= w: row
+                // (i, s, m) of `dx` (length asserted) and this task's own.
                 unsafe {
                     _mm256_storeu_ps(dp.at(((i * n + s) * h + m) * w + v * LANES), acc[ii][v])
                 };

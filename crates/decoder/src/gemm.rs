@@ -207,7 +207,8 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
         return;
     }
     if let Some(panels) = lhs.panels {
-        // SAFETY: the caller's guarantees, passed on.
+        // SAFETY: `product` has `gemm_raw`'s contract (`dst` valid and
+        // exclusive for m x n with row stride dst_rs), which our caller upholds.
         let done = unsafe {
             crate::panels::product(dst, dst_rs, m, n, k, (lhs, panels), rhs, accumulate, par)
         };
@@ -233,10 +234,13 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
             };
             let (m1, n1) = if along_rows { (h, n) } else { (m, h) };
             let sp = SyncPtr(dst);
-            // SAFETY: the halves are disjoint row (or column) ranges of the
-            // caller's destination.
             join2(
+                // SAFETY: the first half is rows 0..m1, columns 0..n1 of the
+                // caller's m x n destination at `dst`, disjoint from the second.
                 || unsafe { gemm_raw(sp.at(0), dst_rs, m1, n1, k, lhs, rhs, accumulate, Par::Seq) },
+                // SAFETY: `offset` (h rows or h columns in) lies inside the
+                // caller's destination, and the m2 x n2 block from it is the
+                // rest of it, disjoint from the first half.
                 || unsafe {
                     gemm_raw(
                         sp.at(offset),
@@ -313,7 +317,8 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
     // faer 0.24.4's `MatMut::from_row_major_slice_with_stride_mut` builds
     // the view with the strides swapped (column-major), which makes its GEMM
     // write out of bounds; the raw-parts constructor takes both strides.
-    // SAFETY: guaranteed by the caller (valid, exclusively owned elements).
+    // SAFETY: the caller guarantees `dst` valid and exclusive for the m x n
+    // matrix with row stride dst_rs, which is the view built here.
     let mut d = unsafe { MatMut::from_raw_parts_mut(dst, m, n, dst_rs as isize, 1) };
     if k == 0 {
         if !accumulate {

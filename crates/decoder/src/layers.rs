@@ -121,9 +121,9 @@ fn gemm_im2col<T: Scalar>(
                 WeightAt::Slice(w, copies) => copies.lhs(w, kdim),
                 WeightAt::Buffer => Op::n(shared, kdim),
             };
-            // SAFETY: `dst` holds rows * n * hw elements (the callers check
-            // their buffers); the rows x nc*hw block at column n0*hw with
-            // row stride n*hw lies inside it and is this chunk's own.
+            // SAFETY: `dst` (rows x n*hw; only debug-asserted here, checked by
+            // every caller's `check_io`/`check_len`) is exclusively borrowed, and
+            // the rows x nc*hw block at column n0*hw is this chunk's alone.
             unsafe {
                 gemm_raw(
                     dp.at(n0 * hw),
@@ -225,7 +225,8 @@ pub(crate) fn im2col<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &
     let rows = g.c * g.k * g.k;
     let cp = SyncPtr(cols.as_mut_ptr());
     for_each(par, rows, rows * row_len, |r| {
-        // SAFETY: task r owns row r of `cols` (which holds rows * row_len elements).
+        // SAFETY: r < rows, and every caller passes `cols` sliced to exactly
+        // rows * row_len (not asserted here); task r alone takes row r.
         let dst = unsafe { cp.slice(r * row_len, row_len) };
         im2col_row(x, g, n0, nc, r, dst);
     });
@@ -269,13 +270,15 @@ fn im2col_row<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, r: usize, dst:
 unsafe fn col2im<T: Scalar>(cols: &[T], g: &Geom, n0: usize, nc: usize, xp: SyncPtr<T>, par: Par) {
     let hw = g.h * g.w;
     if s2_fast(g) {
-        // SAFETY: as for this function.
+        // SAFETY: `col2im_s2` has exactly this function's contract on `xp`
+        // (samples n0..n0+nc of every channel ours), which our caller upholds.
         return unsafe { col2im_s2(cols, g, n0, nc, xp, par) };
     }
     let ohw = g.ho * g.wo;
     let row_len = nc * ohw;
     for_each(par, g.c, g.c * g.k * g.k * row_len, |ci| {
-        // SAFETY: task ci owns samples n0..n0+nc of channel ci.
+        // SAFETY: `xp` holds g.c x g.nt x hw (caller's contract) and ci < g.c;
+        // samples n0..n0+nc of channel ci are ours and only task ci takes them.
         let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
         dst_all.fill(T::ZERO);
         for ky in 0..g.k {
@@ -427,7 +430,8 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
     let cp = SyncPtr(cols.as_mut_ptr());
     for_each(par, g.c * k, g.c * k * k * row_len, |t| {
         let (ci, ky) = (t / k, t % k);
-        // SAFETY: task t owns rows t*k .. t*k + k of `cols`.
+        // SAFETY: t < c k, and `cols` holds c k k x row_len (the callers of
+        // `im2col` slice it so); task t alone takes rows t k .. t k + k.
         let rows = unsafe { cp.slice(t * k * row_len, k * row_len) };
         if k <= S2_MAX_K {
             let done = match wo {
@@ -494,7 +498,8 @@ unsafe fn col2im_s2<T: Scalar>(
     let (wo, row_len) = (g.wo, nc * ohw);
     let hl = wo + 2 * S2_PAD;
     for_each(par, g.c, g.c * k * k * row_len, |ci| {
-        // SAFETY: task ci owns samples n0..n0+nc of channel ci.
+        // SAFETY: `xp` holds g.c x g.nt x hw (the contract of `col2im`) and
+        // ci < g.c; samples n0..n0+nc of channel ci are task ci's alone.
         let dst_all = unsafe { xp.slice((ci * g.nt + n0) * hw, nc * hw) };
         dst_all.fill(T::ZERO);
         T::with_scratch(2 * hl, |hbuf| {
@@ -607,7 +612,8 @@ fn phase_cols<T: Scalar>(
         let (ph, t, i) = (r / (4 * c), (r / c) % 4, r % c);
         let dy = TAPS[ph / 2][t / 2].1;
         let dx = TAPS[ph % 2][t % 2].1;
-        // SAFETY: task r owns row r of `xs` (16 c rows of m).
+        // SAFETY: r < 16 c and the only caller passes `xs` split to exactly
+        // 16 c x m (`split_at_mut(16 * ci * m)`); task r alone takes row r.
         let dst = unsafe { xp.slice(r * m, m) };
         for (s, plane) in dst.chunks_exact_mut(hw).enumerate() {
             let src = &x[(i * nt + n0 + s) * hw..][..hw];
@@ -638,7 +644,8 @@ unsafe fn interleave_phases<T: Scalar>(
 ) {
     let (hw, m) = (h * w, nc * h * w);
     for_each(par, c, 4 * c * m, |o| {
-        // SAFETY: task o owns samples n0..n0+nc of output channel o.
+        // SAFETY: `yp` holds c x nt x 4hw (caller's contract) and o < c;
+        // samples n0..n0+nc of channel o are ours and task o's alone.
         let dst = unsafe { yp.slice((o * nt + n0) * 4 * hw, nc * 4 * hw) };
         let bv = bias[o];
         for s in 0..nc {
@@ -746,7 +753,8 @@ unsafe fn col2im_k4s2p1<T: Scalar>(
     let (hw, ohw) = (h * w, 4 * h * w);
     let row_len = nc * hw;
     for_each(par, c, 16 * c * row_len, |o| {
-        // SAFETY: task o owns samples n0..n0+nc of output channel o.
+        // SAFETY: `yp` holds c x nt x 4hw = ohw per sample (caller's contract)
+        // and o < c; samples n0..n0+nc of channel o are task o's alone.
         let dst = unsafe { yp.slice((o * nt + n0) * ohw, nc * ohw) };
         let bv = bias[o];
         let fixed = |s: usize, dst: &mut [T]| {
@@ -845,7 +853,8 @@ fn accumulate_bias_grad<T: Scalar>(gb: &mut [T], dy: &[T], p: usize, par: Par) {
                 s[k] += rows[k][i].to_f64();
             }
         }
-        // SAFETY: group `grp` owns the entries `c0..c0 + cn` of `gb`.
+        // SAFETY: c0 + cn <= c = gb.len() (`cn` is clamped), `gb` is borrowed
+        // exclusively, and group `grp` alone takes entries c0..c0 + cn.
         let g = unsafe { gp.slice(c0, cn) };
         for (gv, &sk) in g.iter_mut().zip(&s) {
             *gv += T::from_f64(sk);
@@ -1193,8 +1202,9 @@ impl<T: Scalar> Conv2d<T> {
             let yp = SyncPtr(y.as_mut_ptr());
             let cn = (POINTWISE_COLS / ohw).max(1);
             for_sample_chunks(par, n, cn, 0, 0, cols, T::ZERO, |n0, nc, _, _, ip| {
-                // SAFETY: `y` holds cout * n * ohw elements (checked above);
-                // the cout x nc*ohw block at column n0*ohw is this chunk's.
+                // SAFETY: `y` holds cout * n * ohw elements (`check_io` above)
+                // and is borrowed exclusively; the cout x nc*ohw block at column
+                // n0*ohw is this chunk's alone.
                 unsafe {
                     gemm_raw(
                         yp.at(n0 * ohw),
@@ -1245,7 +1255,9 @@ impl<T: Scalar> Conv2d<T> {
         p0: usize,
     ) {
         debug_assert!(self.pointwise() && xb.len() >= self.cin * len);
-        // SAFETY: as documented.
+        // SAFETY: the caller guarantees `yp` valid for cout rows of stride p
+        // with columns p0..p0 + len its own: exactly the block the GEMM writes
+        // from `yp.at(p0)` and the bias loop's `slice(o * p + p0, len)` touch.
         unsafe {
             gemm_raw(
                 yp.at(p0),
@@ -1331,8 +1343,9 @@ impl<T: Scalar> Conv2d<T> {
         ) {
             let y32 = yp.0 as *mut f32;
             for s in 0..ns {
-                // SAFETY: T is f32 (the casts above); samples s0..s0 + ns of
-                // every output channel are the caller's.
+                // SAFETY: T is f32 (`as_f32` succeeded above), `narrow_shape`
+                // returned only if `applies()`; s0 + s < n, and sample s0 + s of
+                // every channel (stride n hw) is the caller's by contract.
                 unsafe {
                     narrow_conv::forward_sample(
                         &shape,
@@ -1360,7 +1373,8 @@ impl<T: Scalar> Conv2d<T> {
             Par::Seq,
         );
         for o in 0..self.cout {
-            // SAFETY: as documented.
+            // SAFETY: `yp` holds cout x n x hw (caller's contract), o < cout,
+            // and samples s0..s0 + ns (m = ns hw values) of channel o are ours.
             let dst = unsafe { yp.slice((o * n + s0) * hw, m) };
             dst.fill(self.bias[o]);
             for s in 0..ns {
@@ -1404,8 +1418,9 @@ impl<T: Scalar> Conv2d<T> {
         ) {
             let op = out32.as_mut_ptr();
             for s in 0..ns {
-                // SAFETY: `out` holds cin x ns hw values; sample s's rows of
-                // every channel are written by this call alone.
+                // SAFETY: `narrow_shape` returned only if `applies()`; the kernel
+                // writes channel i at s hw + i m, inside `out` only if it holds
+                // cin x ns hw values, as documented but NOT asserted here.
                 unsafe {
                     narrow_conv::vjp_sample(
                         &shape,
@@ -1465,8 +1480,9 @@ impl<T: Scalar> Conv2d<T> {
         if self.pointwise() {
             let cn = (POINTWISE_COLS / ohw).max(1);
             for_sample_chunks(par, n, cn, 0, 0, cols, T::ZERO, |n0, nc, _, _, ip| {
-                // SAFETY: `dx` holds cin * n * hw elements (checked above);
-                // the cin x nc*hw block at column n0*hw is this chunk's.
+                // SAFETY: `dx` holds cin * n * hw elements (`check_io` above)
+                // and is borrowed exclusively; the cin x nc*hw block at column
+                // n0*hw is this chunk's alone.
                 unsafe {
                     gemm_raw(
                         dxp.at(n0 * ohw),
@@ -1492,8 +1508,9 @@ impl<T: Scalar> Conv2d<T> {
             (&self.weight, &self.copies),
             cols,
             par,
-            // SAFETY: `dx` holds cin * n * hw elements (checked above) and
-            // each chunk owns its samples n0..n0+nc.
+            // SAFETY: `dx` holds g.c x g.nt x hw = cin * n * hw elements
+            // (`check_io` above) and is borrowed exclusively; each chunk's
+            // samples n0..n0+nc are its own.
             |cols, n0, nc, ip| unsafe { col2im(cols, &g, n0, nc, dxp, ip) },
         );
         Ok(())
@@ -1699,8 +1716,9 @@ impl<T: Scalar> Conv2d<T> {
                 );
                 let t = &*t;
                 for_each(ip, self.cout, okk * nc * hw, |o| {
-                    // SAFETY: task o owns samples n0..n0+nc of output channel o
-                    // (`y` holds cout * n * hw elements, checked by the caller).
+                    // SAFETY: `y` holds cout * n * hw elements (`check_io` in
+                    // `Conv2d::forward`), o < cout, and samples n0..n0+nc of
+                    // channel o are this chunk's and this task's alone.
                     let dst = unsafe { yp.slice((o * n + n0) * hw, nc * hw) };
                     dst.fill(self.bias[o]);
                     for s in 0..nc {
@@ -1909,9 +1927,9 @@ impl<T: Scalar> ConvTranspose2d<T> {
             (&self.weight, &self.copies),
             cols,
             par,
-            // SAFETY: `y` holds cout * n * ho * wo elements (checked above)
-            // and each chunk owns its samples n0..n0+nc. The 4x4/s2/p1
-            // gather also adds the bias.
+            // SAFETY: `y` holds cout * n * ho * wo elements (`check_io` above;
+            // = 4 hw per sample for 4x4/s2/p1) and is borrowed exclusively; each
+            // chunk's samples n0..n0+nc are its own.
             |cols, n0, nc, ip| unsafe {
                 if fast {
                     col2im_k4s2p1(cols, self.cout, n, h, w, n0, nc, &self.bias, yp, ip)
@@ -2026,8 +2044,9 @@ impl<T: Scalar> ConvTranspose2d<T> {
                         ip,
                     );
                 }
-                // SAFETY: `y` holds cout * n * 4hw elements (checked by the
-                // caller) and this chunk owns its samples n0..n0+nc.
+                // SAFETY: `y` holds cout * n * 4hw elements (`check_io` in
+                // `forward`, the only caller) and is borrowed exclusively; this
+                // chunk's samples n0..n0+nc are its own.
                 unsafe { interleave_phases(ps, co, n, h, w, n0, nc, &self.bias, yp, ip) };
             },
         );
@@ -2548,11 +2567,13 @@ impl<T: Scalar> LayerNorm<T> {
                     stride: 0,
                 }; 2];
                 for (k, (r, (norm, dest))) in rows.iter_mut().zip(outs).enumerate() {
-                    // SAFETY: block b owns columns [p0, p0 + len) of every row
-                    // of a caller's output (c * p values); scratch output k
-                    // lies within `extra` (checked above).
                     let (base, stride) = match dest {
+                        // SAFETY: p0 = b pb < p, inside the caller's c x p
+                        // output `y` (its size checked by the caller, as the
+                        // doc above says); only block b writes its columns.
                         Some(y) => (unsafe { y.at(p0) }, p),
+                        // SAFETY: (k + 1) c <= extra_per_px (checked above for
+                        // scratch outputs), so k c len lies within `extra`.
                         None => (unsafe { ep.add(k * c * len) }, len),
                     };
                     *r = NormRows {
@@ -2563,20 +2584,22 @@ impl<T: Scalar> LayerNorm<T> {
                     };
                 }
                 let rows = &rows[..outs.len()];
-                // SAFETY: block b owns entries [p0, p0 + len) of `mean_out`
-                // and `rstd`.
+                // SAFETY: `mean_out` and `rstd` hold p values (`check_len`
+                // above), p0 + len <= p, and only block b takes [p0, p0 + len).
                 let (mean, rs) = unsafe { (mp.slice(p0, len), rp.slice(p0, len)) };
                 let mut j0 = 0;
                 while j0 + NORM_STRIP <= len {
-                    // SAFETY: the rows' columns [j0, j0 + NORM_STRIP) lie in
-                    // the block (see above).
+                    // SAFETY: j0 + NORM_STRIP <= len (loop bound), so every
+                    // output row's columns j0.. of this strip lie in block b's
+                    // own [p0, p0 + len) (or in its `extra` rows of len).
                     unsafe {
                         norm_strip(buf, ld, c, j0, NORM_STRIP, inv_c, eps, mean, rs, rows, relu)
                     };
                     j0 += NORM_STRIP;
                 }
                 if j0 < len {
-                    // SAFETY: as above, for the last `len - j0` columns.
+                    // SAFETY: j0 < len and the strip is len - j0 columns wide,
+                    // so it stays in block b's own columns (or `extra` rows).
                     unsafe {
                         norm_strip(buf, ld, c, j0, len - j0, inv_c, eps, mean, rs, rows, relu)
                     };
@@ -2859,8 +2882,9 @@ impl<T: Scalar> LayerNorm<T> {
                             let (g, bt) = (br.norm.gamma[ci], br.norm.beta[ci]);
                             let relu = br.relu.then_some((g, bt));
                             let (sg, sb) = param_partial(upstream(k), xrow, relu);
-                            // SAFETY: block b owns entries [2 (b c + ci), +2)
-                            // of the partials (2 nb c of them).
+                            // SAFETY: `br.grad` is Some, so partials[k] holds
+                            // 2 nb c values; b < nb, ci < c, and only block b
+                            // takes entries [2 (b c + ci), +2).
                             let slot = unsafe { partial_ptrs[k].slice(2 * (b * c + ci), 2) };
                             slot[0] = sg;
                             slot[1] = sb;
@@ -2889,7 +2913,8 @@ impl<T: Scalar> LayerNorm<T> {
                 for (ci, (grow_, xrow)) in
                     gbuf.chunks_exact(ld).zip(xbuf.chunks_exact(ld)).enumerate()
                 {
-                    // SAFETY: block b owns columns [p0, p0 + len) of every row.
+                    // SAFETY: `dx` holds c x p (`check_len` above), ci < c
+                    // (c staged rows), p0 + len <= p; only block b takes them.
                     let o = unsafe { dxp.slice(ci * p + p0, len) };
                     let it = o
                         .iter_mut()
@@ -3070,7 +3095,8 @@ unsafe fn norm_strip<T: Scalar>(
             xh[l] = (r[l] - m[l]) * rs[l];
         }
         for o in outs {
-            // SAFETY: guaranteed by the caller.
+            // SAFETY: ci < c and w <= the strip's width: the caller guarantees
+            // rows base + ci stride + j0..+w valid and ours alone.
             let y = unsafe { std::slice::from_raw_parts_mut(o.base.add(ci * o.stride + j0), w) };
             affine_row(y, &xh[..w], o.gamma[ci], o.beta[ci], relu);
         }
@@ -3328,7 +3354,8 @@ fn partial_runs_avx<T: Scalar>(
             return None;
         }
         let relu = relu.map(|(g, bt)| (g.to_f32(), bt.to_f32()));
-        // SAFETY: AVX is available (checked above).
+        // SAFETY: `runs` needs only AVX, detected by `is_x86_feature_detected!`
+        // just above; its slices are safe references.
         let (g32, b32) = unsafe { partial_lanes_avx::runs(d, x, relu) };
         Some((g32.map(T::from_f32), b32.map(T::from_f32)))
     }
@@ -3355,8 +3382,9 @@ mod partial_lanes_avx {
     ) -> ([f32; PARTIAL_LANES], [f32; PARTIAL_LANES]) {
         let n = d.len().min(x.len()) / PARTIAL_LANES * PARTIAL_LANES;
         let (mut sg, mut sb) = ([0f32; PARTIAL_LANES], [0f32; PARTIAL_LANES]);
-        // SAFETY (all loads and stores): offsets `i + 8 <= n` within `d`
-        // and `x`, and 0 or 8 within the 16-element lane arrays.
+        // SAFETY: AVX is enabled on this fn (its caller detected it); the loop
+        // loads 8 at i and i + 8 with i + 16 <= n <= min(d.len(), x.len()), and
+        // the stores write at 0 and 8 of the 16-element `sg`, `sb`.
         unsafe {
             let (mut g0, mut g1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
             let (mut b0, mut b1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
@@ -4093,7 +4121,8 @@ mod tests {
                 );
                 let (wf, wb) = (&wf[..lf], &wb[..lb]);
                 let (mut ya, mut yb) = (vec![f32::NAN; want.len()], vec![f32::NAN; want.len()]);
-                // SAFETY: ya / yb hold cout x n hw values.
+                // SAFETY: `ya`, `yb` hold cout x n hw values (`want.len()`), are
+                // borrowed by nothing else, and s0 + ns <= n: the contract.
                 unsafe {
                     let (sa, sb) = (SyncPtr(ya.as_mut_ptr()), SyncPtr(yb.as_mut_ptr()));
                     gemm_only(|| {

@@ -138,8 +138,9 @@ pub(crate) unsafe fn forward_sample(
         }
         fill_padded(s, s.cin, x, xcs, &mut buf);
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: `applies` checked AVX2 and FMA; the caller guarantees
-        // `y`; `buf` holds the padded planes.
+        // SAFETY: the caller guarantees `s.applies()`, whose `available()`
+        // ran `is_x86_feature_detected!` for AVX2 and FMA, and `y`; `buf` holds
+        // the cin padded planes and `wperm`/`bias` their lengths (asserted above).
         unsafe {
             avx2::forward(s, wperm, bias, &buf, y, ycs)
         };
@@ -175,7 +176,9 @@ pub(crate) unsafe fn vjp_sample(
         }
         fill_padded(s, s.cout, dy, dycs, &mut buf);
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: as in `forward_sample`.
+        // SAFETY: the caller guarantees `s.applies()` (AVX2 and FMA detected
+        // by `available()`) and `dx`; `buf` holds the cout padded planes and
+        // `wflip` its length (asserted above).
         unsafe {
             avx2::vjp(s, wflip, &buf, dx, dxcs)
         };
@@ -199,8 +202,9 @@ pub(crate) fn forward_batch(
     let macs = s.cout * s.k * s.k * s.cin * np;
     for_each(par, n, macs, |smp| {
         let off = smp * s.h * s.w;
-        // SAFETY: `y` holds cout x n h w values (asserted); sample smp's
-        // rows of every channel are this task's alone.
+        // SAFETY: `y` holds cout x n h w values and `s.applies()` (both
+        // asserted above); sample smp's h w values of every channel (at
+        // off + o np) are this task's alone.
         unsafe { forward_sample(s, wperm, bias, &x[off..], np, yp.at(off), np) }
     });
 }
@@ -221,7 +225,9 @@ pub(crate) fn vjp_batch(
     let macs = s.cout * s.k * s.k * s.cin * np;
     for_each(par, n, macs, |smp| {
         let off = smp * s.h * s.w;
-        // SAFETY: as in `forward_batch`.
+        // SAFETY: `dx` holds cin x n h w values and `s.applies()` (both
+        // asserted above); sample smp's h w values of every channel (at
+        // off + i np) are this task's alone.
         unsafe { vjp_sample(s, wflip, &dy[off..], np, dp.at(off), np) }
     });
 }
@@ -258,16 +264,20 @@ mod avx2 {
                 let mut t = [[_mm256_setzero_ps(); NV]; NO];
                 let base = (yy + ky) * wp + x0 + kx;
                 for i in 0..cin {
-                    // SAFETY: row `yy + ky` of plane `i` holds `w + 2 pad`
-                    // values and `x0 + kx + 8 NV <= w + 2 pad`.
+                    // SAFETY: `padded` holds cin planes (i < cin) of
+                    // h + 2 pad rows; yy + ky < h + 2 pad, x0 + kx < w + 2 pad.
                     let src = unsafe { pp.add(i * plane + base) };
                     let mut xv = [_mm256_setzero_ps(); NV];
                     for (v, xr) in xv.iter_mut().enumerate() {
+                        // SAFETY: AVX is enabled on this fn; the caller's loop
+                        // keeps x0 + 8 NV <= w, so x0 + kx + 8 NV <= w + 2 pad
+                        // (kx <= 2 pad): the 8 values lie in row yy + ky.
                         *xr = unsafe { _mm256_loadu_ps(src.add(v * LANES)) };
                     }
                     for (q, tq) in t.iter_mut().enumerate() {
-                        // SAFETY: `wperm` holds `cout k k cin` weights
-                        // (checked by the caller) and `o0 + q < cout`.
+                        // SAFETY: `wperm` holds cout k k cin weights (asserted
+                        // in `forward_sample`), and o0 + q < cout (`forward`
+                        // takes NO = 3 only when cout - o0 >= 3), ky, kx < k, i < cin.
                         let wv = _mm256_broadcast_ss(unsafe {
                             wperm.get_unchecked((((o0 + q) * k + ky) * k + kx) * cin + i)
                         });
@@ -284,9 +294,12 @@ mod avx2 {
             }
         }
         for (q, aq) in acc.iter().enumerate() {
-            // SAFETY: channel `o0 + q`'s row `yy` is the caller's.
+            // SAFETY: o0 + q < cout and yy < h, x0 < w: within channel
+            // o0 + q's h w values, which `forward_sample`'s caller guarantees.
             let dst = unsafe { y.add((o0 + q) * ycs + yy * s.w + x0) };
             for (v, av) in aq.iter().enumerate() {
+                // SAFETY: x0 + 8 NV <= w (the loop in `forward`), so the 8
+                // values stay in row yy of channel o0 + q, the caller's own.
                 unsafe { _mm256_storeu_ps(dst.add(v * LANES), *av) };
             }
         }
@@ -310,7 +323,9 @@ mod avx2 {
                 while x0 < s.w {
                     let wide = s.w - x0 >= 2 * LANES;
                     let at = (o0, yy, x0);
-                    // SAFETY: as documented on `forward_sample`.
+                    // SAFETY: AVX2+FMA are enabled here (and were detected by
+                    // the caller's `applies()`); o0 + NO <= cout, x0 + 8 NV <= w
+                    // (w is a multiple of 8), yy < h: the block's bounds.
                     unsafe {
                         match (three, wide) {
                             (true, true) => forward_block::<3, 2>(s, wperm, bias, pp, at, y, ycs),
@@ -346,15 +361,20 @@ mod avx2 {
             for a in 0..k {
                 for b in 0..k {
                     let j = (o * k + a) * k + b;
-                    // SAFETY: as in `forward_block`.
+                    // SAFETY: `padded` holds cout planes (o < cout) of
+                    // h + 2 pad rows; yy + a < h + 2 pad, x0 + b < w + 2 pad.
                     let src = unsafe { pp.add(o * plane + (yy + a) * wp + x0 + b) };
                     let mut dv = [_mm256_setzero_ps(); NV];
                     for (v, dr) in dv.iter_mut().enumerate() {
+                        // SAFETY: AVX is enabled on this fn; `vjp` keeps
+                        // x0 + 8 NV <= w, so x0 + b + 8 NV <= w + 2 pad (b <= 2 pad):
+                        // the 8 values lie in row yy + a of plane o.
                         *dr = unsafe { _mm256_loadu_ps(src.add(v * LANES)) };
                     }
                     for (q, aq) in acc.iter_mut().enumerate() {
-                        // SAFETY: `wflip` holds `cin cout k k` weights
-                        // (checked by the caller) and `i0 + q < cin`.
+                        // SAFETY: `wflip` holds cin cout k k weights (asserted
+                        // in `vjp_sample`), i0 + q < cin (`vjp` takes NI = 4 only
+                        // when cin - i0 >= 4) and j < cout k k.
                         let wv =
                             _mm256_broadcast_ss(unsafe { wflip.get_unchecked((i0 + q) * okk + j) });
                         for (av, dr) in aq.iter_mut().zip(&dv) {
@@ -365,9 +385,12 @@ mod avx2 {
             }
         }
         for (q, aq) in acc.iter().enumerate() {
-            // SAFETY: channel `i0 + q`'s row `yy` is the caller's.
+            // SAFETY: i0 + q < cin and yy < h, x0 < w: within channel
+            // i0 + q's h w values, which `vjp_sample`'s caller guarantees.
             let dst = unsafe { dx.add((i0 + q) * dxcs + yy * s.w + x0) };
             for (v, av) in aq.iter().enumerate() {
+                // SAFETY: x0 + 8 NV <= w (the loop in `vjp`), so the 8 values
+                // stay in row yy of channel i0 + q, the caller's own.
                 unsafe { _mm256_storeu_ps(dst.add(v * LANES), *av) };
             }
         }
@@ -390,7 +413,9 @@ mod avx2 {
                 while x0 < s.w {
                     let wide = s.w - x0 >= 2 * LANES;
                     let at = (i0, yy, x0);
-                    // SAFETY: as documented on `vjp_sample`.
+                    // SAFETY: AVX2+FMA are enabled here (and were detected by
+                    // the caller's `applies()`); i0 + NI <= cin, x0 + 8 NV <= w
+                    // (w is a multiple of 8), yy < h: the block's bounds.
                     unsafe {
                         match (four, wide) {
                             (true, true) => vjp_block::<4, 2>(s, wflip, pp, at, dx, dxcs),

@@ -506,8 +506,9 @@ impl<T: Scalar> Decoder<T> {
                 true,
                 par,
                 okk,
-                // SAFETY: `img` holds cout x p values (sized above); each
-                // block owns its samples.
+                // SAFETY: `img` was sized to image_channels x p values (the
+                // head conv's cout), and `forward_blocks` (sample_px = hw) gives
+                // each call disjoint whole samples p0 / hw.. of it.
                 |p0, len, ys, t| unsafe {
                     conv.output_side_block_forward(
                         wperm,

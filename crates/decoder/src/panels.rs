@@ -157,13 +157,13 @@ pub(crate) unsafe fn product<T: Scalar>(
         (rhs.row_stride, 1)
     };
     let panel_count = m.div_ceil(PANEL_ROWS);
-    // SAFETY (both closures): panels `p0..p1` cover rows `24 p0..` of the
-    // caller's destination, disjoint between the halves; the operands are
-    // as the caller guarantees.
     let run = |p0: usize, p1: usize| {
         for p in p0..p1 {
             let r0 = p * PANEL_ROWS;
             let rows = PANEL_ROWS.min(m - r0);
+            // SAFETY: `applies` checked AVX2+FMA (via `available`); rows
+            // r0..r0 + rows of the caller's destination are valid, and the two
+            // halves of `join2` take disjoint panels; `packed` is m x k (checked).
             unsafe {
                 panel_product(
                     &packed[r0 * k..(r0 + rows) * k],

@@ -8,9 +8,14 @@ use faer::Par;
 /// each of which touches a disjoint part of the buffer.
 #[derive(Clone, Copy)]
 pub(crate) struct SyncPtr<T>(pub *mut T);
-// SAFETY: users only create disjoint sub-slices from it inside one
-// parallel loop while the owning `&mut [T]` is borrowed for that loop.
+// SAFETY: a `SyncPtr` only stands in for a `&mut [T]` borrowed for one
+// parallel loop, and every dereference goes through the unsafe `at`/`slice`,
+// whose callers must keep each task to a disjoint part; moving that access
+// to another thread is sound as `T: Send`.
 unsafe impl<T: Send> Send for SyncPtr<T> {}
+// SAFETY: shared `&SyncPtr` gives no access by itself (copying the pointer
+// is all it allows); the unsafe `at`/`slice` carry the disjointness
+// obligation, so tasks of one loop may share it for `T: Send`.
 unsafe impl<T: Send> Sync for SyncPtr<T> {}
 
 impl<T> SyncPtr<T> {
@@ -21,7 +26,8 @@ impl<T> SyncPtr<T> {
     /// `off` must lie within the buffer (or one past its end).
     #[inline]
     pub unsafe fn at(self, off: usize) -> *mut T {
-        // SAFETY: guaranteed by the caller.
+        // SAFETY: the caller guarantees `off` within the buffer (or one past
+        // its end), which is `add`'s requirement.
         unsafe { self.0.add(off) }
     }
 
@@ -30,7 +36,8 @@ impl<T> SyncPtr<T> {
     /// overlap `[off, off + len)`.
     #[inline]
     pub unsafe fn slice<'a>(self, off: usize, len: usize) -> &'a mut [T] {
-        // SAFETY: guaranteed by the caller.
+        // SAFETY: the caller guarantees `[off, off + len)` inside the live
+        // buffer and overlapped by no other live slice during 'a.
         unsafe { std::slice::from_raw_parts_mut(self.0.add(off), len) }
     }
 }
@@ -223,9 +230,9 @@ mod pair {
                     CURRENT.with(|c| c.set(self.0));
                 }
             }
-            // SAFETY: `CURRENT` holds the reference only until `Reset`
-            // drops at the end of this call, while `self` (and its `Arc`)
-            // is borrowed.
+            // SAFETY: the 'static reference lives only in this thread's
+            // `CURRENT`, which `Reset` restores when this call ends (also on
+            // unwind), while `self` and its `Arc<Shared>` stay borrowed.
             let shared: &'static Shared =
                 unsafe { std::mem::transmute::<&Shared, &'static Shared>(&self.shared) };
             let _reset = Reset(CURRENT.with(|c| c.replace(Some(shared))));
@@ -296,9 +303,9 @@ mod pair {
         /// Runs `a` here and `b` on the helper (or here, if the helper is
         /// late); returns when both are done.
         fn run<'a>(&self, a: impl FnOnce(), b: &'a (dyn Fn() + Sync + 'a)) {
-            // SAFETY: whoever claims the job calls it before this function
-            // returns (or unwinds: `a` is caught), so the borrow outlives
-            // every use.
+            // SAFETY: the job is run only by whoever claims post `s`, and this
+            // function does not return (panics of `a`, `b` are caught) before
+            // running it itself or seeing `done == s`, so `b` outlives every use.
             let job: &'static Job =
                 unsafe { std::mem::transmute::<&'a (dyn Fn() + Sync + 'a), &'static Job>(b) };
             match self.job.lock() {

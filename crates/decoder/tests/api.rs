@@ -13,16 +13,24 @@ struct Counting;
 thread_local! {
     static ALLOCS: Cell<usize> = const { Cell::new(0) };
 }
+// SAFETY: every method forwards its arguments unchanged to `System`; the
+// counter is a const-initialised thread-local `Cell`, which never allocates.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
         ALLOCS.with(|c| c.set(c.get() + 1));
+        // SAFETY: the caller upholds `alloc`'s contract for `l`, which we
+        // pass to `System` unchanged.
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: `p` was allocated by `System` (every allocation is
+        // forwarded there) with this same layout `l`.
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
         ALLOCS.with(|c| c.set(c.get() + 1));
+        // SAFETY: `p` was allocated by `System` with layout `l` (all
+        // allocations are forwarded there); the caller guarantees `n`.
         unsafe { System.realloc(p, l, n) }
     }
 }

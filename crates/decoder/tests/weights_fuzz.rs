@@ -40,20 +40,31 @@ fn note(size: usize) {
     });
 }
 
+// SAFETY: every method forwards its arguments unchanged to `System`; `note`
+// only touches const-initialised thread-local `Cell`s (via `try_with`) and
+// never allocates.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         note(layout.size());
+        // SAFETY: the caller upholds `alloc`'s contract for `layout`,
+        // which we pass to `System` unchanged.
         unsafe { System.alloc(layout) }
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         note(layout.size());
+        // SAFETY: the caller upholds `alloc_zeroed`'s contract for
+        // `layout`, which we pass to `System` unchanged.
         unsafe { System.alloc_zeroed(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` was allocated by `System` (every allocation is
+        // forwarded there) with this same `layout`.
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         note(new_size);
+        // SAFETY: `ptr` was allocated by `System` with `layout` (all
+        // allocations are forwarded there); the caller guarantees `new_size`.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
