@@ -99,7 +99,13 @@ fn gemm_im2col<T: Scalar>(
     cols: &mut Vec<T>,
     par: Par,
 ) {
-    debug_assert!(dst.len() >= rows * n * hw);
+    // the raw writes below rely on it: checked once per call
+    assert!(
+        dst.len() >= rows * n * hw,
+        "gemm_im2col: dst holds {} values, the product {}",
+        dst.len(),
+        rows * n * hw
+    );
     let base = match weight {
         WeightAt::Slice(..) => 0,
         WeightAt::Buffer => rows * kdim,
@@ -121,9 +127,9 @@ fn gemm_im2col<T: Scalar>(
                 WeightAt::Slice(w, copies) => copies.lhs(w, kdim),
                 WeightAt::Buffer => Op::n(shared, kdim),
             };
-            // SAFETY: `dst` (rows x n*hw; only debug-asserted here, checked by
-            // every caller's `check_io`/`check_len`) is exclusively borrowed, and
-            // the rows x nc*hw block at column n0*hw is this chunk's alone.
+            // SAFETY: `dst` (rows x n*hw, asserted above) is exclusively
+            // borrowed, and the rows x nc*hw block at column n0*hw is this
+            // chunk's alone.
             unsafe {
                 gemm_raw(
                     dp.at(n0 * hw),
@@ -223,10 +229,16 @@ pub(crate) fn im2col<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &
     let ohw = g.ho * g.wo;
     let row_len = nc * ohw;
     let rows = g.c * g.k * g.k;
+    assert!(
+        cols.len() >= rows * row_len,
+        "im2col: cols holds {} values, the columns {}",
+        cols.len(),
+        rows * row_len
+    );
     let cp = SyncPtr(cols.as_mut_ptr());
     for_each(par, rows, rows * row_len, |r| {
-        // SAFETY: r < rows, and every caller passes `cols` sliced to exactly
-        // rows * row_len (not asserted here); task r alone takes row r.
+        // SAFETY: r < rows and `cols` holds rows * row_len values (asserted
+        // above); task r alone takes row r.
         let dst = unsafe { cp.slice(r * row_len, row_len) };
         im2col_row(x, g, n0, nc, r, dst);
     });
@@ -427,11 +439,17 @@ fn im2col_s2<T: Scalar>(x: &[T], g: &Geom, n0: usize, nc: usize, cols: &mut [T],
     let (hw, ohw, k) = (g.h * g.w, g.ho * g.wo, g.k);
     let (wo, row_len) = (g.wo, nc * ohw);
     let hl = wo + 2 * S2_PAD;
+    assert!(
+        cols.len() >= g.c * k * k * row_len,
+        "im2col: cols holds {} values, the columns {}",
+        cols.len(),
+        g.c * k * k * row_len
+    );
     let cp = SyncPtr(cols.as_mut_ptr());
     for_each(par, g.c * k, g.c * k * k * row_len, |t| {
         let (ci, ky) = (t / k, t % k);
-        // SAFETY: t < c k, and `cols` holds c k k x row_len (the callers of
-        // `im2col` slice it so); task t alone takes rows t k .. t k + k.
+        // SAFETY: t < c k and `cols` holds c k k x row_len values (asserted
+        // above); task t alone takes rows t k .. t k + k.
         let rows = unsafe { cp.slice(t * k * row_len, k * row_len) };
         if k <= S2_MAX_K {
             let done = match wo {
@@ -1410,6 +1428,13 @@ impl<T: Scalar> Conv2d<T> {
         let hw = h * w;
         let okk = self.cout * self.k * self.k;
         let m = ns * hw;
+        // the narrow kernel writes `out` through a raw pointer
+        assert!(
+            out.len() >= self.cin * m,
+            "output-side VJP: out holds {} values, the gradient {}",
+            out.len(),
+            self.cin * m
+        );
         if let (Some(shape), Some(wf), Some(dy32), Some(out32)) = (
             self.narrow_shape(h, w),
             T::as_f32(wperm_t),
@@ -1419,8 +1444,8 @@ impl<T: Scalar> Conv2d<T> {
             let op = out32.as_mut_ptr();
             for s in 0..ns {
                 // SAFETY: `narrow_shape` returned only if `applies()`; the kernel
-                // writes channel i at s hw + i m, inside `out` only if it holds
-                // cin x ns hw values, as documented but NOT asserted here.
+                // writes channel i at s hw + i m, inside `out`, which holds
+                // cin x ns hw values (asserted above).
                 unsafe {
                     narrow_conv::vjp_sample(
                         &shape,
