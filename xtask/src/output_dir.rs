@@ -43,38 +43,42 @@ impl RunIdentity {
     /// What differs from `other`, one phrase per field; a field holding
     /// TOML (named `config`) is compared key by key.
     pub fn differences(&self, other: &Self) -> Vec<String> {
-        let mut names: Vec<&String> = self.fields.keys().chain(other.fields.keys()).collect();
-        names.sort();
-        names.dedup();
         let mut out = Vec::new();
-        for name in names {
-            let (a, b) = (self.fields.get(name), other.fields.get(name));
-            if a == b {
-                continue;
-            }
-            match (name.as_str(), a, b) {
+        for (name, a, b) in changes(&self.fields, &other.fields) {
+            match (name, a, b) {
                 ("config", Some(a), Some(b)) => out.extend(
                     toml_differences(a, b)
                         .into_iter()
                         .map(|d| format!("config {d}")),
                 ),
-                (_, Some(a), Some(b)) => out.push(format!("{name} ({} -> {})", short(a), short(b))),
-                (_, None, Some(_)) => out.push(format!("{name} (not recorded before)")),
-                (_, Some(_), None) => out.push(format!("{name} (not given now)")),
-                (_, None, None) => {}
+                _ => out.push(describe(name, a, b)),
             }
         }
         out
     }
 }
 
-fn short(s: &str) -> String {
+/// The keys of either map whose values differ, in order, with both values.
+fn changes<'a>(
+    a: &'a BTreeMap<String, String>,
+    b: &'a BTreeMap<String, String>,
+) -> Vec<(&'a str, Option<&'a String>, Option<&'a String>)> {
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .map(|k| (k.as_str(), a.get(k), b.get(k)))
+        .filter(|(_, x, y)| x != y)
+        .collect()
+}
+
+/// `key (before -> now)`, long values cut, a missing one `absent`.
+fn describe(key: &str, a: Option<&String>, b: Option<&String>) -> String {
     const MAX: usize = 60;
-    if s.chars().count() <= MAX {
-        s.to_string()
-    } else {
-        format!("{}...", s.chars().take(MAX).collect::<String>())
-    }
+    let show = |v: Option<&String>| match v {
+        None => "absent".to_string(),
+        Some(v) if v.chars().count() <= MAX => v.clone(),
+        Some(v) => format!("{}...", v.chars().take(MAX).collect::<String>()),
+    };
+    format!("{key} ({} -> {})", show(a), show(b))
 }
 
 /// The dotted keys whose values differ between two TOML texts, with both
@@ -86,15 +90,9 @@ fn toml_differences(a: &str, b: &str) -> Vec<String> {
     let (mut fa, mut fb) = (BTreeMap::new(), BTreeMap::new());
     flatten("", &toml::Value::Table(a), &mut fa);
     flatten("", &toml::Value::Table(b), &mut fb);
-    let mut keys: Vec<&String> = fa.keys().chain(fb.keys()).collect();
-    keys.sort();
-    keys.dedup();
-    keys.into_iter()
-        .filter(|k| fa.get(*k) != fb.get(*k))
-        .map(|k| {
-            let show = |v: Option<&String>| v.map_or("absent".to_string(), |v| short(v));
-            format!("{k} ({} -> {})", show(fa.get(k)), show(fb.get(k)))
-        })
+    changes(&fa, &fb)
+        .into_iter()
+        .map(|(k, x, y)| describe(k, x, y))
         .collect()
 }
 

@@ -180,14 +180,15 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
                 .map_err(|e| format!("could not read {}: {e}", weights.display()))?
         )
     );
-    let chunked = config.batch_size < config.plan().len();
+    let plan = config.plan();
+    let chunked = config.batch_size < plan.len();
     if args.flag("resume") && !chunked {
         return Err(
             "--resume needs a chunked run: give the --batch-size of the run to resume".into(),
         );
     }
     let config_toml = crate::config::to_toml(&config)?;
-    let plan_json = serde_json::to_string(&config.plan()).map_err(|e| e.to_string())?;
+    let plan_json = serde_json::to_string(&plan).map_err(|e| e.to_string())?;
     let identity = RunIdentity::default()
         .with("config", config_toml.clone())
         .with("weights", weights.display().to_string())
@@ -244,10 +245,9 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     let fig = precision_figure(&config.agent).map_err(|e| e.to_string())?;
     write_precision_figure(&fig.precision, fig.focus, fig.error, fig.mu_dot_u, &dir)
         .map_err(|e| e.to_string())?;
-    // The other convention.
-    // 25 per condition (or --trials if fewer), fast mode or not: at the
-    // paper's counts (200) an early quarter-width fast mode's other table
-    // took 42 of its 62.5 min (part of it on cores shared with a training).
+    // The other convention, 25 trials per condition by default (or --trials
+    // if fewer): a side table, which at the paper's counts would take most
+    // of the run.
     let mut other = None;
     if other_n > 0 {
         let mut oc = config.clone();

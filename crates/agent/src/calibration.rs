@@ -3,11 +3,12 @@
 //! detection-by-eccentricity profile, spliced onto a trained decoder's
 //! picture at high presence, where the agent tracks a visible sphere.
 //!
-//! [`RestExcessDecoder`] draws the background plus a sum of faint red
-//! Gaussian blobs at the believed position, each weighted by how far its
-//! presence sigmoid has risen above its value at the resting presence
-//! `z2 = -1`; so at rest the picture is exactly the background whatever the
-//! believed position. [`PresenceSplice`] blends two decoders along `z2`.
+//! [`RestExcessDecoder`] draws the background plus a sum of faint
+//! Gaussian blobs at the believed position, each blending toward its own
+//! colour (the sphere's red, or one a red target does not explain) by a
+//! strength that grows from 0 at the resting presence `z2 = -1`
+//! ([`PresenceLaw`]); so at rest the picture is exactly the background
+//! whatever the believed position. [`PresenceSplice`] blends two decoders along `z2`.
 //! [`CalibrationSpec`] names a teacher in one string (the `--teacher`
 //! option of `distill-decoder` and the calibration examples).
 
@@ -158,11 +159,6 @@ impl ExcessBlob {
         Self { colour, ..self }
     }
 
-    /// Strength above rest and its derivative in `z2`.
-    fn strength(&self, z2: f64) -> (f64, f64) {
-        self.law.strength(z2)
-    }
-
     /// Checks every number; `Err` names what is wrong.
     fn validate(&self) -> Result<(), String> {
         // an infinite width is a uniform tint
@@ -226,12 +222,14 @@ impl fmt::Display for ExcessBlob {
                 coefficient,
                 exponent,
                 half,
-            } if half.is_infinite() => write!(f, "{}:{coefficient}:{exponent}", self.sigma),
-            PresenceLaw::Power {
-                coefficient,
-                exponent,
-                half,
-            } => write!(f, "{}:{coefficient}:{exponent}:{half}", self.sigma),
+            } => {
+                write!(f, "{}:{coefficient}:{exponent}", self.sigma)?;
+                // an infinite half (no saturation) is the 3-number form
+                if half.is_finite() {
+                    write!(f, ":{half}")?;
+                }
+                Ok(())
+            }
         }?;
         if self.colour != RED {
             let [r, g, b] = self.colour;
@@ -413,10 +411,17 @@ impl fmt::Display for CalibrationSpec {
 pub struct RestExcessDecoder {
     blobs: Vec<ExcessBlob>,
     grey: f64,
+    /// Per blob: its colour's excess over the grey, and `1 / sigma^2` (0 for
+    /// a uniform tint).
+    toward: Vec<[f64; 3]>,
+    inv_sigma2: Vec<f64>,
     last_z: Vec<f32>,
+    /// The last decode's `(s, ds/dz2)` per image and blob (image-major),
+    /// which its VJP reuses.
     strengths: Vec<(f64, f64)>,
-    /// One latent's Gaussians along the columns and the rows, blob-major:
-    /// `m_j(row, col) = along_cols[j SIZE + col] along_rows[j SIZE + row]`.
+    /// The last decode's Gaussians per image and blob, separable:
+    /// `m(row, col) = along_cols[i SIZE + col] along_rows[i SIZE + row]`
+    /// for entry `i` of `strengths`.
     along_cols: Vec<f64>,
     along_rows: Vec<f64>,
 }
@@ -424,9 +429,12 @@ pub struct RestExcessDecoder {
 impl RestExcessDecoder {
     /// The picture of `blobs` over the scene's grey.
     pub fn new(blobs: Vec<ExcessBlob>) -> Self {
+        let grey = GREY;
         Self {
+            toward: blobs.iter().map(|b| b.colour.map(|c| c - grey)).collect(),
+            inv_sigma2: blobs.iter().map(|b| 1.0 / (b.sigma * b.sigma)).collect(),
             blobs,
-            grey: GREY,
+            grey,
             last_z: Vec::new(),
             strengths: Vec::new(),
             along_cols: Vec::new(),
@@ -434,31 +442,20 @@ impl RestExcessDecoder {
         }
     }
 
-    /// The blobs' strengths and separable Gaussians at one latent: the
+    /// Appends one latent's strengths and separable Gaussians: the
     /// Gaussian is the product of one along the columns and one along the
     /// rows, so each image takes 64 exponentials per blob, not 1024.
     fn prepare(&mut self, z: &[f32]) {
-        self.strengths_at(z[2]);
-        let (z0, z1) = (z[0] as f64, z[1] as f64);
-        self.along_cols.clear();
-        self.along_rows.clear();
-        for b in &self.blobs {
+        let (z0, z1, z2) = (z[0] as f64, z[1] as f64, z[2] as f64);
+        for (b, &inv) in self.blobs.iter().zip(&self.inv_sigma2) {
+            self.strengths.push(b.law.strength(z2));
             // an infinite width gives exp(0) = 1: a uniform tint
-            let inv = 1.0 / (2.0 * b.sigma * b.sigma);
-            let gauss = |d: f64| (-d * d * inv).exp();
+            let gauss = |d: f64| (-0.5 * d * d * inv).exp();
             self.along_cols
                 .extend((0..SIZE).map(|i| gauss(coord(i) - z0)));
             self.along_rows
                 .extend((0..SIZE).map(|i| gauss(coord(i) - z1)));
         }
-    }
-
-    /// The blobs' strengths at presence `z2`, into the reused buffer.
-    fn strengths_at(&mut self, z2: f32) {
-        self.strengths.clear();
-        let z2 = z2 as f64;
-        self.strengths
-            .extend(self.blobs.iter().map(|b| b.strength(z2)));
     }
 }
 
@@ -476,17 +473,27 @@ impl LatentDecoder for RestExcessDecoder {
         }
         self.last_z.clear();
         self.last_z.extend_from_slice(z);
-        let grey = self.grey;
-        for (zb, o) in z.chunks_exact(LATENT).zip(out.chunks_exact_mut(3 * n)) {
+        self.strengths.clear();
+        self.along_cols.clear();
+        self.along_rows.clear();
+        let (grey, nb) = (self.grey, self.blobs.len());
+        for (b, (zb, o)) in z
+            .chunks_exact(LATENT)
+            .zip(out.chunks_exact_mut(3 * n))
+            .enumerate()
+        {
             self.prepare(zb);
+            let first = b * nb;
             for row in 0..SIZE {
                 for col in 0..SIZE {
                     let mut delta = [0.0f64; 3];
-                    for (j, (b, &(s, _))) in self.blobs.iter().zip(&self.strengths).enumerate() {
-                        let k =
-                            s * self.along_cols[j * SIZE + col] * self.along_rows[j * SIZE + row];
-                        for (dc, colour) in delta.iter_mut().zip(b.colour) {
-                            *dc += k * (colour - grey);
+                    for (j, toward) in self.toward.iter().enumerate() {
+                        let i = first + j;
+                        let k = self.strengths[i].0
+                            * self.along_cols[i * SIZE + col]
+                            * self.along_rows[i * SIZE + row];
+                        for (dc, t) in delta.iter_mut().zip(toward) {
+                            *dc += k * t;
                         }
                     }
                     let c = row * SIZE + col;
@@ -504,15 +511,16 @@ impl LatentDecoder for RestExcessDecoder {
         if upstream.len() != batch * 3 * n || out_z.len() != batch * LATENT {
             return Err("rest-excess VJP: buffer sizes do not match the last decode".into());
         }
-        let grey = self.grey;
+        let nb = self.blobs.len();
         for (b, (up, o)) in upstream
             .chunks_exact(3 * n)
             .zip(out_z.chunks_exact_mut(LATENT))
             .enumerate()
         {
-            let zb: [f32; LATENT] = std::array::from_fn(|i| self.last_z[b * LATENT + i]);
-            self.prepare(&zb);
-            let (z0, z1) = (zb[0] as f64, zb[1] as f64);
+            let (z0, z1) = (
+                self.last_z[b * LATENT] as f64,
+                self.last_z[b * LATENT + 1] as f64,
+            );
             // g = sum over pixels and blobs of (d k_j / d(z0, z1, z2)) u . (colour_j - grey),
             // with k_j = s_j m_j and dm_j/dz0 = m_j (x - z0) / sigma_j^2
             let mut g = [0.0f64; 3];
@@ -522,12 +530,14 @@ impl LatentDecoder for RestExcessDecoder {
                     let dx = coord(col) - z0;
                     let c = row * SIZE + col;
                     let u = [up[c] as f64, up[n + c] as f64, up[2 * n + c] as f64];
-                    for (j, (bl, &(s, ds))) in self.blobs.iter().zip(&self.strengths).enumerate() {
-                        let m = self.along_cols[j * SIZE + col] * self.along_rows[j * SIZE + row];
-                        let along_colour: f64 =
-                            (0..3).map(|ch| u[ch] * (bl.colour[ch] - grey)).sum();
+                    for (j, (toward, &inv_s2)) in
+                        self.toward.iter().zip(&self.inv_sigma2).enumerate()
+                    {
+                        let i = b * nb + j;
+                        let (s, ds) = self.strengths[i];
+                        let m = self.along_cols[i * SIZE + col] * self.along_rows[i * SIZE + row];
+                        let along_colour: f64 = (0..3).map(|ch| u[ch] * toward[ch]).sum();
                         let w = m * along_colour;
-                        let inv_s2 = 1.0 / (bl.sigma * bl.sigma);
                         g[0] += s * w * dx * inv_s2;
                         g[1] += s * w * dy * inv_s2;
                         g[2] += ds * w;

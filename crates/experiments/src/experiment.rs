@@ -862,16 +862,21 @@ pub fn summary_json(config: &ExperimentConfig, analysis: &Analysis) -> serde_jso
         }
         serde_json::Value::Object(m)
     };
-    let mut findings = serde_json::Map::new();
-    for f in &analysis.findings {
-        // null: the run had no trials to decide it
-        let v = if f.tested {
-            serde_json::Value::Bool(f.held)
-        } else {
-            serde_json::Value::Null
-        };
-        findings.insert(f.key.clone(), v);
-    }
+    // key -> held, or null where the trials to decide it are missing
+    let verdicts = |findings: &[Finding]| -> serde_json::Value {
+        findings
+            .iter()
+            .map(|f| {
+                let v = if f.tested {
+                    serde_json::Value::Bool(f.held)
+                } else {
+                    serde_json::Value::Null
+                };
+                (f.key.clone(), v)
+            })
+            .collect::<serde_json::Map<_, _>>()
+            .into()
+    };
     serde_json::json!({
         "convention": config.agent.convention.to_string(),
         "trials": config.trials_per_condition,
@@ -883,20 +888,9 @@ pub fn summary_json(config: &ExperimentConfig, analysis: &Analysis) -> serde_jso
             "bottom_up": json_number(analysis.reach_time["bottom_up"]),
             "top_down": json_number(analysis.reach_time["top_down"]),
         },
-        "findings": findings,
-        "reference_findings": reference_findings(config).map_or(serde_json::Value::Null, |r| {
-            r.iter()
-                .map(|f| {
-                    let v = if f.tested {
-                        serde_json::Value::Bool(f.held)
-                    } else {
-                        serde_json::Value::Null
-                    };
-                    (f.key.clone(), v)
-                })
-                .collect::<serde_json::Map<_, _>>()
-                .into()
-        }),
+        "findings": verdicts(&analysis.findings),
+        "reference_findings": reference_findings(config)
+            .map_or(serde_json::Value::Null, |r| verdicts(&r)),
         "eccentricity_profile": reference_profile()
             .map_or(serde_json::Value::Null, |r| profile_json(&analysis.eccentricity, &r)),
     })
