@@ -1,99 +1,213 @@
-//! A small, strict command-line parser: `--key value` options and `--flag`s;
-//! anything unknown is an error naming it.
+//! The command line (clap, derive): the tasks, the options they share, and
+//! the value parsers that check what a value must be before any work.
+//! Each task's own options live beside the task (`reproduce::ReproduceArgs`,
+//! ...); their doc comments are the `--help` text.
 
-use std::collections::BTreeMap;
+use clap::builder::{PossibleValue, RangedU64ValueParser, StringValueParser, TypedValueParser};
+use clap::{Parser, Subcommand};
+use std::ffi::OsStr;
+use std::marker::PhantomData;
+use std::path::{Path, PathBuf};
 
-/// Parsed options of one task.
-pub struct Args {
-    values: BTreeMap<String, String>,
-    flags: Vec<String>,
+/// The project's command line: every experiment of the paper, one trial step
+/// by step, configs, the VAE's training and evaluation, the benchmarks and
+/// the tests.
+///
+/// `cargo xtask <task> --help` explains a task's options.
+#[derive(Debug, Parser)]
+#[command(
+    name = "xtask",
+    bin_name = "cargo xtask",
+    version,
+    arg_required_else_help = true,
+    max_term_width = 100
+)]
+pub struct Cli {
+    /// The task to run.
+    #[command(subcommand)]
+    pub task: Task,
 }
 
-/// Declared options of a task: (name, takes a value, help).
-pub type Spec = &'static [(&'static str, bool, &'static str)];
+/// The tasks. Each variant's doc is its `--help`: the first line the
+/// summary, the rest the long description.
+#[derive(Debug, Subcommand)]
+pub enum Task {
+    /// Agent steps/s (paper, quarter and eighth decoders) and `bench decoder`, against the machine's GEMM throughput
+    ///
+    /// `bench` (or `bench agent`): agent steps/s at batch 1 and at a large
+    /// batch (paper-size decoder, weights/vae-paper.bin or random weights;
+    /// the quarter and eighth widths too), the decoder's GFLOP/s within those
+    /// steps, faer f32 GEMM GFLOP/s and the ratio, and the scene renderer's
+    /// time per image. `bench decoder`: the decoder crate's own bench.
+    Bench(crate::bench::BenchArgs),
+    /// Run every experiment of the paper and write the report
+    ///
+    /// Runs the Posner task, the CTOA sweep, the covert-shift traces, the
+    /// reach task and the precision figure; writes per-trial and summary
+    /// CSVs, summary.json, the figures and report.md. A run writes into
+    /// `.<out>.partial` beside `--out` and moves it onto `--out` only when it
+    /// has finished. With `--batch-size` it runs the plan in chunks and keeps
+    /// each finished chunk there, so that the same command with `--resume`
+    /// continues a stopped run.
+    Reproduce(crate::reproduce::ReproduceArgs),
+    /// Run one trial and look at it (GIF, PNG frames, trajectory CSV/JSON)
+    ///
+    /// A Posner trial (`--condition`) or a reach trial (`--action` without
+    /// `--condition`), written as an animated GIF (sensed image | the
+    /// decoder's prediction), PNG frames and a per-step trajectory. Without
+    /// --gif, --frames or --trajectory it writes results/trial/trial.gif and
+    /// results/trial/trajectory.csv.
+    Trial(crate::trial::TrialArgs),
+    /// Print the default experiment config or check one
+    ///
+    /// Experiment configs (TOML) hold every duration, trial count, model
+    /// constant, the convention and the seed; `reproduce --config F` and
+    /// `trial --config F` use them.
+    Config(crate::config::ConfigArgs),
+    /// Train the VAE on renders of the scene
+    ///
+    /// With progress, checkpoints, --resume and a report directory
+    /// (docs/training.md).
+    TrainVae(crate::vae::TrainArgs),
+    /// Evaluate a trained VAE (encoder, decoder placement, presence)
+    ///
+    /// Encoder accuracy, presence, reconstruction and decoder placement on
+    /// fresh renders.
+    EvalVae(crate::vae::EvalArgs),
+    /// Teach a smaller decoder to draw what the paper decoder draws
+    ///
+    /// Over the latents the agent visits, slopes included, with progress,
+    /// checkpoints and --resume (docs/training.md).
+    DistillDecoder(crate::distill::DistillArgs),
+    /// Run the Rust tests, then the Python package's tests in a virtual environment
+    ///
+    /// The steps, in the workspace root: `cargo test --workspace`;
+    /// `python3 -m venv target/python-venv` (skipped when that environment
+    /// exists); in it, `pip install -r crates/python/requirements-test.txt`,
+    /// `pip install ./crates/python` and `python -m pytest
+    /// crates/python/tests`. The first step that fails ends the task with a
+    /// message naming it; at the end each step's time is printed. Delete
+    /// target/python-venv to start the environment afresh.
+    Test(crate::testing::TestArgs),
+    /// Print a shell completion script for the command `xtask`
+    ///
+    /// The script completes the command `xtask`; make that name run
+    /// `cargo xtask`, e.g. with the shell function
+    /// `xtask() { cargo xtask "$@"; }`, then load the script:
+    /// `source <(cargo xtask completions bash)` (bash),
+    /// `cargo xtask completions fish | source` (fish), or for zsh
+    /// `cargo xtask completions zsh > ~/.zfunc/_xtask` with `~/.zfunc` in
+    /// `fpath` before `compinit`.
+    Completions {
+        /// The shell to write the script for
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
+}
 
-impl Args {
-    /// Parses `args` against `spec`; `Err` carries the message to print.
-    pub fn parse(args: &[String], spec: Spec) -> Result<Self, String> {
-        let mut values = BTreeMap::new();
-        let mut flags = Vec::new();
-        let mut it = args.iter();
-        while let Some(a) = it.next() {
-            let name = a
-                .strip_prefix("--")
-                .ok_or_else(|| format!("unexpected argument '{a}' (options start with --)"))?;
-            let (name, inline) = match name.split_once('=') {
-                Some((n, v)) => (n, Some(v.to_string())),
-                None => (name, None),
-            };
-            let Some(&(_, takes_value, _)) = spec.iter().find(|(n, _, _)| *n == name) else {
-                return Err(format!("unknown option '--{name}'"));
-            };
-            if values.contains_key(name) || flags.iter().any(|f| f == name) {
-                return Err(format!("option '--{name}' is given twice"));
-            }
-            if takes_value {
-                let v = match inline {
-                    Some(v) => v,
-                    None => it
-                        .next()
-                        .cloned()
-                        .ok_or_else(|| format!("option '--{name}' needs a value"))?,
-                };
-                values.insert(name.to_string(), v);
-            } else if let Some(v) = inline {
-                return Err(format!(
-                    "'--{name}' is a flag and takes no value (got '{v}'); leave it out to turn it off"
-                ));
-            } else {
-                flags.push(name.to_string());
-            }
-        }
-        Ok(Self { values, flags })
-    }
+/// The name the completion scripts complete.
+pub const COMPLETION_NAME: &str = "xtask";
 
-    /// Whether a flag was given.
-    pub fn flag(&self, name: &str) -> bool {
-        self.flags.iter().any(|f| f == name)
-    }
+/// Writes the completion script of `shell` for [`COMPLETION_NAME`].
+pub fn write_completions(shell: clap_complete::Shell, out: &mut dyn std::io::Write) {
+    let mut cmd = <Cli as clap::CommandFactory>::command();
+    clap_complete::generate(shell, &mut cmd, COMPLETION_NAME, out);
+}
 
-    /// A string option.
-    pub fn get(&self, name: &str) -> Option<&str> {
-        self.values.get(name).map(String::as_str)
-    }
+/// The options that pick the experiment config and the VAE: shared by
+/// `reproduce` and `trial`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ModelArgs {
+    /// Experiment config TOML (see `cargo xtask config --print-default`)
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// The free-energy convention (default: the config's, reference)
+    #[arg(long, value_name = "NAME", value_parser = named::<aif_filtering::Convention>(CONVENTIONS))]
+    pub convention: Option<aif_filtering::Convention>,
+    /// VAE weights (default weights/vae-paper.bin, or weights/vae-eighth.bin with --fast)
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+    /// Use the eighth-width VAE (fast mode; weights/vae-quarter.bin via --weights is the quarter width)
+    #[arg(long)]
+    pub fast: bool,
+}
 
-    /// A parsed option with a default; the error names the option.
-    pub fn parse_or<T: std::str::FromStr>(&self, name: &str, default: T) -> Result<T, String>
-    where
-        T::Err: std::fmt::Display,
-    {
-        match self.values.get(name) {
-            None => Ok(default),
-            Some(v) => v
-                .parse()
-                .map_err(|e| format!("invalid value '{v}' for --{name}: {e}")),
-        }
+/// The names `--convention` takes.
+pub const CONVENTIONS: &[&str] = &["exact", "reference"];
+
+/// A count of at least 1 and at most `max`, as `usize`.
+pub fn count_up_to(max: usize) -> impl TypedValueParser<Value = usize> {
+    RangedU64ValueParser::<usize>::new().range(1..=max as u64)
+}
+
+/// A count of at least 1, as `usize`.
+pub fn positive_usize() -> impl TypedValueParser<Value = usize> {
+    RangedU64ValueParser::<usize>::new().range(1..)
+}
+
+/// A count of at least 1, as `u64`.
+pub fn positive_u64() -> impl TypedValueParser<Value = u64> {
+    RangedU64ValueParser::<u64>::new().range(1..)
+}
+
+/// A finite number greater than zero.
+pub fn positive_f64(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not a positive number"))
     }
 }
 
-/// The help text of a task.
-pub fn help(task: &str, summary: &str, spec: Spec) -> String {
-    let mut s = format!("cargo xtask {task}: {summary}\n\noptions:\n");
-    for (name, takes, help) in spec {
-        let n = if *takes {
-            format!("--{name} <value>")
-        } else {
-            format!("--{name}")
-        };
-        s.push_str(&format!("  {n:<28} {help}\n"));
+/// A value parsed with `T`'s own `FromStr` (so every spelling the library
+/// accepts is accepted, and its message explains a refusal), advertising
+/// `names` as the possible values in `--help` and the completions.
+pub fn named<T>(names: &'static [&'static str]) -> Named<T> {
+    Named {
+        names,
+        parsed: PhantomData,
     }
-    s.push_str("  --help                       this text\n");
-    s
+}
+
+/// See [`named`].
+pub struct Named<T> {
+    names: &'static [&'static str],
+    parsed: PhantomData<fn() -> T>,
+}
+
+impl<T> Clone for Named<T> {
+    fn clone(&self) -> Self {
+        named(self.names)
+    }
+}
+
+impl<T> TypedValueParser for Named<T>
+where
+    T: std::str::FromStr + Clone + Send + Sync + 'static,
+    T::Err: std::fmt::Display,
+{
+    type Value = T;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &OsStr,
+    ) -> Result<T, clap::Error> {
+        StringValueParser::new()
+            .try_map(|s| s.parse::<T>().map_err(|e| e.to_string()))
+            .parse_ref(cmd, arg, value)
+    }
+
+    fn possible_values(&self) -> Option<Box<dyn Iterator<Item = PossibleValue> + '_>> {
+        Some(Box::new(self.names.iter().map(|n| PossibleValue::new(*n))))
+    }
 }
 
 /// Refuses, before any work, an option that names a file but is given a
 /// directory or nothing (found only when the file is written otherwise).
-pub fn file_paths(paths: &[(&str, &std::path::Path)]) -> Result<(), String> {
+pub fn file_paths(paths: &[(&str, &Path)]) -> Result<(), String> {
     for (option, path) in paths {
         if path.as_os_str().is_empty() || path.is_dir() {
             return Err(format!(
@@ -106,33 +220,113 @@ pub fn file_paths(paths: &[(&str, &std::path::Path)]) -> Result<(), String> {
 }
 
 #[cfg(test)]
-mod tests {
+pub mod tests {
     use super::*;
+    use clap::CommandFactory;
 
-    const SPEC: Spec = &[("seed", true, "a value"), ("fast", false, "a flag")];
-
-    fn parse(args: &[&str]) -> Result<Args, String> {
-        let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
-        Args::parse(&args, SPEC)
+    /// Parses `cargo xtask <args>`; the error is clap's rendered message.
+    pub fn parse(args: &[&str]) -> Result<Task, String> {
+        Cli::try_parse_from(std::iter::once("xtask").chain(args.iter().copied()))
+            .map(|c| c.task)
+            .map_err(|e| e.render().to_string())
     }
 
     #[test]
-    fn options_flags_and_their_errors() {
-        let a = parse(&["--seed", "3", "--fast"]).unwrap();
-        assert_eq!(a.get("seed"), Some("3"));
-        assert!(a.flag("fast"));
-        assert_eq!(parse(&["--seed=4"]).unwrap().parse_or("seed", 0u64), Ok(4));
-        let twice = parse(&["--seed", "3", "--seed", "4"]).err().unwrap();
-        assert!(twice.contains("twice"), "{twice}");
-        let twice = parse(&["--fast", "--fast"]).err().unwrap();
-        assert!(twice.contains("twice"), "{twice}");
-        let valued = parse(&["--fast=no"]).err().unwrap();
-        assert!(valued.contains("takes no value"), "{valued}");
-        assert!(parse(&["--seed"]).is_err());
-        assert!(parse(&["--other"]).is_err());
-        assert!(parse(&["seed"]).is_err());
-        let big = parse(&["--seed", "18446744073709551616"]).unwrap();
-        assert!(big.parse_or("seed", 0u64).is_err());
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn repeated_options_flags_with_values_and_unknown_options_are_errors() {
+        let Ok(Task::Reproduce(r)) = parse(&["reproduce", "--seed", "3", "--fast"]) else {
+            panic!("reproduce --seed 3 --fast does not parse");
+        };
+        assert_eq!(r.seed, Some(3));
+        assert!(r.model.fast);
+        let Ok(Task::Reproduce(r)) = parse(&["reproduce", "--seed=4"]) else {
+            panic!("--seed=4 does not parse");
+        };
+        assert_eq!(r.seed, Some(4));
+        for (bad, says) in [
+            (
+                &["reproduce", "--seed", "3", "--seed", "4"][..],
+                "cannot be used multiple times",
+            ),
+            (
+                &["reproduce", "--fast", "--fast"],
+                "cannot be used multiple times",
+            ),
+            (
+                &["reproduce", "--fast=no"],
+                "unexpected value 'no' for '--fast'",
+            ),
+            (
+                &["reproduce", "--seed"],
+                "a value is required for '--seed <S>'",
+            ),
+            (&["reproduce", "--other"], "unexpected argument '--other'"),
+            (&["reproduce", "seed"], "unexpected argument 'seed'"),
+            (
+                &["reproduce", "--seed", "18446744073709551616"],
+                "invalid value '18446744073709551616' for '--seed <S>'",
+            ),
+            (&["no-such-task"], "unrecognized subcommand 'no-such-task'"),
+        ] {
+            let e = parse(bad).unwrap_err();
+            assert!(e.starts_with("error: ") && e.contains(says), "{bad:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn named_values_parse_with_the_library_and_list_the_names() {
+        let Ok(Task::Reproduce(r)) = parse(&["reproduce", "--convention", "EXACT"]) else {
+            panic!("--convention EXACT does not parse");
+        };
+        assert_eq!(r.model.convention, Some(aif_filtering::Convention::Exact));
+        let e = parse(&["reproduce", "--convention", "other"]).unwrap_err();
+        assert!(
+            e.contains("invalid value 'other' for '--convention <NAME>'")
+                && e.contains("unknown convention 'other' (expected 'exact' or 'reference')"),
+            "{e}"
+        );
+        for name in CONVENTIONS {
+            assert!(name.parse::<aif_filtering::Convention>().is_ok(), "{name}");
+        }
+    }
+
+    #[test]
+    fn every_task_and_option_has_help_and_the_completions_name_them() {
+        let cmd = Cli::command();
+        for task in cmd.get_subcommands() {
+            assert!(
+                task.get_about().is_some(),
+                "{} has no help",
+                task.get_name()
+            );
+            let mut all: Vec<&clap::Command> = vec![task];
+            all.extend(task.get_subcommands());
+            for c in all {
+                for a in c.get_arguments() {
+                    assert!(
+                        a.get_help().is_some(),
+                        "{} {}: no help",
+                        c.get_name(),
+                        a.get_id()
+                    );
+                }
+            }
+        }
+        let mut script = Vec::new();
+        write_completions(clap_complete::Shell::Bash, &mut script);
+        let script = String::from_utf8_lossy(&script);
+        for word in [
+            "reproduce",
+            "--sensitivity-trials",
+            "distill-decoder",
+            "exo-valid",
+        ] {
+            assert!(script.contains(word), "the bash completions lack {word}");
+        }
     }
 
     #[test]
@@ -143,7 +337,7 @@ mod tests {
             e.starts_with("--out") && e.contains("not a directory"),
             "{e}"
         );
-        assert!(file_paths(&[("--checkpoint", std::path::Path::new(""))]).is_err());
-        assert!(file_paths(&[("--out", std::path::Path::new("weights/new.bin"))]).is_ok());
+        assert!(file_paths(&[("--checkpoint", Path::new(""))]).is_err());
+        assert!(file_paths(&[("--out", Path::new("weights/new.bin"))]).is_ok());
     }
 }

@@ -4,7 +4,6 @@
 //! per image against its every-ray reference; `cargo xtask bench decoder`:
 //! the decoder crate's own bench report.
 
-use crate::args::{help, Args, Spec};
 use aif_agent::{
     ActionMode, Agent, AgentConfig, NeuralDecoder, NeuralEncoder, Par, SenseFrame, TimedDecoder,
 };
@@ -18,39 +17,58 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-const DECODER_SPEC: Spec = &[
-    ("arch", true, "paper (default), quarter or eighth"),
-    ("batch", true, "large batch size (default 256)"),
-];
+/// Options of `cargo xtask bench`: a benchmark, or the agent benchmark's
+/// options.
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct BenchArgs {
+    /// The benchmark (default: agent)
+    #[command(subcommand)]
+    pub which: Option<Benchmark>,
+    #[command(flatten)]
+    pub agent: AgentBenchArgs,
+}
 
-const AGENT_SPEC: Spec = &[
-    (
-        "json",
-        false,
-        "print one JSON object (paper-size decoder figures)",
-    ),
-    ("batch", true, "large batch size (default 512)"),
-    ("threads", true, "threads of the large batch (default 2)"),
-];
+/// The benchmarks.
+#[derive(Debug, clap::Subcommand)]
+pub enum Benchmark {
+    /// Agent steps/s at batch 1 and at a large batch, against GEMM (the default)
+    Agent(AgentBenchArgs),
+    /// Forward + input VJP at batch 1 and at a large batch, training images/s, faer f32 GEMM GFLOP/s and the ratios
+    Decoder(DecoderBenchArgs),
+}
+
+/// Options of `bench decoder`.
+#[derive(Debug, clap::Args)]
+pub struct DecoderBenchArgs {
+    /// The decoder's width
+    #[arg(long, value_name = "NAME", default_value = "paper", value_parser = clap::builder::PossibleValuesParser::new(crate::vae::SHIPPED))]
+    pub arch: String,
+    /// Large batch size
+    #[arg(long, value_name = "N", default_value_t = 256, value_parser = crate::args::positive_usize())]
+    pub batch: usize,
+}
+
+/// Options of `bench` (`bench agent`).
+#[derive(Debug, clap::Args)]
+pub struct AgentBenchArgs {
+    /// Print one JSON object (paper-size decoder figures)
+    #[arg(long)]
+    pub json: bool,
+    /// Large batch size
+    #[arg(long, value_name = "N", default_value_t = 512, value_parser = crate::args::positive_usize())]
+    pub batch: usize,
+    /// Threads of the large batch
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = crate::args::positive_usize())]
+    pub threads: usize,
+}
 
 /// `cargo xtask bench ...`.
-pub fn bench(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str = "bench: agent steps/s at batch 1 and 512 (paper-size decoder, weights/vae-paper.bin or random weights; the quarter and eighth widths too), the decoder's GFLOP/s within those steps, faer f32 GEMM GFLOP/s and the ratio; `bench decoder`: the decoder's own bench";
-    if argv.iter().any(|a| a == "--help") {
-        if argv.first().is_some_and(|a| a == "decoder") {
-            print!("{}", help("bench decoder", DECODER_SUMMARY, DECODER_SPEC));
-        } else {
-            print!("{}", help("bench", SUMMARY, AGENT_SPEC));
-        }
-        return Ok(());
-    }
-    match argv.first().map(String::as_str) {
-        Some("decoder") => bench_decoder(&argv[1..]),
-        Some("agent") => bench_agent(&argv[1..]),
-        Some(a) if !a.starts_with("--") => Err(format!(
-            "unknown benchmark '{a}' (expected: agent (default) or decoder)"
-        )),
-        _ => bench_agent(argv),
+pub fn bench(args: &BenchArgs) -> Result<(), String> {
+    match &args.which {
+        Some(Benchmark::Decoder(d)) => bench_decoder(d),
+        Some(Benchmark::Agent(a)) => bench_agent(a),
+        None => bench_agent(&args.agent),
     }
 }
 
@@ -59,14 +77,11 @@ pub fn bench(argv: &[String]) -> Result<(), String> {
 /// (the median of the steps).
 const PAIRED_TARGET: f64 = 0.6;
 
-const DECODER_SUMMARY: &str = "bench decoder: forward + input VJP at batch 1 and at a large batch, training images/s, faer f32 GEMM GFLOP/s and the ratios";
-
 /// `cargo xtask bench decoder`.
-fn bench_decoder(argv: &[String]) -> Result<(), String> {
-    let args = Args::parse(argv, DECODER_SPEC)?;
+fn bench_decoder(args: &DecoderBenchArgs) -> Result<(), String> {
     let config = BenchConfig {
-        arch: crate::vae::architecture(args.get("arch").unwrap_or("paper"))?,
-        batch: args.parse_or("batch", 256)?,
+        arch: crate::vae::architecture(&args.arch)?,
+        batch: args.batch,
         ..BenchConfig::default()
     };
     let report = run(&config).map_err(|e| e.to_string())?;
@@ -308,13 +323,8 @@ fn measure(
 }
 
 /// `cargo xtask bench [--json]`.
-fn bench_agent(argv: &[String]) -> Result<(), String> {
-    let args = Args::parse(argv, AGENT_SPEC)?;
-    let batch: usize = args.parse_or("batch", 512)?;
-    let threads: usize = args.parse_or("threads", 2)?;
-    if batch == 0 || threads == 0 {
-        return Err("--batch and --threads must be at least 1".into());
-    }
+fn bench_agent(args: &AgentBenchArgs) -> Result<(), String> {
+    let (batch, threads) = (args.batch, args.threads);
     let mut widths = Vec::new();
     for name in crate::vae::SHIPPED {
         let arch = crate::vae::architecture(name)?;
@@ -323,7 +333,7 @@ fn bench_agent(argv: &[String]) -> Result<(), String> {
     }
     let gemm = gemm_gflops(2048, aif_decoder::Par::rayon(threads), 3);
     let render = time_renders()?;
-    if args.flag("json") {
+    if args.json {
         let w = |r: &WidthReport, prefix: &str| {
             vec![
                 (format!("{prefix}steps_per_s_batch1"), r.b1.steps_per_s()),

@@ -1,21 +1,19 @@
 //! `cargo xtask config`: print the default experiment config, or check one.
 
-use crate::args::{help, Args, Spec};
 use aif_experiments::experiment::ExperimentConfig;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-const SPEC: Spec = &[
-    (
-        "print-default",
-        false,
-        "print the default config (TOML) to stdout",
-    ),
-    (
-        "check",
-        true,
-        "parse and validate a config file, naming the first bad key",
-    ),
-];
+/// Options of `cargo xtask config`.
+#[derive(Debug, clap::Args)]
+#[command(arg_required_else_help = true)]
+pub struct ConfigArgs {
+    /// Print the default config (TOML) to stdout
+    #[arg(long)]
+    pub print_default: bool,
+    /// Parse and validate a config file, naming the first bad key
+    #[arg(long, value_name = "FILE")]
+    pub check: Option<PathBuf>,
+}
 
 /// Reads and validates an experiment config TOML; errors name the file and
 /// the key (unknown keys and out-of-range values are refused).
@@ -36,21 +34,20 @@ pub fn to_toml(config: &ExperimentConfig) -> Result<String, String> {
 }
 
 /// `cargo xtask config`.
-pub fn config(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str = "experiment configs (TOML): every duration, trial count, model constant, the convention and the seed; used by `reproduce --config F` and `trial --config F`";
-    if argv.iter().any(|a| a == "--help") || argv.is_empty() {
-        print!("{}", help("config", SUMMARY, SPEC));
-        return Ok(());
-    }
-    let args = Args::parse(argv, SPEC)?;
-    if let Some(p) = args.get("check") {
-        let c = load(Path::new(p))?;
+pub fn config(args: &ConfigArgs) -> Result<(), String> {
+    if let Some(p) = &args.check {
+        let c = load(p)?;
         println!(
-            "{p}: ok ({} convention, {} Posner trials per condition at CTOAs {:?}, {} reach trials per mode, seed {})",
-            c.agent.convention, c.trials_per_condition, c.ctoas, c.reach_trials, c.seed
+            "{}: ok ({} convention, {} Posner trials per condition at CTOAs {:?}, {} reach trials per mode, seed {})",
+            p.display(),
+            c.agent.convention,
+            c.trials_per_condition,
+            c.ctoas,
+            c.reach_trials,
+            c.seed
         );
     }
-    if args.flag("print-default") {
+    if args.print_default {
         print!(
             "# Default experiment config (cargo xtask config --print-default).\n# Edit and pass with --config; unknown keys are errors.\n{}",
             to_toml(&ExperimentConfig::default())?

@@ -1,7 +1,6 @@
 //! `distill-decoder`: a smaller decoder taught to draw what the paper-width
 //! decoder draws, over the latents the agent visits (`aif_decoder::distill`).
 
-use crate::args::{help, Args, Spec};
 use crate::progress::{hms, Progress};
 use aif_agent::{CalibrationSpec, LatentDecoder, NeuralDecoder, PresenceSplice, RestExcessDecoder};
 use aif_decoder::distill::{DecoderTeacher, DistillConfig, DistillEval, Distiller, Teacher};
@@ -9,76 +8,88 @@ use aif_decoder::train::{TrainConfig, Trainer};
 use aif_decoder::{Par, Vae};
 use std::path::{Path, PathBuf};
 
-const SPEC: Spec = &[
-    (
-        "teacher",
-        true,
-        "weights whose decoder is copied (default weights/vae-paper.bin)",
-    ),
-    (
-        "calibration",
-        true,
-        "teach the calibration picture SIGMA:PGAIN:MID:GAIN:OFFSET[+...]@LOW:HIGH (analytic blobs below presence LOW spliced onto the --teacher decoder above HIGH; docs/training.md) instead of the --teacher decoder alone",
-    ),
-    (
-        "student",
-        true,
-        "weights the student starts from; its encoder is kept as it is (default weights/vae-quarter.bin)",
-    ),
-    (
-        "steps",
-        true,
-        "optimiser steps of the schedule (default 3000; the learning rate warms up, then falls linearly to 2% at this step)",
-    ),
-    (
-        "stop-after",
-        true,
-        "stop after this step and write the weights (default: --steps); --resume continues",
-    ),
-    ("batch", true, "latent pairs per step (default 128)"),
-    ("lr", true, "peak learning rate (default 5e-4)"),
-    (
-        "derivative-weight",
-        true,
-        "weight of the directional-derivative term (default 1; 0: outputs only)",
-    ),
-    (
-        "relative-floor",
-        true,
-        "make the derivative term relative to the teacher's slope, with this floor on its mean squared slope per value (e.g. 1e-7; default: absolute)",
-    ),
-    (
-        "presence-range",
-        true,
-        "LO:HI, the presence latent's range in the latent box (default -3:2)",
-    ),
-    ("seed", true, "seed of the latent draws (default 0)"),
-    (
-        "out",
-        true,
-        "weights file written (default weights/vae-quarter-distilled.bin)",
-    ),
-    (
-        "checkpoint",
-        true,
-        "checkpoint file (default target/distill/student.ckpt)",
-    ),
-    (
-        "checkpoint-every",
-        true,
-        "optimiser steps between checkpoints and evaluations (default 250)",
-    ),
-    (
-        "report",
-        true,
-        "directory for losses.csv and eval.json (default docs/training/quarter-distilled)",
-    ),
-    (
-        "resume",
-        false,
-        "continue from the checkpoint (same teacher and options)",
-    ),
-];
+/// Options of `cargo xtask distill-decoder`.
+#[derive(Debug, clap::Args)]
+pub struct DistillArgs {
+    /// Weights whose decoder is copied
+    #[arg(long, value_name = "FILE", default_value = "weights/vae-paper.bin")]
+    pub teacher: String,
+    /// Teach the calibration picture SIGMA:PGAIN:MID:GAIN:OFFSET[+...]@LOW:HIGH (analytic blobs below presence LOW spliced onto the --teacher decoder above HIGH; docs/training.md) instead of the --teacher decoder alone
+    #[arg(long, value_name = "SPEC", value_parser = |s: &str| s.parse::<CalibrationSpec>())]
+    pub calibration: Option<CalibrationSpec>,
+    /// Weights the student starts from; its encoder is kept as it is
+    #[arg(long, value_name = "FILE", default_value = "weights/vae-quarter.bin")]
+    pub student: String,
+    /// Optimiser steps of the schedule (the learning rate warms up, then falls linearly to 2% at this step)
+    #[arg(long, value_name = "N", default_value_t = 3000, value_parser = crate::args::positive_u64())]
+    pub steps: u64,
+    /// Stop after this step and write the weights (default: --steps); --resume continues
+    #[arg(long, value_name = "N", value_parser = crate::args::positive_u64())]
+    pub stop_after: Option<u64>,
+    /// Latent pairs per step
+    #[arg(long, value_name = "N", default_value_t = 128, value_parser = crate::args::positive_usize())]
+    pub batch: usize,
+    /// Peak learning rate
+    #[arg(long, value_name = "X", default_value_t = 5e-4, value_parser = crate::args::positive_f64)]
+    pub lr: f64,
+    /// Weight of the directional-derivative term (0: outputs only)
+    #[arg(
+        long,
+        value_name = "X",
+        default_value_t = 1.0,
+        allow_negative_numbers = true
+    )]
+    pub derivative_weight: f64,
+    /// Make the derivative term relative to the teacher's slope, with this floor on its mean squared slope per value (e.g. 1e-7; default: absolute)
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    pub relative_floor: Option<f64>,
+    /// The presence latent's range in the latent box (default -3:2)
+    #[arg(long, value_name = "LO:HI", allow_hyphen_values = true, value_parser = presence_range)]
+    pub presence_range: Option<(f64, f64)>,
+    /// Seed of the latent draws
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    pub seed: u64,
+    /// Weights file written
+    #[arg(
+        long,
+        value_name = "FILE",
+        default_value = "weights/vae-quarter-distilled.bin"
+    )]
+    pub out: PathBuf,
+    /// Checkpoint file
+    #[arg(
+        long,
+        value_name = "FILE",
+        default_value = "target/distill/student.ckpt"
+    )]
+    pub checkpoint: PathBuf,
+    /// Optimiser steps between checkpoints and evaluations
+    #[arg(long, value_name = "N", default_value_t = 250, value_parser = crate::args::positive_u64())]
+    pub checkpoint_every: u64,
+    /// Directory for losses.csv and eval.json
+    #[arg(
+        long,
+        value_name = "DIR",
+        default_value = "docs/training/quarter-distilled"
+    )]
+    pub report: PathBuf,
+    /// Continue from the checkpoint (same teacher and options)
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// `LO:HI`, two numbers.
+fn presence_range(s: &str) -> Result<(f64, f64), String> {
+    let bounds: Vec<f64> = s
+        .split(':')
+        .map(str::parse)
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{e} (expected LO:HI)"))?;
+    match bounds[..] {
+        [lo, hi] => Ok((lo, hi)),
+        _ => Err("expected LO:HI".into()),
+    }
+}
 
 /// Points and seed of the fixed evaluation set (never drawn in training:
 /// training draws come from the trainer's own RNG stream).
@@ -120,47 +131,25 @@ impl Teacher for CalibrationTeacher {
     }
 }
 
-/// The task.
-pub fn distill(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str = "teach a smaller decoder to draw what the paper decoder draws where the agent looks (progress, checkpoints, --resume)";
-    if argv.iter().any(|a| a == "--help") {
-        print!("{}", help("distill-decoder", SUMMARY, SPEC));
-        return Ok(());
-    }
-    let args = Args::parse(argv, SPEC)?;
-    let teacher_path = args.get("teacher").unwrap_or("weights/vae-paper.bin");
-    let student_path = args.get("student").unwrap_or("weights/vae-quarter.bin");
-    let steps: u64 = args.parse_or("steps", 3000)?;
-    let batch: usize = args.parse_or("batch", 128)?;
-    let lr: f64 = args.parse_or("lr", 5e-4)?;
-    let lambda: f64 = args.parse_or("derivative-weight", 1.0)?;
-    let seed: u64 = args.parse_or("seed", 0)?;
-    let every: u64 = args.parse_or("checkpoint-every", 250)?;
-    let stop: u64 = args.parse_or("stop-after", steps)?;
-    if steps == 0 || batch == 0 || every == 0 || stop == 0 {
-        return Err(
-            "--steps, --stop-after, --batch and --checkpoint-every must be positive".into(),
-        );
-    }
+/// `cargo xtask distill-decoder`; `given` is the options as typed,
+/// recorded in the weights and the report.
+pub fn distill(args: &DistillArgs, given: &[String]) -> Result<(), String> {
+    let teacher_path = args.teacher.as_str();
+    let student_path = args.student.as_str();
+    let (steps, batch, lr, lambda, seed, every) = (
+        args.steps,
+        args.batch,
+        args.lr,
+        args.derivative_weight,
+        args.seed,
+        args.checkpoint_every,
+    );
+    let stop = args.stop_after.unwrap_or(steps);
     if stop > steps {
         return Err(format!("--stop-after {stop} lies beyond --steps {steps}"));
     }
-    if !(lr.is_finite() && lr > 0.0) {
-        return Err(format!("--lr {lr}: must be a positive number"));
-    }
-    let out = PathBuf::from(
-        args.get("out")
-            .unwrap_or("weights/vae-quarter-distilled.bin"),
-    );
-    let ckpt = PathBuf::from(
-        args.get("checkpoint")
-            .unwrap_or("target/distill/student.ckpt"),
-    );
-    let report = PathBuf::from(
-        args.get("report")
-            .unwrap_or("docs/training/quarter-distilled"),
-    );
-    crate::args::file_paths(&[("--out", &out), ("--checkpoint", &ckpt)])?;
+    let (out, ckpt, report) = (&args.out, &args.checkpoint, &args.report);
+    crate::args::file_paths(&[("--out", out), ("--checkpoint", ckpt)])?;
     for dir in [ckpt.parent(), out.parent(), Some(report.as_path())]
         .into_iter()
         .flatten()
@@ -168,25 +157,14 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("could not create {}: {e}", dir.display()))?;
     }
-    let calibration: Option<CalibrationSpec> = args
-        .get("calibration")
-        .map(|s| s.parse().map_err(|e| format!("--calibration: {e}")))
-        .transpose()?;
+    let calibration = args.calibration.clone();
     let (teacher, _) =
         Vae::<f32>::load(Path::new(teacher_path)).map_err(|e| format!("--teacher: {e}"))?;
     let (student, student_meta) =
         Vae::<f32>::load(Path::new(student_path)).map_err(|e| format!("--student: {e}"))?;
     let mut box_config = DistillConfig::agent_box(student.arch.latent);
     box_config.derivative_weight = lambda;
-    if let Some(r) = args.get("presence-range") {
-        let bounds: Vec<f64> = r
-            .split(':')
-            .map(str::parse)
-            .collect::<Result<_, _>>()
-            .map_err(|e| format!("--presence-range {r}: {e} (expected LO:HI)"))?;
-        let [lo, hi] = bounds[..] else {
-            return Err(format!("--presence-range {r}: expected LO:HI"));
-        };
+    if let Some((lo, hi)) = args.presence_range {
         if box_config.latent_low.len() < 3 {
             return Err("--presence-range needs a latent of at least 3".into());
         }
@@ -194,12 +172,9 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
         box_config.latent_high[2] = hi;
         box_config
             .validate(student.arch.latent)
-            .map_err(|e| format!("--presence-range {r}: {e}"))?;
+            .map_err(|e| format!("--presence-range {lo}:{hi}: {e}"))?;
     }
-    box_config.relative_floor = args
-        .get("relative-floor")
-        .map(|_| args.parse_or("relative-floor", 0.0f64))
-        .transpose()?;
+    box_config.relative_floor = args.relative_floor;
     // recorded in every checkpoint, so that --resume can refuse other options
     let box_record = serde_json::to_string(&box_config).map_err(|e| e.to_string())?;
     let mut train = TrainConfig::reference(student.arch.latent);
@@ -211,7 +186,7 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
     train.lr_final_factor = 0.02;
     train.grad_clip_norm = Some(100.0);
     let par = Par::rayon(rayon::current_num_threads());
-    let command = format!("cargo xtask distill-decoder {}", argv.join(" "));
+    let command = format!("cargo xtask distill-decoder {}", given.join(" "));
     let mut meta = aif_decoder::weights::Metadata::new();
     meta.insert("command".into(), command.clone());
     meta.insert("recipe".into(), "distilled".into());
@@ -237,8 +212,8 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
                 .map_err(|e| format!("--calibration: {e}"))?,
         }),
     };
-    let mut distiller = if args.flag("resume") {
-        let (t, ckpt_meta) = Trainer::load_checkpoint(&ckpt, par)
+    let mut distiller = if args.resume {
+        let (t, ckpt_meta) = Trainer::load_checkpoint(ckpt, par)
             .map_err(|e| format!("could not resume from {}: {e}", ckpt.display()))?;
         for (key, given) in [
             ("teacher", teacher_path),
@@ -319,7 +294,7 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
         if done % every == 0 || done == stop {
             distiller
                 .trainer
-                .save_checkpoint(&ckpt, &meta)
+                .save_checkpoint(ckpt, &meta)
                 .map_err(|e| e.to_string())?;
             write_rows(&csv, &rows)?;
             let e = distiller
@@ -340,7 +315,7 @@ pub fn distill(argv: &[String]) -> Result<(), String> {
     distiller
         .trainer
         .vae
-        .save(&out, &wmeta)
+        .save(out, &wmeta)
         .map_err(|e| e.to_string())?;
     eprintln!("wrote {}", out.display());
     let text = serde_json::to_string_pretty(&serde_json::json!({
@@ -424,7 +399,13 @@ mod tests {
             }
         }
         argv.extend(extra.iter().map(|s| s.to_string()));
-        distill(&argv)
+        let words: Vec<&str> = std::iter::once("distill-decoder")
+            .chain(argv.iter().map(String::as_str))
+            .collect();
+        match crate::args::tests::parse(&words)? {
+            crate::args::Task::DistillDecoder(args) => distill(&args, &argv),
+            other => Err(format!("parsed as another task: {other:?}")),
+        }
     }
 
     #[test]

@@ -10,60 +10,14 @@ mod memory;
 mod output_dir;
 mod progress;
 mod reproduce;
+mod testing;
 mod trial;
 mod vae;
 
+use args::{Cli, Task};
+use clap::Parser;
+use std::ffi::OsString;
 use std::process::ExitCode;
-
-type Task = fn(&[String]) -> Result<(), String>;
-
-/// The tasks: name, summary, entry point.
-const TASKS: &[(&str, &str, Task)] = &[
-    (
-        "bench",
-        "agent steps/s (paper, quarter and eighth decoders) and `bench decoder`, against the machine's GEMM throughput",
-        bench::bench,
-    ),
-    (
-        "reproduce",
-        "run every experiment of the paper and write the report",
-        reproduce::reproduce,
-    ),
-    (
-        "trial",
-        "run one trial and look at it (GIF, PNG frames, trajectory CSV/JSON)",
-        trial::trial,
-    ),
-    (
-        "config",
-        "print the default experiment config or check one",
-        config::config,
-    ),
-    (
-        "train-vae",
-        "train the VAE on renders of the scene",
-        vae::train,
-    ),
-    (
-        "eval-vae",
-        "evaluate a trained VAE (encoder, decoder placement, presence)",
-        vae::eval,
-    ),
-    (
-        "distill-decoder",
-        "teach a smaller decoder to draw what the paper decoder draws",
-        distill::distill,
-    ),
-];
-
-fn usage() -> String {
-    let mut s = String::from("usage: cargo xtask <task> [options]\n\ntasks:\n");
-    for (name, summary, _) in TASKS {
-        s.push_str(&format!("  {name:<12} {summary}\n"));
-    }
-    s.push_str("\n`cargo xtask <task> --help` explains a task's options.\n");
-    s
-}
 
 /// A closed stdout (`cargo xtask trial ... | head -1`) ends the process
 /// quietly, as it does any Unix command-line tool, instead of a panic in
@@ -77,22 +31,37 @@ fn default_sigpipe() {
     }
 }
 
+/// Runs the task; `given` is its options as typed (after the task's name),
+/// which some tasks record in their outputs.
+fn run(task: &Task, given: &[String]) -> Result<(), String> {
+    match task {
+        Task::Bench(a) => bench::bench(a),
+        Task::Reproduce(a) => reproduce::reproduce(a, given),
+        Task::Trial(a) => trial::trial(a),
+        Task::Config(a) => config::config(a),
+        Task::TrainVae(a) => vae::train(a, given),
+        Task::EvalVae(a) => vae::eval(a),
+        Task::DistillDecoder(a) => distill::distill(a, given),
+        Task::Test(a) => testing::test(a),
+        Task::Completions { shell } => {
+            args::write_completions(*shell, &mut std::io::stdout());
+            Ok(())
+        }
+    }
+}
+
 fn main() -> ExitCode {
     default_sigpipe();
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let Some(name) = args.first() else {
-        print!("{}", usage());
-        return ExitCode::SUCCESS;
-    };
-    if matches!(name.as_str(), "help" | "--help" | "-h") {
-        print!("{}", usage());
-        return ExitCode::SUCCESS;
-    }
-    let Some((_, _, task)) = TASKS.iter().find(|(n, _, _)| n == name) else {
-        eprintln!("error: unknown task '{name}'\n\n{}", usage());
-        return ExitCode::from(2);
-    };
-    match task(&args[1..]) {
+    let argv: Vec<OsString> = std::env::args_os().collect();
+    // usage errors, --help and --version end here (clap's exit codes: 2, 0)
+    let cli = Cli::parse_from(&argv);
+    // the task's name is the first argument: the command has no options of its own
+    let given: Vec<String> = argv
+        .iter()
+        .skip(2)
+        .map(|a| a.to_string_lossy().into_owned())
+        .collect();
+    match run(&cli.task, &given) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");

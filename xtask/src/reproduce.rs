@@ -1,6 +1,5 @@
 //! `cargo xtask reproduce`: every experiment of the paper in one command.
 
-use crate::args::{help, Args, Spec};
 use crate::output_dir::{RunIdentity, StagedOutput};
 use crate::progress::Progress;
 use aif_agent::{Agent, AgentConfig, NeuralDecoder, NeuralEncoder};
@@ -15,20 +14,37 @@ use aif_filtering::Convention;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-const SPEC: Spec = &[
-    ("trials", true, "Posner trials per condition and CTOA (default 200; reach trials are 2.5x this, 500)"),
-    ("seed", true, "seed of every random draw (default 0)"),
-    ("out", true, "output directory (default results/); written only when the run has finished, into a staging directory .<out>.partial until then"),
-    ("convention", true, "exact or reference (default: the config's, reference)"),
-    ("config", true, "experiment config TOML (see `cargo xtask config --print-default`)"),
-    ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-eighth.bin with --fast)"),
-    ("fast", false, "use the eighth-width VAE (fast mode; weights/vae-quarter.bin via --weights is the quarter width)"),
-    ("other-trials", true, "trials per condition for the other convention's table (default 25, or --trials if fewer; 0 skips it)"),
-    ("sensitivity-trials", true, "trials per condition (and reach trials per mode) of each run of the sensitivity table, one per code-state correction switched off (default 40, or --trials if fewer; 0 skips it)"),
-    ("batch-size", true, "trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in the staging directory (see --resume)"),
-    ("resume", false, "continue the unfinished chunked run that a killed run left beside <out> (.<out>.partial), reusing its finished chunks; refused, naming what differs, unless config, seed, trials and weights are the same"),
-    ("force", false, "replace a non-empty <out>, and discard an unfinished run left beside it"),
-];
+/// Options of `cargo xtask reproduce` (its help is the doc of
+/// [`crate::args::Task::Reproduce`]).
+#[derive(Debug, clap::Args)]
+pub struct ReproduceArgs {
+    /// Posner trials per condition and CTOA (default: the config's, 200); reach trials are 2.5x this (500)
+    #[arg(long, value_name = "N", value_parser = crate::args::count_up_to(aif_experiments::experiment::MAX_TRIALS_PER_CONDITION))]
+    pub trials: Option<usize>,
+    /// Seed of every random draw (default: the config's, 0)
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// Output directory; written only when the run has finished, into a staging directory .<out>.partial until then
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub model: crate::args::ModelArgs,
+    /// Trials per condition for the other convention's table (default 25, or --trials if fewer; 0 skips it)
+    #[arg(long, value_name = "N")]
+    pub other_trials: Option<usize>,
+    /// Trials per condition (and reach trials per mode) of each run of the sensitivity table, one per code-state correction switched off (default 40, or --trials if fewer; 0 skips it)
+    #[arg(long, value_name = "N")]
+    pub sensitivity_trials: Option<usize>,
+    /// Trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in the staging directory (see --resume)
+    #[arg(long, value_name = "N", value_parser = crate::args::positive_usize())]
+    pub batch_size: Option<usize>,
+    /// Continue the unfinished chunked run that a killed run left beside <out> (.<out>.partial), reusing its finished chunks; refused, naming what differs, unless config, seed, trials and weights are the same
+    #[arg(long)]
+    pub resume: bool,
+    /// Replace a non-empty <out>, and discard an unfinished run left beside it
+    #[arg(long)]
+    pub force: bool,
+}
 
 /// Default trials per condition of each sensitivity run.
 const SENSITIVITY_TRIALS: usize = 40;
@@ -101,76 +117,50 @@ fn run_one(
 pub const FAST_ARCH: &str = "eighth";
 
 /// `--weights`, or the shipped weights of the mode (`--fast`: [`FAST_ARCH`]).
-pub fn weights_path(args: &Args) -> PathBuf {
-    match args.get("weights") {
-        Some(path) => PathBuf::from(path),
+pub fn weights_path(model: &crate::args::ModelArgs) -> PathBuf {
+    match &model.weights {
+        Some(path) => path.clone(),
         None => {
-            let name = if args.flag("fast") {
-                FAST_ARCH
-            } else {
-                "paper"
-            };
+            let name = if model.fast { FAST_ARCH } else { "paper" };
             PathBuf::from(crate::vae::shipped_weights(name))
         }
     }
 }
 
-/// The value of `--name` as a positive count (`None` when not given); a
-/// negative, zero or non-numeric value is an error naming the option.
-fn positive_count(args: &Args, name: &str) -> Result<Option<usize>, String> {
-    let Some(t) = args.get(name) else {
-        return Ok(None);
-    };
-    let n: i64 = t
-        .parse()
-        .map_err(|e| format!("invalid value '{t}' for --{name}: {e}"))?;
-    if n <= 0 {
-        return Err(format!("--{name} must be a positive count, got {n}"));
-    }
-    Ok(Some(n as usize))
-}
-
-/// `cargo xtask reproduce`.
-pub fn reproduce(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str = "run the Posner task, the CTOA sweep, the covert-shift traces, the reach task and the precision figure; write CSVs, summary.json, figures and report.md";
-    if argv.iter().any(|a| a == "--help") {
-        print!("{}", help("reproduce", SUMMARY, SPEC));
-        return Ok(());
-    }
+/// `cargo xtask reproduce`; `given` is the options as typed, recorded in
+/// the outputs.
+pub fn reproduce(args: &ReproduceArgs, given: &[String]) -> Result<(), String> {
     let started = Instant::now();
-    let args = Args::parse(argv, SPEC)?;
-    let mut config = match args.get("config") {
-        Some(p) => crate::config::load(Path::new(p))?,
+    let mut config = match &args.model.config {
+        Some(p) => crate::config::load(p)?,
         None => ExperimentConfig::default(),
     };
-    if let Some(n) = positive_count(&args, "trials")? {
-        let max = aif_experiments::experiment::MAX_TRIALS_PER_CONDITION;
-        if n > max {
-            return Err(format!("--trials must be at most {max}, got {n}"));
-        }
+    if let Some(n) = args.trials {
         config.trials_per_condition = n;
         config.reach_trials = (n * 5).div_ceil(2);
     }
-    config.seed = args.parse_or("seed", config.seed)?;
-    if let Some(n) = positive_count(&args, "batch-size")? {
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    if let Some(n) = args.batch_size {
         config.batch_size = n;
     }
-    if let Some(c) = args.get("convention") {
-        config.agent.convention = c.parse::<Convention>().map_err(|e| e.to_string())?;
+    if let Some(c) = args.model.convention {
+        config.agent.convention = c;
     }
     config.validate().map_err(|e| e.to_string())?;
     crate::memory::check_fits(
         crate::memory::reproduce_bytes(&config),
         "this run (a smaller --batch-size bounds it)",
     )?;
-    let weights = weights_path(&args);
-    let out = PathBuf::from(args.get("out").unwrap_or("results"));
-    // every option is read before any work starts
-    let other_n: usize = args.parse_or("other-trials", config.trials_per_condition.min(25))?;
-    let sens_n: usize = args.parse_or(
-        "sensitivity-trials",
-        config.trials_per_condition.min(SENSITIVITY_TRIALS),
-    )?;
+    let weights = weights_path(&args.model);
+    let out = &args.out;
+    let other_n = args
+        .other_trials
+        .unwrap_or(config.trials_per_condition.min(25));
+    let sens_n = args
+        .sensitivity_trials
+        .unwrap_or(config.trials_per_condition.min(SENSITIVITY_TRIALS));
     let vae = load_vae(&weights)?;
     // The checkpoints' key: the FNV-1a hash of the weights file.
     let weights_key = format!(
@@ -182,7 +172,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     );
     let plan = config.plan();
     let chunked = config.batch_size < plan.len();
-    if args.flag("resume") && !chunked {
+    if args.resume && !chunked {
         return Err(
             "--resume needs a chunked run: give the --batch-size of the run to resume".into(),
         );
@@ -203,19 +193,13 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         .with("other-trials", other_n.to_string())
         .with("sensitivity-trials", sens_n.to_string());
     // a chunked run keeps its staging directory on failure: --resume continues it
-    let staged = StagedOutput::begin(
-        &out,
-        &identity,
-        args.flag("force"),
-        args.flag("resume"),
-        chunked,
-    )?;
+    let staged = StagedOutput::begin(out, &identity, args.force, args.resume, chunked)?;
     let dir = staged.dir().to_path_buf();
     let checkpoints = |dir: PathBuf| {
         chunked.then(|| Checkpoints {
             dir,
             key: weights_key.clone(),
-            resume: args.flag("resume"),
+            resume: args.resume,
         })
     };
     // The output directory records the config and seed that made it.
@@ -223,7 +207,7 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
         dir.join("config.toml"),
         format!(
             "# Made by `cargo xtask reproduce {}` with weights {}.\n{}",
-            argv.join(" "),
+            given.join(" "),
             weights.display(),
             config_toml
         ),
@@ -288,11 +272,11 @@ pub fn reproduce(argv: &[String]) -> Result<(), String> {
     let wall = started.elapsed().as_secs_f64();
     let header = format!(
         "Made by `cargo xtask reproduce {}` with weights `{}` ({}); wall time {:.1} min{}; main run: {} agent steps at {:.0} agent steps/s. Precision figure: mu_dot_u = {:.3}, toward the error as in the paper (-0.839; the paper does not give its error's size, ours is a Gaussian dip of depth 0.5 and sigma 0.1 (the image spans [-1, 1]) at (-0.75, 0)).",
-        argv.join(" "),
+        given.join(" "),
         weights.display(),
         vae.arch,
         wall / 60.0,
-        if args.flag("resume") {
+        if args.resume {
             " (this invocation only: the chunks finished before the resume are not counted)"
         } else {
             ""

@@ -1,7 +1,6 @@
 //! `cargo xtask trial`: one trial, seen step by step (GIF, PNG frames,
 //! trajectory CSV/JSON).
 
-use crate::args::{help, Args, Spec};
 use crate::progress::Progress;
 use aif_agent::{ActionMode, Agent, NeuralDecoder, NeuralEncoder};
 use aif_decoder::Par;
@@ -11,48 +10,56 @@ use aif_experiments::viewer::{write_frames, write_gif, TrialTrace};
 use aif_experiments::{Condition, Task, TrialSpec};
 use std::path::{Path, PathBuf};
 
-const SPEC: Spec = &[
-    ("condition", true, "endo-valid, endo-invalid, exo-valid or exo-invalid (a Posner trial); leave out with --action for a reach trial"),
-    ("ctoa", true, "cue-target onset asynchrony in steps (default 100)"),
-    ("seed", true, "seed (default: the config's, 0); with --index, the same trial as in `reproduce --seed S`"),
-    ("index", true, "which trial of that condition and seed (default 0)"),
-    ("action", true, "none (default), bottom-up or top-down; without --condition: the reach task"),
-    ("convention", true, "exact or reference (default: the config's, reference)"),
-    ("config", true, "experiment config TOML (see `cargo xtask config --print-default`)"),
-    ("weights", true, "VAE weights (default weights/vae-paper.bin, or weights/vae-eighth.bin with --fast)"),
-    ("fast", false, "use the eighth-width VAE (fast mode)"),
-    ("gif", true, "write an animated GIF: sensed image | prediction, position belief arrow, focus dot"),
-    ("frames", true, "write one PNG per (strided) step into this directory"),
-    ("stride", true, "steps per frame for --gif and --frames (default 1)"),
-    ("delay", true, "GIF frame delay in ms (default 50: the reference's 20 Hz)"),
-    ("trajectory", true, "write every belief entry, the action, sense summaries and F per step (.csv, else JSON)"),
-];
+/// Options of `cargo xtask trial`.
+#[derive(Debug, clap::Args)]
+pub struct TrialArgs {
+    /// A Posner trial of this condition; leave out with --action for a reach trial
+    #[arg(long, value_name = "NAME", value_parser = crate::args::named::<Condition>(CONDITIONS))]
+    pub condition: Option<Condition>,
+    /// Cue-target onset asynchrony in steps (default 100)
+    #[arg(long, value_name = "STEPS", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=aif_experiments::experiment::MAX_PHASE_STEPS as u64))]
+    pub ctoa: Option<usize>,
+    /// Seed (default: the config's, 0); with --index, the same trial as in `reproduce --seed S`
+    #[arg(long, value_name = "S")]
+    pub seed: Option<u64>,
+    /// Which trial of that condition and seed, below a run's most trials per condition
+    #[arg(long, value_name = "K", default_value_t = 0, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..aif_experiments::experiment::MAX_TRIALS_PER_CONDITION as u64))]
+    pub index: usize,
+    /// The camera's action; without --condition, bottom-up or top-down runs a reach trial
+    #[arg(long, value_name = "MODE", default_value = "none", value_parser = crate::args::named::<ActionMode>(ACTIONS))]
+    pub action: ActionMode,
+    #[command(flatten)]
+    pub model: crate::args::ModelArgs,
+    /// Write an animated GIF: sensed image | prediction, position belief arrow, focus dot
+    #[arg(long, value_name = "FILE")]
+    pub gif: Option<PathBuf>,
+    /// Write one PNG per (strided) step into this directory
+    #[arg(long, value_name = "DIR")]
+    pub frames: Option<PathBuf>,
+    /// Steps per frame for --gif and --frames
+    #[arg(long, value_name = "K", default_value_t = 1, value_parser = crate::args::positive_usize())]
+    pub stride: usize,
+    /// GIF frame delay in ms (50: the reference's 20 Hz)
+    #[arg(long, value_name = "MS", default_value_t = 50)]
+    pub delay: u32,
+    /// Write every belief entry, the action, sense summaries and F per step (.csv, else JSON)
+    #[arg(long, value_name = "FILE")]
+    pub trajectory: Option<PathBuf>,
+}
 
-fn build_spec(args: &Args, config: &ExperimentConfig) -> Result<TrialSpec, String> {
-    let index: usize = args.parse_or("index", 0)?;
-    let most = aif_experiments::experiment::MAX_TRIALS_PER_CONDITION;
-    if index >= most {
-        return Err(format!(
-            "--index must be below {most} (a run's most trials per condition), got {index}"
-        ));
-    }
-    let action = match args.get("action") {
-        Some(a) => a.parse::<ActionMode>().map_err(|e| e.to_string())?,
-        None => ActionMode::None,
-    };
+/// The names `--condition` takes.
+pub const CONDITIONS: &[&str] = &["endo-valid", "endo-invalid", "exo-valid", "exo-invalid"];
+
+/// The names `--action` takes.
+pub const ACTIONS: &[&str] = &["none", "bottom-up", "top-down"];
+
+fn build_spec(args: &TrialArgs, config: &ExperimentConfig) -> Result<TrialSpec, String> {
+    let index = args.index;
+    let action = args.action;
     let seed = config.seed;
-    let mut spec = match args.get("condition") {
-        Some(c) => {
-            let condition: Condition = c
-                .parse()
-                .map_err(|e: aif_experiments::ExperimentError| e.to_string())?;
-            let ctoa: usize = args.parse_or("ctoa", 100)?;
-            let longest = aif_experiments::experiment::MAX_PHASE_STEPS;
-            if ctoa > longest {
-                return Err(format!(
-                    "--ctoa must be at most {longest} steps, got {ctoa}"
-                ));
-            }
+    let mut spec = match args.condition {
+        Some(condition) => {
+            let ctoa = args.ctoa.unwrap_or(100);
             let mut specs = posner_trials(
                 condition,
                 ctoa,
@@ -71,7 +78,7 @@ fn build_spec(args: &Args, config: &ExperimentConfig) -> Result<TrialSpec, Strin
             if action == ActionMode::None {
                 return Err("give --condition (a Posner trial) or --action bottom-up|top-down (a reach trial); see --help".into());
             }
-            if args.get("ctoa").is_some() {
+            if args.ctoa.is_some() {
                 return Err("--ctoa needs --condition (the reach task has no cue)".into());
             }
             reach_trials(action, index + 1, seed, &config.reach.positions, 0)
@@ -128,35 +135,24 @@ fn parent(p: &Path) -> PathBuf {
 }
 
 /// `cargo xtask trial`.
-pub fn trial(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str =
-        "run one trial and look at it: animated GIF, PNG frames, per-step trajectory";
-    if argv.iter().any(|a| a == "--help") {
-        print!("{}", help("trial", SUMMARY, SPEC));
-        return Ok(());
-    }
-    let args = Args::parse(argv, SPEC)?;
-    let mut config = match args.get("config") {
-        Some(p) => crate::config::load(Path::new(p))?,
+pub fn trial(args: &TrialArgs) -> Result<(), String> {
+    let mut config = match &args.model.config {
+        Some(p) => crate::config::load(p)?,
         None => ExperimentConfig::default(),
     };
-    config.seed = args.parse_or("seed", config.seed)?;
-    if let Some(c) = args.get("convention") {
-        config.agent.convention = c
-            .parse()
-            .map_err(|e: aif_filtering::FilteringError| e.to_string())?;
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    if let Some(c) = args.model.convention {
+        config.agent.convention = c;
     }
     config.validate().map_err(|e| e.to_string())?;
-    let spec = build_spec(&args, &config)?;
-    let stride: usize = args.parse_or("stride", 1)?;
-    let delay: u32 = args.parse_or("delay", 50)?;
-    if stride == 0 {
-        return Err("--stride must be at least 1".into());
-    }
+    let spec = build_spec(args, &config)?;
+    let (stride, delay) = (args.stride, args.delay);
     let (gif, frames, trajectory) = (
-        args.get("gif").map(PathBuf::from),
-        args.get("frames").map(PathBuf::from),
-        args.get("trajectory").map(PathBuf::from),
+        args.gif.clone(),
+        args.frames.clone(),
+        args.trajectory.clone(),
     );
     let (gif, trajectory) = if gif.is_none() && frames.is_none() && trajectory.is_none() {
         let d = PathBuf::from("results/trial");
@@ -168,7 +164,7 @@ pub fn trial(argv: &[String]) -> Result<(), String> {
     } else {
         (gif, trajectory)
     };
-    let weights = crate::reproduce::weights_path(&args);
+    let weights = crate::reproduce::weights_path(&args.model);
     let vae = crate::reproduce::load_vae(&weights)?;
     let par = Par::rayon(rayon::current_num_threads());
     let decoder = config

@@ -1,6 +1,5 @@
 //! `train-vae` and `eval-vae`: the visual generative model on renders of the scene.
 
-use crate::args::{help, Args, Spec};
 use crate::progress::{hms, Progress};
 use aif_decoder::train::{TrainConfig, Trainer};
 use aif_decoder::{Architecture, DecoderWorkspace, EncoderWorkspace, Par, Vae};
@@ -62,62 +61,63 @@ pub fn render_dataset(
     Ok((images, labels))
 }
 
-const TRAIN_SPEC: Spec = &[
-    (
-        "arch",
-        true,
-        "paper (default), quarter or eighth (a quarter or an eighth of the channel widths)",
-    ),
-    ("images", true, "training images rendered (default 240000)"),
-    ("epochs", true, "epochs over them (default 5)"),
-    ("batch", true, "images per optimiser step (default 256)"),
-    (
-        "seed",
-        true,
-        "seed of data, initialisation and noise (default 0)",
-    ),
-    (
-        "recipe",
-        true,
-        "project (default: made the shipped paper-width model), conditional, reference (MODEL.md section 7) finetune (with --init-from: continue both networks, no blur or KL warm-up) or encoder-finetune (the same with the decoder held fixed); see docs/training.md",
-    ),
-    (
-        "init-from",
-        true,
-        "start from this trained weights file (fresh optimiser) instead of a random initialisation; its architecture is used",
-    ),
-    (
-        "faint-floor",
-        true,
-        "presence label of the faintest sphere (default -0.6; -1 closes the gap to the absent label)",
-    ),
-    (
-        "faint-blur",
-        true,
-        "blur (px) of the faintest sphere, scaled by 1 - opacity (default 0)",
-    ),
-    (
-        "absent-presence-max",
-        true,
-        "label absent images with presence U(-1, this) (default -1: exactly -1)",
-    ),
-    ("out", true, "weights file (default weights/vae-<arch>.bin)"),
-    (
-        "checkpoint",
-        true,
-        "checkpoint file (default target/train-vae/<arch>.ckpt)",
-    ),
-    (
-        "checkpoint-every",
-        true,
-        "optimiser steps between checkpoints (default 100)",
-    ),
-    (
-        "report",
-        true,
-        "report directory (default docs/training/<arch>)",
-    ),
-    ("resume", false, "continue from the checkpoint"),
+/// Options of `cargo xtask train-vae`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Width: paper (default), quarter or eighth (a quarter or an eighth of the channel widths); with --init-from, that file's
+    #[arg(long, value_name = "NAME", value_parser = clap::builder::PossibleValuesParser::new(SHIPPED))]
+    pub arch: Option<String>,
+    /// Training images rendered
+    #[arg(long, value_name = "N", default_value_t = 240_000, value_parser = crate::args::positive_usize())]
+    pub images: usize,
+    /// Epochs over them
+    #[arg(long, value_name = "N", default_value_t = 5, value_parser = crate::args::positive_u64())]
+    pub epochs: u64,
+    /// Images per optimiser step
+    #[arg(long, value_name = "N", default_value_t = 256, value_parser = crate::args::positive_usize())]
+    pub batch: usize,
+    /// Seed of data, initialisation and noise
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    pub seed: u64,
+    /// project (made the shipped paper-width model), conditional, reference (MODEL.md section 7), finetune (with --init-from: continue both networks, no blur or KL warm-up) or encoder-finetune (the same with the decoder held fixed); see docs/training.md
+    #[arg(long, value_name = "NAME", default_value = "project", value_parser = clap::builder::PossibleValuesParser::new(RECIPES))]
+    pub recipe: String,
+    /// Start from this trained weights file (fresh optimiser) instead of a random initialisation; its architecture is used
+    #[arg(long, value_name = "FILE")]
+    pub init_from: Option<PathBuf>,
+    /// Presence label of the faintest sphere (default -0.6; -1 closes the gap to the absent label)
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    pub faint_floor: Option<f64>,
+    /// Blur (px) of the faintest sphere, scaled by 1 - opacity (default 0)
+    #[arg(long, value_name = "PX", allow_negative_numbers = true)]
+    pub faint_blur: Option<f64>,
+    /// Label absent images with presence U(-1, this) (default -1: exactly -1)
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    pub absent_presence_max: Option<f64>,
+    /// Weights file (default weights/vae-<arch>.bin)
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Checkpoint file (default target/train-vae/<arch>.ckpt)
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: Option<PathBuf>,
+    /// Optimiser steps between checkpoints
+    #[arg(long, value_name = "N", default_value_t = 100, value_parser = crate::args::positive_u64())]
+    pub checkpoint_every: u64,
+    /// Report directory (default docs/training/<arch>)
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
+    /// Continue from the checkpoint
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// The names `train-vae --recipe` takes.
+pub const RECIPES: [&str; 5] = [
+    "project",
+    "conditional",
+    "reference",
+    "finetune",
+    "encoder-finetune",
 ];
 
 /// The project's training recipe (documented in docs/training.md).
@@ -216,22 +216,14 @@ fn read_csv(path: &Path, before_step: u64) -> Vec<LossRow> {
         .collect()
 }
 
-/// `cargo xtask train-vae`.
-pub fn train(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str =
-        "train the VAE on renders of the scene (progress, checkpoints, --resume, report)";
-    if argv.iter().any(|a| a == "--help") {
-        print!("{}", help("train-vae", SUMMARY, TRAIN_SPEC));
-        return Ok(());
-    }
-    let args = Args::parse(argv, TRAIN_SPEC)?;
-    let base = match args.get("init-from") {
-        Some(path) => {
-            Some(Vae::<f32>::load(Path::new(path)).map_err(|e| format!("--init-from: {e}"))?)
-        }
+/// `cargo xtask train-vae`; `given` is the options as typed, recorded in
+/// the weights and the report.
+pub fn train(args: &TrainArgs, given: &[String]) -> Result<(), String> {
+    let base = match &args.init_from {
+        Some(path) => Some(Vae::<f32>::load(path).map_err(|e| format!("--init-from: {e}"))?),
         None => None,
     };
-    let arch_name = match (&base, args.get("arch")) {
+    let arch_name = match (&base, args.arch.as_deref()) {
         (Some((vae, meta)), given) => {
             let name = meta.get("arch").cloned().unwrap_or_else(|| "custom".into());
             if let Some(g) = given {
@@ -250,30 +242,29 @@ pub fn train(argv: &[String]) -> Result<(), String> {
         Some((vae, _)) => vae.arch.clone(),
         None => architecture(&arch_name)?,
     };
-    let n: usize = args.parse_or("images", 240_000)?;
-    let epochs: u64 = args.parse_or("epochs", 5)?;
-    let batch: usize = args.parse_or("batch", 256)?;
-    let seed: u64 = args.parse_or("seed", 0)?;
-    let every: u64 = args.parse_or("checkpoint-every", 100)?;
-    if n == 0 || epochs == 0 || batch == 0 || every == 0 {
-        return Err("--images, --epochs, --batch and --checkpoint-every must be positive".into());
-    }
+    let (n, epochs, batch, seed, every) = (
+        args.images,
+        args.epochs,
+        args.batch,
+        args.seed,
+        args.checkpoint_every,
+    );
     crate::memory::check_fits(
         crate::memory::images_bytes(n),
         &format!("rendering {n} training images"),
     )?;
-    let out = PathBuf::from(
-        args.get("out")
-            .map_or(format!("weights/vae-{arch_name}.bin"), str::to_string),
-    );
-    let ckpt = PathBuf::from(
-        args.get("checkpoint")
-            .map_or(format!("target/train-vae/{arch_name}.ckpt"), str::to_string),
-    );
-    let report = PathBuf::from(
-        args.get("report")
-            .map_or(format!("docs/training/{arch_name}"), str::to_string),
-    );
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("weights/vae-{arch_name}.bin")));
+    let ckpt = args
+        .checkpoint
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("target/train-vae/{arch_name}.ckpt")));
+    let report = args
+        .report
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("docs/training/{arch_name}")));
     crate::args::file_paths(&[("--out", &out), ("--checkpoint", &ckpt)])?;
     for dir in [ckpt.parent(), out.parent(), Some(report.as_path())]
         .into_iter()
@@ -284,7 +275,7 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     }
     let steps_per_epoch = n.div_ceil(batch) as u64;
     let total_steps = epochs * steps_per_epoch;
-    let recipe = args.get("recipe").unwrap_or("project");
+    let recipe = args.recipe.as_str();
     let mut config = match recipe {
         "conditional" => conditional_recipe(arch.latent, total_steps),
         "project" => project_recipe(arch.latent, total_steps),
@@ -305,20 +296,20 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     config.batch_size = batch;
     config.seed = seed;
     let par = Par::rayon(rayon::current_num_threads());
-    let command = format!("cargo xtask train-vae {}", argv.join(" "));
+    let command = format!("cargo xtask train-vae {}", given.join(" "));
     let mut meta = aif_decoder::weights::Metadata::new();
     meta.insert("command".into(), command.clone());
     meta.insert("recipe".into(), recipe.into());
     meta.insert("training_images".into(), n.to_string());
-    if let (Some((_, base_meta)), Some(path)) = (&base, args.get("init-from")) {
-        meta.insert("initialised_from".into(), path.into());
+    if let (Some((_, base_meta)), Some(path)) = (&base, &args.init_from) {
+        meta.insert("initialised_from".into(), path.display().to_string());
         for key in ["command", "images_seen"] {
             if let Some(v) = base_meta.get(key) {
                 meta.insert(format!("initialised_from_{key}"), v.clone());
             }
         }
     }
-    let mut trainer = if args.flag("resume") {
+    let mut trainer = if args.resume {
         let (t, _) = Trainer::load_checkpoint(&ckpt, par)
             .map_err(|e| format!("could not resume from {}: {e}", ckpt.display()))?;
         if t.vae.arch != arch {
@@ -335,14 +326,14 @@ pub fn train(argv: &[String]) -> Result<(), String> {
     } else {
         Trainer::new(&arch, config, par).map_err(|e| e.to_string())?
     };
+    let defaults = SamplingConfig::default();
     let sampling = SamplingConfig {
-        faint_floor: args.parse_or("faint-floor", SamplingConfig::default().faint_floor)?,
-        faint_blur_px: args.parse_or("faint-blur", SamplingConfig::default().faint_blur_px)?,
-        absent_presence_max: args.parse_or(
-            "absent-presence-max",
-            SamplingConfig::default().absent_presence_max,
-        )?,
-        ..SamplingConfig::default()
+        faint_floor: args.faint_floor.unwrap_or(defaults.faint_floor),
+        faint_blur_px: args.faint_blur.unwrap_or(defaults.faint_blur_px),
+        absent_presence_max: args
+            .absent_presence_max
+            .unwrap_or(defaults.absent_presence_max),
+        ..defaults
     };
     sampling
         .validate()
@@ -925,20 +916,22 @@ fn placement_line(e: &Evaluation) -> String {
     }
 }
 
-const EVAL_SPEC: Spec = &[
-    (
-        "weights",
-        true,
-        "weights file (default weights/vae-paper.bin)",
-    ),
-    ("images", true, "fresh renders to evaluate (default 2000)"),
-    ("json", false, "print one JSON object"),
-    (
-        "figures",
-        true,
-        "also write recon-grid.png and presence-sweep.png into this directory",
-    ),
-];
+/// Options of `cargo xtask eval-vae`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Weights file
+    #[arg(long, value_name = "FILE", default_value = "weights/vae-paper.bin")]
+    pub weights: PathBuf,
+    /// Fresh renders to evaluate
+    #[arg(long, value_name = "N", default_value_t = 2000, value_parser = crate::args::positive_usize())]
+    pub images: usize,
+    /// Print one JSON object
+    #[arg(long)]
+    pub json: bool,
+    /// Also write recon-grid.png and presence-sweep.png into this directory
+    #[arg(long, value_name = "DIR")]
+    pub figures: Option<PathBuf>,
+}
 
 /// Writes two pictures of a VAE into `dir`: `recon-grid.png` (fresh
 /// renders above their reconstructions) and `presence-sweep.png` (the
@@ -1019,26 +1012,16 @@ pub fn write_figures(vae: &Vae<f32>, dir: &Path) -> Result<Vec<PathBuf>, String>
 }
 
 /// `cargo xtask eval-vae`.
-pub fn eval(argv: &[String]) -> Result<(), String> {
-    const SUMMARY: &str =
-        "evaluate a VAE: encoder accuracy, presence, reconstruction, decoder placement";
-    if argv.iter().any(|a| a == "--help") {
-        print!("{}", help("eval-vae", SUMMARY, EVAL_SPEC));
-        return Ok(());
-    }
-    let args = Args::parse(argv, EVAL_SPEC)?;
-    let path = PathBuf::from(args.get("weights").unwrap_or("weights/vae-paper.bin"));
-    let n: usize = args.parse_or("images", 2000)?;
-    if n == 0 {
-        return Err("--images must be positive".into());
-    }
+pub fn eval(args: &EvalArgs) -> Result<(), String> {
+    let path = &args.weights;
+    let n = args.images;
     crate::memory::check_fits(
         crate::memory::images_bytes(n),
         &format!("rendering {n} images to evaluate"),
     )?;
-    let (vae, meta) = Vae::load(&path).map_err(|e| format!("could not load: {e}"))?;
+    let (vae, meta) = Vae::load(path).map_err(|e| format!("could not load: {e}"))?;
     let e = evaluate(&vae, n, EVAL_SEED)?;
-    if args.flag("json") {
+    if args.json {
         println!("{}", serde_json::to_string(&e).map_err(|e| e.to_string())?);
     } else {
         println!("weights {} ({})", path.display(), vae.arch);
@@ -1083,14 +1066,18 @@ pub fn eval(argv: &[String]) -> Result<(), String> {
             );
         }
     }
-    if let Some(dir) = args.get("figures") {
-        for p in write_figures(&vae, Path::new(dir))? {
+    if let Some(dir) = &args.figures {
+        for p in write_figures(&vae, dir)? {
             eprintln!("wrote {}", p.display());
         }
-        let csv = Path::new(dir).join("losses.csv");
+        let csv = dir.join("losses.csv");
         if csv.exists() {
-            write_loss_chart(&read_csv(&csv, u64::MAX), &Path::new(dir).join("losses"))?;
-            eprintln!("wrote {}/losses.png from {}", dir, csv.display());
+            write_loss_chart(&read_csv(&csv, u64::MAX), &dir.join("losses"))?;
+            eprintln!(
+                "wrote {} from {}",
+                dir.join("losses.png").display(),
+                csv.display()
+            );
         }
     }
     Ok(())
@@ -1129,19 +1116,22 @@ mod tests {
         let vae = Vae::<f32>::zeros(&arch).unwrap();
         let e = evaluate(&vae, 4, EVAL_SEED).unwrap_err();
         assert!(e.contains("latent of at least 3"), "{e}");
-        let argv: Vec<String> = [
-            "--arch",
-            "eighth",
-            "--checkpoint-every",
-            "0",
-            "--images",
-            "8",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        let e = train(&argv).unwrap_err();
-        assert!(e.contains("--checkpoint-every"), "{e}");
+        for (option, zero) in [
+            ("--checkpoint-every", "0"),
+            ("--images", "0"),
+            ("--epochs", "0"),
+            ("--batch", "0"),
+            ("--recipe", "other"),
+        ] {
+            let e = crate::args::tests::parse(&["train-vae", "--arch", "eighth", option, zero])
+                .unwrap_err();
+            assert!(
+                e.contains(&format!("for '{option} <")),
+                "{option} {zero}: {e}"
+            );
+        }
+        let e = crate::args::tests::parse(&["eval-vae", "--images", "0"]).unwrap_err();
+        assert!(e.contains("for '--images <N>'"), "{e}");
     }
 
     #[test]
