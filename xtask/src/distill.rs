@@ -300,11 +300,11 @@ pub fn distill(args: &DistillArgs, given: &[String]) -> Result<(), String> {
             let e = distiller
                 .evaluate(EVAL_POINTS, EVAL_SEED)
                 .map_err(|e| e.to_string())?;
-            eprintln!(
-                "\nat step {done} ({}): {}",
+            progress.println(&format!(
+                "at step {done} ({}): {}",
                 hms(progress.elapsed_s()),
                 eval_line(&e)
-            );
+            ));
         }
     }
     progress.finish(stop, "done");

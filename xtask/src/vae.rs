@@ -428,14 +428,14 @@ pub fn train(args: &TrainArgs, given: &[String]) -> Result<(), String> {
         }
         if epoch_end {
             let m = epoch_sum.3.max(1) as f64;
-            eprintln!(
-                "\nepoch {} done: mean loss {:.3} recon {:.3} kl {:.3} ({} elapsed)",
+            progress.println(&format!(
+                "epoch {} done: mean loss {:.3} recon {:.3} kl {:.3} ({} elapsed)",
                 epoch + 1,
                 epoch_sum.0 / m,
                 epoch_sum.1 / m,
                 epoch_sum.2 / m,
                 hms(progress.elapsed_s())
-            );
+            ));
         }
     }
     progress.finish(total_steps * batch as u64, "done");
