@@ -166,9 +166,21 @@ impl CodeState {
                 CameraActuation::Ideal => "ideal".to_string(),
                 CameraActuation::Ros => {
                     let t = &self.ros_timing;
+                    let (path, snap) = match t.controller {
+                        aif_scene::ControllerPath::AlongDirection => {
+                            (format!("{} rad along the direction", t.max_step_rad), "in norm")
+                        }
+                        aif_scene::ControllerPath::PerAxis => {
+                            (format!("at most {} rad per axis", t.max_step_rad), "per axis")
+                        }
+                    };
+                    let message = match t.orientation_message {
+                        aif_scene::OrientationMessage::BeforeMove => "the pose before the move",
+                        aif_scene::OrientationMessage::AfterMove => "the pose after the move",
+                    };
                     format!(
-                        "ROS-timed ({} agent steps per controller tick, at most {} rad per tick, snap within {} deg, senses every {} steps)",
-                        t.steps_per_tick, t.max_step_rad, t.snap_deg, t.sense_period
+                        "ROS-timed ({} agent steps per controller tick, {path} per tick, snap within {} deg {snap}, orientation message: {message}, senses every {} steps)",
+                        t.steps_per_tick, t.snap_deg, t.sense_period
                     )
                 }
             }

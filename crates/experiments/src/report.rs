@@ -48,7 +48,7 @@ pub fn trials_csv(outcomes: &[TrialOutcome]) -> String {
         let opt = |v: Option<usize>| v.map_or(String::from("miss"), |v| v.to_string());
         let (rt, reach) = match o.spec.task {
             Task::Posner { .. } => (opt(o.reaction_time), String::new()),
-            Task::Reach { .. } => (String::new(), opt(o.reach_time)),
+            Task::Reach { .. } => (opt(o.reaction_time), opt(o.reach_time)),
         };
         let _ = writeln!(
             s,

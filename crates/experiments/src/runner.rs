@@ -68,7 +68,9 @@ pub struct TrialOutcome {
     pub spec: TrialSpec,
     /// Target distance from the image centre at the zero orientation, px.
     pub target_distance_px: f64,
-    /// Posner: steps from target onset to detection (1 = the first step); `None`: miss.
+    /// Steps from target onset to the first detection (1 = the first step);
+    /// `None`: none within the trial (a Posner miss). A reach trial records
+    /// it too: it ends at the reach, which needs a detection.
     pub reaction_time: Option<usize>,
     /// Reach: steps from target onset to a reach; `None`: never reached.
     pub reach_time: Option<usize>,
@@ -167,6 +169,8 @@ struct Active<W> {
     world: W,
     phase: Option<Phase>,
     mode: ActionMode,
+    /// Steps from target onset to the first detection, once there was one.
+    detected_at: Option<usize>,
 }
 
 /// Trials that share their history: indices into `specs`, by target onset.
@@ -371,6 +375,7 @@ where
             world: make_world(&specs[family.members[0]])?,
             phase: None,
             mode: ActionMode::None,
+            detected_at: None,
         });
     }
     for &index in &single {
@@ -380,6 +385,7 @@ where
             world: make_world(&specs[index])?,
             phase: None,
             mode: specs[index].task.action(),
+            detected_at: None,
         });
     }
     let dt = agent.config().dt;
@@ -417,6 +423,7 @@ where
                         world,
                         phase,
                         mode: ActionMode::None,
+                        detected_at: None,
                     });
                     forks.push(b);
                     family.forked += 1;
@@ -516,6 +523,9 @@ where
             let k = t - timeline.target_onset(&spec.task) + 1;
             let view = BeliefView(agent.beliefs().order(b, 0));
             let detected = agent.detected(b);
+            if detected && a.detected_at.is_none() {
+                a.detected_at = Some(k);
+            }
             let done = match spec.task {
                 Task::Posner { .. } => detected,
                 Task::Reach { .. } => {
@@ -527,7 +537,7 @@ where
                 let time = done.then_some(k);
                 let (reaction_time, reach_time) = match spec.task {
                     Task::Posner { .. } => (time, None),
-                    Task::Reach { .. } => (None, time),
+                    Task::Reach { .. } => (a.detected_at, time),
                 };
                 outcomes[a.index] = Some(TrialOutcome {
                     spec: *spec,

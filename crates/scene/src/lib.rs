@@ -42,6 +42,6 @@ mod world;
 pub use camera::{Camera, Orientation, PixelPoint};
 pub use dataset::{SampleInfo, SamplingConfig, TrainingSampler, LABEL_LEN};
 pub use error::{Result, SceneError};
-pub use ros_timing::{RosTimedWorld, RosTiming};
+pub use ros_timing::{ControllerPath, OrientationMessage, RosTimedWorld, RosTiming};
 pub use scene::{Scene, Sphere, ABSENT_POSITION, GREY, RED};
 pub use world::{Cue, Senses, SimulatedWorld, StagedWorld, World, ACTION_NOISE_VARIANCE};

@@ -7,40 +7,82 @@ use crate::error::{finite, Result, SceneError};
 use crate::world::{Cue, Senses, StagedWorld, World};
 use serde::{Deserialize, Serialize};
 
+/// How a controller tick moves the camera when it does not snap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerPath {
+    /// Each axis moves by at most the step toward its desired angle, and
+    /// snaps on its own when its error is within the snap distance.
+    PerAxis,
+    /// The reference's camera node: a tick moves the camera by exactly the
+    /// step along the unit (pitch, yaw) direction toward the desired
+    /// orientation, fixed when that desired orientation arrived, and snaps to
+    /// it when the error's Euclidean norm is within the snap distance. The
+    /// step is not cut at the target, so a desired orientation less than a
+    /// step but more than the snap distance away is overshot.
+    AlongDirection,
+}
+
+/// Which pose a tick's orientation message carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OrientationMessage {
+    /// The pose the tick moved the camera to: the sense is as fresh as the
+    /// last tick.
+    AfterMove,
+    /// The pose the camera had when the tick began, as the reference's
+    /// camera node published it (it read its pose, moved, then published
+    /// the pose it had read): the sense lags the camera by one tick, so a
+    /// desired orientation built on it starts from where the camera was.
+    BeforeMove,
+}
+
 /// The timing of the reference's ROS set-up, in agent steps.
 ///
-/// The default is the reference's: the camera node ticks every second agent
-/// step (the agent handles one 20 Hz image or orientation callback per
-/// step, so it runs at about 40 steps per second), moves at most 0.05 rad per
-/// tick and axis and snaps within 1 degree; each sense refreshes every
-/// second step, the image on even steps and the orientation on odd ones.
+/// The default is the reference's camera node (`camera_orientation/turn_cam.py`
+/// of the reference's repository): it ticks every second agent step (the
+/// agent handles one 20 Hz image or orientation callback per step, so it
+/// runs at about 40 steps per second); a tick moves the camera 0.025 rad
+/// (its speed of 0.5 rad/s over its 1/20 s period) along the direction
+/// toward the desired orientation and snaps within 1 degree in norm; its
+/// orientation message is the pose it read before moving; each sense
+/// refreshes every second step, the image on even steps and the
+/// orientation on odd ones.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RosTiming {
     /// Agent steps per camera-controller tick (>= 1): the controller moves
     /// the camera on steps `0, n, 2n, ...`.
     pub steps_per_tick: usize,
-    /// The largest move of the camera per tick and axis, radians (finite,
-    /// > 0).
+    /// The camera's step per tick, radians (finite, > 0): at most this far
+    /// per axis ([`ControllerPath::PerAxis`]), or exactly this far along the
+    /// direction ([`ControllerPath::AlongDirection`]).
     pub max_step_rad: f64,
-    /// Within this error (degrees, per axis; finite, >= 0) a tick snaps the
-    /// camera to the desired orientation. A snap is not rate limited: with
-    /// `snap_deg` above the step (not the reference's case: 1 deg < 0.05
-    /// rad) a tick can move an axis up to `snap_deg`.
+    /// Within this error (degrees, finite, >= 0; per axis or in norm, as the
+    /// controller measures it) a tick snaps the camera to the desired
+    /// orientation. A snap is not rate limited: with `snap_deg` above the
+    /// step (not the reference's case: 1 deg < 0.025 rad) a tick can move
+    /// the camera up to `snap_deg`.
     pub snap_deg: f64,
     /// Each sense refreshes every this many agent steps (>= 1): the image
     /// on steps `k` with `k % sense_period == 0`, the orientation one step
     /// later (`k % sense_period == 1 % sense_period`), both on step 0.
     pub sense_period: usize,
+    /// How a tick moves the camera.
+    pub controller: ControllerPath,
+    /// Which pose a tick's orientation message carries.
+    pub orientation_message: OrientationMessage,
 }
 
 impl Default for RosTiming {
     fn default() -> Self {
         Self {
             steps_per_tick: 2,
-            max_step_rad: 0.05,
+            max_step_rad: 0.025,
             snap_deg: 1.0,
             sense_period: 2,
+            controller: ControllerPath::AlongDirection,
+            orientation_message: OrientationMessage::BeforeMove,
         }
     }
 }
@@ -62,6 +104,8 @@ impl RosTiming {
             max_step_rad: 0.05,
             snap_deg: f64::MAX,
             sense_period: 1,
+            controller: ControllerPath::PerAxis,
+            orientation_message: OrientationMessage::AfterMove,
         }
     }
 
@@ -146,17 +190,25 @@ fn approach(current: f64, desired: f64, max_step_deg: f64, snap_deg: f64) -> f64
 /// orientation message, each published at 20 Hz. This decorator models, in
 /// agent steps ([`RosTiming`]):
 ///
-/// * **the controller's rate and step limit**: the camera of the inner world
-///   moves only on controller ticks (every `steps_per_tick` steps), per axis
-///   by at most `max_step_rad` toward the desired orientation;
-/// * **snapping**: within `snap_deg` of the desired orientation (per axis) a
-///   tick puts the camera exactly there;
+/// * **the controller's rate and step**: the camera of the inner world
+///   moves only on controller ticks (every `steps_per_tick` steps), by
+///   `max_step_rad` along the direction toward the desired orientation (the
+///   reference's node; [`ControllerPath`]) or per axis by at most that;
+/// * **snapping**: within `snap_deg` of the desired orientation (in norm,
+///   or per axis) a tick puts the camera exactly there;
+/// * **the orientation message**: each tick publishes an orientation, the
+///   pose it read before moving (the reference's node) or the pose after
+///   ([`OrientationMessage`]);
 /// * **alternating, lagged callbacks**: the image and the orientation are
-///   latched from the inner world on their own steps (every `sense_period`
-///   steps, the image first, the orientation one step later), and
+///   latched on their own steps (every `sense_period` steps, the image
+///   first, the orientation one step later; the image from the inner world,
+///   the orientation from the last tick's message), and
 ///   [`senses`](StagedWorld::senses) returns the latched values, so both lag
 ///   the camera and each other; the action is taken from the latched
-///   orientation, as the reference's was.
+///   orientation, as the reference's was. With the message from before the
+///   move, a desired orientation built on the sensed one starts one tick
+///   behind the camera, so a saturated command turns the camera at half its
+///   rate (tested).
 ///
 /// It does not model: message queues (a callback always sees the newest
 /// message, never a backlog), timing jitter between the nodes (the
@@ -165,7 +217,8 @@ fn approach(current: f64, desired: f64, max_step_deg: f64, snap_deg: f64) -> f64
 /// gives the cue set last (the timed experiment, the reach task, has no cue).
 ///
 /// Order within one [`refresh`](StagedWorld::refresh) (one agent step `k`,
-/// counted from 0): (1) if a tick is due on `k`, the camera moves; (2) the
+/// counted from 0): (1) if a tick is due on `k`, it publishes its
+/// orientation message and the camera moves; (2) the
 /// inner world refreshes (renders what changed); (3) the image and/or the
 /// orientation due on `k` are latched from the inner world's senses.
 ///
@@ -184,8 +237,8 @@ fn approach(current: f64, desired: f64, max_step_deg: f64, snap_deg: f64) -> f64
 /// world.act([0.0, 20.0], 1.0).unwrap(); // desired yaw: 20 degrees
 /// world.refresh().unwrap(); // step 1: no tick
 /// assert_eq!(world.orientation().yaw_deg, 0.0);
-/// world.refresh().unwrap(); // step 2: a tick moves 0.05 rad
-/// assert!((world.orientation().yaw_deg - 0.05f64.to_degrees()).abs() < 1e-12);
+/// world.refresh().unwrap(); // step 2: a tick moves 0.025 rad
+/// assert!((world.orientation().yaw_deg - 0.025f64.to_degrees()).abs() < 1e-12);
 /// // The orientation sense is latched on odd steps: it still reads 0.
 /// assert_eq!(world.senses().unwrap().camera.yaw_deg, 0.0);
 /// ```
@@ -199,6 +252,15 @@ pub struct RosTimedWorld<W> {
     desired: Orientation,
     /// The latched orientation sense.
     sensed: Orientation,
+    /// The pose the last tick read before moving (its orientation message
+    /// under [`OrientationMessage::BeforeMove`]).
+    published: Orientation,
+    /// The unit (pitch, yaw) direction from the camera toward the desired
+    /// orientation when it arrived ([`ControllerPath::AlongDirection`]).
+    direction: [f64; 2],
+    /// Whether the along-direction controller still moves toward the
+    /// desired orientation (it stops when it snaps).
+    moving: bool,
     /// The latched image.
     image: Vec<f32>,
     /// Whether anything was latched yet.
@@ -223,6 +285,9 @@ impl<W: StagedWorld> RosTimedWorld<W> {
             steps: 0,
             desired: orientation,
             sensed: orientation,
+            published: orientation,
+            direction: [0.0, 0.0],
+            moving: false,
             image: Vec::new(),
             started: false,
             cue,
@@ -255,10 +320,31 @@ impl<W: StagedWorld> RosTimedWorld<W> {
     /// nothing again.
     fn tick(&mut self) -> Result<()> {
         let now = self.inner.orientation();
+        self.published = now;
         let (step, snap) = (self.timing.max_step_deg(), self.timing.snap_deg);
-        let next = Orientation {
-            pitch_deg: approach(now.pitch_deg, self.desired.pitch_deg, step, snap),
-            yaw_deg: approach(now.yaw_deg, self.desired.yaw_deg, step, snap),
+        let next = match self.timing.controller {
+            ControllerPath::PerAxis => Orientation {
+                pitch_deg: approach(now.pitch_deg, self.desired.pitch_deg, step, snap),
+                yaw_deg: approach(now.yaw_deg, self.desired.yaw_deg, step, snap),
+            },
+            ControllerPath::AlongDirection => {
+                if !self.moving {
+                    return Ok(());
+                }
+                let error = [
+                    self.desired.pitch_deg - now.pitch_deg,
+                    self.desired.yaw_deg - now.yaw_deg,
+                ];
+                if error[0].hypot(error[1]) <= snap {
+                    self.moving = false;
+                    self.desired
+                } else {
+                    Orientation {
+                        pitch_deg: now.pitch_deg + step * self.direction[0],
+                        yaw_deg: now.yaw_deg + step * self.direction[1],
+                    }
+                }
+            }
         };
         let moved = next.pitch_deg.to_bits() != now.pitch_deg.to_bits()
             || next.yaw_deg.to_bits() != now.yaw_deg.to_bits();
@@ -284,7 +370,10 @@ impl<W: StagedWorld> RosTimedWorld<W> {
             self.image.extend_from_slice(senses.image);
         }
         if orientation {
-            self.sensed = senses.camera;
+            self.sensed = match self.timing.orientation_message {
+                OrientationMessage::AfterMove => senses.camera,
+                OrientationMessage::BeforeMove => self.published,
+            };
         }
         self.started = true;
         Ok(())
@@ -321,6 +410,18 @@ impl<W: StagedWorld> World for RosTimedWorld<W> {
             "desired camera orientation",
             &[desired.pitch_deg, desired.yaw_deg],
         )?;
+        let now = self.inner.orientation();
+        let error = [
+            desired.pitch_deg - now.pitch_deg,
+            desired.yaw_deg - now.yaw_deg,
+        ];
+        let norm = error[0].hypot(error[1]);
+        self.direction = if norm > 0.0 {
+            [error[0] / norm, error[1] / norm]
+        } else {
+            [0.0, 0.0]
+        };
+        self.moving = true;
         self.desired = desired;
         Ok(())
     }
@@ -378,6 +479,8 @@ impl<W: StagedWorld> StagedWorld for RosTimedWorld<W> {
     fn set_orientation(&mut self, orientation: Orientation) -> Result<()> {
         self.inner.set_orientation(orientation)?;
         self.desired = orientation;
+        self.published = orientation;
+        self.moving = false;
         if !self.started {
             self.sensed = orientation;
         }

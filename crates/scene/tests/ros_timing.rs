@@ -16,6 +16,18 @@ fn inner(noise_variance: f64, seed: u64) -> SimulatedWorld {
     w
 }
 
+/// A per-axis controller whose orientation message carries the pose after
+/// the tick's move, at 0.05 rad per tick: the timing most tests below take
+/// apart (the reference's own is [`RosTiming::default`]).
+fn per_axis() -> RosTiming {
+    RosTiming {
+        max_step_rad: 0.05,
+        controller: ControllerPath::PerAxis,
+        orientation_message: OrientationMessage::AfterMove,
+        ..RosTiming::default()
+    }
+}
+
 fn timed(timing: RosTiming) -> RosTimedWorld<SimulatedWorld> {
     RosTimedWorld::new(inner(0.0, 1), timing).unwrap()
 }
@@ -59,6 +71,7 @@ fn a_large_turn_takes_ceil_error_over_max_step_ticks() {
             sense_period: 1,
             max_step_rad,
             snap_deg: 1.0,
+            ..per_axis()
         };
         let mut w = timed(timing);
         w.refresh().unwrap(); // step 0: the camera is where it wants to be
@@ -108,6 +121,7 @@ fn within_the_snap_a_tick_lands_on_the_goal_and_outside_it_steps() {
         sense_period: 1,
         max_step_rad: 0.005,
         snap_deg: 1.0,
+        ..per_axis()
     };
     let step = timing.max_step_deg();
     // 0.9 deg: inside the snap, one tick lands exactly on it.
@@ -143,7 +157,7 @@ fn the_camera_moves_only_on_controller_ticks() {
         let timing = RosTiming {
             steps_per_tick,
             sense_period: 1,
-            ..RosTiming::default()
+            ..per_axis()
         };
         let mut w = timed(timing);
         w.refresh().unwrap(); // step 0
@@ -174,7 +188,7 @@ fn each_sense_refreshes_only_on_its_steps() {
         let timing = RosTiming {
             steps_per_tick: 1,
             sense_period,
-            ..RosTiming::default()
+            ..per_axis()
         };
         let mut w = timed(timing);
         let p = sense_period as u64;
@@ -221,16 +235,16 @@ fn each_sense_refreshes_only_on_its_steps() {
 }
 
 #[test]
-fn reference_timing_alternates_image_and_orientation() {
-    // The default: ticks on even steps; the image on even steps (just after
-    // the tick), the orientation on odd steps.
-    let mut w = timed(RosTiming::default());
+fn ticks_and_images_come_on_even_steps_and_orientations_on_odd_ones() {
+    // Ticks on even steps; the image on even steps (just after the tick),
+    // the orientation on odd steps.
+    let mut w = timed(per_axis());
     w.refresh().unwrap(); // step 0
     w.act([0.0, 25.0], 1.0).unwrap();
     w.refresh().unwrap(); // step 1: no tick, orientation latched (still 0)
     assert_eq!(w.orientation().yaw_deg, 0.0);
     w.refresh().unwrap(); // step 2: tick, image latched, orientation lags
-    let step = RosTiming::default().max_step_deg();
+    let step = per_axis().max_step_deg();
     assert!((w.orientation().yaw_deg - step).abs() < 1e-12);
     assert_eq!(w.senses().unwrap().image, render(&w).as_slice());
     assert_eq!(w.senses().unwrap().camera.yaw_deg, 0.0);
@@ -243,7 +257,7 @@ fn the_action_starts_from_the_sensed_orientation_with_the_inner_noise() {
     let timing = RosTiming {
         steps_per_tick: 1,
         sense_period: 2,
-        ..RosTiming::default()
+        ..per_axis()
     };
     let mut w = RosTimedWorld::new(inner(ACTION_NOISE_VARIANCE, 9), timing).unwrap();
     w.refresh().unwrap(); // step 0
@@ -277,7 +291,7 @@ fn the_action_starts_from_the_sensed_orientation_with_the_inner_noise() {
 
 #[test]
 fn before_any_refresh_there_are_no_senses_and_sense_latches_without_time() {
-    let mut w = timed(RosTiming::default());
+    let mut w = timed(per_axis());
     assert!(w.senses().is_none());
     let image = w.sense().unwrap().image.to_vec();
     assert_eq!(image, render(&w));
@@ -309,9 +323,18 @@ fn config_errors_name_their_field() {
             ok.steps_per_tick,
             ok.max_step_rad,
             ok.snap_deg,
-            ok.sense_period
+            ok.sense_period,
+            ok.controller,
+            ok.orientation_message
         ),
-        (2, 0.05, 1.0, 2)
+        (
+            2,
+            0.025,
+            1.0,
+            2,
+            ControllerPath::AlongDirection,
+            OrientationMessage::BeforeMove
+        )
     );
     let e = field_error(RosTiming {
         steps_per_tick: 0,
@@ -394,7 +417,7 @@ proptest! {
         seed in 0u64..1000,
         actions in actions(),
     ) {
-        let timing = RosTiming { steps_per_tick, sense_period, max_step_rad, snap_deg };
+        let timing = RosTiming { steps_per_tick, sense_period, max_step_rad, snap_deg, ..per_axis() };
         let inner = SimulatedWorld::new(Scene::paper(), ACTION_NOISE_VARIANCE, seed).unwrap();
         let mut w = RosTimedWorld::new(inner, timing).unwrap();
         let step = timing.max_step_deg();
@@ -436,7 +459,7 @@ proptest! {
         actions in actions(),
     ) {
         let snap_deg = snap_fraction * max_step_rad.to_degrees();
-        let timing = RosTiming { steps_per_tick, sense_period: 2, max_step_rad, snap_deg };
+        let timing = RosTiming { steps_per_tick, sense_period: 2, max_step_rad, snap_deg, ..per_axis() };
         let inner = SimulatedWorld::new(Scene::paper(), ACTION_NOISE_VARIANCE, seed).unwrap();
         let mut w = RosTimedWorld::new(inner, timing).unwrap();
         let limit = timing.max_step_deg() + 1e-9;
@@ -475,5 +498,108 @@ proptest! {
             plain.act(*a, *dt).unwrap();
             w.act(*a, *dt).unwrap();
         }
+    }
+}
+
+#[test]
+fn the_reference_controller_steps_along_the_direction_and_snaps_in_norm() {
+    // Steps per tick 1 and senses every step, to look at the controller alone.
+    let timing = RosTiming {
+        steps_per_tick: 1,
+        sense_period: 1,
+        orientation_message: OrientationMessage::AfterMove,
+        ..RosTiming::default()
+    };
+    let step = timing.max_step_deg();
+    let mut w = timed(timing);
+    w.refresh().unwrap();
+    // A goal 3 steps and a bit away along (3, 4) / 5: each tick moves the
+    // norm of one step along that unit direction, both axes at once.
+    let goal = 3.2 * step;
+    w.act([goal * 0.6, goal * 0.8], 1.0).unwrap();
+    let moves = ticks_to_reach(&mut w);
+    for m in &moves[..3] {
+        assert!(
+            (m[0] - 0.6 * step).abs() < 1e-12 && (m[1] - 0.8 * step).abs() < 1e-12,
+            "{m:?}"
+        );
+    }
+    // The last tick snaps: 0.2 steps (0.29 deg) is within 1 deg in norm.
+    assert_eq!(moves.len(), 4, "{moves:?}");
+    assert_eq!(bits(w.orientation()), bits(w.desired()));
+    // A goal 1.2 deg away (each axis 0.85 deg, within 1 deg per axis but not
+    // in norm) is overshot: the tick moves a whole step (1.43 deg) toward it,
+    // and the next tick, now 0.23 deg away, snaps back.
+    let start = w.orientation();
+    let d = 1.2 / 2f64.sqrt();
+    w.act([d, d], 1.0).unwrap();
+    w.refresh().unwrap();
+    let moved = w.orientation();
+    let travelled = (moved.pitch_deg - start.pitch_deg).hypot(moved.yaw_deg - start.yaw_deg);
+    assert!(
+        (travelled - step).abs() < 1e-9,
+        "moved {travelled}, a step is {step}"
+    );
+    w.refresh().unwrap();
+    assert_eq!(bits(w.orientation()), bits(w.desired()), "snapped back");
+    // Snapped, it stops: later ticks leave the camera alone.
+    let rest = w.orientation();
+    w.refresh().unwrap();
+    assert_eq!(bits(w.orientation()), bits(rest));
+}
+
+#[test]
+fn the_reference_orientation_message_is_the_pose_before_the_tick() {
+    let timing = RosTiming::default();
+    let step = timing.max_step_deg();
+    let mut w = timed(timing);
+    w.refresh().unwrap(); // step 0: tick (nothing to do), both senses
+    w.act([0.0, 30.0], 1.0).unwrap();
+    w.refresh().unwrap(); // step 1: no tick; orientation latched: 0
+    w.refresh().unwrap(); // step 2: tick publishes 0, then moves a step
+    assert!((w.orientation().yaw_deg - step).abs() < 1e-12);
+    w.refresh().unwrap(); // step 3: the orientation latched is the published 0
+    assert_eq!(w.senses().unwrap().camera.yaw_deg, 0.0);
+    w.refresh().unwrap(); // step 4: tick publishes one step, moves to two
+    w.refresh().unwrap(); // step 5
+    assert!((w.senses().unwrap().camera.yaw_deg - step).abs() < 1e-12);
+    assert!((w.orientation().yaw_deg - 2.0 * step).abs() < 1e-12);
+    // With the message after the move, step 5 would read two steps.
+    let mut fresh = timed(RosTiming {
+        orientation_message: OrientationMessage::AfterMove,
+        ..timing
+    });
+    fresh.refresh().unwrap();
+    fresh.act([0.0, 30.0], 1.0).unwrap();
+    for _ in 0..5 {
+        fresh.refresh().unwrap();
+    }
+    assert!((fresh.senses().unwrap().camera.yaw_deg - 2.0 * step).abs() < 1e-12);
+}
+
+#[test]
+fn under_the_reference_timing_a_saturated_agent_turns_at_half_its_command() {
+    // An agent that commands `dt a` = 0.8 deg per step on one axis from its
+    // sensed orientation: the lagged message makes every second tick find
+    // the camera already at the goal, so the camera turns 0.8 deg per two
+    // ticks, 0.2 deg per agent step, not the 0.4 of a fresh message.
+    for (message, per_step) in [
+        (OrientationMessage::BeforeMove, 0.2),
+        (OrientationMessage::AfterMove, 0.4),
+    ] {
+        let mut w = timed(RosTiming {
+            orientation_message: message,
+            ..RosTiming::default()
+        });
+        let steps = 400;
+        for _ in 0..steps {
+            w.refresh().unwrap();
+            w.act([0.0, 2.0], 0.4).unwrap();
+        }
+        let rate = w.orientation().yaw_deg / steps as f64;
+        assert!(
+            (rate - per_step).abs() < 0.01,
+            "{message:?}: {rate} deg per step"
+        );
     }
 }

@@ -82,6 +82,80 @@ pub fn run_and_print(
                 100.0 * rate
             );
         }
+        print_reach_bins(&outcomes)?;
+    }
+    Ok(())
+}
+
+/// Median reach time of reached trials and the reached share by 4-px bin
+/// of target distance, ours beside the reference's logs.
+fn print_reach_bins(
+    outcomes: &[aif_experiments::TrialOutcome],
+) -> Result<(), Box<dyn std::error::Error>> {
+    use aif_agent::ActionMode;
+    let edges = [0.0, 4.0, 8.0, 12.0, 16.0, f64::INFINITY];
+    let cell = |rows: &[(f64, Option<usize>)], lo: f64, hi: f64| {
+        let inside: Vec<_> = rows.iter().filter(|(d, _)| *d >= lo && *d < hi).collect();
+        let mut reached: Vec<usize> = inside.iter().filter_map(|(_, t)| *t).collect();
+        reached.sort_unstable();
+        let median = match reached.len() {
+            0 => "-".to_string(),
+            n if n % 2 == 1 => format!("{}", reached[n / 2]),
+            n => format!("{:.1}", (reached[n / 2 - 1] + reached[n / 2]) as f64 / 2.0),
+        };
+        let share = 100.0 * reached.len() as f64 / inside.len().max(1) as f64;
+        format!("{median} ({share:.0}%)")
+    };
+    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
+        let ours: Vec<_> = outcomes
+            .iter()
+            .filter(|o| matches!(o.spec.task, Task::Reach { mode: m } if m == mode))
+            .map(|o| (o.target_distance_px, o.reach_time))
+            .collect();
+        let theirs: Vec<_> = aif_experiments::reference_data::reach(mode)?
+            .iter()
+            .map(|r| (r.target_distance_px, r.reach_time))
+            .collect();
+        let cells: Vec<String> = edges
+            .windows(2)
+            .map(|w| {
+                format!(
+                    "{} / {}",
+                    cell(&ours, w[0], w[1]),
+                    cell(&theirs, w[0], w[1])
+                )
+            })
+            .collect();
+        println!(
+            "reach {mode:?} by 4-px bin (ours / ref): {}",
+            cells.join(" | ")
+        );
+        let detection = |rows: Vec<(f64, Option<usize>)>| rows;
+        let ours_d = detection(
+            outcomes
+                .iter()
+                .filter(|o| matches!(o.spec.task, Task::Reach { mode: m } if m == mode))
+                .map(|o| (o.target_distance_px, o.reaction_time))
+                .collect(),
+        );
+        let theirs_d: Vec<_> = aif_experiments::reference_data::reach(mode)?
+            .iter()
+            .map(|r| (r.target_distance_px, r.reaction_time))
+            .collect();
+        let cells: Vec<String> = edges
+            .windows(2)
+            .map(|w| {
+                format!(
+                    "{} / {}",
+                    cell(&ours_d, w[0], w[1]),
+                    cell(&theirs_d, w[0], w[1])
+                )
+            })
+            .collect();
+        println!(
+            "  detection {mode:?} by 4-px bin (ours / ref): {}",
+            cells.join(" | ")
+        );
     }
     Ok(())
 }
