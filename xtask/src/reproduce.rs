@@ -24,7 +24,7 @@ pub struct ReproduceArgs {
     /// Seed of every random draw (default: the config's, 0)
     #[arg(long, value_name = "S")]
     pub seed: Option<u64>,
-    /// Output directory; written only when the run has finished, into a staging directory .<out>.partial until then
+    /// Output directory; written only when the run has finished, into a staging directory `.<out>.partial` beside it until then
     #[arg(long, value_name = "DIR", default_value = "results")]
     pub out: PathBuf,
     #[command(flatten)]
@@ -38,10 +38,10 @@ pub struct ReproduceArgs {
     /// Trials stepped together (default: all of them); a smaller batch runs the plan in chunks and checkpoints each finished chunk in the staging directory (see --resume)
     #[arg(long, value_name = "N", value_parser = crate::args::positive_usize())]
     pub batch_size: Option<usize>,
-    /// Continue the unfinished chunked run that a killed run left beside <out> (.<out>.partial), reusing its finished chunks; refused, naming what differs, unless config, seed, trials and weights are the same
+    /// Continue the unfinished chunked run that a killed run left beside --out (`.<out>.partial`), reusing its finished chunks; refused, naming what differs, unless config, seed, trials and weights are the same
     #[arg(long)]
     pub resume: bool,
-    /// Replace a non-empty <out>, and discard an unfinished run left beside it
+    /// Replace a non-empty --out, and discard an unfinished run left beside it
     #[arg(long)]
     pub force: bool,
 }

@@ -94,16 +94,16 @@ pub struct TrainArgs {
     /// Label absent images with presence U(-1, this) (default -1: exactly -1)
     #[arg(long, value_name = "X", allow_negative_numbers = true)]
     pub absent_presence_max: Option<f64>,
-    /// Weights file (default weights/vae-<arch>.bin)
+    /// Weights file (default `weights/vae-<arch>.bin`)
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
-    /// Checkpoint file (default target/train-vae/<arch>.ckpt)
+    /// Checkpoint file (default `target/train-vae/<arch>.ckpt`)
     #[arg(long, value_name = "FILE")]
     pub checkpoint: Option<PathBuf>,
     /// Optimiser steps between checkpoints
     #[arg(long, value_name = "N", default_value_t = 100, value_parser = crate::args::positive_u64())]
     pub checkpoint_every: u64,
-    /// Report directory (default docs/training/<arch>)
+    /// Report directory (default `docs/training/<arch>`)
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
     /// Continue from the checkpoint
