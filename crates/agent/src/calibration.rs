@@ -8,7 +8,8 @@
 //! colour (the sphere's red, or one a red target does not explain) by a
 //! strength that grows from 0 at the resting presence `z2 = -1`
 //! ([`PresenceLaw`]); so at rest the picture is exactly the background
-//! whatever the believed position. [`PresenceSplice`] blends two decoders along `z2`.
+//! whatever the believed position, unless a blob has a fixed strength
+//! ([`PresenceLaw::Constant`]). [`PresenceSplice`] blends two decoders along `z2`.
 //! [`CalibrationSpec`] names a teacher in one string (the `--teacher`
 //! option of `distill-decoder` and the calibration examples).
 
@@ -32,7 +33,7 @@ fn coord(i: usize) -> f64 {
 }
 
 /// How a blob's strength grows with the belief's presence `z2` above the
-/// rest `z2 = -1`; zero at rest either way.
+/// rest `z2 = -1`; zero at rest but for [`PresenceLaw::Constant`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum PresenceLaw {
     /// `p(z2) - p(REST_PRESENCE)`, `p(z2) = sigmoid(presence_gain (gain z2 + offset - presence_mid))`:
@@ -61,6 +62,14 @@ pub enum PresenceLaw {
         /// Distance above rest where the curve is half way to saturation
         /// (positive; infinite: no saturation).
         half: f64,
+    },
+    /// A fixed strength whatever the presence: no presence derivative, so
+    /// the blob leaves detection alone, but a faint, wide one gives the
+    /// position belief a weak pull toward a target far from it even at
+    /// rest, where every presence-dependent blob is blank.
+    Constant {
+        /// The strength (in (0, 1]).
+        strength: f64,
     },
 }
 
@@ -99,6 +108,7 @@ impl PresenceLaw {
                     )
                 }
             }
+            PresenceLaw::Constant { strength } => (strength, 0.0),
         }
     }
 }
@@ -137,6 +147,15 @@ impl ExcessBlob {
                 gain,
                 offset,
             },
+            colour: RED,
+        }
+    }
+
+    /// A blob with a fixed strength ([`PresenceLaw::Constant`]).
+    pub fn constant(sigma: f64, strength: f64) -> Self {
+        Self {
+            sigma,
+            law: PresenceLaw::Constant { strength },
             colour: RED,
         }
     }
@@ -200,6 +219,11 @@ impl ExcessBlob {
                     ));
                 }
             }
+            PresenceLaw::Constant { strength } => {
+                if !(strength > 0.0 && strength <= 1.0) {
+                    return Err(format!("constant strength {strength} must be in (0, 1]"));
+                }
+            }
         }
         Ok(())
     }
@@ -230,6 +254,7 @@ impl fmt::Display for ExcessBlob {
                 }
                 Ok(())
             }
+            PresenceLaw::Constant { strength } => write!(f, "{}:{strength}", self.sigma),
         }?;
         if self.colour != RED {
             let [r, g, b] = self.colour;
@@ -312,7 +337,7 @@ impl FromStr for CalibrationSpec {
     /// `SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:...]@LOW:HIGH`, e.g.
     /// `0.23:4:0.5:0.11:-0.89@0.1:1`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF] (power law, saturating at HALF), optionally followed by ~R,G,B (its colour; red when left out)";
+        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF] (power law, saturating at HALF) or SIGMA:STRENGTH (a fixed strength), optionally followed by ~R,G,B (its colour; red when left out)";
         let (blobs, splice) = s
             .split_once('@')
             .ok_or_else(|| format!("calibration teacher {s:?}: expected {usage}"))?;
@@ -350,6 +375,7 @@ impl FromStr for CalibrationSpec {
                     [sigma, pgain, mid, gain, offset] => {
                         Ok(ExcessBlob::sigmoid(sigma, pgain, mid, gain, offset))
                     }
+                    [sigma, strength] => Ok(ExcessBlob::constant(sigma, strength)),
                     [sigma, coefficient, exponent] => Ok(ExcessBlob::power(
                         sigma,
                         coefficient,

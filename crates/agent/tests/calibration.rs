@@ -65,6 +65,19 @@ proptest! {
         check_vjp(&mut d, &latents, &upstream(seed))?;
     }
 
+    /// A fixed-strength wide blob beside a sigmoid one, at any presence.
+    #[test]
+    fn constant_blob_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        z2 in -2.0f32..2.0,
+        s1 in 0.15f64..0.5, wide in 0.3f64..1.5, k in 0.01f64..0.5,
+        seed in any::<u64>(),
+    ) {
+        let mut d = RestExcessDecoder::new(vec![blob(s1, 2.0, 1.0), ExcessBlob::constant(wide, k)]);
+        let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
     /// A rest-excess picture spliced onto a soft sphere, on both sides of
     /// the splice and inside it (away from its knots).
     #[test]
@@ -212,7 +225,7 @@ fn specs_parse_print_and_refuse_bad_numbers() {
         "0.23:4:0.5:0.11:-0.89@1:0.1",
         "0.23:4:0.5:0.11:-0.89@0.1",
         "@0.1:1",
-        "0.2:0.1@0.1:1",
+        "0.2@0.1:1",
         "0.2:0.1:0.5@0.1:1",
         "0.2:0.1:2:0@0.1:1",
         "0.2:-0.1:2@0.1:1",
@@ -310,4 +323,54 @@ fn a_target_does_not_push_a_blob_orthogonal_to_its_colour() {
         target[2],
         empty[2]
     );
+}
+
+/// A fixed-strength blob has no presence derivative, draws its faint excess
+/// at rest too, and pulls the position belief toward a red target far from
+/// it, where a presence-dependent blob at rest gives no pull at all.
+#[test]
+fn a_constant_blob_pulls_the_position_toward_a_far_target_at_rest() {
+    let spec: CalibrationSpec = "0.2:4:0.5:0.16:-0.84+0.5:0.02@0.1:1".parse().unwrap();
+    assert_eq!(spec.blobs[1], ExcessBlob::constant(0.5, 0.02));
+    assert_eq!(spec.to_string(), "0.2:4:0.5:0.16:-0.84+0.5:0.02@0.1:1");
+    for bad in ["0.5:0@0.1:1", "0.5:1.5@0.1:1", "0.5:nan@0.1:1"] {
+        let e = bad.parse::<CalibrationSpec>().unwrap_err();
+        assert!(e.contains("constant strength"), "{bad}: {e}");
+    }
+    // Belief at the centre, at rest; a red square 10 px to the right.
+    let z = [0.0f32, 0.0, REST_PRESENCE as f32, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let pull = |blobs: Vec<ExcessBlob>| -> [f32; 3] {
+        let mut d = RestExcessDecoder::new(blobs);
+        let mut out = vec![0.0f32; 3072];
+        d.decode(&z, 1, &mut out).unwrap();
+        let error: Vec<f32> = (0..3072)
+            .map(|i| {
+                let (ch, px) = (i / 1024, i % 1024);
+                let (row, col) = (px / 32, px % 32);
+                let inside = (14..18).contains(&row) && (24..28).contains(&col);
+                let sensed = if inside { [1.0, 0.0, 0.0][ch] } else { 0.8 };
+                sensed - out[i]
+            })
+            .collect();
+        let mut g = vec![0.0f32; 8];
+        d.decode_vjp(&error, &mut g).unwrap();
+        [g[0], g[1], g[2]]
+    };
+    let sigmoid_only = pull(vec![ExcessBlob::sigmoid(0.2, 4.0, 0.5, 0.16, -0.84)]);
+    assert_eq!(
+        [sigmoid_only[0], sigmoid_only[1]],
+        [0.0, 0.0],
+        "no pull at rest"
+    );
+    let with_wide = pull(vec![
+        ExcessBlob::sigmoid(0.2, 4.0, 0.5, 0.16, -0.84),
+        ExcessBlob::constant(0.5, 0.02),
+    ]);
+    // toward the target: +u (columns), next to nothing along v
+    assert!(with_wide[0] > 0.0, "{with_wide:?}");
+    assert!(with_wide[1].abs() < 0.05 * with_wide[0], "{with_wide:?}");
+    // alone it has no presence derivative, only the pull
+    let alone = pull(vec![ExcessBlob::constant(0.5, 0.02)]);
+    assert_eq!(alone[2], 0.0, "{alone:?}");
+    assert!(alone[0] > 0.0, "{alone:?}");
 }
