@@ -14,7 +14,8 @@ from conftest import EIGHTH, REPORT, xtask
 def python_steps_per_s(batch, seconds=0.5):
     """Agent steps per second of Agent.step on `batch` agents in the set-up
     of `cargo xtask bench`: the network alone (no calibration picture), the
-    reach task's belief bounds, the sphere at Posner targets, no action."""
+    reach task's belief bounds, the sphere at Posner targets, no action;
+    from the median step, as the bench takes it."""
     c = aif.Config()
     c["decoder.calibration"] = "none"
     c["posner.camera"] = "ideal"
@@ -29,11 +30,12 @@ def python_steps_per_s(batch, seconds=0.5):
     agent = aif.Agent(c, weights=EIGHTH, batch=batch, task="reach")
     agent.init(image, cue, camera)
     agent.step(image, cue, camera)
-    steps, started = 0, time.perf_counter()
-    while steps < 3 or time.perf_counter() - started < seconds:
+    times, started = [], time.perf_counter()
+    while len(times) < 5 or time.perf_counter() - started < seconds:
+        t = time.perf_counter()
         agent.step(image, cue, camera)
-        steps += 1
-    return batch * steps / (time.perf_counter() - started)
+        times.append(time.perf_counter() - t)
+    return batch / float(np.median(times))
 
 
 def test_step_throughput_against_rust():
