@@ -542,8 +542,9 @@ fn non_empty(dir: &Path) -> bool {
 /// there what ``cargo xtask reproduce`` writes for its main run
 /// (``trials.csv``, the summary CSVs, ``summary.json``, the figures, the
 /// precision figure, ``report.md`` and ``config.toml``; not the other
-/// convention's and the sensitivity tables); a non-empty ``out`` is
-/// refused (``FileExistsError``) unless ``force=True``.
+/// convention's and the sensitivity tables) once the run has finished; a
+/// non-empty ``out`` is refused (``FileExistsError``) unless
+/// ``force=True``, which replaces what it holds.
 ///
 /// The GIL is released while the trials run; the progress goes to
 /// ``sys.stderr`` (``progress=False``: none).
@@ -577,7 +578,7 @@ pub fn reproduce<'py>(
         }
         if non_empty(dir) && !force {
             return Err(Error::Exists(format!(
-                "out: {} is not empty (force=True replaces what it holds)",
+                "out: {} is not empty (force=True replaces it)",
                 dir.display()
             ))
             .into());
@@ -613,6 +614,11 @@ fn write_outputs(
     use aif_experiments::precision_demo::precision_figure;
     use aif_experiments::report::{report_markdown, write_precision_figure};
     let io = |e: std::io::Error| Error::Io(format!("could not write into {}: {e}", dir.display()));
+    // `reproduce` refused a non-empty `dir` unless forced: what it holds
+    // is replaced, so the directory never mixes two runs
+    if non_empty(dir) {
+        std::fs::remove_dir_all(dir).map_err(io)?;
+    }
     std::fs::create_dir_all(dir).map_err(io)?;
     let analysis = analyse(config, outcomes, recorder);
     aif_experiments::report::write_outputs(config, outcomes, recorder, &analysis, dir)?;

@@ -31,7 +31,7 @@ fn file_name(fast: bool) -> &'static str {
 /// The weights file to use: `explicit` when given (it must exist);
 /// otherwise the shipped file of the mode in `$AIF_ATTENTION_WEIGHTS_DIR`,
 /// then in the `weights/` directory of the source tree the package was
-/// built from. Never a path relative to the working directory.
+/// built from. The defaults never depend on the working directory.
 pub fn resolve(explicit: Option<PathBuf>, fast: bool) -> Result<PathBuf> {
     if let Some(p) = explicit {
         if p.is_file() {

@@ -121,7 +121,7 @@ def test_reproduce_trials_and_force(tmp_path):
     # --trials 1: one Posner trial per condition, 3 reach trials per mode
     assert list(r["condition"]).count("exo-valid") == 1
     assert list(r["condition"]).count("reach-top-down") == 3
-    assert (out / "trials.csv").is_file()
+    assert (out / "trials.csv").is_file() and not (out / "old").exists()
     no_files = aif.reproduce(trials=1, config=c, fast=True, progress=False)
     for k in ["rt", "reach_time"]:
         assert np.array_equal(no_files[k], r[k], equal_nan=True)
