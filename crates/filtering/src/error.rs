@@ -4,7 +4,7 @@ use std::error::Error as StdError;
 
 /// Boxed error returned by implementations of the boundary traits
 /// ([`SensoryChannel`](crate::SensoryChannel), [`Precision`](crate::Precision),
-/// [`Dynamics`](crate::Dynamics), [`SenseJacobian`](crate::SenseJacobian)).
+/// [`Dynamics`](crate::Dynamics)).
 /// Layers above keep their own `thiserror` types and box them here.
 pub type ComponentError = Box<dyn StdError + Send + Sync + 'static>;
 

@@ -7,13 +7,16 @@
 //! * the Laplace-Gaussian free energy of any set of sensory channels with
 //!   diagonal precisions that may depend on beliefs and senses, plus dynamics
 //!   flows between orders ([`GenerativeModel::free_energy`]);
-//! * the belief and action updates of the paper's equations `belief_update`
-//!   and `action_update` ([`GenerativeModel::belief_update`],
-//!   [`GenerativeModel::action_update`]) and explicit Euler integration with
-//!   optional clipping ([`integrate`]);
+//! * the belief update of the paper's equation `belief_update`
+//!   ([`GenerativeModel::belief_update`]) and explicit Euler integration
+//!   with optional clipping ([`integrate`]);
 //! * the boundaries, as traits: [`SensoryChannel`], [`Precision`],
-//!   [`Dynamics`], [`SenseJacobian`]; and the [`Convention`] value
+//!   [`Dynamics`]; and the [`Convention`] value
 //!   (`Exact` | `Reference`) with the [`UpdateRules`] it configures here.
+//!
+//! The action (overt attention) lives with the agent, which owns the
+//! camera's sense model (`aif-agent`, checked there against central
+//! differences of `F`); this crate's updates are the beliefs'.
 //!
 //! It must not know about: neural networks, images, the scene, the paper's
 //! belief layout (which entry is the focus or the camera), intentions. Those
@@ -81,8 +84,6 @@ pub use convention::{
 pub use error::{ComponentError, FilteringError, Result};
 pub use generalized::{shift, Beliefs};
 pub use identity::IdentityChannel;
-pub use model::{
-    integrate, integrate_action, ChannelState, ChannelTerm, DynamicsTerm, GenerativeModel,
-};
+pub use model::{integrate, ChannelState, ChannelTerm, DynamicsTerm, GenerativeModel};
 pub use par::Par;
-pub use traits::{ComponentResult, Dynamics, Precision, Scratch, SenseJacobian, SensoryChannel};
+pub use traits::{ComponentResult, Dynamics, Precision, Scratch, SensoryChannel};

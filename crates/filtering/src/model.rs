@@ -5,7 +5,7 @@ use crate::convention::{BoundOrders, UpdateRules};
 use crate::error::{check_finite, check_len, ComponentError, FilteringError, Result};
 use crate::generalized::{shift, Beliefs};
 use crate::par::Par;
-use crate::traits::{Dynamics, Precision, Scratch, SenseJacobian, SensoryChannel};
+use crate::traits::{Dynamics, Precision, Scratch, SensoryChannel};
 use rayon::prelude::*;
 
 /// One sensory channel of the model with its precision and weight.
@@ -54,8 +54,6 @@ struct ChannelBuffers {
     vjp: Vec<f64>,
     /// Attention terms of the belief update, per sample (`batch * dim`).
     attention: Vec<f64>,
-    weights: Vec<f64>,
-    sense_grad: Vec<f64>,
 }
 
 /// What went wrong first in one task of a per-sample pass.
@@ -494,8 +492,7 @@ impl GenerativeModel {
 
     /// Predictions, errors and precisions of channel `index` from the last
     /// evaluation ([`free_energy`](Self::free_energy),
-    /// [`belief_update`](Self::belief_update) or
-    /// [`action_update`](Self::action_update)), for the whole batch.
+    /// or [`belief_update`](Self::belief_update)), for the whole batch.
     pub fn channel_state(&self, index: usize) -> Option<ChannelState<'_>> {
         let buf = self.ws.channels.get(index)?;
         Some(ChannelState {
@@ -793,82 +790,6 @@ impl GenerativeModel {
         check_finite("belief update", out.as_slice())
     }
 
-    /// The action update of the paper's eq. (action_update) for every sample:
-    /// `a_dot = -dF/da = -(ds/da)^T dF/ds`, where
-    /// `dF/ds = alpha (Pi e - sum_c (dpi_c/ds) [trace_c + error_c])` with the
-    /// rules' trace/error reductions (exact rules: exactly `-dF/da`).
-    /// `out`: `batch * action_dim`.
-    pub fn action_update(
-        &mut self,
-        beliefs: &Beliefs,
-        senses: &[&[f64]],
-        rules: &UpdateRules,
-        sense_jacobian: &dyn SenseJacobian,
-        out: &mut [f64],
-    ) -> Result<()> {
-        rules.validate(self.dim)?;
-        self.evaluate_channels(beliefs, senses, None)?;
-        let batch = beliefs.batch();
-        let na = sense_jacobian.action_dim();
-        check_len("action update", batch * na, out.len())?;
-        out.iter_mut().for_each(|v| *v = 0.0);
-        let dim = self.dim;
-        for (ch, ((term, buf), sense)) in self
-            .channels
-            .iter()
-            .zip(&mut self.ws.channels)
-            .zip(senses)
-            .enumerate()
-        {
-            let l = term.channel.sense_dim();
-            let cells = term.channel.cells();
-            let replicas = term.channel.replicas();
-            resize(&mut buf.sense_grad, l);
-            resize(&mut buf.weights, 2 * cells);
-            resize(&mut buf.upstream, l);
-            for b in 0..batch {
-                let e = &buf.error[b * l..(b + 1) * l];
-                let pi = &buf.precision[b * cells..(b + 1) * cells];
-                let s = &sense[b * l..(b + 1) * l];
-                // -dF/ds, first through the error ...
-                for i in 0..l {
-                    buf.upstream[i] = -term.weight * pi[i % cells] * e[i];
-                }
-                // ... then through the precision.
-                if term.precision.depends_on_sense() {
-                    rules.attention_weights(e, pi, replicas, &mut buf.weights);
-                    let (tw, ew) = buf.weights.split_at_mut(cells);
-                    for (t, e) in tw.iter_mut().zip(ew.iter()) {
-                        *t += e;
-                    }
-                    term.precision
-                        .precision_vjp_sense(
-                            &self.ws.mu0[b * dim..(b + 1) * dim],
-                            s,
-                            &buf.weights[..cells],
-                            &mut buf.sense_grad,
-                        )
-                        .map_err(|source| FilteringError::Component {
-                            component: "precision",
-                            name: term.name.clone(),
-                            source,
-                        })?;
-                    for i in 0..l {
-                        buf.upstream[i] += term.weight * buf.sense_grad[i];
-                    }
-                }
-                sense_jacobian
-                    .sense_vjp(ch, b, &buf.upstream, &mut out[b * na..(b + 1) * na])
-                    .map_err(|source| FilteringError::Component {
-                        component: "sense Jacobian",
-                        name: term.name.clone(),
-                        source,
-                    })?;
-            }
-        }
-        check_finite("action update", out)
-    }
-
     /// One inference step: [`begin_step`](Self::begin_step),
     /// [`belief_update`](Self::belief_update) into `update`, then
     /// [`integrate`] with the rules.
@@ -931,24 +852,6 @@ pub fn integrate(
         }
     }
     check_finite("beliefs after integration", values)
-}
-
-/// Explicit Euler step of an action (`a += dt clip(a_dot)`, then clamp to
-/// `[-limit, limit]` when given).
-pub fn integrate_action(
-    action: &mut [f64],
-    a_dot: &[f64],
-    dt: f64,
-    limit: Option<f64>,
-) -> Result<()> {
-    check_len("action update", action.len(), a_dot.len())?;
-    for (a, d) in action.iter_mut().zip(a_dot) {
-        *a += dt * d;
-        if let Some(l) = limit {
-            *a = a.clamp(-l, l);
-        }
-    }
-    check_finite("action", action)
 }
 
 #[cfg(test)]

@@ -193,18 +193,3 @@ pub trait Dynamics {
         out: &mut [f64],
     ) -> ComponentResult;
 }
-
-/// How senses depend on action: `(ds_ch / da)^T v` for one sample and one
-/// channel. The world (or a differentiable stand-in of it) implements this.
-pub trait SenseJacobian {
-    /// Number of action entries.
-    fn action_dim(&self) -> usize;
-    /// Adds `(d s_channel / d a)^T v` to `out` (`action_dim`).
-    fn sense_vjp(
-        &self,
-        channel: usize,
-        sample: usize,
-        upstream: &[f64],
-        out: &mut [f64],
-    ) -> ComponentResult;
-}

@@ -1,4 +1,4 @@
-//! Finite-difference checks of the exact belief and action updates against
+//! Finite-difference checks of the exact belief update against
 //! the free energy computed by the same crate, with smooth random stand-ins
 //! for the decoder (a tanh layer), the precision (an exponential of an affine
 //! map of belief and sense) and the dynamics (tanh flows).
@@ -231,45 +231,6 @@ impl Dynamics for TanhDynamics {
     }
 }
 
-/// s(a) = sin(K a + phase): a differentiable stand-in for the world.
-struct SineWorld {
-    action_dim: usize,
-    k: Vec<Vec<f64>>,
-    phase: Vec<Vec<f64>>,
-    actions: Vec<Vec<f64>>,
-}
-impl SineWorld {
-    fn sense(&self, ch: usize, a: &[f64]) -> Vec<f64> {
-        let l = self.phase[ch].len();
-        (0..l)
-            .map(|i| {
-                let z: f64 = (0..self.action_dim)
-                    .map(|j| self.k[ch][i * self.action_dim + j] * a[j])
-                    .sum();
-                (z + self.phase[ch][i]).sin()
-            })
-            .collect()
-    }
-}
-impl SenseJacobian for SineWorld {
-    fn action_dim(&self) -> usize {
-        self.action_dim
-    }
-    fn sense_vjp(&self, ch: usize, b: usize, up: &[f64], out: &mut [f64]) -> ComponentResult {
-        let a = &self.actions[b];
-        for (i, u) in up.iter().enumerate() {
-            let z: f64 = (0..self.action_dim)
-                .map(|j| self.k[ch][i * self.action_dim + j] * a[j])
-                .sum();
-            let d = (z + self.phase[ch][i]).cos() * u;
-            for j in 0..self.action_dim {
-                out[j] += self.k[ch][i * self.action_dim + j] * d;
-            }
-        }
-        Ok(())
-    }
-}
-
 struct Setup {
     model: GenerativeModel,
     beliefs: Beliefs,
@@ -364,53 +325,6 @@ proptest! {
             }
         }
     }
-
-    #[test]
-    fn exact_action_update_is_minus_free_energy_gradient(
-        seed in any::<u64>(), dim in 1usize..5, cells in 1usize..6,
-        replicas in 1usize..4, action_dim in 1usize..4,
-    ) {
-        let batch = 2;
-        let Setup { mut model, beliefs, .. } = setup(seed, dim, 2, cells, replicas, batch);
-        let mut rng = Rng(seed ^ 0xA5A5);
-        let shapes = [(cells * replicas), (cells + 1)];
-        let world = SineWorld {
-            action_dim,
-            k: shapes.iter().map(|&l| rng.vec(l * action_dim, -1.0, 1.0)).collect(),
-            phase: shapes.iter().map(|&l| rng.vec(l, -3.0, 3.0)).collect(),
-            actions: (0..batch).map(|_| rng.vec(action_dim, -1.0, 1.0)).collect(),
-        };
-        let senses_for = |world: &SineWorld| -> Vec<Vec<f64>> {
-            (0..2).map(|ch| (0..batch).flat_map(|b| world.sense(ch, &world.actions[b])).collect()).collect()
-        };
-        let rules = UpdateRules::exact(dim, 0.1);
-        model.begin_step(&beliefs).unwrap();
-        let senses = senses_for(&world);
-        let mut a_dot = vec![0.0; batch * action_dim];
-        model.action_update(&beliefs, &refs(&senses), &rules, &world, &mut a_dot).unwrap();
-        for b in 0..batch {
-            for j in 0..action_dim {
-                let mut f_at = |delta: f64| {
-                    let mut w = SineWorld { action_dim, k: world.k.clone(), phase: world.phase.clone(), actions: world.actions.clone() };
-                    w.actions[b][j] += delta;
-                    let s = senses_for(&w);
-                    model_free_energy(&mut model, &beliefs, &s)[b]
-                };
-                let minus_grad = -(f_at(H) - f_at(-H)) / (2.0 * H);
-                let err = (a_dot[b * action_dim + j] - minus_grad).abs() / minus_grad.abs().max(1.0);
-                record_error("filtering -dF/da", err);
-                prop_assert!(err < TOL, "sample {b} action {j}: {} vs {minus_grad}", a_dot[b * action_dim + j]);
-            }
-        }
-    }
-}
-
-fn model_free_energy(
-    model: &mut GenerativeModel,
-    beliefs: &Beliefs,
-    senses: &[Vec<f64>],
-) -> Vec<f64> {
-    model.free_energy(beliefs, &refs(senses)).unwrap()
 }
 
 /// Under the reference rules the attention terms are the mean trace term and
