@@ -295,6 +295,44 @@ pub mod tests {
     }
 
     #[test]
+    fn trial_bounds_and_names_are_the_librarys() {
+        let most = aif_experiments::experiment::MAX_TRIALS_PER_CONDITION;
+        let longest = aif_experiments::experiment::MAX_PHASE_STEPS;
+        let trial = |extra: &[&str]| {
+            let mut words = vec!["trial", "--condition", "exo-valid"];
+            words.extend_from_slice(extra);
+            parse(&words)
+        };
+        let (below, most_s) = ((most - 1).to_string(), most.to_string());
+        assert!(trial(&["--index", &below]).is_ok());
+        let e = trial(&["--index", &most_s]).unwrap_err();
+        assert!(e.contains("for '--index <K>'"), "{e}");
+        let (longest_s, over) = (longest.to_string(), (longest + 1).to_string());
+        assert!(trial(&["--ctoa", &longest_s]).is_ok());
+        let e = trial(&["--ctoa", &over]).unwrap_err();
+        assert!(e.contains("for '--ctoa <STEPS>'"), "{e}");
+        let names: Vec<&str> = aif_experiments::Condition::ALL
+            .iter()
+            .map(|c| c.name())
+            .collect();
+        assert_eq!(names, crate::trial::CONDITIONS);
+        for action in crate::trial::ACTIONS {
+            assert!(action.parse::<aif_agent::ActionMode>().is_ok(), "{action}");
+        }
+        let Ok(Task::Trial(t)) = parse(&[
+            "trial",
+            "--condition",
+            "endo_invalid",
+            "--action",
+            "top-down",
+        ]) else {
+            panic!("the summary.json key of a condition does not parse");
+        };
+        assert_eq!(t.condition, Some(aif_experiments::Condition::ALL[1]));
+        assert_eq!(t.action, aif_agent::ActionMode::TopDown);
+    }
+
+    #[test]
     fn every_task_and_option_has_help_and_the_completions_name_them() {
         let cmd = Cli::command();
         for task in cmd.get_subcommands() {
