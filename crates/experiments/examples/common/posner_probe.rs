@@ -107,55 +107,45 @@ fn print_reach_bins(
         format!("{median} ({share:.0}%)")
     };
     for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
-        let ours: Vec<_> = outcomes
+        let reference = aif_experiments::reference_data::reach(mode)?;
+        let trials: Vec<_> = outcomes
             .iter()
             .filter(|o| matches!(o.spec.task, Task::Reach { mode: m } if m == mode))
-            .map(|o| (o.target_distance_px, o.reach_time))
             .collect();
-        let theirs: Vec<_> = aif_experiments::reference_data::reach(mode)?
-            .iter()
-            .map(|r| (r.target_distance_px, r.reach_time))
-            .collect();
-        let cells: Vec<String> = edges
-            .windows(2)
-            .map(|w| {
-                format!(
-                    "{} / {}",
-                    cell(&ours, w[0], w[1]),
-                    cell(&theirs, w[0], w[1])
-                )
-            })
-            .collect();
-        println!(
-            "reach {mode:?} by 4-px bin (ours / ref): {}",
-            cells.join(" | ")
+        // (label, our time, the reference's time) per row of the table
+        type Pick<'a> = (
+            &'a str,
+            fn(&aif_experiments::TrialOutcome) -> Option<usize>,
+            fn(&aif_experiments::reference_data::ReferenceTrial) -> Option<usize>,
         );
-        let detection = |rows: Vec<(f64, Option<usize>)>| rows;
-        let ours_d = detection(
-            outcomes
+        let rows: [Pick; 2] = [
+            ("reach", |o| o.reach_time, |r| r.reach_time),
+            ("  detection", |o| o.reaction_time, |r| r.reaction_time),
+        ];
+        for (label, ours_of, theirs_of) in rows {
+            let ours: Vec<_> = trials
                 .iter()
-                .filter(|o| matches!(o.spec.task, Task::Reach { mode: m } if m == mode))
-                .map(|o| (o.target_distance_px, o.reaction_time))
-                .collect(),
-        );
-        let theirs_d: Vec<_> = aif_experiments::reference_data::reach(mode)?
-            .iter()
-            .map(|r| (r.target_distance_px, r.reaction_time))
-            .collect();
-        let cells: Vec<String> = edges
-            .windows(2)
-            .map(|w| {
-                format!(
-                    "{} / {}",
-                    cell(&ours_d, w[0], w[1]),
-                    cell(&theirs_d, w[0], w[1])
-                )
-            })
-            .collect();
-        println!(
-            "  detection {mode:?} by 4-px bin (ours / ref): {}",
-            cells.join(" | ")
-        );
+                .map(|o| (o.target_distance_px, ours_of(o)))
+                .collect();
+            let theirs: Vec<_> = reference
+                .iter()
+                .map(|r| (r.target_distance_px, theirs_of(r)))
+                .collect();
+            let cells: Vec<String> = edges
+                .windows(2)
+                .map(|w| {
+                    format!(
+                        "{} / {}",
+                        cell(&ours, w[0], w[1]),
+                        cell(&theirs, w[0], w[1])
+                    )
+                })
+                .collect();
+            println!(
+                "{label} {mode:?} by 4-px bin (ours / ref): {}",
+                cells.join(" | ")
+            );
+        }
     }
     Ok(())
 }
