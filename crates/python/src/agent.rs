@@ -11,7 +11,7 @@ use aif_experiments::Task;
 use aif_intentions::BeliefLayout as L;
 use numpy::PyArrayDyn;
 use pyo3::prelude::*;
-use pyo3::types::{PyList, PyString, PyTuple};
+use pyo3::types::PyString;
 use std::path::PathBuf;
 use std::sync::Mutex;
 
@@ -118,12 +118,7 @@ fn modes_arg(obj: &Bound<'_, PyAny>, batch: usize) -> Result<Vec<ActionMode>> {
         let s = s.to_cow().map_err(|e| Error::Value(format!("mode: {e}")))?;
         return Ok(vec![mode_name(&s, "mode")?; batch]);
     }
-    if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
-        let items: Vec<Bound<'_, PyAny>> = obj
-            .try_iter()
-            .map_err(|e| Error::Type(format!("mode: {e}")))?
-            .collect::<PyResult<_>>()
-            .map_err(|e| Error::Type(format!("mode: {e}")))?;
+    if let Some(items) = arrays::sequence_items(obj, "mode")? {
         if items.len() != batch {
             return Err(Error::Value(format!(
                 "mode must name one mode per agent: {batch}, got {}",

@@ -142,6 +142,23 @@ pub fn rows(obj: &Bound<'_, PyAny>, name: &str, batch: usize, cols: usize) -> Re
     Ok(values)
 }
 
+/// The items of a list or tuple `obj`; `None` when it is neither. A
+/// failure while iterating is a `TypeError` naming `name`.
+pub fn sequence_items<'py>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+) -> Result<Option<Vec<Bound<'py, PyAny>>>> {
+    if !(obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>()) {
+        return Ok(None);
+    }
+    let items = obj
+        .try_iter()
+        .map_err(|e| Error::Type(format!("{name}: {e}")))?
+        .collect::<PyResult<_>>()
+        .map_err(|e| Error::Type(format!("{name}: {e}")))?;
+    Ok(Some(items))
+}
+
 /// A short vector of `N` finite numbers: a float64 array of shape `(N,)`
 /// (or `(1, N)`, one agent's row of a batch), or a list or tuple of
 /// numbers.
@@ -153,12 +170,7 @@ pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> Result<[f64
             vec![N]
         };
         read_array(obj, name, "float64", &shape)?
-    } else if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
-        let items: Vec<Bound<'_, PyAny>> = obj
-            .try_iter()
-            .map_err(|e| Error::Type(format!("{name}: {e}")))?
-            .collect::<PyResult<_>>()
-            .map_err(|e| Error::Type(format!("{name}: {e}")))?;
+    } else if let Some(items) = sequence_items(obj, name)? {
         if items.len() != N {
             return Err(Error::Value(format!(
                 "{name} must have {N} values, got {}",

@@ -15,7 +15,7 @@ use aif_experiments::experiment::{
 use aif_experiments::protocol::{posner_trials, reach_trials};
 use aif_experiments::{Condition, Task, TrialOutcome, TrialSpec};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyTuple};
+use pyo3::types::{PyDict, PyList};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -149,12 +149,7 @@ fn kinds_arg(obj: Option<&Bound<'_, PyAny>>) -> Result<Vec<Kind>> {
     };
     let kinds = if let Ok(s) = obj.extract::<String>() {
         vec![kind_name(&s, "condition")?]
-    } else if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
-        let items: Vec<Bound<'_, PyAny>> = obj
-            .try_iter()
-            .map_err(|e| Error::Type(format!("condition: {e}")))?
-            .collect::<PyResult<_>>()
-            .map_err(|e| Error::Type(format!("condition: {e}")))?;
+    } else if let Some(items) = arrays::sequence_items(obj, "condition")? {
         items
             .iter()
             .enumerate()
@@ -192,12 +187,7 @@ fn ctoas_arg(obj: Option<&Bound<'_, PyAny>>) -> Result<Option<Vec<usize>>> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
         return Ok(None);
     };
-    let ctoas = if obj.is_instance_of::<PyList>() || obj.is_instance_of::<PyTuple>() {
-        let items: Vec<Bound<'_, PyAny>> = obj
-            .try_iter()
-            .map_err(|e| Error::Type(format!("ctoa: {e}")))?
-            .collect::<PyResult<_>>()
-            .map_err(|e| Error::Type(format!("ctoa: {e}")))?;
+    let ctoas = if let Some(items) = arrays::sequence_items(obj, "ctoa")? {
         items
             .iter()
             .enumerate()
