@@ -286,11 +286,12 @@ pub fn reproduce(args: &ReproduceArgs, given: &[String]) -> Result<(), String> {
         fig.mu_dot_u
     );
     let states = format!(
-        "Decoder: {}.\n\nCode states (MODEL.md section 10), {} convention: Posner task and CTOA sweep: {}. Reach task: {}.{}",
+        "Decoder: {}.\n\nCode states (MODEL.md section 10), {} convention: Posner task and CTOA sweep: {}. Reach task: {}; {}.{}",
         config.decoder.describe(),
         config.agent.convention,
         config.posner.effective(config.agent.convention).describe(),
         config.reach.effective(config.agent.convention).describe(),
+        config.agent.intentions.attend_red.describe_camera(),
         match &other {
             Some((oc, _)) => format!(
                 " The {} convention's table: Posner: {}; reach: {} (the exact convention keeps its own choices: no whole-belief clip, the amplitude bounded as a state only, the ideal camera).",

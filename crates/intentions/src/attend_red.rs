@@ -60,6 +60,11 @@ pub struct AttendRedConfig {
     pub amplitude_cue_gain: f64,
     /// Weight of the current amplitude in the amplitude target (0.05).
     pub amplitude_decay: f64,
+    /// Whether the camera's target turns toward the believed sphere only
+    /// while the presence belief `z2` is above 0 (true, the reference's
+    /// `get_prop_intentions`: "if object visible in image"); false turns
+    /// toward it at any presence.
+    pub camera_waits_for_presence: bool,
     /// Camera geometry.
     pub camera: PinholeAngles,
 }
@@ -70,7 +75,19 @@ impl Default for AttendRedConfig {
             cue_strength_threshold: 0.1,
             amplitude_cue_gain: 0.1,
             amplitude_decay: 0.05,
+            camera_waits_for_presence: true,
             camera: PinholeAngles::default(),
+        }
+    }
+}
+
+impl AttendRedConfig {
+    /// What the camera's target does, in words, for reports.
+    pub fn describe_camera(&self) -> &'static str {
+        if self.camera_waits_for_presence {
+            "the camera's intention turns it toward the believed sphere only while the presence belief z2 is above 0"
+        } else {
+            "the camera's intention turns it toward the believed sphere at any presence"
         }
     }
 }
@@ -78,7 +95,8 @@ impl Default for AttendRedConfig {
 /// `h(mu)` of the attend-the-red-target intention:
 /// * cue: `h = mu` (no intention error);
 /// * camera: `h = mu_camera + offset_deg(z0, z1)`, the turn that centres the
-///   believed sphere;
+///   believed sphere, while the presence `z2 > 0` (with
+///   `camera_waits_for_presence`; else `h = mu_camera`);
 /// * latent: with `(w_old, w_cue) = softmax(mu_strength, z2)`,
 ///   `h(z0, z1) = w_old (z0, z1) + w_cue (mu_u, mu_v)`, `h = z` for `z2..z7`
 ///   (the reference's weighting: the cue pulls harder when presence is high);
@@ -105,11 +123,13 @@ impl Intention for AttendRedTarget {
         let view = BeliefView(mu);
         out.copy_from_slice(mu);
         let [zu, zv] = view.target_position();
-        let [pitch, yaw] = self.config.camera.offset_deg(zu, zv);
-        out[L::PITCH_DEG] += pitch;
-        out[L::YAW_DEG] += yaw;
         let strength = view.cue_strength();
         let presence = view.presence();
+        if presence > 0.0 || !self.config.camera_waits_for_presence {
+            let [pitch, yaw] = self.config.camera.offset_deg(zu, zv);
+            out[L::PITCH_DEG] += pitch;
+            out[L::YAW_DEG] += yaw;
+        }
         // softmax(strength, presence), computed stably.
         let m = strength.max(presence);
         let (eo, ec) = ((strength - m).exp(), (presence - m).exp());

@@ -203,10 +203,47 @@ fn camera_target_centres_the_believed_sphere() {
     mu[BeliefLayout::PITCH_DEG] = 3.0;
     mu[BeliefLayout::Z_U] = 0.5;
     mu[BeliefLayout::Z_V] = 0.5;
+    mu[BeliefLayout::Z_PRESENCE] = 0.5;
     let mut h = vec![0.0; 16];
     AttendRedTarget::new(AttendRedConfig::default()).target(&mu, &mut h);
     assert!((h[BeliefLayout::PITCH_DEG] - (3.0 + expected)).abs() < 1e-12);
     assert!((h[BeliefLayout::YAW_DEG] + expected).abs() < 1e-12);
+}
+
+#[test]
+fn camera_target_waits_for_a_present_sphere() {
+    let expected = (8.0f64)
+        .atan2(PinholeAngles::default().focal_px())
+        .to_degrees();
+    let mut mu = vec![0.0; 16];
+    mu[BeliefLayout::PITCH_DEG] = 3.0;
+    mu[BeliefLayout::YAW_DEG] = -2.0;
+    mu[BeliefLayout::Z_U] = 0.5;
+    mu[BeliefLayout::Z_V] = 0.5;
+    let mut h = vec![0.0; 16];
+    let waits = AttendRedTarget::new(AttendRedConfig::default());
+    let eager = AttendRedTarget::new(AttendRedConfig {
+        camera_waits_for_presence: false,
+        ..AttendRedConfig::default()
+    });
+    // At and below presence 0 the waiting camera holds its pose (the
+    // reference turns only toward a sphere believed visible, z2 > 0).
+    for presence in [-1.0, -0.2, 0.0] {
+        mu[BeliefLayout::Z_PRESENCE] = presence;
+        waits.target(&mu, &mut h);
+        assert_eq!(
+            [h[BeliefLayout::PITCH_DEG], h[BeliefLayout::YAW_DEG]],
+            [3.0, -2.0],
+            "presence {presence}"
+        );
+        eager.target(&mu, &mut h);
+        assert!((h[BeliefLayout::PITCH_DEG] - (3.0 + expected)).abs() < 1e-12);
+        assert!((h[BeliefLayout::YAW_DEG] - (-2.0 - expected)).abs() < 1e-12);
+    }
+    mu[BeliefLayout::Z_PRESENCE] = 0.01;
+    waits.target(&mu, &mut h);
+    assert!((h[BeliefLayout::PITCH_DEG] - (3.0 + expected)).abs() < 1e-12);
+    assert!((h[BeliefLayout::YAW_DEG] - (-2.0 - expected)).abs() < 1e-12);
 }
 
 #[test]

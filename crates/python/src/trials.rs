@@ -625,7 +625,7 @@ fn write_outputs(
     )
     .map_err(io)?;
     let header = format!(
-        "Made by `aif_attention.reproduce()` with weights `{}` ({arch}); {:.1} min; {} agent steps. The main run only: the other convention's table and the sensitivity table of `cargo xtask reproduce` are not run.\n\nDecoder: {}.\n\nCode states (MODEL.md section 10), {} convention: Posner task and CTOA sweep: {}. Reach task: {}.",
+        "Made by `aif_attention.reproduce()` with weights `{}` ({arch}); {:.1} min; {} agent steps. The main run only: the other convention's table and the sensitivity table of `cargo xtask reproduce` are not run.\n\nDecoder: {}.\n\nCode states (MODEL.md section 10), {} convention: Posner task and CTOA sweep: {}. Reach task: {}; {}.",
         weights.display(),
         seconds / 60.0,
         recorder.agent_steps,
@@ -633,6 +633,7 @@ fn write_outputs(
         config.agent.convention,
         config.posner.effective(config.agent.convention).describe(),
         config.reach.effective(config.agent.convention).describe(),
+        config.agent.intentions.attend_red.describe_camera(),
     );
     let md = report_markdown(config, &analysis, None, &header);
     std::fs::write(dir.join("report.md"), md).map_err(io)?;
