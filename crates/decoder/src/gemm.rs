@@ -1,6 +1,6 @@
 //! Thin wrapper over faer's matrix product for row-major, strided buffers.
 
-use crate::panels::Panels;
+use crate::kernels::panels::Panels;
 use crate::par::{join2, pair_active, threads, SyncPtr};
 use crate::Scalar;
 use faer::linalg::matmul::matmul;
@@ -20,7 +20,7 @@ const PAIR_MIN_MACS: usize = 1 << 15;
 
 /// Whether a product of `macs` multiply-accumulates splits in two between
 /// the cores of a batch-1 pass (see [`PAIR_MIN_MACS`]); the panel products
-/// of [`crate::panels`] split by the same rule.
+/// of [`crate::kernels::panels`] split by the same rule.
 pub(crate) fn splits_between_pair(macs: usize, par: Par) -> bool {
     macs >= PAIR_MIN_MACS && threads(par) > 1 && pair_active()
 }
@@ -54,7 +54,7 @@ fn few_columns_through_scratch(lhs_transposed: bool, n: usize) -> bool {
 }
 
 /// Whether this machine has AVX-512F: faer then runs its 512-bit kernels,
-/// and [`crate::direct`]'s kernels run.
+/// and [`crate::kernels::direct`]'s kernels run.
 pub(crate) fn avx512f() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
@@ -85,7 +85,7 @@ pub(crate) struct Op<'a, T> {
     /// Use the transpose of the stored matrix.
     pub trans: bool,
     /// A packed copy of `op(stored)` for few-column products (a weight's;
-    /// see [`crate::panels`]).
+    /// see [`crate::kernels::panels`]).
     pub panels: Option<&'a Panels<T>>,
 }
 
@@ -210,7 +210,17 @@ pub(crate) unsafe fn gemm_raw<T: Scalar>(
         // SAFETY: `product` has `gemm_raw`'s contract (`dst` valid and
         // exclusive for m x n with row stride dst_rs), which our caller upholds.
         let done = unsafe {
-            crate::panels::product(dst, dst_rs, m, n, k, (lhs, panels), rhs, accumulate, par)
+            crate::kernels::panels::product(
+                dst,
+                dst_rs,
+                m,
+                n,
+                k,
+                (lhs, panels),
+                rhs,
+                accumulate,
+                par,
+            )
         };
         if done {
             return;

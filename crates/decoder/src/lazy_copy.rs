@@ -1,5 +1,5 @@
 //! A copy derived from a weight, made on first use: the layers' transposed
-//! weights and the weights' panels ([`crate::panels`]) are kept in it.
+//! weights and the weights' panels ([`crate::kernels::panels`]) are kept in it.
 //! It knows nothing of what the copy holds.
 
 use std::sync::OnceLock;

@@ -47,6 +47,19 @@
 //! The outputs and VJPs match the PyTorch reference to ~2e-6 relative
 //! (`tests/conformance_reference_vae.rs`).
 //!
+//! ## SIMD kernels and the portable paths
+//!
+//! Where the CPU has the instruction set, a few layers run kernels of this
+//! crate's own (AVX-512 or AVX2 transposed convolutions, an AVX2 narrowing
+//! 3x3 convolution for the head, AVX2 few-column products at batch 1, AVX
+//! sums in the norm's parameter gradients), each giving the bits of the
+//! portable path it replaces (unit tests compare the two). Setting the
+//! environment variable `AIF_DECODER_PORTABLE=1` (any value but empty or
+//! `0`; read once per process) switches them all off, so that every layer
+//! takes its portable path: for checking those bits on any machine, or for
+//! ruling the kernels out when chasing a problem. faer's GEMM still picks
+//! its own kernels for the CPU. `docs/performance.md` has the figures.
+//!
 //! ## Example
 //!
 //! ```
@@ -76,17 +89,14 @@ pub mod arch;
 pub mod bench;
 pub mod block;
 pub mod chunked;
-mod direct;
-mod direct_avx2;
 pub mod distill;
 pub mod error;
 mod gemm;
 pub mod import;
+mod kernels;
 pub mod layers;
 mod lazy_copy;
-mod narrow_conv;
 pub mod nets;
-mod panels;
 mod par;
 pub mod rng;
 pub mod scalar;

@@ -514,8 +514,7 @@ impl<T: Scalar> Decoder<T> {
                         wperm,
                         ys[0],
                         (n, side, side),
-                        p0 / hw,
-                        len / hw,
+                        (p0 / hw, len / hw),
                         ip,
                         t,
                     )
@@ -717,8 +716,7 @@ impl<T: Scalar> Decoder<T> {
                         wperm_t,
                         g_img,
                         (n, side, side),
-                        p0 / hw,
-                        len / hw,
+                        (p0 / hw, len / hw),
                         &mut dys[..w0 * len],
                         cols,
                     )

@@ -91,7 +91,9 @@ fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         // (std caches the detection)
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        !super::portable()
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -330,7 +332,7 @@ mod tests {
     fn kernels_run() -> bool {
         let run = available();
         if !run {
-            eprintln!("skipped: this machine has no AVX2 + FMA, the kernels do not run");
+            super::super::report_skip("the panel kernels", "has no AVX2 + FMA");
         }
         run
     }

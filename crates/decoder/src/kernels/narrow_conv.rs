@@ -32,7 +32,7 @@ use std::cell::RefCell;
 /// `f32` lanes of one 256-bit vector.
 const LANES: usize = 8;
 /// Largest depth (`cin` forward, `cout k k` VJP) whose faer sums are one
-/// fused multiply-add per depth index in order (as [`crate::direct`]).
+/// fused multiply-add per depth index in order (as [`crate::kernels::direct`]).
 const MAX_DEPTH: usize = 512;
 
 thread_local! {
@@ -44,7 +44,9 @@ thread_local! {
 pub(crate) fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        !super::portable()
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

@@ -20,7 +20,8 @@
 //! This module knows the layer shapes only; it does not know which layer
 //! of which network it serves.
 
-use crate::layers::TAPS;
+use super::im2col::TAPS;
+use super::ConvGeometry;
 use crate::par::{for_each, SyncPtr};
 use faer::Par;
 
@@ -56,7 +57,7 @@ const MAX_DEPTH: usize = 512;
 
 /// Whether this machine runs the kernels.
 pub(crate) fn available() -> bool {
-    crate::gemm::avx512f()
+    !super::portable() && crate::gemm::avx512f()
 }
 
 /// Whether the forward kernel applies to a transposed conv of these
@@ -74,19 +75,16 @@ pub(crate) fn vjp_applies(cin: usize, cout: usize, w: usize) -> bool {
 /// `weight [cin][cout][4][4]`; `scratch` holds the padded input and the
 /// packed weights (grown once). Callers check [`forward_applies`] and the
 /// buffer lengths.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn tconv_forward(
+    g: &ConvGeometry,
     x: &[f32],
-    cin: usize,
-    cout: usize,
-    n: usize,
-    h: usize,
     weight: &[f32],
     bias: &[f32],
     y: &mut [f32],
     scratch: &mut Vec<f32>,
     par: Par,
 ) {
+    let (cin, cout, n, h) = (g.c_in, g.c_out, g.n, g.h);
     assert!(
         forward_applies(cin, cout, W),
         "direct tconv forward: unsupported shape"
@@ -154,18 +152,15 @@ pub(crate) fn tconv_forward(
 /// `dy [cout][n][2h][32]`: `dx[i][s][m][j] = sum_(o, ky, kx) W[i][o][ky][kx]
 /// dy[o][s][2m + ky - 1][2j + kx - 1]` (zero outside), summed over
 /// `(o, ky, kx)` in that order. Callers check [`vjp_applies`] and lengths.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn tconv_vjp(
+    g: &ConvGeometry,
     dy: &[f32],
-    cin: usize,
-    cout: usize,
-    n: usize,
-    h: usize,
     weight: &[f32],
     dx: &mut [f32],
     scratch: &mut Vec<f32>,
     par: Par,
 ) {
+    let (cin, cout, n, h) = (g.c_in, g.c_out, g.n, g.h);
     assert!(
         vjp_applies(cin, cout, W),
         "direct tconv VJP: unsupported shape"
@@ -277,7 +272,7 @@ pub(crate) fn pad_rows(x: &[f32], planes: usize, h: usize, xpad: &mut [f32]) {
     }
 }
 
-/// Shapes shared by the kernels (and by [`crate::direct_avx2`]'s).
+/// Shapes shared by the kernels (and by [`crate::kernels::direct_avx2`]'s).
 pub(crate) struct Geo {
     pub n: usize,
     pub h: usize,

@@ -1,7 +1,7 @@
 //! Direct (implicit-GEMM) AVX2/FMA kernels for the 4x4 / stride 2 / pad 1
 //! transposed convolution of the narrow decoders' late blocks: its
 //! forward on 16-pixel-wide inputs and its input VJP on 8- or 16-pixel-wide
-//! inputs, in `f32`, for CPUs without AVX-512 (where [`crate::direct`]
+//! inputs, in `f32`, for CPUs without AVX-512 (where [`crate::kernels::direct`]
 //! runs instead).
 //!
 //! Why: with 4-8 channels (the eighth and quarter widths) the general
@@ -22,8 +22,9 @@
 //! This module knows the layer shapes only; it does not know which layer
 //! of which network it serves.
 
-use crate::direct::{pack_vjp_weights, pad_rows, Geo};
-use crate::layers::TAPS;
+use super::direct::{pack_vjp_weights, pad_rows, Geo};
+use super::im2col::TAPS;
+use super::ConvGeometry;
 use crate::par::{for_each, SyncPtr};
 use faer::Par;
 
@@ -35,18 +36,19 @@ const FWD_W: usize = 16;
 /// and two vectors: eight accumulators).
 const CH: usize = 2;
 /// Largest depth whose faer sums are one fused multiply-add per depth
-/// index in order (as [`crate::direct`]).
+/// index in order (as [`crate::kernels::direct`]).
 const MAX_DEPTH: usize = 512;
 /// Largest channel count (input and output) the kernels take: measured,
 /// see the decoder's bench notes (wider layers keep the GEMM paths).
 pub(crate) const MAX_CHANNELS: usize = 32;
 
 /// Whether this machine runs the kernels (AVX2 and FMA, and no AVX-512F:
-/// there the AVX-512 kernels of [`crate::direct`] take these shapes).
+/// there the AVX-512 kernels of [`crate::kernels::direct`] take these shapes).
 pub(crate) fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2")
+        !super::portable()
+            && std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("fma")
             && !crate::gemm::avx512f()
     }
@@ -95,19 +97,16 @@ pub(crate) fn vjp_applies(cin: usize, cout: usize, w: usize) -> bool {
 /// `(2m + a, 2j + b)` runs over the phase's taps `t` and the input
 /// channels, in that order. `scratch` holds the packed weights and the
 /// padded input (grown once). Callers check [`forward_applies`].
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn tconv_forward(
+    g: &ConvGeometry,
     x: &[f32],
-    cin: usize,
-    cout: usize,
-    n: usize,
-    h: usize,
     weight: &[f32],
     bias: &[f32],
     y: &mut [f32],
     scratch: &mut Vec<f32>,
     par: Par,
 ) {
+    let (cin, cout, n, h) = (g.c_in, g.c_out, g.n, g.h);
     assert!(
         forward_applies(cin, cout, FWD_W),
         "AVX2 tconv forward: unsupported shape"
@@ -171,19 +170,15 @@ pub(crate) fn tconv_forward(
 /// given `dy [cout][n][2h][2w]`: `dx[i][s][m][j] = sum_(o, ky, kx)
 /// W[i][o][ky][kx] dy[o][s][2m + ky - 1][2j + kx - 1]` (zero outside),
 /// summed over `(o, ky, kx)` in that order. Callers check [`vjp_applies`].
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn tconv_vjp(
+    g: &ConvGeometry,
     dy: &[f32],
-    cin: usize,
-    cout: usize,
-    n: usize,
-    h: usize,
-    w: usize,
     weight: &[f32],
     dx: &mut [f32],
     scratch: &mut Vec<f32>,
     par: Par,
 ) {
+    let (cin, cout, n, h, w) = (g.c_in, g.c_out, g.n, g.h, g.w);
     assert!(
         vjp_applies(cin, cout, w),
         "AVX2 tconv VJP: unsupported shape"
