@@ -100,13 +100,15 @@ pub struct ResBlockCache<T> {
 }
 
 impl<T> ResBlockCache<T> {
-    /// With `true`, the forward passes of upscaling blocks keep only what
-    /// the input VJP needs and run each norm together with the 1x1
-    /// convolutions it feeds, pixel block by pixel block (same bits, less
-    /// memory traffic); a backward with parameter gradients after such a
-    /// forward is an error. Default `false`.
-    pub fn set_input_vjp_only(&mut self, yes: bool) {
-        self.input_vjp_only = yes;
+    internal! {
+        /// With `true`, the forward passes of upscaling blocks keep only what
+        /// the input VJP needs and run each norm together with the 1x1
+        /// convolutions it feeds, pixel block by pixel block (same bits, less
+        /// memory traffic); a backward with parameter gradients after such a
+        /// forward is an error. Default `false`.
+        fn set_input_vjp_only(&mut self, yes: bool) {
+            self.input_vjp_only = yes;
+        }
     }
 }
 

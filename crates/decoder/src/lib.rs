@@ -17,7 +17,8 @@
 //! * the **weights file format** ([`weights`], documented in
 //!   `docs/weights-format.md`) and an **importer** for PyTorch exports
 //!   ([`import`]);
-//! * a **benchmark** ([`mod@bench`]).
+//! * a **benchmark** (`bench`, with the `bench-internals` feature, which
+//!   `cargo xtask bench` enables).
 //!
 //! It knows nothing of active inference, beliefs, precisions or the scene:
 //! it maps latents to images and back, and gives the vector-Jacobian
@@ -34,8 +35,8 @@
 //! Parallelism is an explicit [`Par`] held by each workspace, never global
 //! state: with several threads, the chunks of a convolution run on
 //! different cores (each GEMM on one thread), and the norms run in
-//! parallel over pixel blocks (see [`mod@bench`] for the measured effect
-//! of these choices). Workspaces ([`DecoderWorkspace`],
+//! parallel over pixel blocks (`docs/performance.md` has the measured
+//! effect of these choices). Workspaces ([`DecoderWorkspace`],
 //! [`EncoderWorkspace`]) keep the activations of the last forward pass for
 //! the VJP and only grow, so repeated calls with the same batch size do not
 //! allocate. [`ChunkedDecoderWorkspace`] runs a large batch as
@@ -85,7 +86,21 @@
 //! # Ok::<(), aif_decoder::Error>(())
 //! ```
 
+/// Declares a method `pub` with the `bench-internals` feature and
+/// `pub(crate)` without it: the internals (the fused norm passes, the
+/// input-VJP-only workspaces) that the crate's benchmarks, profiling
+/// examples and tests call, but downstream users do not see.
+macro_rules! internal {
+    ($(#[$meta:meta])* fn $($rest:tt)*) => {
+        #[cfg(feature = "bench-internals")]
+        $(#[$meta])* pub fn $($rest)*
+        #[cfg(not(feature = "bench-internals"))]
+        $(#[$meta])* pub(crate) fn $($rest)*
+    };
+}
+
 pub mod arch;
+#[cfg(feature = "bench-internals")]
 pub mod bench;
 pub mod block;
 pub mod chunked;

@@ -286,13 +286,15 @@ impl<T: Scalar> DecoderWorkspace<T> {
         }
     }
 
-    /// With `true`, forward passes keep only what [`Decoder::vjp_input`]
-    /// needs and run the blocks' norms fused with the 1x1 convolutions
-    /// they feed (same bits, less memory traffic); [`Decoder::backward`]
-    /// with parameter gradients then returns an error. For workspaces that
-    /// never train (the agent's). Default `false`.
-    pub fn set_input_vjp_only(&mut self, yes: bool) {
-        self.input_vjp_only = yes;
+    internal! {
+        /// With `true`, forward passes keep only what [`Decoder::vjp_input`]
+        /// needs and run the blocks' norms fused with the 1x1 convolutions
+        /// they feed (same bits, less memory traffic); [`Decoder::backward`]
+        /// with parameter gradients then returns an error. For workspaces that
+        /// never train (the agent's). Default `false`.
+        fn set_input_vjp_only(&mut self, yes: bool) {
+            self.input_vjp_only = yes;
+        }
     }
 
     /// Parallelism used by this workspace's GEMMs.

@@ -77,22 +77,24 @@ impl<T: Scalar> LayerNorm<T> {
         self.forward_fused(x, p, y, mean, rstd, false, Par::Seq)
     }
 
-    /// [`LayerNorm::forward`], optionally followed by a ReLU (`y = max(., 0)`),
-    /// blocked over pixels and parallel over pixel blocks when `par` says so.
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward_fused(
-        &self,
-        x: &[T],
-        p: usize,
-        y: &mut [T],
-        mean: &mut [T],
-        rstd: &mut [T],
-        relu: bool,
-        par: Par,
-    ) -> Result<()> {
-        check_len("layer-norm output", self.c * p, y.len())?;
-        let outs = [(self, SyncPtr(y.as_mut_ptr()))];
-        self.forward_impl(x, p, &outs, mean, rstd, relu, par)
+    internal! {
+        /// [`LayerNorm::forward`], optionally followed by a ReLU (`y = max(., 0)`),
+        /// blocked over pixels and parallel over pixel blocks when `par` says so.
+        #[allow(clippy::too_many_arguments)]
+        fn forward_fused(
+            &self,
+            x: &[T],
+            p: usize,
+            y: &mut [T],
+            mean: &mut [T],
+            rstd: &mut [T],
+            relu: bool,
+            par: Par,
+        ) -> Result<()> {
+            check_len("layer-norm output", self.c * p, y.len())?;
+            let outs = [(self, SyncPtr(y.as_mut_ptr()))];
+            self.forward_impl(x, p, &outs, mean, rstd, relu, par)
+        }
     }
 
     /// [`Self::forward_fused`] with a ReLU, into workspace buffers: `y`
@@ -110,31 +112,33 @@ impl<T: Scalar> LayerNorm<T> {
         self.forward_fused(x, p, y, sized(mean, p), sized(rstd, p), true, par)
     }
 
-    /// Two norms of the same input in one pass (the two branches of a
-    /// residual block): the statistics `mean` and `rstd` are shared, `y`
-    /// gets `self`'s scale and shift and `y2` those of `other` (which must
-    /// have the same channels and `eps`), each optionally through a ReLU.
-    #[allow(clippy::too_many_arguments)]
-    pub fn forward_fused_pair(
-        &self,
-        other: &LayerNorm<T>,
-        x: &[T],
-        p: usize,
-        y: &mut [T],
-        y2: &mut [T],
-        mean: &mut [T],
-        rstd: &mut [T],
-        relu: bool,
-        par: Par,
-    ) -> Result<()> {
-        self.check_pair(other)?;
-        check_len("layer-norm output", self.c * p, y.len())?;
-        check_len("layer-norm second output", self.c * p, y2.len())?;
-        let outs = [
-            (self, SyncPtr(y.as_mut_ptr())),
-            (other, SyncPtr(y2.as_mut_ptr())),
-        ];
-        self.forward_impl(x, p, &outs, mean, rstd, relu, par)
+    internal! {
+        /// Two norms of the same input in one pass (the two branches of a
+        /// residual block): the statistics `mean` and `rstd` are shared, `y`
+        /// gets `self`'s scale and shift and `y2` those of `other` (which must
+        /// have the same channels and `eps`), each optionally through a ReLU.
+        #[allow(clippy::too_many_arguments)]
+        fn forward_fused_pair(
+            &self,
+            other: &LayerNorm<T>,
+            x: &[T],
+            p: usize,
+            y: &mut [T],
+            y2: &mut [T],
+            mean: &mut [T],
+            rstd: &mut [T],
+            relu: bool,
+            par: Par,
+        ) -> Result<()> {
+            self.check_pair(other)?;
+            check_len("layer-norm output", self.c * p, y.len())?;
+            check_len("layer-norm second output", self.c * p, y2.len())?;
+            let outs = [
+                (self, SyncPtr(y.as_mut_ptr())),
+                (other, SyncPtr(y2.as_mut_ptr())),
+            ];
+            self.forward_impl(x, p, &outs, mean, rstd, relu, par)
+        }
     }
 
     fn check_pair(&self, other: &LayerNorm<T>) -> Result<()> {
@@ -372,84 +376,88 @@ impl<T: Scalar> LayerNorm<T> {
         self.backward_fused(dy, None, x, mean, rstd, p, dx, false, None, Par::Seq)
     }
 
-    /// Fused backward of `[ReLU o] LayerNorm`: with `relu_out = Some(r)` (the
-    /// ReLU's output in the forward pass with these `gamma`, `beta`) the
-    /// upstream `dy` is first masked by `r > 0`; the mask is recomputed from
-    /// `xhat` (itself recomputed from the forward's input `x`, `mean` and
-    /// `rstd`) exactly as the forward computed `r` (bitwise the same, one
-    /// array less to read), so only the length of `r` is used. Writes
-    /// (or with `accumulate` adds) the input gradient to `dx`, and with
-    /// `grad` accumulates the gamma/beta gradients.
-    #[allow(clippy::too_many_arguments)]
-    pub fn backward_fused(
-        &self,
-        dy: &[T],
-        relu_out: Option<&[T]>,
-        x: &[T],
-        mean: &[T],
-        rstd: &[T],
-        p: usize,
-        dx: &mut [T],
-        accumulate: bool,
-        grad: Option<&mut LayerNorm<T>>,
-        par: Par,
-    ) -> Result<()> {
-        if let Some(r) = relu_out {
-            check_len("relu output cache", self.c * p, r.len())?;
-        }
-        let branch = LnBranch {
-            norm: self,
-            dy,
-            relu: relu_out.is_some(),
-            grad,
-        };
-        let stats = NormStats { x, mean, rstd };
-        self.backward_impl(&mut [branch], stats, p, dx, accumulate, par)
-    }
-
-    /// Backward of [`LayerNorm::forward_fused_pair`]: the input gradient of
-    /// both branches (upstream `dy` through `self`, `dy2` through `other`,
-    /// each masked by its ReLU output when given) in one pass, written (or
-    /// with `accumulate` added) to `dx`; with `grad`/`grad2` the branches'
-    /// gamma/beta gradients are accumulated.
-    #[allow(clippy::too_many_arguments)]
-    pub fn backward_fused_pair(
-        &self,
-        other: &LayerNorm<T>,
-        dy: &[T],
-        relu_out: Option<&[T]>,
-        dy2: &[T],
-        relu_out2: Option<&[T]>,
-        x: &[T],
-        mean: &[T],
-        rstd: &[T],
-        p: usize,
-        dx: &mut [T],
-        accumulate: bool,
-        grad: Option<&mut LayerNorm<T>>,
-        grad2: Option<&mut LayerNorm<T>>,
-        par: Par,
-    ) -> Result<()> {
-        self.check_pair(other)?;
-        for r in [relu_out, relu_out2].into_iter().flatten() {
-            check_len("relu output cache", self.c * p, r.len())?;
-        }
-        let mut branches = [
-            LnBranch {
+    internal! {
+        /// Fused backward of `[ReLU o] LayerNorm`: with `relu_out = Some(r)` (the
+        /// ReLU's output in the forward pass with these `gamma`, `beta`) the
+        /// upstream `dy` is first masked by `r > 0`; the mask is recomputed from
+        /// `xhat` (itself recomputed from the forward's input `x`, `mean` and
+        /// `rstd`) exactly as the forward computed `r` (bitwise the same, one
+        /// array less to read), so only the length of `r` is used. Writes
+        /// (or with `accumulate` adds) the input gradient to `dx`, and with
+        /// `grad` accumulates the gamma/beta gradients.
+        #[allow(clippy::too_many_arguments)]
+        fn backward_fused(
+            &self,
+            dy: &[T],
+            relu_out: Option<&[T]>,
+            x: &[T],
+            mean: &[T],
+            rstd: &[T],
+            p: usize,
+            dx: &mut [T],
+            accumulate: bool,
+            grad: Option<&mut LayerNorm<T>>,
+            par: Par,
+        ) -> Result<()> {
+            if let Some(r) = relu_out {
+                check_len("relu output cache", self.c * p, r.len())?;
+            }
+            let branch = LnBranch {
                 norm: self,
                 dy,
                 relu: relu_out.is_some(),
                 grad,
-            },
-            LnBranch {
-                norm: other,
-                dy: dy2,
-                relu: relu_out2.is_some(),
-                grad: grad2,
-            },
-        ];
-        let stats = NormStats { x, mean, rstd };
-        self.backward_impl(&mut branches, stats, p, dx, accumulate, par)
+            };
+            let stats = NormStats { x, mean, rstd };
+            self.backward_impl(&mut [branch], stats, p, dx, accumulate, par)
+        }
+    }
+
+    internal! {
+        /// Backward of [`LayerNorm::forward_fused_pair`]: the input gradient of
+        /// both branches (upstream `dy` through `self`, `dy2` through `other`,
+        /// each masked by its ReLU output when given) in one pass, written (or
+        /// with `accumulate` added) to `dx`; with `grad`/`grad2` the branches'
+        /// gamma/beta gradients are accumulated.
+        #[allow(clippy::too_many_arguments)]
+        fn backward_fused_pair(
+            &self,
+            other: &LayerNorm<T>,
+            dy: &[T],
+            relu_out: Option<&[T]>,
+            dy2: &[T],
+            relu_out2: Option<&[T]>,
+            x: &[T],
+            mean: &[T],
+            rstd: &[T],
+            p: usize,
+            dx: &mut [T],
+            accumulate: bool,
+            grad: Option<&mut LayerNorm<T>>,
+            grad2: Option<&mut LayerNorm<T>>,
+            par: Par,
+        ) -> Result<()> {
+            self.check_pair(other)?;
+            for r in [relu_out, relu_out2].into_iter().flatten() {
+                check_len("relu output cache", self.c * p, r.len())?;
+            }
+            let mut branches = [
+                LnBranch {
+                    norm: self,
+                    dy,
+                    relu: relu_out.is_some(),
+                    grad,
+                },
+                LnBranch {
+                    norm: other,
+                    dy: dy2,
+                    relu: relu_out2.is_some(),
+                    grad: grad2,
+                },
+            ];
+            let stats = NormStats { x, mean, rstd };
+            self.backward_impl(&mut branches, stats, p, dx, accumulate, par)
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
