@@ -208,10 +208,15 @@ unsafe fn panel_product(
     while j0 < n {
         let nc = COLS.min(n - j0);
         let b = &rhs[j0 * b_cs..];
-        let d = dst.add(j0);
+        // SAFETY: j0 < n and `dst` is valid for n columns (the contract).
+        let d = unsafe { dst.add(j0) };
         macro_rules! go {
             ($v:literal, $nc:literal) => {
-                panel_cols::<$v, $nc>(panel, k, (b, b_rs, b_cs), d, dst_rs)
+                // SAFETY: `rows` is 8 V, the panel holds k runs of it, and
+                // columns j0..j0 + NC (NC = nc <= n - j0) of `rhs` and `dst`
+                // are in this function's contract; AVX2 and FMA were checked
+                // by `applies`, as `product`, the only caller, requires.
+                unsafe { panel_cols::<$v, $nc>(panel, k, (b, b_rs, b_cs), d, dst_rs) }
             };
         }
         match (rows / 8, nc) {
@@ -252,48 +257,56 @@ unsafe fn panel_cols<const V: usize, const NC: usize>(
     let mut d = [[0f32; 24]; NC];
     let a = panel.as_ptr();
     let bp = b.as_ptr();
-    let mut l0 = 0;
-    while l0 < k {
-        let l1 = (l0 + DEPTH_BLOCK).min(k);
-        let mut acc = [[_mm256_setzero_ps(); V]; NC];
-        let mut ap = a.add(l0 * 8 * V);
-        let mut brow = bp.add(l0 * b_rs);
-        for _ in l0..l1 {
-            // two lines ahead of every 32 V-byte step (a no-op past the end)
-            let ahead = ap.wrapping_add(PREFETCH_FLOATS);
-            _mm_prefetch::<_MM_HINT_T0>(ahead.cast::<i8>());
-            _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(16).cast::<i8>());
-            let mut av = [_mm256_setzero_ps(); V];
-            for (v, x) in av.iter_mut().enumerate() {
-                *x = _mm256_loadu_ps(ap.add(8 * v));
+    // SAFETY: AVX2 and FMA are enabled here and were detected by the caller
+    // (the contract). The panel reads stay below k 8V (`panel` holds k runs
+    // of 8V rows), the `b` reads at l b_rs + j b_cs for l < k, j < NC lie in
+    // `b` (debug-asserted above), the stores to `d` write 8 lanes at 8v <
+    // 24, and the writes to `dst` are rows r < 8V, columns j < NC of the
+    // destination the contract gives us.
+    unsafe {
+        let mut l0 = 0;
+        while l0 < k {
+            let l1 = (l0 + DEPTH_BLOCK).min(k);
+            let mut acc = [[_mm256_setzero_ps(); V]; NC];
+            let mut ap = a.add(l0 * 8 * V);
+            let mut brow = bp.add(l0 * b_rs);
+            for _ in l0..l1 {
+                // two lines ahead of every 32 V-byte step (a no-op past the end)
+                let ahead = ap.wrapping_add(PREFETCH_FLOATS);
+                _mm_prefetch::<_MM_HINT_T0>(ahead.cast::<i8>());
+                _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(16).cast::<i8>());
+                let mut av = [_mm256_setzero_ps(); V];
+                for (v, x) in av.iter_mut().enumerate() {
+                    *x = _mm256_loadu_ps(ap.add(8 * v));
+                }
+                for (j, accj) in acc.iter_mut().enumerate() {
+                    let bj = _mm256_broadcast_ss(&*brow.add(j * b_cs));
+                    for v in 0..V {
+                        accj[v] = _mm256_fmadd_ps(av[v], bj, accj[v]);
+                    }
+                }
+                ap = ap.add(8 * V);
+                brow = brow.add(b_rs);
             }
-            for (j, accj) in acc.iter_mut().enumerate() {
-                let bj = _mm256_broadcast_ss(&*brow.add(j * b_cs));
-                for v in 0..V {
-                    accj[v] = _mm256_fmadd_ps(av[v], bj, accj[v]);
+            // faer writes the first depth block's sum and adds each later one
+            let replace = l0 == 0;
+            for (col, accj) in d.iter_mut().zip(&acc) {
+                for (v, &s) in accj.iter().enumerate() {
+                    let p = col.as_mut_ptr().add(8 * v);
+                    let sum = if replace {
+                        s
+                    } else {
+                        _mm256_add_ps(_mm256_loadu_ps(p), s)
+                    };
+                    _mm256_storeu_ps(p, sum);
                 }
             }
-            ap = ap.add(8 * V);
-            brow = brow.add(b_rs);
+            l0 = l1;
         }
-        // faer writes the first depth block's sum and adds each later one
-        let replace = l0 == 0;
-        for (col, accj) in d.iter_mut().zip(&acc) {
-            for (v, &s) in accj.iter().enumerate() {
-                let p = col.as_mut_ptr().add(8 * v);
-                let sum = if replace {
-                    s
-                } else {
-                    _mm256_add_ps(_mm256_loadu_ps(p), s)
-                };
-                _mm256_storeu_ps(p, sum);
+        for (j, col) in d.iter().enumerate() {
+            for (r, &v) in col.iter().take(8 * V).enumerate() {
+                *dst.add(r * dst_rs + j) = v;
             }
-        }
-        l0 = l1;
-    }
-    for (j, col) in d.iter().enumerate() {
-        for (r, &v) in col.iter().take(8 * V).enumerate() {
-            *dst.add(r * dst_rs + j) = v;
         }
     }
 }
