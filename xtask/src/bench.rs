@@ -2,7 +2,8 @@
 //! with the decoder's GFLOP/s inside those steps, against this machine's
 //! GEMM throughput measured in the same run, and the scene renderer's time
 //! per image against its every-ray reference; `cargo xtask bench decoder`:
-//! the decoder crate's own bench report.
+//! the decoder crate's own bench report; `cargo xtask bench pair`: batch-1
+//! passes with the decoder's spinning helper thread against scoped threads.
 
 use aif_agent::{
     ActionMode, Agent, AgentConfig, NeuralDecoder, NeuralEncoder, Par, SenseFrame, TimedDecoder,
@@ -36,6 +37,16 @@ pub enum Benchmark {
     Agent(AgentBenchArgs),
     /// Forward + input VJP at batch 1 and at a large batch, training images/s, faer f32 GEMM GFLOP/s and the ratios
     Decoder(DecoderBenchArgs),
+    /// Batch-1 decoder passes on two threads with the spinning PairHelper against rayon's and std's scoped threads
+    Pair(PairBenchArgs),
+}
+
+/// Options of `bench pair`.
+#[derive(Debug, clap::Args)]
+pub struct PairBenchArgs {
+    /// Alternated rounds (each times every way for at least a second)
+    #[arg(long, value_name = "N", default_value_t = 5, value_parser = crate::args::positive_usize())]
+    pub rounds: usize,
 }
 
 /// Options of `bench decoder`.
@@ -67,6 +78,7 @@ pub struct AgentBenchArgs {
 pub fn bench(args: &BenchArgs) -> Result<(), String> {
     match &args.which {
         Some(Benchmark::Decoder(d)) => bench_decoder(d),
+        Some(Benchmark::Pair(p)) => bench_pair(p),
         Some(Benchmark::Agent(a)) => bench_agent(a),
         None => bench_agent(&args.agent),
     }
@@ -86,6 +98,15 @@ fn bench_decoder(args: &DecoderBenchArgs) -> Result<(), String> {
     };
     let report = run(&config).map_err(|e| e.to_string())?;
     println!("{report}");
+    Ok(())
+}
+
+/// `cargo xtask bench pair`: the paper decoder (the only shipped width that
+/// splits its batch-1 passes between two cores).
+fn bench_pair(args: &PairBenchArgs) -> Result<(), String> {
+    let report = aif_decoder::bench::pair_join_report(&Architecture::paper(), 1.0, args.rounds)
+        .map_err(|e| e.to_string())?;
+    print!("{report}");
     Ok(())
 }
 

@@ -544,6 +544,107 @@ pub fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     })
 }
 
+/// How the second half of a batch-1 pass's split products and loops runs
+/// ([`pair_join_report`]).
+pub use crate::par::{set_join_mode, JoinMode};
+
+/// Batch-1 forward + input VJP on two threads with each [`JoinMode`], and
+/// on one thread, timed in alternated rounds ([`pair_join_report`]).
+#[derive(Clone, Debug)]
+pub struct PairJoinReport {
+    /// Forward MACs per sample of the decoder measured.
+    pub macs: u64,
+    /// Rounds measured.
+    pub rounds: usize,
+    /// Per mode (and `None` for one thread): the median over the rounds of
+    /// each round's median ms per pass, and the median, smallest and
+    /// largest of its ratios to the [`JoinMode::Helper`] figure of the same
+    /// round.
+    pub rows: Vec<(Option<JoinMode>, f64, [f64; 3])>,
+}
+
+/// Times a batch-1 pass (forward + input VJP, as the agent runs it) of
+/// `arch` with random weights on two threads, with the second half of every
+/// split product or loop run by each [`JoinMode`] in turn, and on one
+/// thread, in `rounds` rounds of at least `min_seconds` per figure. The
+/// mode is left at [`JoinMode::Helper`]. The decoder splits its batch-1
+/// work in two only from `PAIR_MIN_PASS_MACS` (2^23) forward MACs, so only
+/// the paper's width (26.2 M) exercises the modes.
+pub fn pair_join_report(
+    arch: &Architecture,
+    min_seconds: f64,
+    rounds: usize,
+) -> Result<PairJoinReport> {
+    let vae = Vae::<f32>::random(arch, &mut Rng::new(0))?;
+    let modes = [
+        Some(JoinMode::Helper),
+        Some(JoinMode::RayonScope),
+        Some(JoinMode::ThreadScope),
+        None,
+    ];
+    let rounds = rounds.max(1);
+    // ms per pass, [round][mode]
+    let mut ms = vec![[0.0f64; 4]; rounds];
+    for round in ms.iter_mut() {
+        for (slot, mode) in round.iter_mut().zip(modes) {
+            let par = match mode {
+                Some(m) => {
+                    set_join_mode(m);
+                    Par::rayon(2)
+                }
+                None => Par::Seq,
+            };
+            let t = time_batch1_calls(&vae, par, min_seconds, 5);
+            set_join_mode(JoinMode::Helper);
+            *slot = t?.total_median_s * 1e3;
+        }
+    }
+    let med = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let rows = modes
+        .iter()
+        .enumerate()
+        .map(|(i, &mode)| {
+            let ratios: Vec<f64> = ms.iter().map(|r| r[i] / r[0]).collect();
+            let lo = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = ratios.iter().copied().fold(0.0, f64::max);
+            let m = med(ms.iter().map(|r| r[i]).collect());
+            (mode, m, [med(ratios), lo, hi])
+        })
+        .collect();
+    Ok(PairJoinReport {
+        macs: arch.decoder_macs(),
+        rounds,
+        rows,
+    })
+}
+
+impl fmt::Display for PairJoinReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "batch-1 forward + input VJP ({:.2} M MACs forward), median ms per pass, {} alternated rounds",
+            self.macs as f64 / 1e6,
+            self.rounds
+        )?;
+        for (mode, ms, [r, lo, hi]) in &self.rows {
+            let what = match mode {
+                Some(JoinMode::Helper) => "two threads, PairHelper (the decoder's)",
+                Some(JoinMode::RayonScope) => "two threads, rayon::in_place_scope",
+                Some(JoinMode::ThreadScope) => "two threads, std::thread::scope",
+                None => "one thread",
+            };
+            writeln!(
+                f,
+                "  {what:<42} {ms:>7.3} ms   x{r:.2} of the PairHelper's ({lo:.2}-{hi:.2})"
+            )?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

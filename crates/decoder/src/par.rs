@@ -360,6 +360,21 @@ mod pair {
 
     pub(super) fn join(a: impl FnOnce(), b: impl Fn() + Sync) {
         match CURRENT.with(|c| c.get()) {
+            #[cfg(feature = "bench-internals")]
+            Some(h) => match super::join_mode() {
+                super::JoinMode::Helper => h.run(a, &b),
+                super::JoinMode::RayonScope => rayon::in_place_scope(|s| {
+                    let b = &b;
+                    s.spawn(move |_| b());
+                    a();
+                }),
+                super::JoinMode::ThreadScope => std::thread::scope(|s| {
+                    let b = &b;
+                    s.spawn(b);
+                    a();
+                }),
+            },
+            #[cfg(not(feature = "bench-internals"))]
             Some(h) => h.run(a, &b),
             None => {
                 a();
@@ -370,6 +385,39 @@ mod pair {
 }
 
 pub(crate) use pair::PairHelper;
+
+/// What runs the second half of a [`join2`] inside a [`PairHelper::scope`]:
+/// for the benchmark that weighs the helper against the scoped threads of
+/// rayon and of `std` (`bench::pair_join_report`), which set it.
+#[cfg(feature = "bench-internals")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum JoinMode {
+    /// The spinning [`PairHelper`] thread (what the decoder uses).
+    Helper,
+    /// A task spawned into rayon's pool (`rayon::in_place_scope`).
+    RayonScope,
+    /// A thread spawned for the half (`std::thread::scope`).
+    ThreadScope,
+}
+
+#[cfg(feature = "bench-internals")]
+static JOIN_MODE: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+/// Sets how [`join2`] runs its second half, for the whole process.
+#[cfg(feature = "bench-internals")]
+pub fn set_join_mode(mode: JoinMode) {
+    JOIN_MODE.store(mode as u8, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The mode [`set_join_mode`] set last ([`JoinMode::Helper`] until then).
+#[cfg(feature = "bench-internals")]
+fn join_mode() -> JoinMode {
+    match JOIN_MODE.load(std::sync::atomic::Ordering::Relaxed) {
+        1 => JoinMode::RayonScope,
+        2 => JoinMode::ThreadScope,
+        _ => JoinMode::Helper,
+    }
+}
 
 /// Whether a batch-1 pass with a [`PairHelper`] is running on this thread
 /// (the GEMMs then split in two and the norms use at least two blocks).
