@@ -386,13 +386,14 @@ mod pair {
 
 pub(crate) use pair::PairHelper;
 
-/// What runs the second half of a [`join2`] inside a [`PairHelper::scope`]:
-/// for the benchmark that weighs the helper against the scoped threads of
-/// rayon and of `std` (`bench::pair_join_report`), which set it.
+/// What runs the second half of a batch-1 pass's split products and loops
+/// (the decoder's `join2` inside a `PairHelper` scope): for the benchmark
+/// that weighs the helper against the scoped threads of rayon and of `std`
+/// (`bench::pair_join_report`), which sets it.
 #[cfg(feature = "bench-internals")]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JoinMode {
-    /// The spinning [`PairHelper`] thread (what the decoder uses).
+    /// The spinning `PairHelper` thread (what the decoder uses).
     Helper,
     /// A task spawned into rayon's pool (`rayon::in_place_scope`).
     RayonScope,
@@ -403,7 +404,7 @@ pub enum JoinMode {
 #[cfg(feature = "bench-internals")]
 static JOIN_MODE: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
 
-/// Sets how [`join2`] runs its second half, for the whole process.
+/// Sets how the split halves of batch-1 passes run, for the whole process.
 #[cfg(feature = "bench-internals")]
 pub fn set_join_mode(mode: JoinMode) {
     JOIN_MODE.store(mode as u8, std::sync::atomic::Ordering::Relaxed);
