@@ -61,20 +61,22 @@ fn main() {
         let mut h1 = vec![0.0; mid * p];
         let mut cols = vec![];
         t("conv2 1x1 fwd", n, &mut tot, || {
-            c2.forward(&y, n, h, h, &mut h1, &mut cols, par).unwrap()
+            c2.forward(&y, BatchShape::new(n, h, h), &mut h1, &mut cols, par)
+                .unwrap()
         });
         t("conv2 1x1 vjp", n, &mut tot, || {
-            c2.backward_input(&h1, n, h, h, &mut dx, &mut cols, par)
+            c2.backward_input(&h1, BatchShape::new(n, h, h), &mut dx, &mut cols, par)
                 .unwrap()
         });
         let tc = ConvTranspose2d::<f32>::new(mid, mid, 4, 2, 1);
         let mut h4 = vec![0.0; mid * p2];
         t("tconv fwd", n, &mut tot, || {
-            tc.forward(&h1, n, h, h, &mut h4, &mut cols, par).unwrap()
+            tc.forward(&h1, BatchShape::new(n, h, h), &mut h4, &mut cols, par)
+                .unwrap()
         });
         let mut g1 = vec![0.0; mid * p];
         t("tconv vjp", n, &mut tot, || {
-            tc.backward_input(&h4, n, h, h, &mut g1, &mut cols, par)
+            tc.backward_input(&h4, BatchShape::new(n, h, h), &mut g1, &mut cols, par)
                 .unwrap()
         });
         let ln6 = LayerNorm::<f32>::new(mid);
@@ -102,20 +104,33 @@ fn main() {
         let c8 = Conv2d::<f32>::new(mid, cout, 1, 1, 0);
         let mut o = vec![0.0; cout * p2];
         t("conv8 1x1 fwd", n, &mut tot, || {
-            c8.forward(&y6, n, 2 * h, 2 * h, &mut o, &mut cols, par)
-                .unwrap()
+            c8.forward(
+                &y6,
+                BatchShape::new(n, 2 * h, 2 * h),
+                &mut o,
+                &mut cols,
+                par,
+            )
+            .unwrap()
         });
         t("conv8 1x1 vjp", n, &mut tot, || {
-            c8.backward_input(&o, n, 2 * h, 2 * h, &mut d6, &mut cols, par)
-                .unwrap()
+            c8.backward_input(
+                &o,
+                BatchShape::new(n, 2 * h, 2 * h),
+                &mut d6,
+                &mut cols,
+                par,
+            )
+            .unwrap()
         });
         let ci = Conv2d::<f32>::new(cin, cout, 1, 1, 0);
         let mut s2 = vec![0.0; cout * p];
         t("id 1x1 fwd", n, &mut tot, || {
-            ci.forward(&y, n, h, h, &mut s2, &mut cols, par).unwrap()
+            ci.forward(&y, BatchShape::new(n, h, h), &mut s2, &mut cols, par)
+                .unwrap()
         });
         t("id 1x1 vjp", n, &mut tot, || {
-            ci.backward_input(&s2, n, h, h, &mut dx, &mut cols, par)
+            ci.backward_input(&s2, BatchShape::new(n, h, h), &mut dx, &mut cols, par)
                 .unwrap()
         });
         t("upsample add", n, &mut tot, || {
@@ -151,10 +166,11 @@ fn main() {
     let mut img = vec![0.0; 3 * p];
     let mut cols = vec![];
     t("conv 3x3 fwd", n, &mut tot, || {
-        cf.forward(&y, n, s, s, &mut img, &mut cols, par).unwrap()
+        cf.forward(&y, BatchShape::new(n, s, s), &mut img, &mut cols, par)
+            .unwrap()
     });
     t("conv 3x3 vjp", n, &mut tot, || {
-        cf.backward_input(&img, n, s, s, &mut dx, &mut cols, par)
+        cf.backward_input(&img, BatchShape::new(n, s, s), &mut dx, &mut cols, par)
             .unwrap()
     });
     grand += tot;

@@ -11,7 +11,8 @@
 
 use crate::error::check_len;
 use crate::layers::{
-    sized, upsample2_nearest, upsample2_nearest_backward, Conv2d, ConvTranspose2d, LayerNorm,
+    sized, upsample2_nearest, upsample2_nearest_backward, BatchShape, Conv2d, ConvTranspose2d,
+    LayerNorm,
 };
 use crate::par::SyncPtr;
 use crate::{Error, Result, Scalar};
@@ -194,17 +195,15 @@ impl<T: Scalar> ResBlock<T> {
 
     /// Forward pass of CNHW `x [cin][n*h*w]` into `out [cout][n*ho*wo]`,
     /// caching what the backward pass needs in `cache`.
-    #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
         x: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         out: &mut [T],
         cache: &mut ResBlockCache<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         let (ho, wo) = self.out_hw(h, w);
         let (p, p2) = (n * h * w, n * ho * wo);
         check_len("res-block input", self.cin * p, x.len())?;
@@ -212,7 +211,7 @@ impl<T: Scalar> ResBlock<T> {
         let c = cache;
         c.ready = false;
         if self.kind == BlockKind::Up && c.input_vjp_only && fused_schedule(par) {
-            self.forward_up_fused(x, n, h, w, out, c, par)?;
+            self.forward_up_fused(x, shape, out, c, par)?;
             c.relu_outputs_kept = false;
             c.n = n;
             c.h = h;
@@ -240,9 +239,14 @@ impl<T: Scalar> ResBlock<T> {
         }
         // main path
         let h1 = sized(&mut c.h1, mid * p);
-        self.conv2
-            .forward(&c.r0[..cin * p], n, h, w, h1, &mut c.cols, par)?;
-        self.forward_middle(n, h, w, c, par)?;
+        self.conv2.forward(
+            &c.r0[..cin * p],
+            BatchShape::new(n, h, w),
+            h1,
+            &mut c.cols,
+            par,
+        )?;
+        self.forward_middle(shape, c, par)?;
         self.norm6.forward_relu_into(
             &c.h4[..mid * p2],
             p2,
@@ -251,20 +255,35 @@ impl<T: Scalar> ResBlock<T> {
             &mut c.rstd6,
             par,
         )?;
-        self.conv8
-            .forward(&c.r6[..mid * p2], n, ho, wo, out, &mut c.cols, par)?;
+        self.conv8.forward(
+            &c.r6[..mid * p2],
+            BatchShape::new(n, ho, wo),
+            out,
+            &mut c.cols,
+            par,
+        )?;
         // side path
         match self.kind {
             BlockKind::Up => {
                 let s2 = sized(&mut c.tmp, cout * p);
-                self.id_conv
-                    .forward(&c.rs[..cin * p], n, h, w, s2, &mut c.cols, par)?;
+                self.id_conv.forward(
+                    &c.rs[..cin * p],
+                    BatchShape::new(n, h, w),
+                    s2,
+                    &mut c.cols,
+                    par,
+                )?;
                 upsample2_nearest(&c.tmp[..cout * p], cout * n, h, w, out, true)?;
             }
             BlockKind::Down | BlockKind::Same => {
                 let s2 = sized(&mut c.tmp, cout * p2);
-                self.id_conv
-                    .forward(&c.rs[..cin * p], n, h, w, s2, &mut c.cols, par)?;
+                self.id_conv.forward(
+                    &c.rs[..cin * p],
+                    BatchShape::new(n, h, w),
+                    s2,
+                    &mut c.cols,
+                    par,
+                )?;
                 for (o, &s) in out.iter_mut().zip(&c.tmp[..cout * p2]) {
                     *o += s;
                 }
@@ -279,14 +298,8 @@ impl<T: Scalar> ResBlock<T> {
 
     /// The middle of the main path: norm3 + ReLU of `h1` into `r3`, then
     /// the middle conv into `h4`.
-    fn forward_middle(
-        &self,
-        n: usize,
-        h: usize,
-        w: usize,
-        c: &mut ResBlockCache<T>,
-        par: Par,
-    ) -> Result<()> {
+    fn forward_middle(&self, shape: BatchShape, c: &mut ResBlockCache<T>, par: Par) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         let (ho, wo) = self.out_hw(h, w);
         let (p, p2, mid) = (n * h * w, n * ho * wo, self.mid);
         self.norm3.forward_relu_into(
@@ -299,8 +312,20 @@ impl<T: Scalar> ResBlock<T> {
         )?;
         let h4 = sized(&mut c.h4, mid * p2);
         match &self.mid_conv {
-            MidConv::Conv(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
-            MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], n, h, w, h4, &mut c.cols, par)?,
+            MidConv::Conv(m) => m.forward(
+                &c.r3[..mid * p],
+                BatchShape::new(n, h, w),
+                h4,
+                &mut c.cols,
+                par,
+            )?,
+            MidConv::Transposed(m) => m.forward(
+                &c.r3[..mid * p],
+                BatchShape::new(n, h, w),
+                h4,
+                &mut c.cols,
+                par,
+            )?,
         }
         Ok(())
     }
@@ -335,17 +360,15 @@ impl<T: Scalar> ResBlock<T> {
     /// ReLU outputs stay in cache and are not kept), and the side path's
     /// upsampled sum added per block: every value as in the unfused
     /// forward (same sums, same order of the bias and side additions).
-    #[allow(clippy::too_many_arguments)]
     fn forward_up_fused(
         &self,
         x: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         out: &mut [T],
         c: &mut ResBlockCache<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         let (ho, wo) = self.out_hw(h, w);
         let (hw, ohw) = (h * w, ho * wo);
         let (p, p2) = (n * hw, n * ohw);
@@ -380,7 +403,7 @@ impl<T: Scalar> ResBlock<T> {
                 id_conv.pointwise_block_forward(ys[1], len, sp, p, p0);
             },
         )?;
-        self.forward_middle(n, h, w, c, par)?;
+        self.forward_middle(shape, c, par)?;
         let outp = SyncPtr(out.as_mut_ptr());
         let side = &c.tmp[..cout * p];
         self.norm6.forward_blocks(
@@ -409,7 +432,6 @@ impl<T: Scalar> ResBlock<T> {
     /// and that forward's input `x` (the first norm's input, which the cache
     /// does not copy). With `grads`, parameter gradients are *accumulated*
     /// into it.
-    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
         x: &[T],
@@ -449,14 +471,12 @@ impl<T: Scalar> ResBlock<T> {
         // conv8
         let g1 = sized(&mut c.g1, mid * p2);
         self.conv8
-            .backward_input(dout, n, ho, wo, g1, &mut c.cols, par)?;
+            .backward_input(dout, BatchShape::new(n, ho, wo), g1, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
             self.conv8.backward_params(
                 &c.r6[..mid * p2],
                 dout,
-                n,
-                ho,
-                wo,
+                BatchShape::new(n, ho, wo),
                 &mut g.conv8,
                 &mut c.cols,
                 par,
@@ -482,17 +502,30 @@ impl<T: Scalar> ResBlock<T> {
         let g2 = &c.g2[..mid * p2];
         match (&self.mid_conv, grads.as_deref_mut()) {
             (MidConv::Conv(m), g) => {
-                m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?;
+                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?;
                 if let Some(g) = g {
                     if let MidConv::Conv(gm) = &mut g.mid_conv {
-                        m.backward_params(&c.r3[..mid * p], g2, n, h, w, gm, &mut c.cols, par)?;
+                        m.backward_params(
+                            &c.r3[..mid * p],
+                            g2,
+                            BatchShape::new(n, h, w),
+                            gm,
+                            &mut c.cols,
+                            par,
+                        )?;
                     }
                 }
             }
             (MidConv::Transposed(m), Some(g)) => match &mut g.mid_conv {
-                MidConv::Transposed(gm) => {
-                    m.backward(&c.r3[..mid * p], g2, n, h, w, g1, gm, &mut c.cols, par)?
-                }
+                MidConv::Transposed(gm) => m.backward(
+                    &c.r3[..mid * p],
+                    g2,
+                    BatchShape::new(n, h, w),
+                    g1,
+                    gm,
+                    &mut c.cols,
+                    par,
+                )?,
                 MidConv::Conv(_) => {
                     return Err(Error::Config(
                         "res-block gradient has a different middle layer".into(),
@@ -500,22 +533,25 @@ impl<T: Scalar> ResBlock<T> {
                 }
             },
             (MidConv::Transposed(m), None) => {
-                m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?;
+                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?;
             }
         }
         // ReLU + norm3
         self.norm3_backward(p, c, grads.as_deref_mut().map(|g| &mut g.norm3), par)?;
         // conv2
         let g1 = sized(&mut c.g1, cin * p);
-        self.conv2
-            .backward_input(&c.g2[..mid * p], n, h, w, g1, &mut c.cols, par)?;
+        self.conv2.backward_input(
+            &c.g2[..mid * p],
+            BatchShape::new(n, h, w),
+            g1,
+            &mut c.cols,
+            par,
+        )?;
         if let Some(g) = grads.as_deref_mut() {
             self.conv2.backward_params(
                 &c.r0[..cin * p],
                 &c.g2[..mid * p],
-                n,
-                h,
-                w,
+                BatchShape::new(n, h, w),
                 &mut g.conv2,
                 &mut c.cols,
                 par,
@@ -532,14 +568,12 @@ impl<T: Scalar> ResBlock<T> {
         };
         let g2 = sized(&mut c.g2, cin * p);
         self.id_conv
-            .backward_input(ds, n, h, w, g2, &mut c.cols, par)?;
+            .backward_input(ds, BatchShape::new(n, h, w), g2, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
             self.id_conv.backward_params(
                 &c.rs[..cin * p],
                 ds,
-                n,
-                h,
-                w,
+                BatchShape::new(n, h, w),
                 &mut g.id_conv,
                 &mut c.cols,
                 par,
@@ -605,8 +639,12 @@ impl<T: Scalar> ResBlock<T> {
         let g1 = sized(&mut c.g1, mid * p);
         let g2 = &c.g2[..mid * p2];
         match &self.mid_conv {
-            MidConv::Conv(m) => m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?,
-            MidConv::Transposed(m) => m.backward_input(g2, n, h, w, g1, &mut c.cols, par)?,
+            MidConv::Conv(m) => {
+                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?
+            }
+            MidConv::Transposed(m) => {
+                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?
+            }
         }
         // ReLU + norm3
         self.norm3_backward(p, c, None, par)?;

@@ -5,7 +5,7 @@ use crate::block::{BlockKind, MidConv, ResBlock, ResBlockCache};
 use crate::error::check_len;
 use crate::layers::{
     cnhw_to_nchw, global_avg_pool, global_avg_pool_backward, nchw_to_cnhw, relu_backward_inplace,
-    relu_inplace, sized, Conv2d, ConvTranspose2d, LayerNorm, Linear,
+    relu_inplace, sized, BatchShape, Conv2d, ConvTranspose2d, LayerNorm, Linear,
 };
 use crate::par::{threads, PairHelper, SyncPtr};
 use crate::rng::Rng;
@@ -483,7 +483,13 @@ impl<T: Scalar> Decoder<T> {
             let (lo, hi) = ws.xs.split_at_mut(j + 1);
             let x_in = &lo[j][..blk.cin * n * side * side];
             let out_b = sized(&mut hi[0], blk.cout * n * 4 * side * side);
-            blk.forward(x_in, n, side, side, out_b, &mut ws.caches[j], par)?;
+            blk.forward(
+                x_in,
+                BatchShape::new(n, side, side),
+                out_b,
+                &mut ws.caches[j],
+                par,
+            )?;
             side *= 2;
         }
         let (w0, p, hw) = (a.widths[0], n * side * side, side * side);
@@ -532,8 +538,13 @@ impl<T: Scalar> Decoder<T> {
                 par,
             )?;
             let img = sized(&mut ws.img, a.image_channels * p);
-            self.conv
-                .forward(&ws.r_n[..w0 * p], n, side, side, img, &mut ws.cols, par)?;
+            self.conv.forward(
+                &ws.r_n[..w0 * p],
+                BatchShape::new(n, side, side),
+                img,
+                &mut ws.cols,
+                par,
+            )?;
         }
         let img = &ws.img[..a.image_channels * p];
         cnhw_to_nchw(img, n, a.image_channels, side * side, out);
@@ -629,15 +640,18 @@ impl<T: Scalar> Decoder<T> {
         let side = a.image_size();
         let (w0, p, ic) = (a.widths[0], n * side * side, a.image_channels);
         let g_rn = sized(&mut ws.g_rn, w0 * p);
-        self.conv
-            .backward_input(&ws.g_img[..ic * p], n, side, side, g_rn, &mut ws.cols, par)?;
+        self.conv.backward_input(
+            &ws.g_img[..ic * p],
+            BatchShape::new(n, side, side),
+            g_rn,
+            &mut ws.cols,
+            par,
+        )?;
         if let Some(g) = grads.as_deref_mut() {
             self.conv.backward_params(
                 &ws.r_n[..w0 * p],
                 &ws.g_img[..ic * p],
-                n,
-                side,
-                side,
+                BatchShape::new(n, side, side),
                 &mut g.conv,
                 &mut ws.cols,
                 par,
@@ -1014,15 +1028,26 @@ impl<T: Scalar> Encoder<T> {
             ws.caches.resize_with(b, ResBlockCache::default);
         }
         let x0 = sized(&mut ws.xs[0], a.widths[0] * n * s * s);
-        self.conv
-            .forward(&ws.x_in[..ic * n * s * s], n, s, s, x0, &mut ws.cols, par)?;
+        self.conv.forward(
+            &ws.x_in[..ic * n * s * s],
+            BatchShape::new(n, s, s),
+            x0,
+            &mut ws.cols,
+            par,
+        )?;
         let mut side = s;
         for (i, blk) in self.blocks.iter().enumerate() {
             let (lo, hi) = ws.xs.split_at_mut(i + 1);
             let (ho, _) = blk.out_hw(side, side);
             let x_i = &lo[i][..blk.cin * n * side * side];
             let out_b = sized(&mut hi[0], blk.cout * n * ho * ho);
-            blk.forward(x_i, n, side, side, out_b, &mut ws.caches[i], par)?;
+            blk.forward(
+                x_i,
+                BatchShape::new(n, side, side),
+                out_b,
+                &mut ws.caches[i],
+                par,
+            )?;
             side = ho;
         }
         let (wb, p) = (a.deepest(), n * side * side);
@@ -1187,9 +1212,7 @@ impl<T: Scalar> Encoder<T> {
             self.conv.backward_params(
                 &ws.x_in[..ic * pin],
                 &ws.g_xs[0][..w0 * pin],
-                n,
-                s_img,
-                s_img,
+                BatchShape::new(n, s_img, s_img),
                 &mut g.conv,
                 &mut ws.cols,
                 par,
@@ -1199,9 +1222,7 @@ impl<T: Scalar> Encoder<T> {
             let g_in = sized(&mut ws.g_in, ic * pin);
             self.conv.backward_input(
                 &ws.g_xs[0][..w0 * pin],
-                n,
-                s_img,
-                s_img,
+                BatchShape::new(n, s_img, s_img),
                 g_in,
                 &mut ws.cols,
                 par,

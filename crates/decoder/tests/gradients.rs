@@ -236,17 +236,24 @@ fn fd_conv2d() {
         let g = randv(rng, co * n * ho * wo, 1.0);
         let loss = |m: &Conv2d<f64>, x: &[f64]| {
             let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
+            m.forward(x, BatchShape::new(n, h, w), &mut y, &mut vec![], Par::Seq)
                 .unwrap();
             dot(&y, &g)
         };
         let mut dx = vec![0.0; x.len()];
         let mut cols = vec![];
-        m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
+        m.backward_input(&g, BatchShape::new(n, h, w), &mut dx, &mut cols, Par::Seq)
             .unwrap();
         let mut gm = zeros_like(&m);
-        m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
-            .unwrap();
+        m.backward_params(
+            &x,
+            &g,
+            BatchShape::new(n, h, w),
+            &mut gm,
+            &mut cols,
+            Par::Seq,
+        )
+        .unwrap();
         check(&m, &x, rng, &loss, &(dx, Some(gm)))
     });
 }
@@ -263,25 +270,30 @@ fn check_conv_transpose(rng: &mut Rng, (ci, co, n, h, w): Dims, fused: bool) -> 
     let g = randv(rng, co * n * ho * wo, 1.0);
     let loss = |m: &ConvTranspose2d<f64>, x: &[f64]| {
         let mut y = vec![0.0; co * n * ho * wo];
-        m.forward(x, n, h, w, &mut y, &mut vec![], Par::Seq)
+        m.forward(x, BatchShape::new(n, h, w), &mut y, &mut vec![], Par::Seq)
             .unwrap();
         dot(&y, &g)
     };
     let mut dx = vec![0.0; x.len()];
     let mut cols = vec![];
-    m.backward_input(&g, n, h, w, &mut dx, &mut cols, Par::Seq)
+    m.backward_input(&g, BatchShape::new(n, h, w), &mut dx, &mut cols, Par::Seq)
         .unwrap();
     let mut gm = zeros_like(&m);
-    m.backward_params(&x, &g, n, h, w, &mut gm, &mut cols, Par::Seq)
-        .unwrap();
+    m.backward_params(
+        &x,
+        &g,
+        BatchShape::new(n, h, w),
+        &mut gm,
+        &mut cols,
+        Par::Seq,
+    )
+    .unwrap();
     if fused {
         let (mut dx2, mut gm2) = (vec![0.0; x.len()], zeros_like(&m));
         m.backward(
             &x,
             &g,
-            n,
-            h,
-            w,
+            BatchShape::new(n, h, w),
             &mut dx2,
             &mut gm2,
             &mut cols,
@@ -318,7 +330,7 @@ fn fd_conv_transpose2d() {
 #[test]
 fn fd_conv_transpose2d_phases() {
     // w >= 16 and n * h * w >= 512: the forward runs by output phases
-    // (see layers.rs)
+    // (see layers/tconv.rs)
     run("conv_transpose2d 4x4 s2 p1, phase path", 32, |rng| {
         let dims = (
             1 + rng.below(3),
@@ -552,13 +564,19 @@ fn fd_res_blocks() {
             let g = randv(rng, co * n * ho * wo, 1.0);
             let loss = |m: &ResBlock<f64>, x: &[f64]| {
                 let mut y = vec![0.0; co * n * ho * wo];
-                m.forward(x, n, h, w, &mut y, &mut ResBlockCache::default(), Par::Seq)
-                    .unwrap();
+                m.forward(
+                    x,
+                    BatchShape::new(n, h, w),
+                    &mut y,
+                    &mut ResBlockCache::default(),
+                    Par::Seq,
+                )
+                .unwrap();
                 dot(&y, &g)
             };
             let mut cache = ResBlockCache::default();
             let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(&x, n, h, w, &mut y, &mut cache, Par::Seq)
+            m.forward(&x, BatchShape::new(n, h, w), &mut y, &mut cache, Par::Seq)
                 .unwrap();
             let mut dx = vec![0.0; x.len()];
             let mut gm = zeros_like(&m);

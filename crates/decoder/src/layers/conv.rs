@@ -1,8 +1,8 @@
 //! The 2-D convolution.
 
 use super::{
-    accumulate_bias_grad, add_bias, chunk_samples, gemm_im2col, gemm_t_col2im, grow, WeightAt,
-    WeightCopies,
+    accumulate_bias_grad, add_bias, chunk_samples, gemm_im2col, gemm_t_col2im, grow, BatchShape,
+    WeightAt, WeightCopies,
 };
 use crate::error::check_len;
 use crate::gemm::{gemm, gemm_raw, Op};
@@ -128,22 +128,20 @@ impl<T: Scalar> Conv2d<T> {
     }
 
     /// `y [cout][n*ho*wo] = conv(x [cin][n*h*w])` (CNHW layout).
-    #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
         x: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         y: &mut [T],
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         self.check_io(x.len(), y.len(), n, h, w, ("conv2d input", "conv2d output"))?;
         let g = self.geom(n, h, w);
         let ohw = g.ho * g.wo;
         if self.output_side() {
-            return self.forward_output_side(x, n, h, w, y, cols, par);
+            return self.forward_output_side(x, shape, y, cols, par);
         }
         if self.pointwise() {
             let yp = SyncPtr(y.as_mut_ptr());
@@ -353,17 +351,15 @@ impl<T: Scalar> Conv2d<T> {
     }
 
     /// Input VJP: `dx = conv(.)^T dy` (overwrites `dx`).
-    #[allow(clippy::too_many_arguments)]
     pub fn backward_input(
         &self,
         dy: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         dx: &mut [T],
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         self.check_io(
             dx.len(),
             dy.len(),
@@ -375,7 +371,7 @@ impl<T: Scalar> Conv2d<T> {
         let g = self.geom(n, h, w);
         let ohw = g.ho * g.wo;
         if self.output_side() {
-            return self.backward_input_output_side(dy, n, h, w, dx, cols, par);
+            return self.backward_input_output_side(dy, shape, dx, cols, par);
         }
         let dxp = SyncPtr(dx.as_mut_ptr());
         if self.pointwise() {
@@ -416,18 +412,16 @@ impl<T: Scalar> Conv2d<T> {
     }
 
     /// Accumulates `grad.weight += dy (im2col x)^T`, `grad.bias += sum dy`.
-    #[allow(clippy::too_many_arguments)]
     pub fn backward_params(
         &self,
         x: &[T],
         dy: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         grad: &mut Conv2d<T>,
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         self.check_io(
             x.len(),
             dy.len(),
@@ -442,7 +436,7 @@ impl<T: Scalar> Conv2d<T> {
         let ohw = g.ho * g.wo;
         let ckk = self.cin * self.k * self.k;
         if self.output_side() {
-            return self.backward_params_output_side(x, dy, n, h, w, grad, cols, par);
+            return self.backward_params_output_side(x, dy, shape, grad, cols, par);
         }
         if self.pointwise() {
             gemm(
@@ -519,17 +513,15 @@ impl<T: Scalar> Conv2d<T> {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn forward_output_side(
         &self,
         x: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         y: &mut [T],
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         let (k, hw) = (self.k, h * w);
         let okk = self.cout * k * k;
         let wlen = okk * self.cin;
@@ -587,17 +579,15 @@ impl<T: Scalar> Conv2d<T> {
         Ok(())
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn backward_input_output_side(
         &self,
         dy: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         dx: &mut [T],
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         let k = self.k;
         let okk = self.cout * k * k;
         let wlen = okk * self.cin;
@@ -612,18 +602,16 @@ impl<T: Scalar> Conv2d<T> {
         Ok(())
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn backward_params_output_side(
         &self,
         x: &[T],
         dy: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         grad: &mut Conv2d<T>,
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         let (k, hw) = (self.k, h * w);
         let okk = self.cout * k * k;
         let wlen = okk * self.cin;
@@ -741,15 +729,25 @@ mod tests {
             }
             for par in [Par::Seq, Par::rayon(2)] {
                 let mut want = vec![f32::NAN; co * n * hw];
-                gemm_only(|| m.forward(&x, n, h, w, &mut want, &mut vec![], par)).unwrap();
+                gemm_only(|| m.forward(&x, BatchShape::new(n, h, w), &mut want, &mut vec![], par))
+                    .unwrap();
                 let mut got = vec![f32::NAN; co * n * hw];
-                m.forward(&x, n, h, w, &mut got, &mut vec![], par).unwrap();
+                m.forward(&x, BatchShape::new(n, h, w), &mut got, &mut vec![], par)
+                    .unwrap();
                 assert_eq!(differing(&got, &want), 0, "forward, case {case}");
                 let mut want_dx = vec![f32::NAN; ci * n * hw];
-                gemm_only(|| m.backward_input(&dy, n, h, w, &mut want_dx, &mut vec![], par))
-                    .unwrap();
+                gemm_only(|| {
+                    m.backward_input(
+                        &dy,
+                        BatchShape::new(n, h, w),
+                        &mut want_dx,
+                        &mut vec![],
+                        par,
+                    )
+                })
+                .unwrap();
                 let mut got_dx = vec![f32::NAN; ci * n * hw];
-                m.backward_input(&dy, n, h, w, &mut got_dx, &mut vec![], par)
+                m.backward_input(&dy, BatchShape::new(n, h, w), &mut got_dx, &mut vec![], par)
                     .unwrap();
                 assert_eq!(differing(&got_dx, &want_dx), 0, "VJP, case {case}");
                 // the fused head's per-block calls: samples 1..n (or 0..1)

@@ -40,6 +40,25 @@ use faer::Par;
 /// the transposed-conv VJP (docs/performance.md).
 pub(crate) const COLS_CAP: usize = 1 << 18;
 
+/// A batch of `n` images of `h x w` pixels: the shape of a convolution's
+/// input (its channels are the layer's).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BatchShape {
+    /// Images in the batch.
+    pub n: usize,
+    /// Rows of each image.
+    pub h: usize,
+    /// Columns of each image.
+    pub w: usize,
+}
+
+impl BatchShape {
+    /// `n` images of `h x w`.
+    pub fn new(n: usize, h: usize, w: usize) -> Self {
+        BatchShape { n, h, w }
+    }
+}
+
 /// Grows `v` to at least `len` values (zeros), never shrinking it.
 pub(crate) fn grow<T: Scalar>(v: &mut Vec<T>, len: usize) {
     if v.len() < len {

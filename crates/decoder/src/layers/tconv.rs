@@ -1,8 +1,8 @@
 //! The transposed 2-D convolution.
 
 use super::{
-    accumulate_bias_grad, add_bias, chunk_samples, gemm_im2col, gemm_t_col2im, grow, WeightAt,
-    WeightCopies,
+    accumulate_bias_grad, add_bias, chunk_samples, gemm_im2col, gemm_t_col2im, grow, BatchShape,
+    WeightAt, WeightCopies,
 };
 use crate::error::check_len;
 use crate::gemm::{gemm, Op};
@@ -98,17 +98,15 @@ impl<T: Scalar> ConvTranspose2d<T> {
     }
 
     /// `y [cout][n*ho*wo] = convT(x [cin][n*h*w])`: one GEMM `W^T x` per chunk, then col2im.
-    #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
         x: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         y: &mut [T],
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         self.check_io(
             x.len(),
             y.len(),
@@ -242,17 +240,15 @@ impl<T: Scalar> ConvTranspose2d<T> {
     }
 
     /// Input VJP: `dx = W (im2col dy)` (overwrites `dx`).
-    #[allow(clippy::too_many_arguments)]
     pub fn backward_input(
         &self,
         dy: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         dx: &mut [T],
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         self.check_io(
             dx.len(),
             dy.len(),
@@ -296,14 +292,13 @@ impl<T: Scalar> ConvTranspose2d<T> {
         &self,
         x: &[T],
         dy: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         dx: &mut [T],
         grad: &mut ConvTranspose2d<T>,
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         self.check_io(
             x.len(),
             dy.len(),
@@ -362,18 +357,16 @@ impl<T: Scalar> ConvTranspose2d<T> {
     }
 
     /// Accumulates `grad.weight += x (im2col dy)^T`, `grad.bias += sum dy`.
-    #[allow(clippy::too_many_arguments)]
     pub fn backward_params(
         &self,
         x: &[T],
         dy: &[T],
-        n: usize,
-        h: usize,
-        w: usize,
+        shape: BatchShape,
         grad: &mut ConvTranspose2d<T>,
         cols: &mut Vec<T>,
         par: Par,
     ) -> Result<()> {
+        let BatchShape { n, h, w } = shape;
         self.check_io(
             x.len(),
             dy.len(),
@@ -430,13 +423,8 @@ mod tests {
     use crate::rng::Rng;
 
     /// The definition: `y[o][s][2iy - 1 + ky][2ix - 1 + kx] += W[i][o][ky][kx] x[i][s][iy][ix]`.
-    fn conv_transpose_naive(
-        m: &ConvTranspose2d<f64>,
-        x: &[f64],
-        n: usize,
-        h: usize,
-        w: usize,
-    ) -> Vec<f64> {
+    fn conv_transpose_naive(m: &ConvTranspose2d<f64>, x: &[f64], shape: BatchShape) -> Vec<f64> {
+        let BatchShape { n, h, w } = shape;
         let (ho, wo) = m.out_hw(h, w);
         let (ci, co, k) = (m.cin, m.cout, m.k);
         let mut y = vec![0.0; co * n * ho * wo];
@@ -498,10 +486,11 @@ mod tests {
                 *v = rng.normal();
             }
             let x: Vec<f64> = (0..ci * n * h * w).map(|_| rng.normal()).collect();
-            let want = conv_transpose_naive(&m, &x, n, h, w);
+            let want = conv_transpose_naive(&m, &x, BatchShape::new(n, h, w));
             for par in [Par::Seq, Par::rayon(2)] {
                 let mut y = vec![f64::NAN; want.len()];
-                m.forward(&x, n, h, w, &mut y, &mut vec![], par).unwrap();
+                m.forward(&x, BatchShape::new(n, h, w), &mut y, &mut vec![], par)
+                    .unwrap();
                 let err = y
                     .iter()
                     .zip(&want)
@@ -572,7 +561,7 @@ mod tests {
                 let mut want = vec![f32::NAN; x.len()];
                 m.backward_input_im2col(&m.geometry(n, h, w), &dy, &mut want, &mut vec![], par);
                 let mut got = vec![f32::NAN; x.len()];
-                m.backward_input(&dy, n, h, w, &mut got, &mut vec![], par)
+                m.backward_input(&dy, BatchShape::new(n, h, w), &mut got, &mut vec![], par)
                     .unwrap();
                 assert_eq!(differing(&got, &want), 0, "VJP, case {case}");
             }
@@ -641,7 +630,7 @@ mod tests {
                 m.backward_input_im2col(&m.geometry(n, h, 16), &dy, &mut want, &mut vec![], par);
                 let mut got = vec![f32::NAN; x.len()];
                 if direct::vjp_applies(ci, co, 16) {
-                    m.backward_input(&dy, n, h, 16, &mut got, &mut vec![], par)
+                    m.backward_input(&dy, BatchShape::new(n, h, 16), &mut got, &mut vec![], par)
                         .unwrap();
                     assert_eq!(differing(&got, &want), 0, "VJP, case {case}");
                 }
