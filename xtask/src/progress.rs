@@ -3,6 +3,7 @@
 //! otherwise (stderr is a log file) one plain line every 30 s and one at
 //! the end. A job resumed at `start_count` units counts its rate and ETA
 //! from the units done since it started, over the whole time since then.
+//! A job whose size is an estimate updates it with [`Progress::set_total`].
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use std::fmt::Write as _;
@@ -36,9 +37,16 @@ fn rate(done: u64, start_count: u64, elapsed_s: f64) -> f64 {
     done.saturating_sub(start_count) as f64 / elapsed_s.max(1e-9)
 }
 
+/// Seconds before which a rate is not shown: a job's first report comes
+/// within microseconds of its start, over which any rate is meaningless.
+const MIN_RATE_WINDOW_S: f64 = 1.0;
+
 /// The rate and the remaining time at that rate, as shown: `12.3/s` and
-/// `h:mm:ss` (`--:--` before the first unit).
+/// `h:mm:ss` (`--/s` and `--:--` within the first second).
 fn rate_and_eta(total: u64, done: u64, start_count: u64, elapsed_s: f64) -> (String, String) {
+    if elapsed_s < MIN_RATE_WINDOW_S {
+        return ("--/s".into(), hms(f64::NAN));
+    }
     let r = rate(done, start_count, elapsed_s);
     let eta = if r > 0.0 {
         total.saturating_sub(done) as f64 / r
@@ -74,6 +82,15 @@ impl Progress {
             start_count,
             start: Instant::now(),
             out,
+        }
+    }
+
+    /// The job's size changes to `total` units (an estimate that firms up
+    /// as the job runs).
+    pub fn set_total(&mut self, total: u64) {
+        self.total = total.max(1);
+        if let Output::Terminal(bar) = &self.out {
+            bar.set_length(self.total);
         }
     }
 
@@ -198,7 +215,7 @@ mod tests {
         let first = p.log_line(50, "loss 1", at(0.0), false);
         assert_eq!(
             first.as_deref(),
-            Some("train 50/150  33.3% 0.0/s ETA --:-- loss 1")
+            Some("train 50/150  33.3% --/s ETA --:-- loss 1")
         );
         assert_eq!(p.log_line(60, "", at(10.0), false), None);
         assert_eq!(p.log_line(70, "", at(29.9), false), None);
@@ -228,8 +245,36 @@ mod tests {
             rate_and_eta(1000, 500, 500, 10.0),
             ("0.0/s".into(), "--:--".into())
         );
+        assert_eq!(
+            rate_and_eta(1000, 600, 0, 0.001),
+            ("--/s".into(), "--:--".into()),
+            "no rate within the first second"
+        );
         assert_eq!(hms(3723.4), "1:02:03");
         assert_eq!(hms(f64::INFINITY), "--:--");
+    }
+
+    #[test]
+    fn an_estimated_total_moves_the_percentage_and_the_eta() {
+        let mut p = Progress::with_output("run", 1000, 0, false);
+        let t0 = p.start;
+        let at = |s: f64| t0 + Duration::from_secs_f64(s);
+        assert!(p.log_line(0, "", at(0.0), false).is_some());
+        // 400 of an estimated 1000 units in 40 s: 10/s, 60 s left
+        let line = p.log_line(400, "trials 3/10", at(40.0), false);
+        assert_eq!(
+            line.as_deref(),
+            Some("run 400/1000  40.0% 10.0/s ETA 0:01:00 trials 3/10")
+        );
+        // the estimate falls to 800: 40 s left at the same rate
+        p.set_total(800);
+        let line = p.log_line(400, "", at(70.0), false);
+        assert_eq!(
+            line.as_deref(),
+            Some("run 400/800  50.0% 5.7/s ETA 0:01:10")
+        );
+        p.set_total(0);
+        assert_eq!(p.total, 1, "a total of 0 would divide by zero");
     }
 
     #[test]

@@ -10,6 +10,7 @@ use aif_experiments::experiment::{
 use aif_experiments::precision_demo::precision_figure;
 use aif_experiments::report::{report_markdown, write_outputs, write_precision_figure};
 use aif_experiments::sensitivity::{sensitivity_markdown, Correction, SensitivityRow};
+use aif_experiments::RunProgress;
 use aif_filtering::Convention;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -87,19 +88,33 @@ fn run_one(
             Box::new(NeuralEncoder::new(vae.encoder.clone(), par)),
         )?)
     };
-    let mut bar = Progress::new(label, specs.len() as u64, 0);
+    // The bar counts agent steps against the run's estimate of them (the
+    // trials end unevenly, the steps do not), from the first report, which
+    // says how many were read back from checkpoints.
+    let mut bar: Option<Progress> = None;
+    let mut last = RunProgress::default();
+    let trials_note = |p: &RunProgress| format!("trials {}/{}", p.finished, p.total);
     let mut recorder = ShiftRecorder::default();
     let started = Instant::now();
     let outcomes = run(
         config,
         &specs,
         &mut make_agent,
-        &mut |done, _| bar.update(done as u64, "trials"),
+        &mut |p| {
+            let b = bar.get_or_insert_with(|| {
+                Progress::new(label, p.estimated_agent_steps, p.resumed_agent_steps)
+            });
+            b.set_total(p.estimated_agent_steps);
+            b.update(p.agent_steps, &trials_note(p));
+            last = *p;
+        },
         &mut recorder,
         checkpoints,
     )
     .map_err(|e| e.to_string())?;
-    bar.finish(specs.len() as u64, "trials");
+    if let Some(b) = bar.as_mut() {
+        b.finish(last.agent_steps, &trials_note(&last));
+    }
     let seconds = started.elapsed().as_secs_f64();
     eprintln!(
         "{label}: {} trials, {} agent steps in {:.1} min ({:.0} agent steps/s)",

@@ -190,7 +190,7 @@ pub fn trial(args: &TrialArgs) -> Result<(), String> {
         &config,
         &mut agent,
         std::slice::from_ref(&spec),
-        &mut |_, _| {},
+        &mut |_| {},
         Some(&mut trace),
     )
     .map_err(|e| e.to_string())?

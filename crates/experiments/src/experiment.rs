@@ -10,7 +10,9 @@ use crate::error::{ExperimentError, Result};
 use crate::protocol::{
     posner_trials, reach_trials, Condition, CueKind, Task, Timeline, TrialSpec, Validity,
 };
-use crate::runner::{run_trials_in, Recorder, RunOptions, StepRecord, TrialOutcome};
+use crate::runner::{
+    run_trials_in, Recorder, RunOptions, RunProgress, StepEstimate, StepRecord, TrialOutcome,
+};
 use crate::stats::{mean, mean_difference, mean_spearman, paired_difference, slope_difference};
 use aif_agent::{ActionMode, Agent, AgentConfig};
 use aif_intentions::BeliefLayout as L;
@@ -342,7 +344,7 @@ pub fn run_in_code_state(
     config: &ExperimentConfig,
     agent: &mut Agent,
     specs: &[TrialSpec],
-    progress: &mut dyn FnMut(usize, usize),
+    progress: &mut dyn FnMut(&RunProgress),
     recorder: Option<&mut dyn Recorder>,
 ) -> Result<Vec<TrialOutcome>> {
     let Some(first) = specs.first() else {
@@ -394,7 +396,9 @@ pub fn run_in_code_state(
 /// reach trials run in separate batches): each group in one lockstep batch
 /// (the default `batch_size`), or in chunks of `batch_size` trials run one
 /// after another (same outcomes: a trial's numbers do not depend on the
-/// others in its batch); `progress(finished, total)`. With `checkpoints`,
+/// others in its batch); `progress` after every step and every chunk read
+/// back, over the whole plan (the chunks not started yet are estimated at
+/// the agent steps per trial of those so far). With `checkpoints`,
 /// every finished chunk is written to its directory, and with `resume` a
 /// chunk whose file matches (same config, trials and key) is read instead
 /// of run.
@@ -402,7 +406,7 @@ pub fn run(
     config: &ExperimentConfig,
     specs: &[TrialSpec],
     make_agent: &mut dyn FnMut(&AgentConfig) -> Result<Agent>,
-    progress: &mut dyn FnMut(usize, usize),
+    progress: &mut dyn FnMut(&RunProgress),
     recorder: &mut ShiftRecorder,
     checkpoints: Option<&Checkpoints>,
 ) -> Result<Vec<TrialOutcome>> {
@@ -430,6 +434,25 @@ pub fn run(
         .chunk_by(|a, b| is_reach(a) == is_reach(b))
         .flat_map(|group| group.chunks(config.batch_size))
         .collect();
+    let options = RunOptions {
+        share_histories: config.share_histories,
+    };
+    // Agent steps of the chunks before this one, and of those read back.
+    let (mut steps_before, mut resumed_steps) = (0u64, 0u64);
+    // The plan's progress from a chunk's: later chunks at the steps per
+    // trial of this one and those before it.
+    let whole = |done: usize, before: u64, resumed: u64, chunk_len: usize, p: &RunProgress| {
+        let so_far = before + p.estimated_agent_steps;
+        let later =
+            (total - done - chunk_len) as f64 * so_far as f64 / (done + chunk_len).max(1) as f64;
+        RunProgress {
+            finished: done + p.finished,
+            total,
+            agent_steps: before + p.agent_steps,
+            resumed_agent_steps: resumed,
+            estimated_agent_steps: so_far + later.round() as u64,
+        }
+    };
     for (k, chunk) in chunks.into_iter().enumerate() {
         let done = outcomes.len();
         let path = checkpoints.map(|c| c.dir.join(format!("chunk-{k:05}.json")));
@@ -442,8 +465,25 @@ pub fn run(
                 for t in saved.traces {
                     recorder.traces.insert(t.trial, t);
                 }
+                let steps =
+                    StepEstimate::of_outcomes(chunk, &saved.outcomes, &config.timeline, options);
+                steps_before += steps;
+                resumed_steps += steps;
                 outcomes.extend(saved.outcomes);
-                progress(outcomes.len(), total);
+                let read_back = RunProgress {
+                    finished: 0,
+                    total: 0,
+                    agent_steps: 0,
+                    resumed_agent_steps: 0,
+                    estimated_agent_steps: 0,
+                };
+                progress(&whole(
+                    outcomes.len(),
+                    steps_before,
+                    resumed_steps,
+                    0,
+                    &read_back,
+                ));
                 continue;
             }
         }
@@ -453,9 +493,10 @@ pub fn run(
             config,
             &mut agent,
             chunk,
-            &mut |f, _| progress(done + f, total),
+            &mut |p| progress(&whole(done, steps_before, resumed_steps, chunk.len(), p)),
             Some(&mut chunk_recorder),
         )?;
+        steps_before += chunk_recorder.agent_steps;
         if let (Some(c), Some(path)) = (checkpoints, &path) {
             save_chunk(
                 path,

@@ -41,5 +41,6 @@ pub mod viewer;
 pub use error::{ExperimentError, Result};
 pub use protocol::{Condition, CueKind, PositionRange, Task, Timeline, TrialSpec, Validity};
 pub use runner::{
-    run_trials, run_trials_with, Phase, Recorder, RunOptions, StepRecord, TrialOutcome,
+    run_trials, run_trials_with, Phase, Recorder, RunOptions, RunProgress, StepEstimate,
+    StepRecord, TrialOutcome,
 };

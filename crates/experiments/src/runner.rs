@@ -76,6 +76,110 @@ pub struct TrialOutcome {
     pub reach_time: Option<usize>,
 }
 
+/// How far a run of trials has got, for progress displays. Trials end at
+/// different steps, so the agent steps (the work) tell the remaining time
+/// better than the trials finished.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunProgress {
+    /// Trials finished.
+    pub finished: usize,
+    /// Trials in the run.
+    pub total: usize,
+    /// Agent steps done: one agent advanced by one step counts one.
+    pub agent_steps: u64,
+    /// Of `agent_steps`, those of trials read back from checkpoints instead
+    /// of run (a rate counts the others).
+    pub resumed_agent_steps: u64,
+    /// The agent steps the run will have taken when every trial has
+    /// finished: exact for the steps before the targets and for the finished
+    /// trials, estimated for the rest ([`StepEstimate`]); equal to
+    /// `agent_steps` at the end.
+    pub estimated_agent_steps: u64,
+}
+
+/// Estimates a run's agent steps while it runs. The steps before the
+/// targets appear are known from the plan (a shared history's root steps
+/// until its last member's onset, a trial that runs alone until its own);
+/// each trial then adds its target steps, known once it ends. For a trial
+/// still looking, at `k` target steps, the remaining steps are the mean
+/// target length `M` (total target steps run over trials finished: the
+/// maximum-likelihood mean of exponential lengths with the unfinished ones
+/// censored), capped at the steps it has left; before any trial has
+/// finished, `M` is the timeline's maximum.
+#[derive(Debug, Clone)]
+pub struct StepEstimate {
+    before_targets: u64,
+    max_target_steps: u64,
+    finished: u64,
+    finished_target_steps: u64,
+}
+
+impl StepEstimate {
+    /// The estimate of a run of `specs` before it starts.
+    pub fn new(specs: &[TrialSpec], timeline: &Timeline, options: RunOptions) -> Self {
+        let (families, single) = families(specs, timeline, options.share_histories);
+        let onset = |i: usize| timeline.target_onset(&specs[i].task) as u64;
+        let roots: u64 = families
+            .iter()
+            .filter_map(|f| f.members.last().map(|&m| onset(m)))
+            .sum();
+        let alone: u64 = single.iter().map(|&i| onset(i)).sum();
+        Self {
+            before_targets: roots + alone,
+            max_target_steps: timeline.max_target_steps as u64,
+            finished: 0,
+            finished_target_steps: 0,
+        }
+    }
+
+    /// A trial ended after `target_steps` target steps.
+    pub fn finish(&mut self, target_steps: u64) {
+        self.finished += 1;
+        self.finished_target_steps += target_steps;
+    }
+
+    /// The run's agent steps: `looking` holds the target steps so far of
+    /// each trial whose target is shown and which has not ended;
+    /// `not_started` trials have not seen their target yet.
+    pub fn estimate(&self, looking: &[u64], not_started: usize) -> u64 {
+        let max = self.max_target_steps as f64;
+        let exposure = self.finished_target_steps + looking.iter().sum::<u64>();
+        let mean = if self.finished == 0 {
+            max
+        } else {
+            exposure as f64 / self.finished as f64
+        };
+        let looking: f64 = looking
+            .iter()
+            .map(|&k| k as f64 + mean.min(max - k as f64).max(0.0))
+            .sum();
+        let rest = self.before_targets as f64
+            + self.finished_target_steps as f64
+            + looking
+            + not_started as f64 * mean.min(max);
+        rest.round() as u64
+    }
+
+    /// The agent steps a run of `specs` took, from its outcomes (for
+    /// trials read back instead of run).
+    pub fn of_outcomes(
+        specs: &[TrialSpec],
+        outcomes: &[TrialOutcome],
+        timeline: &Timeline,
+        options: RunOptions,
+    ) -> u64 {
+        let mut estimate = Self::new(specs, timeline, options);
+        for o in outcomes {
+            let time = match o.spec.task {
+                Task::Posner { .. } => o.reaction_time,
+                Task::Reach { .. } => o.reach_time,
+            };
+            estimate.finish(time.unwrap_or(timeline.max_target_steps) as u64);
+        }
+        estimate.estimate(&[], 0)
+    }
+}
+
 /// One step of one trial, as seen by a [`Recorder`].
 #[derive(Debug, Clone, Copy)]
 pub struct StepRecord<'a> {
@@ -333,7 +437,7 @@ pub fn run_trials_with(
             )?)
         },
         options,
-        progress,
+        &mut |p: &RunProgress| progress(p.finished, p.total),
         recorder,
     )
 }
@@ -344,14 +448,15 @@ pub fn run_trials_with(
 /// owns the camera noise (a [`SimulatedWorld`]'s `noise_variance` and seed).
 /// `make_world` is called before the first step: for the roots (in the
 /// order their families first appear in `specs`), then for the trials that
-/// run alone, in plan order.
+/// run alone, in plan order. `progress` is called after every step with the
+/// trials finished and the agent steps done and estimated ([`RunProgress`]).
 pub fn run_trials_in<W>(
     agent: &mut Agent,
     specs: &[TrialSpec],
     timeline: &Timeline,
     make_world: &mut dyn FnMut(&TrialSpec) -> Result<W>,
     options: RunOptions,
-    progress: &mut dyn FnMut(usize, usize),
+    progress: &mut dyn FnMut(&RunProgress),
     mut recorder: Option<&mut dyn Recorder>,
 ) -> Result<Vec<TrialOutcome>>
 where
@@ -366,6 +471,9 @@ where
         .iter()
         .map(|s| recorder.as_ref().is_some_and(|r| r.wants(s)))
         .collect();
+    let mut estimate = StepEstimate::new(specs, timeline, options);
+    let mut agent_steps = 0u64;
+    let mut looking: Vec<u64> = Vec::with_capacity(specs.len());
     let (mut families, single) = families(specs, timeline, options.share_histories);
     let mut active: Vec<Active<W>> = Vec::with_capacity(single.len() + families.len());
     for (f, family) in families.iter().enumerate() {
@@ -485,6 +593,7 @@ where
         modes.extend(active.iter().map(|a| a.mode));
         actions.clear();
         actions.extend_from_slice(agent.step(&frames, &modes)?);
+        agent_steps += active.len() as u64;
         if let Some(rec) = recorder.as_deref_mut() {
             rec.batch_stepped(active.len());
             for (b, a) in active.iter().enumerate() {
@@ -548,6 +657,7 @@ where
                 });
                 keep[b] = false;
                 finished += 1;
+                estimate.finish(k as u64);
             } else if a.mode != ActionMode::None {
                 a.world.act(actions[b], dt)?;
             }
@@ -557,7 +667,21 @@ where
             let mut it = keep.iter();
             active.retain(|_| *it.next().unwrap_or(&false));
         }
-        progress(finished, specs.len());
+        looking.clear();
+        looking.extend(
+            active
+                .iter()
+                .filter(|a| a.root_of.is_none() && a.phase == Some(Phase::Target))
+                .map(|a| (t + 1 - timeline.target_onset(&specs[a.index].task)) as u64),
+        );
+        progress(&RunProgress {
+            finished,
+            total: specs.len(),
+            agent_steps,
+            resumed_agent_steps: 0,
+            estimated_agent_steps: estimate
+                .estimate(&looking, specs.len() - finished - looking.len()),
+        });
     }
     outcomes
         .into_iter()

@@ -190,7 +190,7 @@ fn run_plan(
         config,
         specs,
         &mut make,
-        &mut |_, _| {},
+        &mut |_| {},
         &mut recorder,
         checkpoints,
     )
@@ -354,7 +354,7 @@ fn run_mixed(
                 Ok(RosTimedWorld::new(inner, timing)?)
             },
             options,
-            &mut |_, _| {},
+            &mut |_| {},
             Some(&mut rec),
         ),
     }

@@ -13,7 +13,7 @@ use aif_experiments::experiment::{
     MAX_TRIALS_PER_CONDITION,
 };
 use aif_experiments::protocol::{posner_trials, reach_trials};
-use aif_experiments::{Condition, Task, TrialOutcome, TrialSpec};
+use aif_experiments::{Condition, RunProgress, Task, TrialOutcome, TrialSpec};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use std::path::{Path, PathBuf};
@@ -22,14 +22,15 @@ use std::time::{Duration, Instant};
 /// A run's progress on Python's `sys.stderr`: on a terminal one line
 /// rewritten at most four times a second with the rate and the ETA;
 /// otherwise (a log file, a notebook) a line every 30 s; and a last line
-/// when the run ends.
+/// when the run ends. The ETA comes from the agent steps done and
+/// estimated, which grow evenly where the trial count jumps.
 struct Progress {
     label: &'static str,
     enabled: bool,
     tty: bool,
     started: Instant,
     last: Instant,
-    total: usize,
+    now: RunProgress,
 }
 
 impl Progress {
@@ -47,24 +48,27 @@ impl Progress {
             tty,
             started: now,
             last: now,
-            total,
+            now: RunProgress {
+                total,
+                ..RunProgress::default()
+            },
         }
     }
 
-    /// The progress line for `done` trials.
-    fn line(&self, done: usize) -> String {
+    /// The progress line.
+    fn line(&self) -> String {
+        let p = &self.now;
         let elapsed = self.started.elapsed().as_secs_f64();
-        let rate = done as f64 / elapsed.max(1e-9);
-        let eta = if done > 0 && done < self.total {
-            format!(", ETA {:.0} s", (self.total - done) as f64 / rate)
+        let rate = p.agent_steps as f64 / elapsed.max(1e-9);
+        let left = p.estimated_agent_steps.saturating_sub(p.agent_steps);
+        let eta = if p.agent_steps > 0 && p.finished < p.total {
+            format!(", ETA {:.0} s", left as f64 / rate)
         } else {
             String::new()
         };
         format!(
-            "{}: {done}/{} trials ({:.0}%), {elapsed:.1} s, {rate:.1} trials/s{eta}",
-            self.label,
-            self.total,
-            100.0 * done as f64 / self.total.max(1) as f64
+            "{}: {}/{} trials, {elapsed:.1} s, {rate:.0} agent steps/s{eta}",
+            self.label, p.finished, p.total
         )
     }
 
@@ -80,7 +84,8 @@ impl Progress {
         });
     }
 
-    fn update(&mut self, done: usize) {
+    fn update(&mut self, p: &RunProgress) {
+        self.now = *p;
         if !self.enabled {
             return;
         }
@@ -89,22 +94,22 @@ impl Progress {
         } else {
             Duration::from_secs(30)
         };
-        if self.last.elapsed() < every || done >= self.total {
+        if self.last.elapsed() < every || p.finished >= p.total {
             return;
         }
         self.last = Instant::now();
         if self.tty {
-            Self::write(&format!("\r{}\x1b[K", self.line(done)));
+            Self::write(&format!("\r{}\x1b[K", self.line()));
         } else {
-            Self::write(&format!("{}\n", self.line(done)));
+            Self::write(&format!("{}\n", self.line()));
         }
     }
 
-    fn finish(&mut self, done: usize) {
+    fn finish(&mut self) {
         if !self.enabled {
             return;
         }
-        let line = self.line(done);
+        let line = self.line();
         if self.tty {
             Self::write(&format!("\r{line}\x1b[K\n"));
         } else {
@@ -297,11 +302,11 @@ fn run_specs(
                 config,
                 specs,
                 &mut make_agent,
-                &mut |done, _| progress.update(done),
+                &mut |p| progress.update(p),
                 &mut recorder,
                 None,
             )?;
-            progress.finish(outcomes.len());
+            progress.finish();
             Ok((outcomes, recorder))
         })
     })

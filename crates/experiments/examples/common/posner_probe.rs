@@ -17,7 +17,7 @@ pub fn run_and_print(
 ) -> Result<(), Box<dyn std::error::Error>> {
     let specs = config.plan();
     let mut recorder = ShiftRecorder::default();
-    let outcomes = run(config, &specs, make, &mut |_, _| {}, &mut recorder, None)?;
+    let outcomes = run(config, &specs, make, &mut |_| {}, &mut recorder, None)?;
     let trials = posner_main_ctoa_trials(&outcomes);
     println!(
         "{}",
