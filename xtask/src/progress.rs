@@ -3,11 +3,14 @@
 //! otherwise (stderr is a log file) one plain line every 30 s and one at
 //! the end. A job resumed at `start_count` units counts its rate and ETA
 //! from the units done since it started, over the whole time since then.
-//! A job whose size is an estimate updates it with [`Progress::set_total`].
+//! A job whose size is an estimate updates it with [`Progress::set_total`];
+//! one that knows its remaining time better than its units do gives it with
+//! [`Progress::set_eta`].
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use std::fmt::Write as _;
 use std::io::IsTerminal;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// Seconds between two lines in a log file.
@@ -23,6 +26,9 @@ pub struct Progress {
     start_count: u64,
     start: Instant,
     out: Output,
+    /// Remaining seconds given by the job, shown instead of the rate's ETA
+    /// (shared with the terminal bar's style).
+    eta: Arc<Mutex<Option<f64>>>,
 }
 
 enum Output {
@@ -64,12 +70,13 @@ impl Progress {
 
     fn with_output(label: &str, total: u64, start_count: u64, terminal: bool) -> Self {
         let total = total.max(1);
+        let eta = Arc::new(Mutex::new(None));
         let out = if terminal {
             let bar = ProgressBar::with_draw_target(
                 Some(total),
                 ProgressDrawTarget::stderr_with_hz(TERMINAL_HZ),
             );
-            bar.set_style(terminal_style(start_count));
+            bar.set_style(terminal_style(start_count, Arc::clone(&eta)));
             bar.set_prefix(label.to_string());
             bar.set_position(start_count);
             Output::Terminal(bar)
@@ -82,6 +89,15 @@ impl Progress {
             start_count,
             start: Instant::now(),
             out,
+            eta,
+        }
+    }
+
+    /// The job's own estimate of its remaining time, in seconds (`None`:
+    /// back to the rate's); shown from the next update on.
+    pub fn set_eta(&mut self, seconds: Option<f64>) {
+        if let Ok(mut eta) = self.eta.lock() {
+            *eta = seconds;
         }
     }
 
@@ -119,6 +135,7 @@ impl Progress {
         *last = Some(now);
         let elapsed = now.duration_since(self.start).as_secs_f64();
         let (rate, eta) = rate_and_eta(self.total, done, self.start_count, elapsed);
+        let eta = given_eta(&self.eta).unwrap_or(eta);
         let percent = 100.0 * (done as f64 / self.total as f64).min(1.0);
         let mut line = format!(
             "{} {done}/{} {percent:5.1}% {rate} ETA {eta}",
@@ -158,15 +175,17 @@ impl Progress {
 /// The bar: label, bar, percentage, count, and the rate and ETA since the
 /// start (the units after `start_count`, over the whole time: a burst of
 /// units does not swing them as a short window would).
-fn terminal_style(start_count: u64) -> ProgressStyle {
-    let figures = move |state: &ProgressState| {
-        rate_and_eta(
+fn terminal_style(start_count: u64, given: Arc<Mutex<Option<f64>>>) -> ProgressStyle {
+    let figures = Arc::new(move |state: &ProgressState| {
+        let (rate, eta) = rate_and_eta(
             state.len().unwrap_or(1),
             state.pos(),
             start_count,
             state.elapsed().as_secs_f64(),
-        )
-    };
+        );
+        (rate, given_eta(&given).unwrap_or(eta))
+    });
+    let eta_figures = Arc::clone(&figures);
     ProgressStyle::with_template(
         "{prefix} [{bar:30}] {percent_1}% {pos}/{len} {avg_rate} ETA {avg_eta} {msg}",
     )
@@ -187,9 +206,14 @@ fn terminal_style(start_count: u64) -> ProgressStyle {
     .with_key(
         "avg_eta",
         move |state: &ProgressState, w: &mut dyn std::fmt::Write| {
-            let _ = w.write_str(&figures(state).1);
+            let _ = w.write_str(&eta_figures(state).1);
         },
     )
+}
+
+/// The ETA the job gave, as shown, if it gave one.
+fn given_eta(given: &Mutex<Option<f64>>) -> Option<String> {
+    given.lock().ok().and_then(|g| *g).map(hms)
 }
 
 /// `h:mm:ss` (or `--:--` when unknown).
@@ -275,6 +299,20 @@ mod tests {
         );
         p.set_total(0);
         assert_eq!(p.total, 1, "a total of 0 would divide by zero");
+        // The job's own ETA replaces the rate's, until it is taken back.
+        p.set_total(800);
+        p.set_eta(Some(185.0));
+        let line = p.log_line(400, "", at(100.0), false);
+        assert_eq!(
+            line.as_deref(),
+            Some("run 400/800  50.0% 4.0/s ETA 0:03:05")
+        );
+        p.set_eta(None);
+        let line = p.log_line(400, "", at(130.0), false);
+        assert_eq!(
+            line.as_deref(),
+            Some("run 400/800  50.0% 3.1/s ETA 0:02:10")
+        );
     }
 
     #[test]

@@ -90,7 +90,9 @@ fn run_one(
     };
     // The bar counts agent steps against the run's estimate of them (the
     // trials end unevenly, the steps do not), from the first report, which
-    // says how many were read back from checkpoints.
+    // says how many were read back from checkpoints. The ETA counts
+    // lockstep steps: one costs about the same at any batch size, and the
+    // run lasts until its slowest trial ends.
     let mut bar: Option<Progress> = None;
     let mut last = RunProgress::default();
     let trials_note = |p: &RunProgress| format!("trials {}/{}", p.finished, p.total);
@@ -105,6 +107,7 @@ fn run_one(
                 Progress::new(label, p.estimated_agent_steps, p.resumed_agent_steps)
             });
             b.set_total(p.estimated_agent_steps);
+            b.set_eta(lockstep_eta(p, b.elapsed_s()));
             b.update(p.agent_steps, &trials_note(p));
             last = *p;
         },
@@ -125,6 +128,15 @@ fn run_one(
     );
     let analysis = analyse(config, &outcomes, &recorder);
     Ok((outcomes, recorder, analysis, seconds))
+}
+
+/// Seconds left at the time per lockstep step so far: the steps left to
+/// the run's bound (every unfinished trial run to the maximum, as a miss
+/// does) over those run since the start (`None` before the first second).
+fn lockstep_eta(p: &RunProgress, elapsed_s: f64) -> Option<f64> {
+    let run = p.lockstep_steps.saturating_sub(p.resumed_lockstep_steps);
+    let left = p.lockstep_steps_bound.saturating_sub(p.lockstep_steps);
+    (run > 0 && elapsed_s >= 1.0).then(|| left as f64 * elapsed_s / run as f64)
 }
 
 /// The fast mode's architecture: the paper decoder distilled into an
@@ -342,4 +354,27 @@ pub fn reproduce(args: &ReproduceArgs, given: &[String]) -> Result<(), String> {
     let out = staged.finish()?;
     println!("wrote {} (wall time {:.1} min)", out.display(), wall / 60.0);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_eta_counts_the_lockstep_steps_left_at_the_time_per_step() {
+        let p = RunProgress {
+            lockstep_steps: 300,
+            resumed_lockstep_steps: 100,
+            lockstep_steps_bound: 1100,
+            ..RunProgress::default()
+        };
+        // 200 steps run in 50 s: 0.25 s each, 800 left.
+        assert_eq!(lockstep_eta(&p, 50.0), Some(200.0));
+        assert_eq!(lockstep_eta(&p, 0.5), None, "within the first second");
+        let resumed_only = RunProgress {
+            lockstep_steps: 100,
+            ..p
+        };
+        assert_eq!(lockstep_eta(&resumed_only, 50.0), None, "nothing run yet");
+    }
 }

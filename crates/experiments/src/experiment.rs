@@ -437,23 +437,36 @@ pub fn run(
     let options = RunOptions {
         share_histories: config.share_histories,
     };
-    // Agent steps of the chunks before this one, and of those read back.
+    // Agent and lockstep steps of the chunks before this one, and of those
+    // read back; each chunk's lockstep bound, for those not started.
     let (mut steps_before, mut resumed_steps) = (0u64, 0u64);
-    // The plan's progress from a chunk's: later chunks at the steps per
-    // trial of this one and those before it.
-    let whole = |done: usize, before: u64, resumed: u64, chunk_len: usize, p: &RunProgress| {
-        let so_far = before + p.estimated_agent_steps;
+    let (mut lockstep_before, mut resumed_lockstep) = (0u64, 0u64);
+    let bounds: Vec<u64> = chunks
+        .iter()
+        .map(|c| StepEstimate::lockstep_bound(c, &config.timeline))
+        .collect();
+    // The plan's progress from chunk `k`'s (`done` trials before it): later
+    // chunks at the agent steps per trial of this one and those before it,
+    // and at their lockstep bounds.
+    let whole = |k: usize, done: usize, before: [u64; 4], chunk_len: usize, p: &RunProgress| {
+        let [steps, resumed, lockstep, resumed_lockstep] = before;
+        let so_far = steps + p.estimated_agent_steps;
         let later =
             (total - done - chunk_len) as f64 * so_far as f64 / (done + chunk_len).max(1) as f64;
         RunProgress {
             finished: done + p.finished,
             total,
-            agent_steps: before + p.agent_steps,
+            agent_steps: steps + p.agent_steps,
             resumed_agent_steps: resumed,
             estimated_agent_steps: so_far + later.round() as u64,
+            lockstep_steps: lockstep + p.lockstep_steps,
+            resumed_lockstep_steps: resumed_lockstep,
+            lockstep_steps_bound: lockstep
+                + p.lockstep_steps_bound
+                + bounds.get(k + 1..).map_or(0, |b| b.iter().sum::<u64>()),
         }
     };
-    for (k, chunk) in chunks.into_iter().enumerate() {
+    for (k, chunk) in chunks.iter().enumerate() {
         let done = outcomes.len();
         let path = checkpoints.map(|c| c.dir.join(format!("chunk-{k:05}.json")));
         if let (Some(c), Some(path)) = (checkpoints, &path) {
@@ -467,36 +480,50 @@ pub fn run(
                 }
                 let steps =
                     StepEstimate::of_outcomes(chunk, &saved.outcomes, &config.timeline, options);
+                let lockstep =
+                    StepEstimate::lockstep_of_outcomes(&saved.outcomes, &config.timeline);
                 steps_before += steps;
                 resumed_steps += steps;
+                lockstep_before += lockstep;
+                resumed_lockstep += lockstep;
                 outcomes.extend(saved.outcomes);
-                let read_back = RunProgress {
-                    finished: 0,
-                    total: 0,
-                    agent_steps: 0,
-                    resumed_agent_steps: 0,
-                    estimated_agent_steps: 0,
-                };
-                progress(&whole(
-                    outcomes.len(),
+                let before = [
                     steps_before,
                     resumed_steps,
+                    lockstep_before,
+                    resumed_lockstep,
+                ];
+                progress(&whole(
+                    k,
+                    outcomes.len(),
+                    before,
                     0,
-                    &read_back,
+                    &RunProgress::default(),
                 ));
                 continue;
             }
         }
         let mut agent = make_agent(&config.agent_for(&chunk[0].task))?;
         let mut chunk_recorder = ShiftRecorder::default();
+        let before = [
+            steps_before,
+            resumed_steps,
+            lockstep_before,
+            resumed_lockstep,
+        ];
+        let mut chunk_lockstep = 0;
         let out = run_in_code_state(
             config,
             &mut agent,
             chunk,
-            &mut |p| progress(&whole(done, steps_before, resumed_steps, chunk.len(), p)),
+            &mut |p| {
+                chunk_lockstep = p.lockstep_steps;
+                progress(&whole(k, done, before, chunk.len(), p))
+            },
             Some(&mut chunk_recorder),
         )?;
         steps_before += chunk_recorder.agent_steps;
+        lockstep_before += chunk_lockstep;
         if let (Some(c), Some(path)) = (checkpoints, &path) {
             save_chunk(
                 path,

@@ -90,6 +90,18 @@ pub struct RunProgress {
     /// Of `agent_steps`, those of trials read back from checkpoints instead
     /// of run (a rate counts the others).
     pub resumed_agent_steps: u64,
+    /// Lockstep steps done: one step of the whole batch counts one. A
+    /// lockstep step costs about the same whatever the batch's size, and a
+    /// run lasts until its slowest trial ends, so these tell the remaining
+    /// time where the agent steps, which thin out in the tail, do not.
+    pub lockstep_steps: u64,
+    /// Of `lockstep_steps`, those of chunks read back from checkpoints.
+    pub resumed_lockstep_steps: u64,
+    /// The lockstep steps the run takes at most: until every trial not
+    /// finished yet has run to the timeline's maximum. Misses run that
+    /// long, so a run with a miss at its latest target onset lasts exactly
+    /// this.
+    pub lockstep_steps_bound: u64,
     /// The agent steps the run will have taken when every trial has
     /// finished: exact for the steps before the targets and for the finished
     /// trials, estimated for the rest ([`StepEstimate`]); equal to
@@ -158,6 +170,33 @@ impl StepEstimate {
             + looking
             + not_started as f64 * mean.min(max);
         rest.round() as u64
+    }
+
+    /// The lockstep steps a run of `specs` takes at most: the latest target
+    /// onset plus the timeline's maximum.
+    pub fn lockstep_bound(specs: &[TrialSpec], timeline: &Timeline) -> u64 {
+        specs
+            .iter()
+            .map(|s| (timeline.target_onset(&s.task) + timeline.max_target_steps) as u64)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// The lockstep steps a run of `specs` took, from its outcomes: the
+    /// latest end of a trial.
+    pub fn lockstep_of_outcomes(outcomes: &[TrialOutcome], timeline: &Timeline) -> u64 {
+        outcomes
+            .iter()
+            .map(|o| {
+                let time = match o.spec.task {
+                    Task::Posner { .. } => o.reaction_time,
+                    Task::Reach { .. } => o.reach_time,
+                };
+                (timeline.target_onset(&o.spec.task) + time.unwrap_or(timeline.max_target_steps))
+                    as u64
+            })
+            .max()
+            .unwrap_or(0)
     }
 
     /// The agent steps a run of `specs` took, from its outcomes (for
@@ -473,6 +512,12 @@ where
         .collect();
     let mut estimate = StepEstimate::new(specs, timeline, options);
     let mut agent_steps = 0u64;
+    // The lockstep step by which each trial ends at the latest; `None` once
+    // it has ended.
+    let mut latest_end: Vec<Option<u64>> = specs
+        .iter()
+        .map(|s| Some((timeline.target_onset(&s.task) + timeline.max_target_steps) as u64))
+        .collect();
     let mut looking: Vec<u64> = Vec::with_capacity(specs.len());
     let (mut families, single) = families(specs, timeline, options.share_histories);
     let mut active: Vec<Active<W>> = Vec::with_capacity(single.len() + families.len());
@@ -658,6 +703,7 @@ where
                 keep[b] = false;
                 finished += 1;
                 estimate.finish(k as u64);
+                latest_end[a.index] = None;
             } else if a.mode != ActionMode::None {
                 a.world.act(actions[b], dt)?;
             }
@@ -674,11 +720,18 @@ where
                 .filter(|a| a.root_of.is_none() && a.phase == Some(Phase::Target))
                 .map(|a| (t + 1 - timeline.target_onset(&specs[a.index].task)) as u64),
         );
+        let done_steps = t as u64 + 1;
         progress(&RunProgress {
             finished,
             total: specs.len(),
             agent_steps,
             resumed_agent_steps: 0,
+            lockstep_steps: done_steps,
+            resumed_lockstep_steps: 0,
+            lockstep_steps_bound: latest_end
+                .iter()
+                .flatten()
+                .fold(done_steps, |m, &e| m.max(e)),
             estimated_agent_steps: estimate
                 .estimate(&looking, specs.len() - finished - looking.len()),
         });

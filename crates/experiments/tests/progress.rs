@@ -98,13 +98,27 @@ fn the_estimate_ends_at_the_agent_steps_run() {
             last.agent_steps,
             "the steps from the outcomes alone"
         );
+        assert_eq!(
+            last.lockstep_steps,
+            StepEstimate::lockstep_of_outcomes(&outcomes, &tl),
+            "the lockstep steps from the outcomes alone"
+        );
+        assert_eq!(last.lockstep_steps_bound, last.lockstep_steps);
+        assert_eq!(
+            reports[0].lockstep_steps_bound,
+            StepEstimate::lockstep_bound(&specs, &tl),
+            "the first bound is the plan's"
+        );
         for w in reports.windows(2) {
             assert!(w[1].agent_steps > w[0].agent_steps);
             assert!(w[1].finished >= w[0].finished);
+            assert_eq!(w[1].lockstep_steps, w[0].lockstep_steps + 1);
+            assert!(w[1].lockstep_steps_bound <= w[0].lockstep_steps_bound);
         }
         for p in &reports {
             assert!(p.estimated_agent_steps >= p.agent_steps, "{p:?}");
-            assert_eq!(p.resumed_agent_steps, 0);
+            assert!(p.lockstep_steps_bound >= p.lockstep_steps, "{p:?}");
+            assert_eq!((p.resumed_agent_steps, p.resumed_lockstep_steps), (0, 0));
         }
         // Once half the trials have finished the estimate is within a
         // quarter of the final count: on this plan the remaining trials are
@@ -188,5 +202,14 @@ fn a_resumed_run_counts_the_steps_it_read_back() {
     );
     assert_eq!(end2.resumed_agent_steps, ran - ran_again);
     assert_eq!(end2.estimated_agent_steps, ran);
+    assert_eq!(end2.lockstep_steps, end.lockstep_steps);
+    assert_eq!(end2.lockstep_steps_bound, end.lockstep_steps);
+    assert!(end2.resumed_lockstep_steps > 0 && end2.resumed_lockstep_steps < end.lockstep_steps);
+    // While the lost chunk runs, the bound holds it at most at its plan's.
+    let running = second
+        .iter()
+        .find(|p| p.lockstep_steps > p.resumed_lockstep_steps)
+        .unwrap();
+    assert!(running.lockstep_steps_bound >= end.lockstep_steps);
     let _ = std::fs::remove_dir_all(&dir);
 }

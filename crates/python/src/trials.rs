@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 /// A run's progress on Python's `sys.stderr`: on a terminal one line
 /// rewritten at most four times a second with the rate and the ETA;
 /// otherwise (a log file, a notebook) a line every 30 s; and a last line
-/// when the run ends. The ETA comes from the agent steps done and
-/// estimated, which grow evenly where the trial count jumps.
+/// when the run ends. The ETA comes from the lockstep steps done and left,
+/// which grow evenly where the trial count jumps.
 struct Progress {
     label: &'static str,
     enabled: bool,
@@ -60,9 +60,14 @@ impl Progress {
         let p = &self.now;
         let elapsed = self.started.elapsed().as_secs_f64();
         let rate = p.agent_steps as f64 / elapsed.max(1e-9);
-        let left = p.estimated_agent_steps.saturating_sub(p.agent_steps);
-        let eta = if p.agent_steps > 0 && p.finished < p.total {
-            format!(", ETA {:.0} s", left as f64 / rate)
+        // Lockstep steps cost about the same at any batch size, and the run
+        // lasts until its slowest trial ends: the ETA counts those left.
+        let left = p.lockstep_steps_bound.saturating_sub(p.lockstep_steps);
+        let eta = if p.lockstep_steps > 0 && p.finished < p.total {
+            format!(
+                ", ETA {:.0} s",
+                left as f64 * elapsed / p.lockstep_steps as f64
+            )
         } else {
             String::new()
         };

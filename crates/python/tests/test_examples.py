@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 
 import aif_attention as aif
-from conftest import EIGHTH
+from conftest import EIGHTH, REPO
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -33,6 +33,30 @@ def test_posner_sweep_runs(tmp_path):
         assert "matplotlib is not installed" in done.stdout
     else:
         assert figure.is_file()
+
+
+def readme_example():
+    """The Python block of the README's "From Python" section."""
+    text = (REPO / "README.md").read_text()
+    section = text.split("## From Python", 1)[1].split("\n## ", 1)[0]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_readme_example_runs():
+    code = readme_example()
+    assert "aif_attention" in code
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.split("\n")[:-1]
+    assert [line.split()[0] for line in lines] == ["exo-valid", "exo-invalid"], done.stdout
+    means = [float(line.split()[1]) for line in lines]
+    assert all(np.isfinite(m) and 1 <= m <= 1000 for m in means), means
 
 
 def load_ros_node():
