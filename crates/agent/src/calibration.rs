@@ -62,6 +62,15 @@ pub enum PresenceLaw {
         /// Distance above rest where the curve is half way to saturation
         /// (positive; infinite: no saturation).
         half: f64,
+        /// Strength at rest `c` (0: none). With `c > 0` the strength is
+        /// `sqrt(h^2 + c^2)` above rest, `h` the Hill curve, and
+        /// `c exp((z2 - REST) / sink_scale)` below it: the empty scene's
+        /// pull on the presence above rest (`s ds/dz2`) is the Hill curve's
+        /// alone, and below rest it pushes the presence down, fading as it
+        /// sinks (a presence that sinks without the whole-belief clip).
+        rest_tint: f64,
+        /// Presence scale of the fade below rest (positive).
+        sink_scale: f64,
     },
     /// A fixed strength whatever the presence: no presence derivative, so
     /// the blob leaves detection alone, but a faint, wide one gives the
@@ -75,7 +84,7 @@ pub enum PresenceLaw {
 
 impl PresenceLaw {
     /// Strength and its derivative in `z2`.
-    fn strength(&self, z2: f64) -> (f64, f64) {
+    pub fn strength(&self, z2: f64) -> (f64, f64) {
         match *self {
             PresenceLaw::Sigmoid {
                 presence_gain,
@@ -96,9 +105,11 @@ impl PresenceLaw {
                 coefficient,
                 exponent,
                 half,
+                rest_tint,
+                sink_scale,
             } => {
                 let d = z2 - REST_PRESENCE;
-                if d <= 0.0 {
+                let (h, dh) = if d <= 0.0 {
                     (0.0, 0.0)
                 } else {
                     let u = 1.0 + (d / half).powf(exponent);
@@ -106,6 +117,17 @@ impl PresenceLaw {
                         coefficient * d.powf(exponent) / u,
                         coefficient * exponent * d.powf(exponent - 1.0) / (u * u),
                     )
+                };
+                if rest_tint == 0.0 {
+                    (h, dh)
+                } else if d < 0.0 {
+                    // at rest itself the upper branch: no pull where the
+                    // whole-belief clip holds the presence
+                    let t = rest_tint * (d / sink_scale).exp();
+                    (t, t / sink_scale)
+                } else {
+                    let t = h.hypot(rest_tint);
+                    (t, h * dh / t)
                 }
             }
             PresenceLaw::Constant { strength } => (strength, 0.0),
@@ -162,12 +184,27 @@ impl ExcessBlob {
 
     /// A blob with a power-law strength ([`PresenceLaw::Power`]).
     pub fn power(sigma: f64, coefficient: f64, exponent: f64, half: f64) -> Self {
+        Self::sinking_power(sigma, coefficient, exponent, half, 0.0, 1.0)
+    }
+
+    /// A power-law blob with a strength `rest_tint` at rest that fades
+    /// below it over `sink_scale` ([`PresenceLaw::Power`]).
+    pub fn sinking_power(
+        sigma: f64,
+        coefficient: f64,
+        exponent: f64,
+        half: f64,
+        rest_tint: f64,
+        sink_scale: f64,
+    ) -> Self {
         Self {
             sigma,
             law: PresenceLaw::Power {
                 coefficient,
                 exponent,
                 half,
+                rest_tint,
+                sink_scale,
             },
             colour: RED,
         }
@@ -211,11 +248,19 @@ impl ExcessBlob {
                 coefficient,
                 exponent,
                 half,
+                rest_tint,
+                sink_scale,
             } => {
                 let finite = coefficient.is_finite() && exponent.is_finite();
                 if !(finite && coefficient > 0.0 && exponent >= 1.0 && half > 0.0) {
                     return Err(format!(
                         "power law: coefficient {coefficient} must be finite and positive, exponent {exponent} finite and at least 1, half {half} positive (inf: no saturation)"
+                    ));
+                }
+                if !((0.0..=1.0).contains(&rest_tint) && sink_scale.is_finite() && sink_scale > 0.0)
+                {
+                    return Err(format!(
+                        "power law: the strength at rest {rest_tint} must be in [0, 1] and the sink scale {sink_scale} finite and positive"
                     ));
                 }
             }
@@ -246,10 +291,14 @@ impl fmt::Display for ExcessBlob {
                 coefficient,
                 exponent,
                 half,
+                rest_tint,
+                sink_scale,
             } => {
                 write!(f, "{}:{coefficient}:{exponent}", self.sigma)?;
-                // an infinite half (no saturation) is the 3-number form
-                if half.is_finite() {
+                if rest_tint > 0.0 {
+                    write!(f, ":{half}:{rest_tint}:{sink_scale}")?;
+                } else if half.is_finite() {
+                    // an infinite half (no saturation) is the 3-number form
                     write!(f, ":{half}")?;
                 }
                 Ok(())
@@ -337,7 +386,7 @@ impl FromStr for CalibrationSpec {
     /// `SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:...]@LOW:HIGH`, e.g.
     /// `0.23:4:0.5:0.11:-0.89@0.1:1`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF] (power law, saturating at HALF) or SIGMA:STRENGTH (a fixed strength), optionally followed by ~R,G,B (its colour; red when left out)";
+        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF[:REST_TINT:SINK_SCALE]] (power law, saturating at HALF; with a strength REST_TINT at rest that fades below rest over SINK_SCALE) or SIGMA:STRENGTH (a fixed strength), optionally followed by ~R,G,B (its colour; red when left out)";
         let (blobs, splice) = s
             .split_once('@')
             .ok_or_else(|| format!("calibration teacher {s:?}: expected {usage}"))?;
@@ -384,6 +433,11 @@ impl FromStr for CalibrationSpec {
                     )),
                     [sigma, coefficient, exponent, half] => {
                         Ok(ExcessBlob::power(sigma, coefficient, exponent, half))
+                    }
+                    [sigma, coefficient, exponent, half, rest_tint, sink_scale] => {
+                        Ok(ExcessBlob::sinking_power(
+                            sigma, coefficient, exponent, half, rest_tint, sink_scale,
+                        ))
                     }
                     _ => Err(count(b, &v)),
                 }?;

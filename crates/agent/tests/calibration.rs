@@ -65,6 +65,51 @@ proptest! {
         check_vjp(&mut d, &latents, &upstream(seed))?;
     }
 
+    /// A power-law tint with a strength at rest, above rest and below it
+    /// (the draws keep clear of the kink at rest), beside a sigmoid blob.
+    #[test]
+    fn sinking_tint_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        above in -0.95f32..1.0, below in -3.0f32..-1.05, pick in any::<bool>(),
+        s1 in 0.15f64..0.5,
+        c in 0.05f64..1.0, e in 1.5f64..3.0, half in 0.2f64..1.0,
+        tint in 0.01f64..0.3, scale in 0.3f64..3.0,
+        seed in any::<u64>(),
+    ) {
+        let mut d = RestExcessDecoder::new(vec![
+            blob(s1, 2.0, 1.0),
+            ExcessBlob::sinking_power(f64::INFINITY, c, e, half, tint, scale)
+                .with_colour([0.8, 1.0, 0.6]),
+        ]);
+        let z2 = if pick { above } else { below };
+        let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
+    /// Above rest the empty scene pulls a sinking tint's presence exactly as
+    /// it pulls the plain power law's (`s ds/dz2` is the same); at rest it
+    /// does not pull; below rest it pushes the presence down.
+    #[test]
+    fn a_sinking_tint_pulls_like_the_power_law_above_rest_and_sinks_below(
+        z2 in -0.999f64..2.0, d in 0.001f64..3.0,
+        c in 0.05f64..1.0, e in 1.5f64..3.0, half in 0.2f64..1.0,
+        tint in 0.01f64..0.3, scale in 0.3f64..3.0,
+    ) {
+        let plain = ExcessBlob::power(f64::INFINITY, c, e, half).law;
+        let sinking = ExcessBlob::sinking_power(f64::INFINITY, c, e, half, tint, scale).law;
+        let (h, dh) = plain.strength(z2);
+        let (t, dt) = sinking.strength(z2);
+        // a relative tolerance of 1e-12: the two products differ by the
+        // rounding of one square root and one division
+        prop_assert!((t * dt - h * dh).abs() <= 1e-12 * (h * dh).abs().max(1e-300), "{t} {dt} {h} {dh}");
+        prop_assert!(t >= tint && t >= h);
+        let (t0, dt0) = sinking.strength(REST_PRESENCE);
+        prop_assert_eq!((t0, dt0), (tint, 0.0));
+        let (tb, dtb) = sinking.strength(REST_PRESENCE - d);
+        prop_assert!(tb > 0.0 && dtb > 0.0 && tb < tint, "{tb} {dtb}");
+        prop_assert!((dtb - tb / scale).abs() <= 1e-15);
+    }
+
     /// A fixed-strength wide blob beside a sigmoid one, at any presence.
     #[test]
     fn constant_blob_vjp_matches_central_differences(
@@ -237,6 +282,32 @@ fn specs_parse_print_and_refuse_bad_numbers() {
     }
     let low = RestExcessDecoder::new(vec![blob(0.2, 4.0, 0.5)]);
     assert!(PresenceSplice::new(low, SoftSphereDecoder::new(0.25, 2.0), 1.0, 1.0).is_err());
+}
+
+#[test]
+fn sinking_power_specs_round_trip_and_refuse_bad_numbers() {
+    let text = "0.2:4:0.5:0.1:-0.9+inf:0.5:3:0.3:0.05:1.5~0.8,1,0.6@0.1:1";
+    let s: CalibrationSpec = text.parse().unwrap();
+    assert_eq!(
+        s.blobs[1],
+        ExcessBlob::sinking_power(f64::INFINITY, 0.5, 3.0, 0.3, 0.05, 1.5)
+            .with_colour([0.8, 1.0, 0.6])
+    );
+    assert_eq!(s.to_string(), text);
+    let unsaturated = "inf:0.5:3:inf:0.05:1.5@0.1:1";
+    assert_eq!(
+        unsaturated.parse::<CalibrationSpec>().unwrap().to_string(),
+        unsaturated
+    );
+    for bad in [
+        "inf:0.5:3:0.3:-0.05:1.5@0.1:1",
+        "inf:0.5:3:0.3:1.5:1.5@0.1:1",
+        "inf:0.5:3:0.3:0.05:0@0.1:1",
+        "inf:0.5:3:0.3:0.05:inf@0.1:1",
+    ] {
+        let e = bad.parse::<CalibrationSpec>().unwrap_err();
+        assert!(e.contains("sink scale"), "{bad}: {e}");
+    }
 }
 
 #[test]
