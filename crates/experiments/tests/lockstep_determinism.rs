@@ -3,13 +3,17 @@
 //! count: outcomes (RT, reach time) and final beliefs are bit-identical.
 //! Uses the analytic stand-in decoder, so no weights are needed.
 
-use aif_agent::{ActionMode, Agent, AgentConfig, CentroidEncoder, SoftSphereDecoder};
+use aif_agent::{ActionMode, Agent, AgentConfig};
 use aif_experiments::experiment::{self, ExperimentConfig};
 use aif_experiments::protocol::{posner_trials, reach_trials};
 use aif_experiments::runner::{Recorder, StepRecord};
 use aif_experiments::*;
-use aif_filtering::{Convention, Par};
+use aif_filtering::Convention;
 use std::collections::BTreeMap;
+
+mod common;
+
+use common::{mixed_specs, short_timeline, standin_agent};
 
 /// Last 0-th and 1st order belief and action of every trial (by id); every
 /// step's belief, velocity, action and prediction, concatenated per trial;
@@ -42,12 +46,7 @@ impl Recorder for LastBelief {
 }
 
 fn timeline() -> Timeline {
-    Timeline {
-        init_steps: 3,
-        cue_steps: 12,
-        max_target_steps: 60,
-        ..Timeline::default()
-    }
+    short_timeline(60)
 }
 
 fn specs() -> Vec<TrialSpec> {
@@ -75,13 +74,7 @@ fn agent(convention: Convention) -> Agent {
 }
 
 fn agent_of(config: AgentConfig) -> Agent {
-    Agent::new(
-        config,
-        Box::new(SoftSphereDecoder::new(0.2, 4.0)),
-        Box::new(CentroidEncoder),
-    )
-    .unwrap()
-    .with_par(Par::rayon(0))
+    standin_agent(config)
 }
 
 type Run = (
@@ -268,7 +261,7 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
     // Every condition at three CTOAs (the plan's cue depends only on the
     // trial index, so each index's 12 Posner trials share a cue per cue
     // type) and reach trials, which share nothing.
-    let specs = mixed_specs();
+    let specs = mixed_specs(&PositionRange::default());
     let (shared, shared_rec) = pool(2).install(|| run_mixed(&specs, None, true));
     let (alone, alone_rec) = pool(2).install(|| run_mixed(&specs, None, false));
     assert_eq!(shared, alone, "outcomes");
@@ -300,23 +293,6 @@ fn shared_histories_give_the_bits_of_trials_run_alone() {
         .map(|o| o.iter().sum::<usize>() - o.iter().max().unwrap())
         .sum();
     assert_eq!(shared_rec.agent_steps + saved, alone_rec.agent_steps);
-}
-
-/// Posner trials at three CTOAs per condition (families that share their
-/// history, with target onsets on odd and even steps) and reach trials
-/// (which act).
-fn mixed_specs() -> Vec<TrialSpec> {
-    let range = PositionRange::default();
-    let mut specs = Vec::new();
-    for c in Condition::ALL {
-        for ctoa in [0, 4, 9] {
-            specs.extend(posner_trials(c, ctoa, 3, 11, &range, specs.len()));
-        }
-    }
-    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
-        specs.extend(reach_trials(mode, 2, 11, &range, specs.len()));
-    }
-    specs
 }
 
 /// Per trial: id, reaction time, reach time.
@@ -368,7 +344,7 @@ fn run_mixed(
 
 #[test]
 fn a_ros_timed_run_gives_the_same_bits_with_and_without_shared_histories() {
-    let specs = mixed_specs();
+    let specs = mixed_specs(&PositionRange::default());
     let timing = aif_scene::RosTiming::default();
     let (shared, shared_rec) = pool(2).install(|| run_mixed(&specs, Some(timing), true));
     let (alone, alone_rec) = pool(2).install(|| run_mixed(&specs, Some(timing), false));
@@ -391,7 +367,7 @@ fn a_ros_timed_run_gives_the_same_bits_with_and_without_shared_histories() {
 
 #[test]
 fn the_ideal_ros_timing_gives_the_bits_of_simulated_worlds() {
-    let specs = mixed_specs();
+    let specs = mixed_specs(&PositionRange::default());
     for share in [true, false] {
         let (plain, plain_rec) = pool(2).install(|| run_mixed(&specs, None, share));
         let (ideal, ideal_rec) =

@@ -3,13 +3,16 @@
 //! histories or not, misses, reach trials, chunks read back on resume).
 //! Uses the analytic stand-in decoder, so no weights are needed.
 
-use aif_agent::{ActionMode, Agent, AgentConfig, CentroidEncoder, SoftSphereDecoder};
+use aif_agent::{ActionMode, AgentConfig};
 use aif_experiments::experiment::{self, ExperimentConfig, ShiftRecorder};
-use aif_experiments::protocol::{posner_trials, reach_trials};
+use aif_experiments::protocol::reach_trials;
 use aif_experiments::runner::{run_trials_in, Recorder, StepRecord};
 use aif_experiments::*;
-use aif_filtering::Par;
 use aif_scene::{Scene, SimulatedWorld};
+
+mod common;
+
+use common::{mixed_specs, short_timeline, standin_agent};
 
 /// Counts the agent steps the runner reports to a recorder.
 #[derive(Default)]
@@ -26,49 +29,18 @@ impl Recorder for StepCount {
 }
 
 fn timeline() -> Timeline {
-    Timeline {
-        init_steps: 3,
-        cue_steps: 12,
-        max_target_steps: 40,
-        ..Timeline::default()
-    }
-}
-
-/// Posner trials at three CTOAs per condition (families that share their
-/// history) and reach trials (which run alone).
-fn specs() -> Vec<TrialSpec> {
-    let range = PositionRange::reach();
-    let mut specs = Vec::new();
-    for c in Condition::ALL {
-        for ctoa in [0, 4, 9] {
-            specs.extend(posner_trials(c, ctoa, 3, 11, &range, specs.len()));
-        }
-    }
-    for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
-        specs.extend(reach_trials(mode, 2, 11, &range, specs.len()));
-    }
-    specs
-}
-
-fn agent_of(config: AgentConfig) -> Agent {
-    Agent::new(
-        config,
-        Box::new(SoftSphereDecoder::new(0.2, 4.0)),
-        Box::new(CentroidEncoder),
-    )
-    .unwrap()
-    .with_par(Par::rayon(0))
+    short_timeline(40)
 }
 
 #[test]
 fn the_estimate_ends_at_the_agent_steps_run() {
-    let specs = specs();
+    let specs = mixed_specs(&PositionRange::reach());
     let tl = timeline();
     for share_histories in [true, false] {
         let options = RunOptions { share_histories };
         let mut reports: Vec<RunProgress> = Vec::new();
         let mut count = StepCount::default();
-        let mut agent = agent_of(AgentConfig::default());
+        let mut agent = standin_agent(AgentConfig::default());
         let outcomes = run_trials_in(
             &mut agent,
             &specs,
@@ -178,7 +150,7 @@ fn a_resumed_run_counts_the_steps_it_read_back() {
         experiment::run(
             &config,
             &specs,
-            &mut |a| Ok(agent_of(a.clone())),
+            &mut |a| Ok(standin_agent(a.clone())),
             &mut |p| reports.push(*p),
             &mut recorder,
             Some(&checkpoints(resume)),
