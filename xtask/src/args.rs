@@ -39,6 +39,8 @@ pub enum Task {
     /// the quarter and eighth widths too), the decoder's GFLOP/s within those
     /// steps, faer f32 GEMM GFLOP/s and the ratio, and the scene renderer's
     /// time per image. `bench decoder`: the decoder crate's own bench.
+    /// `bench pair`: batch-1 decoder passes with the decoder's helper
+    /// thread against rayon's and std's scoped threads.
     Bench(crate::bench::BenchArgs),
     /// Run every experiment of the paper and write the report
     ///
