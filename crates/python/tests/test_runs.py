@@ -4,6 +4,7 @@ run_trials, the GIL, the progress, and bad input."""
 
 import json
 import math
+import re
 import threading
 import time
 
@@ -188,7 +189,8 @@ def test_progress_goes_to_stderr(small, capfd):
     config, _ = small
     aif.run_trials("exo-valid", n=2, config=config, fast=True)
     err = capfd.readouterr().err
-    assert "run_trials: 2/2 trials (100%)" in err
+    # the last line: trials done, time, and the rate in agent steps
+    assert re.search(r"^run_trials: 2/2 trials, \d+\.\d s, \d+ agent steps/s$", err, re.M), err
     aif.run_trials("exo-valid", n=2, config=config, fast=True, progress=False)
     assert capfd.readouterr().err == ""
 
