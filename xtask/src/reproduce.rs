@@ -130,13 +130,10 @@ fn run_one(
     Ok((outcomes, recorder, analysis, seconds))
 }
 
-/// Seconds left at the time per lockstep step so far: the steps left to
-/// the run's bound (every unfinished trial run to the maximum, as a miss
-/// does) over those run since the start (`None` before the first second).
+/// The run's own ETA ([`RunProgress::seconds_left`]), from the first second
+/// on (before, any rate is a few microseconds' worth).
 fn lockstep_eta(p: &RunProgress, elapsed_s: f64) -> Option<f64> {
-    let run = p.lockstep_steps.saturating_sub(p.resumed_lockstep_steps);
-    let left = p.lockstep_steps_bound.saturating_sub(p.lockstep_steps);
-    (run > 0 && elapsed_s >= 1.0).then(|| left as f64 * elapsed_s / run as f64)
+    p.seconds_left(elapsed_s).filter(|_| elapsed_s >= 1.0)
 }
 
 /// The fast mode's architecture: the paper decoder distilled into an

@@ -437,37 +437,36 @@ pub fn run(
     let options = RunOptions {
         share_histories: config.share_histories,
     };
-    // Agent and lockstep steps of the chunks before this one, and of those
-    // read back; each chunk's lockstep bound, for those not started.
-    let (mut steps_before, mut resumed_steps) = (0u64, 0u64);
-    let (mut lockstep_before, mut resumed_lockstep) = (0u64, 0u64);
+    // The chunks before this one, run or read back (their steps exact), and
+    // each chunk's lockstep bound, for those not started.
+    let mut before = RunProgress {
+        total,
+        ..RunProgress::default()
+    };
     let bounds: Vec<u64> = chunks
         .iter()
         .map(|c| StepEstimate::lockstep_bound(c, &config.timeline))
         .collect();
-    // The plan's progress from chunk `k`'s (`done` trials before it): later
-    // chunks at the agent steps per trial of this one and those before it,
-    // and at their lockstep bounds.
-    let whole = |k: usize, done: usize, before: [u64; 4], chunk_len: usize, p: &RunProgress| {
-        let [steps, resumed, lockstep, resumed_lockstep] = before;
-        let so_far = steps + p.estimated_agent_steps;
-        let later =
-            (total - done - chunk_len) as f64 * so_far as f64 / (done + chunk_len).max(1) as f64;
+    // The plan's progress from chunk `k`'s: the chunks after it at the
+    // agent steps per trial so far and at their lockstep bounds.
+    let whole = |k: usize, before: &RunProgress, chunk_len: usize, p: &RunProgress| {
+        let so_far = before.agent_steps + p.estimated_agent_steps;
+        let started = before.finished + chunk_len;
+        let later = (total - started) as f64 * so_far as f64 / started.max(1) as f64;
         RunProgress {
-            finished: done + p.finished,
+            finished: before.finished + p.finished,
             total,
-            agent_steps: steps + p.agent_steps,
-            resumed_agent_steps: resumed,
+            agent_steps: before.agent_steps + p.agent_steps,
+            resumed_agent_steps: before.resumed_agent_steps,
             estimated_agent_steps: so_far + later.round() as u64,
-            lockstep_steps: lockstep + p.lockstep_steps,
-            resumed_lockstep_steps: resumed_lockstep,
-            lockstep_steps_bound: lockstep
+            lockstep_steps: before.lockstep_steps + p.lockstep_steps,
+            resumed_lockstep_steps: before.resumed_lockstep_steps,
+            lockstep_steps_bound: before.lockstep_steps
                 + p.lockstep_steps_bound
-                + bounds.get(k + 1..).map_or(0, |b| b.iter().sum::<u64>()),
+                + bounds[k + 1..].iter().sum::<u64>(),
         }
     };
     for (k, chunk) in chunks.iter().enumerate() {
-        let done = outcomes.len();
         let path = checkpoints.map(|c| c.dir.join(format!("chunk-{k:05}.json")));
         if let (Some(c), Some(path)) = (checkpoints, &path) {
             if let Some(saved) = c
@@ -482,48 +481,28 @@ pub fn run(
                     StepEstimate::of_outcomes(chunk, &saved.outcomes, &config.timeline, options);
                 let lockstep =
                     StepEstimate::lockstep_of_outcomes(&saved.outcomes, &config.timeline);
-                steps_before += steps;
-                resumed_steps += steps;
-                lockstep_before += lockstep;
-                resumed_lockstep += lockstep;
+                before.finished += chunk.len();
+                before.agent_steps += steps;
+                before.resumed_agent_steps += steps;
+                before.lockstep_steps += lockstep;
+                before.resumed_lockstep_steps += lockstep;
                 outcomes.extend(saved.outcomes);
-                let before = [
-                    steps_before,
-                    resumed_steps,
-                    lockstep_before,
-                    resumed_lockstep,
-                ];
-                progress(&whole(
-                    k,
-                    outcomes.len(),
-                    before,
-                    0,
-                    &RunProgress::default(),
-                ));
+                progress(&whole(k, &before, 0, &RunProgress::default()));
                 continue;
             }
         }
         let mut agent = make_agent(&config.agent_for(&chunk[0].task))?;
         let mut chunk_recorder = ShiftRecorder::default();
-        let before = [
-            steps_before,
-            resumed_steps,
-            lockstep_before,
-            resumed_lockstep,
-        ];
-        let mut chunk_lockstep = 0;
         let out = run_in_code_state(
             config,
             &mut agent,
             chunk,
-            &mut |p| {
-                chunk_lockstep = p.lockstep_steps;
-                progress(&whole(k, done, before, chunk.len(), p))
-            },
+            &mut |p| progress(&whole(k, &before, chunk.len(), p)),
             Some(&mut chunk_recorder),
         )?;
-        steps_before += chunk_recorder.agent_steps;
-        lockstep_before += chunk_lockstep;
+        before.finished += chunk.len();
+        before.agent_steps += chunk_recorder.agent_steps;
+        before.lockstep_steps += StepEstimate::lockstep_of_outcomes(&out, &config.timeline);
         if let (Some(c), Some(path)) = (checkpoints, &path) {
             save_chunk(
                 path,

@@ -77,8 +77,8 @@ pub struct TrialOutcome {
 }
 
 /// How far a run of trials has got, for progress displays. Trials end at
-/// different steps, so the agent steps (the work) tell the remaining time
-/// better than the trials finished.
+/// different steps, so the agent steps tell the work done better than the
+/// trials finished, and the lockstep steps tell the time left.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RunProgress {
     /// Trials finished.
@@ -107,6 +107,31 @@ pub struct RunProgress {
     /// trials, estimated for the rest ([`StepEstimate`]); equal to
     /// `agent_steps` at the end.
     pub estimated_agent_steps: u64,
+}
+
+impl RunProgress {
+    /// Seconds left at the time per lockstep step run so far
+    /// (`elapsed_s` over the lockstep steps not read back): the steps left
+    /// to [`RunProgress::lockstep_steps_bound`]. `None` before a step ran.
+    pub fn seconds_left(&self, elapsed_s: f64) -> Option<f64> {
+        let run = self
+            .lockstep_steps
+            .saturating_sub(self.resumed_lockstep_steps);
+        let left = self
+            .lockstep_steps_bound
+            .saturating_sub(self.lockstep_steps);
+        (run > 0).then(|| left as f64 * elapsed_s / run as f64)
+    }
+}
+
+/// The target steps of a finished trial: to its detection (Posner) or its
+/// reach, or the timeline's maximum.
+fn target_steps(o: &TrialOutcome, timeline: &Timeline) -> usize {
+    let time = match o.spec.task {
+        Task::Posner { .. } => o.reaction_time,
+        Task::Reach { .. } => o.reach_time,
+    };
+    time.unwrap_or(timeline.max_target_steps)
 }
 
 /// Estimates a run's agent steps while it runs. The steps before the
@@ -187,14 +212,7 @@ impl StepEstimate {
     pub fn lockstep_of_outcomes(outcomes: &[TrialOutcome], timeline: &Timeline) -> u64 {
         outcomes
             .iter()
-            .map(|o| {
-                let time = match o.spec.task {
-                    Task::Posner { .. } => o.reaction_time,
-                    Task::Reach { .. } => o.reach_time,
-                };
-                (timeline.target_onset(&o.spec.task) + time.unwrap_or(timeline.max_target_steps))
-                    as u64
-            })
+            .map(|o| (timeline.target_onset(&o.spec.task) + target_steps(o, timeline)) as u64)
             .max()
             .unwrap_or(0)
     }
@@ -209,11 +227,7 @@ impl StepEstimate {
     ) -> u64 {
         let mut estimate = Self::new(specs, timeline, options);
         for o in outcomes {
-            let time = match o.spec.task {
-                Task::Posner { .. } => o.reaction_time,
-                Task::Reach { .. } => o.reach_time,
-            };
-            estimate.finish(time.unwrap_or(timeline.max_target_steps) as u64);
+            estimate.finish(target_steps(o, timeline) as u64);
         }
         estimate.estimate(&[], 0)
     }
@@ -512,12 +526,15 @@ where
         .collect();
     let mut estimate = StepEstimate::new(specs, timeline, options);
     let mut agent_steps = 0u64;
-    // The lockstep step by which each trial ends at the latest; `None` once
-    // it has ended.
-    let mut latest_end: Vec<Option<u64>> = specs
-        .iter()
-        .map(|s| Some((timeline.target_onset(&s.task) + timeline.max_target_steps) as u64))
-        .collect();
+    // How many unfinished trials end at the latest by each lockstep step
+    // (a few distinct values, one per target onset): the run's bound is the
+    // last key.
+    let latest_end =
+        |s: &TrialSpec| (timeline.target_onset(&s.task) + timeline.max_target_steps) as u64;
+    let mut unfinished_ends: std::collections::BTreeMap<u64, usize> = Default::default();
+    for s in specs {
+        *unfinished_ends.entry(latest_end(s)).or_default() += 1;
+    }
     let mut looking: Vec<u64> = Vec::with_capacity(specs.len());
     let (mut families, single) = families(specs, timeline, options.share_histories);
     let mut active: Vec<Active<W>> = Vec::with_capacity(single.len() + families.len());
@@ -703,7 +720,13 @@ where
                 keep[b] = false;
                 finished += 1;
                 estimate.finish(k as u64);
-                latest_end[a.index] = None;
+                let end = latest_end(spec);
+                if let Some(n) = unfinished_ends.get_mut(&end) {
+                    *n -= 1;
+                    if *n == 0 {
+                        unfinished_ends.remove(&end);
+                    }
+                }
             } else if a.mode != ActionMode::None {
                 a.world.act(actions[b], dt)?;
             }
@@ -728,10 +751,9 @@ where
             resumed_agent_steps: 0,
             lockstep_steps: done_steps,
             resumed_lockstep_steps: 0,
-            lockstep_steps_bound: latest_end
-                .iter()
-                .flatten()
-                .fold(done_steps, |m, &e| m.max(e)),
+            lockstep_steps_bound: unfinished_ends
+                .last_key_value()
+                .map_or(done_steps, |(&e, _)| e.max(done_steps)),
             estimated_agent_steps: estimate
                 .estimate(&looking, specs.len() - finished - looking.len()),
         });

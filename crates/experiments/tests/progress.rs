@@ -185,3 +185,20 @@ fn a_resumed_run_counts_the_steps_it_read_back() {
     assert!(running.lockstep_steps_bound >= end.lockstep_steps);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn seconds_left_count_the_lockstep_steps_left_at_the_time_per_step_run() {
+    let p = RunProgress {
+        lockstep_steps: 300,
+        resumed_lockstep_steps: 100,
+        lockstep_steps_bound: 1100,
+        ..RunProgress::default()
+    };
+    // 200 steps run in 50 s: 0.25 s each, 800 left.
+    assert_eq!(p.seconds_left(50.0), Some(200.0));
+    let resumed_only = RunProgress {
+        lockstep_steps: 100,
+        ..p
+    };
+    assert_eq!(resumed_only.seconds_left(50.0), None, "nothing run yet");
+}

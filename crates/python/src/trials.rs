@@ -60,16 +60,9 @@ impl Progress {
         let p = &self.now;
         let elapsed = self.started.elapsed().as_secs_f64();
         let rate = p.agent_steps as f64 / elapsed.max(1e-9);
-        // Lockstep steps cost about the same at any batch size, and the run
-        // lasts until its slowest trial ends: the ETA counts those left.
-        let left = p.lockstep_steps_bound.saturating_sub(p.lockstep_steps);
-        let eta = if p.lockstep_steps > 0 && p.finished < p.total {
-            format!(
-                ", ETA {:.0} s",
-                left as f64 * elapsed / p.lockstep_steps as f64
-            )
-        } else {
-            String::new()
+        let eta = match p.seconds_left(elapsed) {
+            Some(left) if p.finished < p.total => format!(", ETA {left:.0} s"),
+            _ => String::new(),
         };
         format!(
             "{}: {}/{} trials, {elapsed:.1} s, {rate:.0} agent steps/s{eta}",
