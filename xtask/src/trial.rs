@@ -53,27 +53,19 @@ pub const CONDITIONS: &[&str] = &["endo-valid", "endo-invalid", "exo-valid", "ex
 /// The names `--action` takes.
 pub const ACTIONS: &[&str] = &["none", "bottom-up", "top-down"];
 
+/// The trial the viewer runs: the run's own trial (its id and action-noise
+/// seed) when the config's plan holds it, so that a reach trial follows the
+/// same noise as in `reproduce`; otherwise a trial drawn alone, as id 0,
+/// with a note on stderr.
 fn build_spec(args: &TrialArgs, config: &ExperimentConfig) -> Result<TrialSpec, String> {
     let index = args.index;
     let action = args.action;
-    let seed = config.seed;
-    let mut spec = match args.condition {
-        Some(condition) => {
-            let ctoa = args.ctoa.unwrap_or(100);
-            let mut specs = posner_trials(
-                condition,
-                ctoa,
-                index + 1,
-                seed,
-                &config.posner.positions,
-                0,
-            );
-            let mut spec = specs.pop().ok_or("no trial generated")?;
-            if let Task::Posner { action: a, .. } = &mut spec.task {
-                *a = action;
-            }
-            spec
-        }
+    let task = match args.condition {
+        Some(condition) => Task::Posner {
+            condition,
+            ctoa: args.ctoa.unwrap_or(100),
+            action,
+        },
         None => {
             if action == ActionMode::None {
                 return Err("give --condition (a Posner trial) or --action bottom-up|top-down (a reach trial); see --help".into());
@@ -81,12 +73,41 @@ fn build_spec(args: &TrialArgs, config: &ExperimentConfig) -> Result<TrialSpec, 
             if args.ctoa.is_some() {
                 return Err("--ctoa needs --condition (the reach task has no cue)".into());
             }
-            reach_trials(action, index + 1, seed, &config.reach.positions, 0)
-                .pop()
-                .ok_or("no trial generated")?
+            Task::Reach { mode: action }
         }
     };
-    spec.id = 0;
+    let mut spec = match config.trial_of_plan(task, index) {
+        Some(spec) => spec,
+        None => {
+            eprintln!(
+                "note: the config's run has no such trial (its CTOAs, {} trials per condition, {} reach trials per mode); \
+                 drawing it alone, so a moving camera's action noise differs from any run's",
+                config.trials_per_condition, config.reach_trials
+            );
+            let seed = config.seed;
+            let mut specs = match task {
+                Task::Posner {
+                    condition, ctoa, ..
+                } => posner_trials(
+                    condition,
+                    ctoa,
+                    index + 1,
+                    seed,
+                    &config.posner.positions,
+                    0,
+                ),
+                Task::Reach { mode } => {
+                    reach_trials(mode, index + 1, seed, &config.reach.positions, 0)
+                }
+            };
+            let mut spec = specs.pop().ok_or("no trial generated")?;
+            spec.id = 0;
+            spec
+        }
+    };
+    if let Task::Posner { action: a, .. } = &mut spec.task {
+        *a = action;
+    }
     Ok(spec)
 }
 

@@ -203,6 +203,50 @@ impl ExperimentConfig {
         }
         specs
     }
+
+    /// The trial of [`plan`](Self::plan) that runs `task` as the
+    /// `index`-th trial of its condition and CTOA (Posner; the task's
+    /// `action` is ignored) or of its action mode (reach), with the plan's
+    /// id and action-noise seed, found without building the plan. `None`
+    /// when the run has no such trial (a CTOA it does not sweep, an index
+    /// beyond its trial count, a reach task without action).
+    pub fn trial_of_plan(&self, task: Task, index: usize) -> Option<TrialSpec> {
+        let posner_trials_total =
+            self.ctoas.len() * Condition::ALL.len() * self.trials_per_condition;
+        match task {
+            Task::Posner {
+                condition, ctoa, ..
+            } => {
+                if index >= self.trials_per_condition {
+                    return None;
+                }
+                let k = self.ctoas.iter().position(|&c| c == ctoa)?;
+                let c = Condition::ALL.iter().position(|&x| x == condition)?;
+                let first = (k * Condition::ALL.len() + c) * self.trials_per_condition;
+                posner_trials(
+                    condition,
+                    ctoa,
+                    index + 1,
+                    self.seed,
+                    &self.posner.positions,
+                    first,
+                )
+                .pop()
+            }
+            Task::Reach { mode } => {
+                if index >= self.reach_trials {
+                    return None;
+                }
+                let first = posner_trials_total
+                    + match mode {
+                        ActionMode::BottomUp => 0,
+                        ActionMode::TopDown => self.reach_trials,
+                        ActionMode::None => return None,
+                    };
+                reach_trials(mode, index + 1, self.seed, &self.reach.positions, first).pop()
+            }
+        }
+    }
 }
 
 /// Per-step covert-shift measurements of the main-CTOA valid trials.
