@@ -8,8 +8,10 @@
 //! colour (the sphere's red, or one a red target does not explain) by a
 //! strength that grows from 0 at the resting presence `z2 = -1`
 //! ([`PresenceLaw`]); so at rest the picture is exactly the background
-//! whatever the believed position, unless a blob has a fixed strength
-//! ([`PresenceLaw::Constant`]). [`PresenceSplice`] blends two decoders along `z2`.
+//! whatever the believed position, unless a blob has a strength at rest (a
+//! fixed one, [`PresenceLaw::Constant`], or a sinking tint's,
+//! [`PresenceLaw::Power`]); a blob may also draw below rest only
+//! ([`PresenceLaw::BelowRest`]). [`PresenceSplice`] blends two decoders along `z2`.
 //! [`CalibrationSpec`] names a teacher in one string (the `--teacher`
 //! option of `distill-decoder` and the calibration examples).
 
@@ -80,6 +82,18 @@ pub enum PresenceLaw {
         /// The strength (in (0, 1]).
         strength: f64,
     },
+    /// `slope (z2 - REST_PRESENCE)` below rest, 0 at rest and above: the
+    /// picture's presence axis continued below the range the whole-belief
+    /// clip allows, with a fixed slope. Its strength there is negative (the
+    /// blob draws less of its colour than the background), so the empty
+    /// scene pushes the presence back up toward rest, and a target of its
+    /// colour does too, whatever the target's distance when the blob is a
+    /// uniform tint. Where the clip holds the presence at rest it draws
+    /// nothing and has no slope.
+    BelowRest {
+        /// Strength per presence unit below rest (positive).
+        slope: f64,
+    },
 }
 
 impl PresenceLaw {
@@ -131,6 +145,15 @@ impl PresenceLaw {
                 }
             }
             PresenceLaw::Constant { strength } => (strength, 0.0),
+            PresenceLaw::BelowRest { slope } => {
+                let d = z2 - REST_PRESENCE;
+                // at rest itself the upper branch, as for the sinking tint
+                if d < 0.0 {
+                    (slope * d, slope)
+                } else {
+                    (0.0, 0.0)
+                }
+            }
         }
     }
 }
@@ -185,6 +208,15 @@ impl ExcessBlob {
     /// A blob with a power-law strength ([`PresenceLaw::Power`]).
     pub fn power(sigma: f64, coefficient: f64, exponent: f64, half: f64) -> Self {
         Self::sinking_power(sigma, coefficient, exponent, half, 0.0, 1.0)
+    }
+
+    /// A blob that draws only below rest ([`PresenceLaw::BelowRest`]).
+    pub fn below_rest(sigma: f64, slope: f64) -> Self {
+        Self {
+            sigma,
+            law: PresenceLaw::BelowRest { slope },
+            colour: RED,
+        }
     }
 
     /// A power-law blob with a strength `rest_tint` at rest that fades
@@ -269,6 +301,13 @@ impl ExcessBlob {
                     return Err(format!("constant strength {strength} must be in (0, 1]"));
                 }
             }
+            PresenceLaw::BelowRest { slope } => {
+                if !(slope.is_finite() && slope > 0.0) {
+                    return Err(format!(
+                        "below-rest slope {slope} must be finite and positive"
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -304,6 +343,7 @@ impl fmt::Display for ExcessBlob {
                 Ok(())
             }
             PresenceLaw::Constant { strength } => write!(f, "{}:{strength}", self.sigma),
+            PresenceLaw::BelowRest { slope } => write!(f, "{}:{slope}:below", self.sigma),
         }?;
         if self.colour != RED {
             let [r, g, b] = self.colour;
@@ -386,7 +426,7 @@ impl FromStr for CalibrationSpec {
     /// `SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:...]@LOW:HIGH`, e.g.
     /// `0.23:4:0.5:0.11:-0.89@0.1:1`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF[:REST_TINT:SINK_SCALE]] (power law, saturating at HALF; with a strength REST_TINT at rest that fades below rest over SINK_SCALE) or SIGMA:STRENGTH (a fixed strength), optionally followed by ~R,G,B (its colour; red when left out)";
+        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF[:REST_TINT:SINK_SCALE]] (power law, saturating at HALF; with a strength REST_TINT at rest that fades below rest over SINK_SCALE) or SIGMA:STRENGTH (a fixed strength) or SIGMA:SLOPE:below (drawn only below rest, SLOPE per presence unit), optionally followed by ~R,G,B (its colour; red when left out)";
         let (blobs, splice) = s
             .split_once('@')
             .ok_or_else(|| format!("calibration teacher {s:?}: expected {usage}"))?;
@@ -419,6 +459,13 @@ impl FromStr for CalibrationSpec {
                         }
                     }
                 };
+                if let Some(numbers_part) = b.strip_suffix(":below") {
+                    let v = numbers(numbers_part)?;
+                    return match v[..] {
+                        [sigma, slope] => Ok(ExcessBlob::below_rest(sigma, slope).with_colour(colour)),
+                        _ => Err(count(b, &v)),
+                    };
+                }
                 let v = numbers(b)?;
                 let blob = match v[..] {
                     [sigma, pgain, mid, gain, offset] => {
@@ -485,7 +532,8 @@ impl fmt::Display for CalibrationSpec {
 /// The background grey plus blobs at `(z0, z1)` of strengths
 /// [`ExcessBlob`]: `pixel = grey + sum_j k_j (colour_j - grey)`,
 /// `k_j = s_j(z2) m_j(x)`, `m_j = exp(-|x - (z0, z1)|^2 / (2 sigma_j^2))` on
-/// the 32 x 32 grid over `[-1, 1]^2`. Every `k_j = 0` at `z2 = -1`. Latents
+/// the 32 x 32 grid over `[-1, 1]^2`. `k_j = 0` at `z2 = -1` but for a
+/// fixed strength or a sinking tint's strength at rest. Latents
 /// `z3..z7` are ignored.
 #[derive(Clone, Debug)]
 pub struct RestExcessDecoder {

@@ -86,6 +86,40 @@ proptest! {
         check_vjp(&mut d, &latents, &upstream(seed))?;
     }
 
+    /// A blob drawn only below rest, as a uniform tint and as a blob, beside
+    /// a sigmoid blob, below rest and above it (the draws keep clear of the
+    /// kink at rest).
+    #[test]
+    fn below_rest_blob_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        above in -0.95f32..1.0, below in -3.0f32..-1.05, pick in any::<bool>(),
+        s1 in 0.15f64..0.5, wide in 0.3f64..1.5,
+        slope in 0.001f64..0.5,
+        seed in any::<u64>(),
+    ) {
+        let mut d = RestExcessDecoder::new(vec![
+            blob(s1, 2.0, 1.0),
+            ExcessBlob::below_rest(f64::INFINITY, slope),
+            ExcessBlob::below_rest(wide, slope).with_colour([0.6, 0.9, 0.7]),
+        ]);
+        let z2 = if pick { above } else { below };
+        let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
+    /// A below-rest law: no strength and no slope at rest and above, a
+    /// negative strength of `slope` per presence unit below.
+    #[test]
+    fn a_below_rest_law_is_blank_from_rest_up_and_linear_below(
+        up in 0.0f64..3.0, d in 0.001f64..3.0, slope in 0.001f64..1.0,
+    ) {
+        let law = ExcessBlob::below_rest(f64::INFINITY, slope).law;
+        prop_assert_eq!(law.strength(REST_PRESENCE + up), (0.0, 0.0));
+        let (s, ds) = law.strength(REST_PRESENCE - d);
+        // d is exact in binary only up to rounding of REST - d + 1
+        prop_assert!((s + slope * d).abs() <= 1e-12 && ds == slope, "{s} {ds}");
+    }
+
     /// Above rest the empty scene pulls a sinking tint's presence exactly as
     /// it pulls the plain power law's (`s ds/dz2` is the same); at rest it
     /// does not pull; below rest it pushes the presence down.
@@ -444,4 +478,76 @@ fn a_constant_blob_pulls_the_position_toward_a_far_target_at_rest() {
     let alone = pull(vec![ExcessBlob::constant(0.5, 0.02)]);
     assert_eq!(alone[2], 0.0, "{alone:?}");
     assert!(alone[0] > 0.0, "{alone:?}");
+}
+
+#[test]
+fn below_rest_specs_round_trip_and_refuse_bad_numbers() {
+    let text = "0.2:4:0.5:0.1:-0.9+inf:0.005:below+0.5:0.01:below~0.6,0.9,0.7@0.1:1";
+    let s: CalibrationSpec = text.parse().unwrap();
+    assert_eq!(s.blobs[1], ExcessBlob::below_rest(f64::INFINITY, 0.005));
+    assert_eq!(
+        s.blobs[2],
+        ExcessBlob::below_rest(0.5, 0.01).with_colour([0.6, 0.9, 0.7])
+    );
+    assert_eq!(s.to_string(), text);
+    for bad in [
+        "inf:0:below@0.1:1",
+        "inf:-0.1:below@0.1:1",
+        "inf:nan:below@0.1:1",
+    ] {
+        let e = bad.parse::<CalibrationSpec>().unwrap_err();
+        assert!(e.contains("below-rest slope"), "{bad}: {e}");
+    }
+    let e = "inf:0.1:0.2:below@0.1:1"
+        .parse::<CalibrationSpec>()
+        .unwrap_err();
+    assert!(e.contains("numbers"), "{e}");
+}
+
+/// Below rest a red uniform tint drawn only there answers a red target
+/// with the same push on the presence wherever the target is, and gives
+/// the position belief no pull; in an empty scene it pushes the presence
+/// back up toward rest; at rest it does nothing.
+#[test]
+fn a_below_rest_red_tint_answers_a_target_anywhere_and_the_empty_scene_restores_rest() {
+    let grad = |z2: f32, square: Option<(usize, usize)>| -> [f32; 3] {
+        let mut d = RestExcessDecoder::new(vec![ExcessBlob::below_rest(f64::INFINITY, 0.01)]);
+        let z = [0.0f32, 0.0, z2, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut out = vec![0.0f32; 3072];
+        d.decode(&z, 1, &mut out).unwrap();
+        let error: Vec<f32> = (0..3072)
+            .map(|i| {
+                let (ch, px) = (i / 1024, i % 1024);
+                let (row, col) = (px / 32, px % 32);
+                let inside = square.is_some_and(|(r, c)| row / 4 == r && col / 4 == c);
+                let sensed = if inside { [1.0, 0.0, 0.0][ch] } else { 0.8 };
+                sensed - out[i]
+            })
+            .collect();
+        let mut g = vec![0.0f32; 8];
+        d.decode_vjp(&error, &mut g).unwrap();
+        [g[0], g[1], g[2]]
+    };
+    let z2 = (REST_PRESENCE - 0.5) as f32;
+    let empty = grad(z2, None);
+    let near = grad(z2, Some((4, 4)));
+    let far = grad(z2, Some((0, 7)));
+    assert!(empty[2] > 0.0, "the empty scene restores rest: {empty:?}");
+    assert!(
+        near[2] > empty[2],
+        "a target pushes the presence up: {near:?}"
+    );
+    // the same 4 x 4 square anywhere: the same push, to rounding
+    assert!(
+        (near[2] - far[2]).abs() <= 1e-5 * near[2].abs(),
+        "{near:?} {far:?}"
+    );
+    for g in [empty, near, far] {
+        assert_eq!(
+            (g[0], g[1]),
+            (0.0, 0.0),
+            "a uniform tint has no position gradient"
+        );
+    }
+    assert_eq!(grad(REST_PRESENCE as f32, Some((4, 4))), [0.0; 3]);
 }
