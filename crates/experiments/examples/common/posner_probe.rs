@@ -67,9 +67,9 @@ pub fn run_and_print(
     for c in Condition::ALL {
         let cell = analysis.cells[&MAIN_CTOA][&c.key()];
         println!(
-            "{}: mean RT {:.1}, misses {:.1}% of {}",
+            "{}: mean RT {}, misses {:.1}% of {}",
             c.name(),
-            cell.mean_rt,
+            one_decimal(cell.mean_rt),
             100.0 * cell.miss_rate,
             cell.trials
         );
@@ -78,13 +78,23 @@ pub fn run_and_print(
         for (mode, time) in &analysis.reach_time {
             let rate = analysis.reach_rate.get(mode).copied().unwrap_or(f64::NAN);
             println!(
-                "reach {mode}: mean time {time:.1}, reached {:.0}%",
+                "reach {mode}: mean time {}, reached {:.0}%",
+                one_decimal(*time),
                 100.0 * rate
             );
         }
         print_reach_bins(&outcomes)?;
     }
     Ok(())
+}
+
+/// A mean with one decimal, or "-" where no trial gave one (NaN).
+fn one_decimal(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.1}")
+    } else {
+        "-".into()
+    }
 }
 
 /// Median reach time of reached trials and the reached share by 4-px bin
