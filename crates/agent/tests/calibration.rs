@@ -23,6 +23,33 @@ fn spliced() -> PresenceSplice<RestExcessDecoder, SoftSphereDecoder> {
     .unwrap()
 }
 
+/// The `(z0, z1, z2)` part of the VJP of `blobs`' picture at `z`, taken
+/// at the error a red target makes on the grey scene where `inside(row,
+/// col)` (no target where it never holds).
+fn red_target_gradient(
+    blobs: Vec<ExcessBlob>,
+    z: [f32; 8],
+    inside: impl Fn(usize, usize) -> bool,
+) -> [f32; 3] {
+    let mut d = RestExcessDecoder::new(blobs);
+    let mut out = vec![0.0f32; 3072];
+    d.decode(&z, 1, &mut out).unwrap();
+    let error: Vec<f32> = (0..3072)
+        .map(|i| {
+            let (ch, px) = (i / 1024, i % 1024);
+            let sensed = if inside(px / 32, px % 32) {
+                [1.0, 0.0, 0.0][ch]
+            } else {
+                0.8
+            };
+            sensed - out[i]
+        })
+        .collect();
+    let mut g = vec![0.0f32; 8];
+    d.decode_vjp(&error, &mut g).unwrap();
+    [g[0], g[1], g[2]]
+}
+
 fn blob(sigma: f64, presence_gain: f64, gain: f64) -> ExcessBlob {
     ExcessBlob::sigmoid(sigma, presence_gain, 0.5, gain, 0.2)
 }
@@ -444,22 +471,10 @@ fn a_constant_blob_pulls_the_position_toward_a_far_target_at_rest() {
     }
     // Belief at the centre, at rest; a red square 10 px to the right.
     let z = [0.0f32, 0.0, REST_PRESENCE as f32, 0.0, 0.0, 0.0, 0.0, 0.0];
-    let pull = |blobs: Vec<ExcessBlob>| -> [f32; 3] {
-        let mut d = RestExcessDecoder::new(blobs);
-        let mut out = vec![0.0f32; 3072];
-        d.decode(&z, 1, &mut out).unwrap();
-        let error: Vec<f32> = (0..3072)
-            .map(|i| {
-                let (ch, px) = (i / 1024, i % 1024);
-                let (row, col) = (px / 32, px % 32);
-                let inside = (14..18).contains(&row) && (24..28).contains(&col);
-                let sensed = if inside { [1.0, 0.0, 0.0][ch] } else { 0.8 };
-                sensed - out[i]
-            })
-            .collect();
-        let mut g = vec![0.0f32; 8];
-        d.decode_vjp(&error, &mut g).unwrap();
-        [g[0], g[1], g[2]]
+    let pull = |blobs: Vec<ExcessBlob>| {
+        red_target_gradient(blobs, z, |row, col| {
+            (14..18).contains(&row) && (24..28).contains(&col)
+        })
     };
     let sigmoid_only = pull(vec![ExcessBlob::sigmoid(0.2, 4.0, 0.5, 0.16, -0.84)]);
     assert_eq!(
@@ -510,23 +525,12 @@ fn below_rest_specs_round_trip_and_refuse_bad_numbers() {
 /// back up toward rest; at rest it does nothing.
 #[test]
 fn a_below_rest_red_tint_answers_a_target_anywhere_and_the_empty_scene_restores_rest() {
-    let grad = |z2: f32, square: Option<(usize, usize)>| -> [f32; 3] {
-        let mut d = RestExcessDecoder::new(vec![ExcessBlob::below_rest(f64::INFINITY, 0.01)]);
-        let z = [0.0f32, 0.0, z2, 0.0, 0.0, 0.0, 0.0, 0.0];
-        let mut out = vec![0.0f32; 3072];
-        d.decode(&z, 1, &mut out).unwrap();
-        let error: Vec<f32> = (0..3072)
-            .map(|i| {
-                let (ch, px) = (i / 1024, i % 1024);
-                let (row, col) = (px / 32, px % 32);
-                let inside = square.is_some_and(|(r, c)| row / 4 == r && col / 4 == c);
-                let sensed = if inside { [1.0, 0.0, 0.0][ch] } else { 0.8 };
-                sensed - out[i]
-            })
-            .collect();
-        let mut g = vec![0.0f32; 8];
-        d.decode_vjp(&error, &mut g).unwrap();
-        [g[0], g[1], g[2]]
+    let grad = |z2: f32, square: Option<(usize, usize)>| {
+        red_target_gradient(
+            vec![ExcessBlob::below_rest(f64::INFINITY, 0.01)],
+            [0.0, 0.0, z2, 0.0, 0.0, 0.0, 0.0, 0.0],
+            |row, col| square.is_some_and(|(r, c)| row / 4 == r && col / 4 == c),
+        )
     };
     let z2 = (REST_PRESENCE - 0.5) as f32;
     let empty = grad(z2, None);
