@@ -205,6 +205,7 @@ impl<T: Scalar> ResBlock<T> {
     ) -> Result<()> {
         let BatchShape { n, h, w } = shape;
         let (ho, wo) = self.out_hw(h, w);
+        let out_shape = BatchShape::new(n, ho, wo);
         let (p, p2) = (n * h * w, n * ho * wo);
         check_len("res-block input", self.cin * p, x.len())?;
         check_len("res-block output", self.cout * p2, out.len())?;
@@ -239,13 +240,8 @@ impl<T: Scalar> ResBlock<T> {
         }
         // main path
         let h1 = sized(&mut c.h1, mid * p);
-        self.conv2.forward(
-            &c.r0[..cin * p],
-            BatchShape::new(n, h, w),
-            h1,
-            &mut c.cols,
-            par,
-        )?;
+        self.conv2
+            .forward(&c.r0[..cin * p], shape, h1, &mut c.cols, par)?;
         self.forward_middle(shape, c, par)?;
         self.norm6.forward_relu_into(
             &c.h4[..mid * p2],
@@ -255,35 +251,20 @@ impl<T: Scalar> ResBlock<T> {
             &mut c.rstd6,
             par,
         )?;
-        self.conv8.forward(
-            &c.r6[..mid * p2],
-            BatchShape::new(n, ho, wo),
-            out,
-            &mut c.cols,
-            par,
-        )?;
+        self.conv8
+            .forward(&c.r6[..mid * p2], out_shape, out, &mut c.cols, par)?;
         // side path
         match self.kind {
             BlockKind::Up => {
                 let s2 = sized(&mut c.tmp, cout * p);
-                self.id_conv.forward(
-                    &c.rs[..cin * p],
-                    BatchShape::new(n, h, w),
-                    s2,
-                    &mut c.cols,
-                    par,
-                )?;
+                self.id_conv
+                    .forward(&c.rs[..cin * p], shape, s2, &mut c.cols, par)?;
                 upsample2_nearest(&c.tmp[..cout * p], cout * n, h, w, out, true)?;
             }
             BlockKind::Down | BlockKind::Same => {
                 let s2 = sized(&mut c.tmp, cout * p2);
-                self.id_conv.forward(
-                    &c.rs[..cin * p],
-                    BatchShape::new(n, h, w),
-                    s2,
-                    &mut c.cols,
-                    par,
-                )?;
+                self.id_conv
+                    .forward(&c.rs[..cin * p], shape, s2, &mut c.cols, par)?;
                 for (o, &s) in out.iter_mut().zip(&c.tmp[..cout * p2]) {
                     *o += s;
                 }
@@ -312,20 +293,8 @@ impl<T: Scalar> ResBlock<T> {
         )?;
         let h4 = sized(&mut c.h4, mid * p2);
         match &self.mid_conv {
-            MidConv::Conv(m) => m.forward(
-                &c.r3[..mid * p],
-                BatchShape::new(n, h, w),
-                h4,
-                &mut c.cols,
-                par,
-            )?,
-            MidConv::Transposed(m) => m.forward(
-                &c.r3[..mid * p],
-                BatchShape::new(n, h, w),
-                h4,
-                &mut c.cols,
-                par,
-            )?,
+            MidConv::Conv(m) => m.forward(&c.r3[..mid * p], shape, h4, &mut c.cols, par)?,
+            MidConv::Transposed(m) => m.forward(&c.r3[..mid * p], shape, h4, &mut c.cols, par)?,
         }
         Ok(())
     }
@@ -449,6 +418,8 @@ impl<T: Scalar> ResBlock<T> {
         }
         let (n, h, w) = (c.n, c.h, c.w);
         let (ho, wo) = self.out_hw(h, w);
+        let in_shape = BatchShape::new(n, h, w);
+        let out_shape = BatchShape::new(n, ho, wo);
         let (p, p2) = (n * h * w, n * ho * wo);
         let (cin, mid, cout) = (self.cin, self.mid, self.cout);
         check_len("res-block output grad", cout * p2, dout.len())?;
@@ -471,12 +442,12 @@ impl<T: Scalar> ResBlock<T> {
         // conv8
         let g1 = sized(&mut c.g1, mid * p2);
         self.conv8
-            .backward_input(dout, BatchShape::new(n, ho, wo), g1, &mut c.cols, par)?;
+            .backward_input(dout, out_shape, g1, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
             self.conv8.backward_params(
                 &c.r6[..mid * p2],
                 dout,
-                BatchShape::new(n, ho, wo),
+                out_shape,
                 &mut g.conv8,
                 &mut c.cols,
                 par,
@@ -502,30 +473,17 @@ impl<T: Scalar> ResBlock<T> {
         let g2 = &c.g2[..mid * p2];
         match (&self.mid_conv, grads.as_deref_mut()) {
             (MidConv::Conv(m), g) => {
-                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?;
+                m.backward_input(g2, in_shape, g1, &mut c.cols, par)?;
                 if let Some(g) = g {
                     if let MidConv::Conv(gm) = &mut g.mid_conv {
-                        m.backward_params(
-                            &c.r3[..mid * p],
-                            g2,
-                            BatchShape::new(n, h, w),
-                            gm,
-                            &mut c.cols,
-                            par,
-                        )?;
+                        m.backward_params(&c.r3[..mid * p], g2, in_shape, gm, &mut c.cols, par)?;
                     }
                 }
             }
             (MidConv::Transposed(m), Some(g)) => match &mut g.mid_conv {
-                MidConv::Transposed(gm) => m.backward(
-                    &c.r3[..mid * p],
-                    g2,
-                    BatchShape::new(n, h, w),
-                    g1,
-                    gm,
-                    &mut c.cols,
-                    par,
-                )?,
+                MidConv::Transposed(gm) => {
+                    m.backward(&c.r3[..mid * p], g2, in_shape, g1, gm, &mut c.cols, par)?
+                }
                 MidConv::Conv(_) => {
                     return Err(Error::Config(
                         "res-block gradient has a different middle layer".into(),
@@ -533,25 +491,20 @@ impl<T: Scalar> ResBlock<T> {
                 }
             },
             (MidConv::Transposed(m), None) => {
-                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?;
+                m.backward_input(g2, in_shape, g1, &mut c.cols, par)?;
             }
         }
         // ReLU + norm3
         self.norm3_backward(p, c, grads.as_deref_mut().map(|g| &mut g.norm3), par)?;
         // conv2
         let g1 = sized(&mut c.g1, cin * p);
-        self.conv2.backward_input(
-            &c.g2[..mid * p],
-            BatchShape::new(n, h, w),
-            g1,
-            &mut c.cols,
-            par,
-        )?;
+        self.conv2
+            .backward_input(&c.g2[..mid * p], in_shape, g1, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
             self.conv2.backward_params(
                 &c.r0[..cin * p],
                 &c.g2[..mid * p],
-                BatchShape::new(n, h, w),
+                in_shape,
                 &mut g.conv2,
                 &mut c.cols,
                 par,
@@ -568,12 +521,12 @@ impl<T: Scalar> ResBlock<T> {
         };
         let g2 = sized(&mut c.g2, cin * p);
         self.id_conv
-            .backward_input(ds, BatchShape::new(n, h, w), g2, &mut c.cols, par)?;
+            .backward_input(ds, in_shape, g2, &mut c.cols, par)?;
         if let Some(g) = grads.as_deref_mut() {
             self.id_conv.backward_params(
                 &c.rs[..cin * p],
                 ds,
-                BatchShape::new(n, h, w),
+                in_shape,
                 &mut g.id_conv,
                 &mut c.cols,
                 par,
@@ -617,6 +570,7 @@ impl<T: Scalar> ResBlock<T> {
     ) -> Result<()> {
         let (n, h, w) = (c.n, c.h, c.w);
         let (ho, wo) = self.out_hw(h, w);
+        let in_shape = BatchShape::new(n, h, w);
         let (hw, ohw) = (h * w, ho * wo);
         let (p, p2) = (n * hw, n * ohw);
         let (cin, mid, cout) = (self.cin, self.mid, self.cout);
@@ -639,12 +593,8 @@ impl<T: Scalar> ResBlock<T> {
         let g1 = sized(&mut c.g1, mid * p);
         let g2 = &c.g2[..mid * p2];
         match &self.mid_conv {
-            MidConv::Conv(m) => {
-                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?
-            }
-            MidConv::Transposed(m) => {
-                m.backward_input(g2, BatchShape::new(n, h, w), g1, &mut c.cols, par)?
-            }
+            MidConv::Conv(m) => m.backward_input(g2, in_shape, g1, &mut c.cols, par)?,
+            MidConv::Transposed(m) => m.backward_input(g2, in_shape, g1, &mut c.cols, par)?,
         }
         // ReLU + norm3
         self.norm3_backward(p, c, None, par)?;

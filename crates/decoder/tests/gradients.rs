@@ -232,28 +232,21 @@ fn fd_conv2d() {
         let mut m = Conv2d::<f64>::new(ci, co, k, s, p);
         m.randomize(rng);
         let (ho, wo) = m.out_hw(h, w);
+        let shape = BatchShape::new(n, h, w);
         let x = randv(rng, ci * n * h * w, 1.0);
         let g = randv(rng, co * n * ho * wo, 1.0);
         let loss = |m: &Conv2d<f64>, x: &[f64]| {
             let mut y = vec![0.0; co * n * ho * wo];
-            m.forward(x, BatchShape::new(n, h, w), &mut y, &mut vec![], Par::Seq)
-                .unwrap();
+            m.forward(x, shape, &mut y, &mut vec![], Par::Seq).unwrap();
             dot(&y, &g)
         };
         let mut dx = vec![0.0; x.len()];
         let mut cols = vec![];
-        m.backward_input(&g, BatchShape::new(n, h, w), &mut dx, &mut cols, Par::Seq)
+        m.backward_input(&g, shape, &mut dx, &mut cols, Par::Seq)
             .unwrap();
         let mut gm = zeros_like(&m);
-        m.backward_params(
-            &x,
-            &g,
-            BatchShape::new(n, h, w),
-            &mut gm,
-            &mut cols,
-            Par::Seq,
-        )
-        .unwrap();
+        m.backward_params(&x, &g, shape, &mut gm, &mut cols, Par::Seq)
+            .unwrap();
         check(&m, &x, rng, &loss, &(dx, Some(gm)))
     });
 }
@@ -266,40 +259,25 @@ fn check_conv_transpose(rng: &mut Rng, (ci, co, n, h, w): Dims, fused: bool) -> 
     m.randomize(rng);
     let (ho, wo) = m.out_hw(h, w);
     assert_eq!((ho, wo), (2 * h, 2 * w));
+    let shape = BatchShape::new(n, h, w);
     let x = randv(rng, ci * n * h * w, 1.0);
     let g = randv(rng, co * n * ho * wo, 1.0);
     let loss = |m: &ConvTranspose2d<f64>, x: &[f64]| {
         let mut y = vec![0.0; co * n * ho * wo];
-        m.forward(x, BatchShape::new(n, h, w), &mut y, &mut vec![], Par::Seq)
-            .unwrap();
+        m.forward(x, shape, &mut y, &mut vec![], Par::Seq).unwrap();
         dot(&y, &g)
     };
     let mut dx = vec![0.0; x.len()];
     let mut cols = vec![];
-    m.backward_input(&g, BatchShape::new(n, h, w), &mut dx, &mut cols, Par::Seq)
+    m.backward_input(&g, shape, &mut dx, &mut cols, Par::Seq)
         .unwrap();
     let mut gm = zeros_like(&m);
-    m.backward_params(
-        &x,
-        &g,
-        BatchShape::new(n, h, w),
-        &mut gm,
-        &mut cols,
-        Par::Seq,
-    )
-    .unwrap();
+    m.backward_params(&x, &g, shape, &mut gm, &mut cols, Par::Seq)
+        .unwrap();
     if fused {
         let (mut dx2, mut gm2) = (vec![0.0; x.len()], zeros_like(&m));
-        m.backward(
-            &x,
-            &g,
-            BatchShape::new(n, h, w),
-            &mut dx2,
-            &mut gm2,
-            &mut cols,
-            Par::rayon(2),
-        )
-        .unwrap();
+        m.backward(&x, &g, shape, &mut dx2, &mut gm2, &mut cols, Par::rayon(2))
+            .unwrap();
         let close = |a: &[f64], b: &[f64]| {
             a.iter()
                 .zip(b)
