@@ -5,7 +5,6 @@ use crate::progress::Progress;
 use aif_agent::{ActionMode, Agent, NeuralDecoder, NeuralEncoder};
 use aif_decoder::Par;
 use aif_experiments::experiment::{run_in_code_state, ExperimentConfig};
-use aif_experiments::protocol::{posner_trials, reach_trials};
 use aif_experiments::viewer::{write_frames, write_gif, TrialTrace};
 use aif_experiments::{Condition, Task, TrialSpec};
 use std::path::{Path, PathBuf};
@@ -84,22 +83,7 @@ fn build_spec(args: &TrialArgs, config: &ExperimentConfig) -> Result<TrialSpec, 
                  drawing it alone, so a moving camera's action noise differs from any run's",
                 config.trials_per_condition, config.reach_trials
             );
-            let seed = config.seed;
-            let mut specs = match task {
-                Task::Posner {
-                    condition, ctoa, ..
-                } => posner_trials(
-                    condition,
-                    ctoa,
-                    index + 1,
-                    seed,
-                    &config.posner.positions,
-                    0,
-                ),
-                Task::Reach { mode } => {
-                    reach_trials(mode, index + 1, seed, &config.reach.positions, 0)
-                }
-            };
+            let mut specs = config.block_trials(task, index + 1, 0);
             let mut spec = specs.pop().ok_or("no trial generated")?;
             spec.id = 0;
             spec

@@ -174,78 +174,77 @@ impl ExperimentConfig {
         Ok(())
     }
 
+    /// The run's blocks in plan order: each task (a condition at a CTOA,
+    /// then each reach mode) with its first trial id and its trial count.
+    fn plan_blocks(&self) -> impl Iterator<Item = (Task, usize, usize)> + '_ {
+        let posner = self.ctoas.iter().flat_map(|&ctoa| {
+            Condition::ALL
+                .into_iter()
+                .map(move |condition| Task::Posner {
+                    condition,
+                    ctoa,
+                    action: ActionMode::None,
+                })
+        });
+        let reach = [ActionMode::BottomUp, ActionMode::TopDown]
+            .into_iter()
+            .map(|mode| Task::Reach { mode });
+        posner
+            .map(|t| (t, self.trials_per_condition))
+            .chain(reach.map(|t| (t, self.reach_trials)))
+            .scan(0, |first, (task, count)| {
+                let block = (task, *first, count);
+                *first += count;
+                Some(block)
+            })
+    }
+
+    /// The first `n` trials of `task` (the run's seed and ranges, the
+    /// task's `action` ignored) with ids from `first`.
+    pub fn block_trials(&self, task: Task, n: usize, first: usize) -> Vec<TrialSpec> {
+        match task {
+            Task::Posner {
+                condition, ctoa, ..
+            } => posner_trials(condition, ctoa, n, self.seed, &self.posner.positions, first),
+            Task::Reach { mode } => reach_trials(mode, n, self.seed, &self.reach.positions, first),
+        }
+    }
+
     /// Every trial of the run: the Posner sweep (each condition at each
     /// CTOA), then the reach task (bottom-up, top-down).
     pub fn plan(&self) -> Vec<TrialSpec> {
-        let mut specs = Vec::new();
-        for &ctoa in &self.ctoas {
-            for c in Condition::ALL {
-                let first = specs.len();
-                specs.extend(posner_trials(
-                    c,
-                    ctoa,
-                    self.trials_per_condition,
-                    self.seed,
-                    &self.posner.positions,
-                    first,
-                ));
-            }
-        }
-        for mode in [ActionMode::BottomUp, ActionMode::TopDown] {
-            let first = specs.len();
-            specs.extend(reach_trials(
-                mode,
-                self.reach_trials,
-                self.seed,
-                &self.reach.positions,
-                first,
-            ));
-        }
-        specs
+        self.plan_blocks()
+            .flat_map(|(task, first, count)| self.block_trials(task, count, first))
+            .collect()
     }
 
     /// The trial of [`plan`](Self::plan) that runs `task` as the
     /// `index`-th trial of its condition and CTOA (Posner; the task's
     /// `action` is ignored) or of its action mode (reach), with the plan's
-    /// id and action-noise seed, found without building the plan. `None`
-    /// when the run has no such trial (a CTOA it does not sweep, an index
-    /// beyond its trial count, a reach task without action).
+    /// id and action-noise seed, without building the plan. `None` when the
+    /// run has no such trial (a CTOA it does not sweep, an index beyond its
+    /// trial count, a reach task without action).
     pub fn trial_of_plan(&self, task: Task, index: usize) -> Option<TrialSpec> {
-        let posner_trials_total =
-            self.ctoas.len() * Condition::ALL.len() * self.trials_per_condition;
-        match task {
-            Task::Posner {
-                condition, ctoa, ..
-            } => {
-                if index >= self.trials_per_condition {
-                    return None;
-                }
-                let k = self.ctoas.iter().position(|&c| c == ctoa)?;
-                let c = Condition::ALL.iter().position(|&x| x == condition)?;
-                let first = (k * Condition::ALL.len() + c) * self.trials_per_condition;
-                posner_trials(
-                    condition,
-                    ctoa,
-                    index + 1,
-                    self.seed,
-                    &self.posner.positions,
-                    first,
-                )
-                .pop()
-            }
-            Task::Reach { mode } => {
-                if index >= self.reach_trials {
-                    return None;
-                }
-                let first = posner_trials_total
-                    + match mode {
-                        ActionMode::BottomUp => 0,
-                        ActionMode::TopDown => self.reach_trials,
-                        ActionMode::None => return None,
-                    };
-                reach_trials(mode, index + 1, self.seed, &self.reach.positions, first).pop()
-            }
+        let same_block = |t: &Task| match (*t, task) {
+            (
+                Task::Posner {
+                    condition: a,
+                    ctoa: x,
+                    ..
+                },
+                Task::Posner {
+                    condition: b,
+                    ctoa: y,
+                    ..
+                },
+            ) => a == b && x == y,
+            (a, b) => a == b,
+        };
+        let (block, first, count) = self.plan_blocks().find(|(t, _, _)| same_block(t))?;
+        if index >= count {
+            return None;
         }
+        self.block_trials(block, index + 1, first).pop()
     }
 }
 

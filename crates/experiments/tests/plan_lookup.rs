@@ -23,6 +23,22 @@ fn every_trial_of_the_plan_is_found_with_its_id_and_seed() {
         let config = small_config(seed);
         let plan = config.plan();
         assert_eq!(plan.len(), 3 * 4 * 3 + 2 * 4);
+        // The layout: ids in order, each CTOA's four conditions in turn,
+        // then bottom-up and top-down reach trials.
+        for (i, spec) in plan.iter().enumerate() {
+            assert_eq!(spec.id, i);
+            let expected = if i < 36 {
+                Task::Posner {
+                    condition: Condition::ALL[(i / 3) % 4],
+                    ctoa: config.ctoas[i / 12],
+                    action: ActionMode::None,
+                }
+            } else {
+                let mode = [ActionMode::BottomUp, ActionMode::TopDown][(i - 36) / 4];
+                Task::Reach { mode }
+            };
+            assert_eq!(spec.task, expected, "trial {i}");
+        }
         // The k-th trial of each (task) key, in plan order.
         let mut seen: Vec<(Task, usize)> = Vec::new();
         for spec in &plan {
