@@ -134,6 +134,12 @@ fn target_steps(o: &TrialOutcome, timeline: &Timeline) -> usize {
     time.unwrap_or(timeline.max_target_steps)
 }
 
+/// The lockstep step by which a trial has ended at the latest: its target
+/// onset plus the timeline's maximum.
+fn latest_end(s: &TrialSpec, timeline: &Timeline) -> u64 {
+    (timeline.target_onset(&s.task) + timeline.max_target_steps) as u64
+}
+
 /// Estimates a run's agent steps while it runs. The steps before the
 /// targets appear are known from the plan (a shared history's root steps
 /// until its last member's onset, a trial that runs alone until its own);
@@ -202,7 +208,7 @@ impl StepEstimate {
     pub fn lockstep_bound(specs: &[TrialSpec], timeline: &Timeline) -> u64 {
         specs
             .iter()
-            .map(|s| (timeline.target_onset(&s.task) + timeline.max_target_steps) as u64)
+            .map(|s| latest_end(s, timeline))
             .max()
             .unwrap_or(0)
     }
@@ -529,11 +535,9 @@ where
     // How many unfinished trials end at the latest by each lockstep step
     // (a few distinct values, one per target onset): the run's bound is the
     // last key.
-    let latest_end =
-        |s: &TrialSpec| (timeline.target_onset(&s.task) + timeline.max_target_steps) as u64;
     let mut unfinished_ends: std::collections::BTreeMap<u64, usize> = Default::default();
     for s in specs {
-        *unfinished_ends.entry(latest_end(s)).or_default() += 1;
+        *unfinished_ends.entry(latest_end(s, timeline)).or_default() += 1;
     }
     let mut looking: Vec<u64> = Vec::with_capacity(specs.len());
     let (mut families, single) = families(specs, timeline, options.share_histories);
@@ -720,7 +724,7 @@ where
                 keep[b] = false;
                 finished += 1;
                 estimate.finish(k as u64);
-                let end = latest_end(spec);
+                let end = latest_end(spec, timeline);
                 if let Some(n) = unfinished_ends.get_mut(&end) {
                     *n -= 1;
                     if *n == 0 {
