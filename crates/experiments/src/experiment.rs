@@ -210,6 +210,11 @@ impl ExperimentConfig {
         }
     }
 
+    /// How many trials [`plan`](Self::plan) holds.
+    pub fn plan_len(&self) -> usize {
+        self.plan_blocks().map(|(_, _, count)| count).sum()
+    }
+
     /// Every trial of the run: the Posner sweep (each condition at each
     /// CTOA), then the reach task (bottom-up, top-down).
     pub fn plan(&self) -> Vec<TrialSpec> {
@@ -225,7 +230,17 @@ impl ExperimentConfig {
     /// run has no such trial (a CTOA it does not sweep, an index beyond its
     /// trial count, a reach task without action).
     pub fn trial_of_plan(&self, task: Task, index: usize) -> Option<TrialSpec> {
-        let same_block = |t: &Task| match (*t, task) {
+        let (first, count) = self.block_of(task)?;
+        if index >= count {
+            return None;
+        }
+        self.block_trials(task, index + 1, first).pop()
+    }
+
+    /// Where the plan runs `task` (a Posner task's `action` ignored): its
+    /// first trial id and its trial count; `None` if the plan does not.
+    pub fn block_of(&self, task: Task) -> Option<(usize, usize)> {
+        let same = |t: &Task| match (*t, task) {
             (
                 Task::Posner {
                     condition: a,
@@ -240,11 +255,9 @@ impl ExperimentConfig {
             ) => a == b && x == y,
             (a, b) => a == b,
         };
-        let (block, first, count) = self.plan_blocks().find(|(t, _, _)| same_block(t))?;
-        if index >= count {
-            return None;
-        }
-        self.block_trials(block, index + 1, first).pop()
+        self.plan_blocks()
+            .find(|(t, _, _)| same(t))
+            .map(|(_, first, count)| (first, count))
     }
 }
 

@@ -23,6 +23,7 @@ fn every_trial_of_the_plan_is_found_with_its_id_and_seed() {
         let config = small_config(seed);
         let plan = config.plan();
         assert_eq!(plan.len(), 3 * 4 * 3 + 2 * 4);
+        assert_eq!(config.plan_len(), plan.len());
         // The layout: ids in order, each CTOA's four conditions in turn,
         // then bottom-up and top-down reach trials.
         for (i, spec) in plan.iter().enumerate() {
@@ -85,6 +86,12 @@ fn trials_the_plan_does_not_hold_are_none() {
         .trial_of_plan(reach(ActionMode::TopDown), 4)
         .is_none());
     assert!(config.trial_of_plan(reach(ActionMode::None), 0).is_none());
+    assert_eq!(config.block_of(posner(100)), Some((12 + 3, 3)));
+    assert_eq!(
+        config.block_of(reach(ActionMode::TopDown)),
+        Some((36 + 4, 4))
+    );
+    assert_eq!(config.block_of(posner(200)), None);
 }
 
 #[test]

@@ -12,7 +12,6 @@ use aif_experiments::experiment::{
     analyse, run, ExperimentConfig, ShiftRecorder, MAX_PHASE_STEPS, MAX_REACH_TRIALS,
     MAX_TRIALS_PER_CONDITION,
 };
-use aif_experiments::protocol::{posner_trials, reach_trials};
 use aif_experiments::{Condition, RunProgress, Task, TrialOutcome, TrialSpec};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -228,46 +227,37 @@ fn specs_for(
     ctoas: &[usize],
     n: Option<usize>,
 ) -> Vec<TrialSpec> {
-    let per_posner = config.trials_per_condition;
-    let per_reach = config.reach_trials;
-    let posner_total = config.ctoas.len() * Condition::ALL.len() * per_posner;
-    let mut next_extra = posner_total + 2 * per_reach;
+    // Trials the plan holds keep its ids (and so its action-noise seeds);
+    // a CTOA it does not sweep gets ids after the whole plan.
+    let mut next_extra = config.plan_len();
     let mut specs = Vec::new();
+    let mut block = |task: Task, plan_count: usize| {
+        let count = n.unwrap_or(plan_count);
+        let first = match config.block_of(task) {
+            Some((first, _)) => first,
+            None => {
+                next_extra += count;
+                next_extra - count
+            }
+        };
+        specs.extend(config.block_trials(task, count, first));
+    };
     for &ctoa in ctoas {
         for kind in kinds {
-            let Kind::Posner(c) = *kind else { continue };
-            let count = n.unwrap_or(per_posner);
-            let ci = Condition::ALL.iter().position(|&x| x == c).unwrap_or(0);
-            let first = match config.ctoas.iter().position(|&k| k == ctoa) {
-                Some(k) => (k * Condition::ALL.len() + ci) * per_posner,
-                None => {
-                    next_extra += count;
-                    next_extra - count
-                }
-            };
-            specs.extend(posner_trials(
-                c,
-                ctoa,
-                count,
-                config.seed,
-                &config.posner.positions,
-                first,
-            ));
+            if let Kind::Posner(condition) = *kind {
+                let task = Task::Posner {
+                    condition,
+                    ctoa,
+                    action: ActionMode::None,
+                };
+                block(task, config.trials_per_condition);
+            }
         }
     }
     for kind in kinds {
-        let Kind::Reach(mode) = *kind else { continue };
-        let first = match mode {
-            ActionMode::TopDown => posner_total + per_reach,
-            _ => posner_total,
-        };
-        specs.extend(reach_trials(
-            mode,
-            n.unwrap_or(per_reach),
-            config.seed,
-            &config.reach.positions,
-            first,
-        ));
+        if let Kind::Reach(mode) = *kind {
+            block(Task::Reach { mode }, config.reach_trials);
+        }
     }
     specs
 }
