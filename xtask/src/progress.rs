@@ -45,7 +45,7 @@ fn rate(done: u64, start_count: u64, elapsed_s: f64) -> f64 {
 
 /// Seconds before which a rate is not shown: a job's first report comes
 /// within microseconds of its start, over which any rate is meaningless.
-const MIN_RATE_WINDOW_S: f64 = 1.0;
+pub(crate) const MIN_RATE_WINDOW_S: f64 = 1.0;
 
 /// The rate and the remaining time at that rate, as shown: `12.3/s` and
 /// `h:mm:ss` (`--/s` and `--:--` within the first second).

@@ -130,10 +130,11 @@ fn run_one(
     Ok((outcomes, recorder, analysis, seconds))
 }
 
-/// The run's own ETA ([`RunProgress::seconds_left`]), from the first second
-/// on (before, any rate is a few microseconds' worth).
+/// The run's own ETA ([`RunProgress::seconds_left`]), shown from the end of
+/// the window in which the bar shows no rate either.
 fn lockstep_eta(p: &RunProgress, elapsed_s: f64) -> Option<f64> {
-    p.seconds_left(elapsed_s).filter(|_| elapsed_s >= 1.0)
+    p.seconds_left(elapsed_s)
+        .filter(|_| elapsed_s >= crate::progress::MIN_RATE_WINDOW_S)
 }
 
 /// The fast mode's architecture: the paper decoder distilled into an
