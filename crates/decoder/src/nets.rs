@@ -1305,6 +1305,30 @@ impl<T: Scalar> Vae<T> {
         Ok(())
     }
 
+    /// Adds `shift[j]` to the encoder's posterior mean of latent `j` for
+    /// every image (the head's mean bias; the decoder and the posterior's
+    /// standard deviation are unchanged). `shift` has one finite entry per
+    /// latent.
+    pub fn shift_encoder_mean(&mut self, shift: &[f64]) -> Result<()> {
+        let l = self.arch.latent;
+        if shift.len() != l {
+            return Err(Error::Config(format!(
+                "encoder mean shift has {} entries, the latent {l}",
+                shift.len()
+            )));
+        }
+        if let Some(bad) = shift.iter().find(|v| !v.is_finite()) {
+            return Err(Error::Config(format!(
+                "encoder mean shift {bad} is not finite"
+            )));
+        }
+        let [_, b] = self.encoder.fc2.tensors_mut();
+        for (bias, s) in b[..l].iter_mut().zip(shift) {
+            *bias = T::from_f64(bias.to_f64() + s);
+        }
+        Ok(())
+    }
+
     /// All tensors: encoder's, then decoder's.
     pub fn tensors(&self) -> Vec<TensorRef<'_, T>> {
         let mut v = self.encoder.tensors();

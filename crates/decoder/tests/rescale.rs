@@ -1,6 +1,7 @@
 //! `Vae::rescale_latent`: the rescaled decoder at `z` draws what the original
 //! draws at `gain z + offset`, and the rescaled encoder's posterior is the
-//! original's mapped back.
+//! original's mapped back; `Vae::shift_encoder_mean` moves the encoder's
+//! posterior mean and nothing else.
 use aif_decoder::rng::Rng;
 use aif_decoder::{Architecture, DecoderWorkspace, EncoderWorkspace, Par, Vae};
 use proptest::prelude::*;
@@ -67,6 +68,52 @@ proptest! {
             }
         }
     }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    /// The same rounding slack as above: the shift enters one bias add.
+    #[test]
+    fn a_shifted_encoder_mean_moves_the_mean_alone(
+        shift in proptest::collection::vec(-0.5f64..0.5, 4),
+        seed in 0u64..1000,
+    ) {
+        let arch = Architecture::new(vec![4, 8], 8, 4).unwrap();
+        let vae = Vae::<f32>::random(&arch, &mut Rng::new(seed)).unwrap().cast::<f64>().unwrap();
+        let mut shifted = vae.clone();
+        shifted.shift_encoder_mean(&shift).unwrap();
+        let mut rng = Rng::new(seed + 1);
+        let n = 3;
+        let image: Vec<f64> = (0..n * arch.image_len()).map(|_| rng.uniform()).collect();
+        let (mu0, ls0) = encode(&vae, &image, n);
+        let (mu1, ls1) = encode(&shifted, &image, n);
+        for s in 0..n {
+            for j in 0..arch.latent {
+                let k = s * arch.latent + j;
+                let m = mu0[k] + shift[j];
+                prop_assert!((mu1[k] - m).abs() <= 1e-9 * (1.0 + m.abs()), "mean {j}: {} vs {m}", mu1[k]);
+                prop_assert!((ls1[k] - ls0[k]).abs() <= 1e-12, "log std {j}: {} vs {}", ls1[k], ls0[k]);
+            }
+        }
+        let z: Vec<f64> = (0..n * arch.latent).map(|_| rng.normal()).collect();
+        prop_assert_eq!(decode(&shifted, &z, n), decode(&vae, &z, n));
+    }
+}
+
+#[test]
+fn bad_encoder_shifts_are_errors() {
+    let arch = Architecture::new(vec![4, 8], 8, 4).unwrap();
+    let mut vae = Vae::<f32>::random(&arch, &mut Rng::new(1)).unwrap();
+    let before = vae.clone();
+    for shift in [
+        vec![0.0; 3],
+        vec![0.0, 0.0, f64::NAN, 0.0],
+        vec![0.0, f64::INFINITY, 0.0, 0.0],
+    ] {
+        let err = vae.shift_encoder_mean(&shift).unwrap_err();
+        assert!(err.to_string().contains("encoder mean shift"), "{err}");
+    }
+    assert_eq!(vae, before, "a refused shift changes nothing");
 }
 
 #[test]
