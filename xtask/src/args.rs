@@ -81,6 +81,15 @@ pub enum Task {
     /// Over the latents the agent visits, slopes included, with progress,
     /// checkpoints and --resume (docs/training.md).
     DistillDecoder(crate::distill::DistillArgs),
+    /// Shift a student's encoder to read the empty scene as its teacher's does
+    ///
+    /// The agent reads its encoder once per trial, on the empty scene every
+    /// trial starts with, and starts from that reading. This adds the
+    /// teacher-student difference on that image to the student's posterior
+    /// mean (the encoder head's bias) and writes the result; the decoder and
+    /// the posterior's spread are unchanged. Prints both readings before and
+    /// after (docs/training.md).
+    AnchorEncoder(crate::anchor::AnchorArgs),
     /// Run the Rust tests, then the Python package's tests in a virtual environment
     ///
     /// The steps, in the workspace root: `cargo test --workspace`;

@@ -2,6 +2,7 @@
 //! parses arguments and prints progress; every task calls into the library
 //! crates.
 
+mod anchor;
 mod args;
 mod bench;
 mod config;
@@ -42,6 +43,7 @@ fn run(task: &Task, given: &[String]) -> Result<(), String> {
         Task::TrainVae(a) => vae::train(a, given),
         Task::EvalVae(a) => vae::eval(a),
         Task::DistillDecoder(a) => distill::distill(a, given),
+        Task::AnchorEncoder(a) => anchor::anchor(a, given),
         Task::Test(a) => testing::test(a),
         Task::Completions { shell } => {
             args::write_completions(*shell, &mut std::io::stdout());

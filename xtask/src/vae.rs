@@ -1028,6 +1028,9 @@ pub fn eval(args: &EvalArgs) -> Result<(), String> {
         if let Some(c) = meta.get("command") {
             println!("made by: {c}");
         }
+        if let Some(c) = meta.get("initialised_from_command") {
+            println!("  from a network made by: {c}");
+        }
         println!(
             "scene renders: encoder (z0, z1) error: median {:.3} px, p95 {:.3} px",
             e.median_px, e.p95_px
