@@ -373,9 +373,13 @@ impl CalibrationSpec {
     /// threshold; and a uniform green-magenta tint, growing with the cube of
     /// the presence above rest, that a red target does not explain, so that
     /// the empty scene draws the presence back toward rest through the CTOA
-    /// (a presence drag); the trained decoder from presence 1.
+    /// (a presence drag). Below rest, where only the reach task's code state
+    /// (no whole-belief clip) lets the presence go, the drag's tint keeps a
+    /// strength of 0.06 at rest that fades over 3 presence units, so the
+    /// empty scene sinks the presence, and a red tint of slope 0.005 lets
+    /// any red target bring it back; the trained decoder from presence 1.
     pub const FITTED: &'static str =
-        "0.195:4:0.5:0.16:-0.84+0.05:4:0.5:0.05:-0.95+0.15:8:0.5:1:0+inf:0.5:3:0.3~0.8,1,0.6@0.1:1";
+        "0.195:4:0.5:0.16:-0.84+0.05:4:0.5:0.05:-0.95+0.15:8:0.5:1:0+inf:0.5:3:0.3:0.06:3~0.8,1,0.6+inf:0.005:below@0.1:1";
 
     /// [`CalibrationSpec::FITTED`], parsed.
     pub fn fitted() -> Self {

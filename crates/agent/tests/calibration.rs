@@ -3,7 +3,7 @@
 //! values at rest and across the splice, and the spec's parser.
 
 use aif_agent::{
-    CalibrationSpec, ExcessBlob, LatentDecoder, PresenceSplice, RestExcessDecoder,
+    CalibrationSpec, ExcessBlob, LatentDecoder, PresenceLaw, PresenceSplice, RestExcessDecoder,
     SoftSphereDecoder, REST_PRESENCE,
 };
 use proptest::prelude::*;
@@ -291,8 +291,20 @@ fn a_batch_across_the_splice_gives_each_latent_its_own_vjp() {
 fn the_fitted_spec_parses() {
     let f = CalibrationSpec::fitted();
     assert_eq!(f.to_string(), CalibrationSpec::FITTED);
-    assert_eq!(f.blobs.len(), 4);
+    assert_eq!(f.blobs.len(), 5);
     assert!(f.validate().is_ok());
+    // the drag sinks below rest and a red tint below rest answers a target;
+    // neither pulls at rest, where the Posner task's clip holds the presence
+    assert!(matches!(
+        f.blobs[3].law,
+        PresenceLaw::Power { rest_tint, .. } if rest_tint > 0.0
+    ));
+    assert!(matches!(f.blobs[4].law, PresenceLaw::BelowRest { .. }));
+    assert_eq!(f.blobs[4].colour, [1.0, 0.0, 0.0]);
+    for b in &f.blobs[3..] {
+        assert_eq!(b.law.strength(-1.0).1, 0.0, "{b}");
+        assert!(b.law.strength(-1.2).1 > 0.0, "{b}");
+    }
 }
 
 #[test]

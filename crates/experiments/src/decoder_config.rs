@@ -114,15 +114,21 @@ mod tests {
     #[test]
     fn build_splices_only_when_asked() {
         use aif_agent::SoftSphereDecoder;
-        // below the splice the default draws the empty background at rest,
-        // the network alone draws its own picture
+        // below the splice the default draws at rest the background tinted
+        // uniformly by the drag's colour, whose mean over the colours is the
+        // background's; the network alone draws its own picture
         let z = [0.3f32, 0.1, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
         let mut out = vec![0.0f32; 3072];
         let mut d = DecoderConfig::default()
             .build(SoftSphereDecoder::new(0.2, 1.0))
             .unwrap();
         d.decode(&z, 1, &mut out).unwrap();
-        assert!(out.iter().all(|&v| v == 0.8));
+        for channel in out.chunks_exact(1024) {
+            assert!(channel.iter().all(|&v| v == channel[0]));
+        }
+        let colour_mean = (out[0] + out[1024] + out[2048]) / 3.0;
+        assert!((colour_mean - 0.8).abs() < 1e-6, "{colour_mean}");
+        assert!(out[1024] > 0.8, "the tint is drawn at rest");
         let mut d = DecoderConfig::network_only()
             .build(SoftSphereDecoder::new(0.2, 1.0))
             .unwrap();
