@@ -11,7 +11,8 @@
 //! whatever the believed position, unless a blob has a strength at rest (a
 //! fixed one, [`PresenceLaw::Constant`], or a sinking tint's,
 //! [`PresenceLaw::Power`]); a blob may also draw below rest only
-//! ([`PresenceLaw::BelowRest`]). [`PresenceSplice`] blends two decoders along `z2`.
+//! ([`PresenceLaw::BelowRest`], [`PresenceLaw::Sunk`]). [`PresenceSplice`]
+//! blends two decoders along `z2`.
 //! [`CalibrationSpec`] names a teacher in one string (the `--teacher`
 //! option of `distill-decoder` and the calibration examples).
 
@@ -94,6 +95,15 @@ pub enum PresenceLaw {
         /// Strength per presence unit below rest (positive).
         slope: f64,
     },
+    /// A fixed strength below rest, none at rest and above: like
+    /// [`PresenceLaw::Constant`] a pull on the position belief toward a
+    /// target of its colour without a presence derivative, but only while
+    /// the presence has sunk below the range the whole-belief clip allows.
+    /// The picture steps where the presence crosses rest.
+    Sunk {
+        /// The strength below rest (in (0, 1]).
+        strength: f64,
+    },
 }
 
 impl PresenceLaw {
@@ -150,6 +160,13 @@ impl PresenceLaw {
                 // at rest itself the upper branch, as for the sinking tint
                 if d < 0.0 {
                     (slope * d, slope)
+                } else {
+                    (0.0, 0.0)
+                }
+            }
+            PresenceLaw::Sunk { strength } => {
+                if z2 < REST_PRESENCE {
+                    (strength, 0.0)
                 } else {
                     (0.0, 0.0)
                 }
@@ -215,6 +232,15 @@ impl ExcessBlob {
         Self {
             sigma,
             law: PresenceLaw::BelowRest { slope },
+            colour: RED,
+        }
+    }
+
+    /// A blob of fixed strength below rest only ([`PresenceLaw::Sunk`]).
+    pub fn sunk(sigma: f64, strength: f64) -> Self {
+        Self {
+            sigma,
+            law: PresenceLaw::Sunk { strength },
             colour: RED,
         }
     }
@@ -301,6 +327,11 @@ impl ExcessBlob {
                     return Err(format!("constant strength {strength} must be in (0, 1]"));
                 }
             }
+            PresenceLaw::Sunk { strength } => {
+                if !(strength > 0.0 && strength <= 1.0) {
+                    return Err(format!("strength below rest {strength} must be in (0, 1]"));
+                }
+            }
             PresenceLaw::BelowRest { slope } => {
                 if !(slope.is_finite() && slope > 0.0) {
                     return Err(format!(
@@ -344,6 +375,7 @@ impl fmt::Display for ExcessBlob {
             }
             PresenceLaw::Constant { strength } => write!(f, "{}:{strength}", self.sigma),
             PresenceLaw::BelowRest { slope } => write!(f, "{}:{slope}:below", self.sigma),
+            PresenceLaw::Sunk { strength } => write!(f, "{}:{strength}:sunk", self.sigma),
         }?;
         if self.colour != RED {
             let [r, g, b] = self.colour;
@@ -430,7 +462,7 @@ impl FromStr for CalibrationSpec {
     /// `SIGMA:PGAIN:MID:GAIN:OFFSET[+SIGMA:...]@LOW:HIGH`, e.g.
     /// `0.23:4:0.5:0.11:-0.89@0.1:1`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF[:REST_TINT:SINK_SCALE]] (power law, saturating at HALF; with a strength REST_TINT at rest that fades below rest over SINK_SCALE) or SIGMA:STRENGTH (a fixed strength) or SIGMA:SLOPE:below (drawn only below rest, SLOPE per presence unit), optionally followed by ~R,G,B (its colour; red when left out)";
+        let usage = "BLOB[+BLOB...]@LOW:HIGH, each BLOB SIGMA:PGAIN:MID:GAIN:OFFSET (sigmoid) or SIGMA:COEFFICIENT:EXPONENT[:HALF[:REST_TINT:SINK_SCALE]] (power law, saturating at HALF; with a strength REST_TINT at rest that fades below rest over SINK_SCALE) or SIGMA:STRENGTH (a fixed strength) or SIGMA:SLOPE:below (drawn only below rest, SLOPE per presence unit) or SIGMA:STRENGTH:sunk (a fixed strength below rest only), optionally followed by ~R,G,B (its colour; red when left out)";
         let (blobs, splice) = s
             .split_once('@')
             .ok_or_else(|| format!("calibration teacher {s:?}: expected {usage}"))?;
@@ -463,6 +495,13 @@ impl FromStr for CalibrationSpec {
                         }
                     }
                 };
+                if let Some(numbers_part) = b.strip_suffix(":sunk") {
+                    let v = numbers(numbers_part)?;
+                    return match v[..] {
+                        [sigma, strength] => Ok(ExcessBlob::sunk(sigma, strength).with_colour(colour)),
+                        _ => Err(count(b, &v)),
+                    };
+                }
                 if let Some(numbers_part) = b.strip_suffix(":below") {
                     let v = numbers(numbers_part)?;
                     return match v[..] {

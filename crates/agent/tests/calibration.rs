@@ -184,6 +184,22 @@ proptest! {
         check_vjp(&mut d, &latents, &upstream(seed))?;
     }
 
+    /// A fixed-strength wide blob below rest beside a sigmoid one, on both
+    /// sides of rest (away from the step at rest, which finite differences
+    /// across it would see and the VJP, a derivative, does not).
+    #[test]
+    fn sunk_blob_vjp_matches_central_differences(
+        z in prop::collection::vec(-0.8f32..0.8, 3),
+        above in -0.95f32..1.0, below in -3.0f32..-1.05, pick in any::<bool>(),
+        s1 in 0.15f64..0.5, wide in 0.3f64..1.5, k in 0.001f64..0.5,
+        seed in any::<u64>(),
+    ) {
+        let mut d = RestExcessDecoder::new(vec![blob(s1, 2.0, 1.0), ExcessBlob::sunk(wide, k)]);
+        let z2 = if pick { above } else { below };
+        let latents = [z[0], z[1], z2, z[2], 0.3, -0.2, 0.1, 0.0];
+        check_vjp(&mut d, &latents, &upstream(seed))?;
+    }
+
     /// A rest-excess picture spliced onto a soft sphere, on both sides of
     /// the splice and inside it (away from its knots).
     #[test]
@@ -505,6 +521,38 @@ fn a_constant_blob_pulls_the_position_toward_a_far_target_at_rest() {
     let alone = pull(vec![ExcessBlob::constant(0.5, 0.02)]);
     assert_eq!(alone[2], 0.0, "{alone:?}");
     assert!(alone[0] > 0.0, "{alone:?}");
+}
+
+#[test]
+fn a_sunk_blob_pulls_the_position_toward_a_far_target_below_rest_only() {
+    let text = "0.2:4:0.5:0.16:-0.84+0.5:0.002:sunk@0.1:1";
+    let spec: CalibrationSpec = text.parse().unwrap();
+    assert_eq!(spec.blobs[1], ExcessBlob::sunk(0.5, 0.002));
+    assert_eq!(spec.to_string(), text);
+    for bad in [
+        "0.5:0:sunk@0.1:1",
+        "0.5:1.5:sunk@0.1:1",
+        "0.5:nan:sunk@0.1:1",
+        "0.5:sunk@0.1:1",
+    ] {
+        assert!(bad.parse::<CalibrationSpec>().is_err(), "{bad}");
+    }
+    // a red square 10 px to the right of a belief at the centre
+    let target = |row: usize, col: usize| (14..18).contains(&row) && (24..28).contains(&col);
+    let at = |z2: f32| [0.0f32, 0.0, z2, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let rest = REST_PRESENCE as f32;
+    let sunk = || vec![ExcessBlob::sunk(0.5, 0.002)];
+    // at rest and above: blank, no pull
+    for z2 in [rest, rest + 0.3] {
+        assert_eq!(red_target_gradient(sunk(), at(z2), target), [0.0; 3]);
+    }
+    // below rest: toward the target along u, none along v, no presence push
+    let g = red_target_gradient(sunk(), at(rest - 0.4), target);
+    assert!(g[0] > 0.0, "{g:?}");
+    assert!(g[1].abs() < 0.05 * g[0], "{g:?}");
+    assert_eq!(g[2], 0.0, "{g:?}");
+    // the same pull at any depth
+    assert_eq!(red_target_gradient(sunk(), at(rest - 1.5), target), g);
 }
 
 #[test]
