@@ -4,10 +4,10 @@
 //! The agent reads its encoder once per trial, on the empty scene every
 //! trial starts with (MODEL.md section 8), and that reading is its first
 //! belief. A distilled student draws what its teacher draws, but its own
-//! encoder puts that one image elsewhere (the eighth-width encoder's
-//! presence -0.990 against the paper-width one's -1.007), so its trials
-//! start from another belief. The anchor shifts the student's posterior
-//! mean by the difference; nothing else in the network changes.
+//! encoder may put that one image elsewhere, and a first presence on the
+//! other side of rest changes the reach task (docs/training.md, "The
+//! eighth-width model"). The anchor shifts the student's posterior mean by
+//! the difference; nothing else in the network changes.
 
 use aif_decoder::{Encoder, EncoderWorkspace, Par, Vae};
 use aif_scene::{Orientation, Scene};
