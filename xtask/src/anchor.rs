@@ -9,7 +9,8 @@
 //! eighth-width model"). The anchor shifts the student's posterior mean by
 //! the difference; nothing else in the network changes.
 
-use aif_decoder::{Encoder, EncoderWorkspace, Par, Vae};
+use aif_agent::{LatentEncoder, NeuralEncoder};
+use aif_decoder::{Encoder, Par, Vae};
 use aif_scene::{Orientation, Scene};
 use std::path::{Path, PathBuf};
 
@@ -27,18 +28,13 @@ pub struct AnchorArgs {
     pub out: PathBuf,
 }
 
-/// The posterior mean of `encoder` for one image.
+/// The posterior mean of `encoder` for one image, read as the agent reads
+/// its first belief.
 fn read(encoder: &Encoder<f32>, image: &[f32]) -> Result<Vec<f32>, String> {
-    let l = encoder.arch.latent;
-    let (mut mu, mut log_std) = (vec![0.0; l], vec![0.0; l]);
-    encoder
-        .forward(
-            image,
-            1,
-            &mut EncoderWorkspace::new(Par::Seq),
-            &mut mu,
-            &mut log_std,
-        )
+    let mut reader = NeuralEncoder::new(encoder.clone(), Par::Seq);
+    let mut mu = vec![0.0; reader.latent_dim()];
+    reader
+        .encode_mean(image, 1, &mut mu)
         .map_err(|e| e.to_string())?;
     Ok(mu)
 }
@@ -47,9 +43,13 @@ fn load(path: &Path, role: &str) -> Result<(Vae<f32>, aif_decoder::weights::Meta
     Vae::<f32>::load(path).map_err(|e| format!("{role} {}: {e}", path.display()))
 }
 
-fn show(v: &[f32]) -> String {
-    let parts: Vec<String> = v.iter().map(|x| format!("{x:+.4}")).collect();
+fn show(v: impl IntoIterator<Item = f64>) -> String {
+    let parts: Vec<String> = v.into_iter().map(|x| format!("{x:+.4}")).collect();
     format!("({})", parts.join(", "))
+}
+
+fn widen(v: &[f32]) -> impl Iterator<Item = f64> + '_ {
+    v.iter().map(|&x| f64::from(x))
 }
 
 /// `cargo xtask anchor-encoder`; `given` is its options as typed, recorded
@@ -62,11 +62,10 @@ pub fn anchor(args: &AnchorArgs, given: &[String]) -> Result<(), String> {
         .render_image(Orientation::default())
         .map_err(|e| e.to_string())?;
     for (role, vae) in [("teacher", &teacher), ("student", &student)] {
-        if vae.arch.image_len() != image.len() || vae.arch.latent < 3 {
+        if vae.arch.image_len() != image.len() {
             return Err(format!(
-                "the {role}'s encoder reads {} values per image and a latent of {}; the scene's images have {} values and the agent needs at least 3 latents",
+                "the {role}'s encoder reads {} values per image; the scene's images have {}",
                 vae.arch.image_len(),
-                vae.arch.latent,
                 image.len()
             ));
         }
@@ -79,19 +78,18 @@ pub fn anchor(args: &AnchorArgs, given: &[String]) -> Result<(), String> {
     }
     let target = read(&teacher.encoder, &image)?;
     let before = read(&student.encoder, &image)?;
-    let shift: Vec<f64> = target
-        .iter()
-        .zip(&before)
-        .map(|(t, b)| f64::from(*t) - f64::from(*b))
+    let shift: Vec<f64> = widen(&target)
+        .zip(widen(&before))
+        .map(|(t, b)| t - b)
         .collect();
     student
         .shift_encoder_mean(&shift)
         .map_err(|e| e.to_string())?;
     let after = read(&student.encoder, &image)?;
     println!("empty scene, posterior mean (z0 .. z{}):", target.len() - 1);
-    println!("  teacher {}", show(&target));
-    println!("  student {} before", show(&before));
-    println!("  student {} after", show(&after));
+    println!("  teacher {}", show(widen(&target)));
+    println!("  student {} before", show(widen(&before)));
+    println!("  student {} after", show(widen(&after)));
     let worst = target
         .iter()
         .zip(&after)
@@ -114,7 +112,7 @@ pub fn anchor(args: &AnchorArgs, given: &[String]) -> Result<(), String> {
         "encoder_anchor".into(),
         format!(
             "mean shifted by {} to read the empty scene as {} does",
-            show(&shift.iter().map(|&s| s as f32).collect::<Vec<_>>()),
+            show(shift.iter().copied()),
             args.teacher.display()
         ),
     );
