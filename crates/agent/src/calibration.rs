@@ -322,14 +322,13 @@ impl ExcessBlob {
                     ));
                 }
             }
-            PresenceLaw::Constant { strength } => {
+            PresenceLaw::Constant { strength } | PresenceLaw::Sunk { strength } => {
                 if !(strength > 0.0 && strength <= 1.0) {
-                    return Err(format!("constant strength {strength} must be in (0, 1]"));
-                }
-            }
-            PresenceLaw::Sunk { strength } => {
-                if !(strength > 0.0 && strength <= 1.0) {
-                    return Err(format!("strength below rest {strength} must be in (0, 1]"));
+                    let which = match self.law {
+                        PresenceLaw::Sunk { .. } => "strength below rest",
+                        _ => "constant strength",
+                    };
+                    return Err(format!("{which} {strength} must be in (0, 1]"));
                 }
             }
             PresenceLaw::BelowRest { slope } => {
@@ -495,19 +494,16 @@ impl FromStr for CalibrationSpec {
                         }
                     }
                 };
-                if let Some(numbers_part) = b.strip_suffix(":sunk") {
-                    let v = numbers(numbers_part)?;
-                    return match v[..] {
-                        [sigma, strength] => Ok(ExcessBlob::sunk(sigma, strength).with_colour(colour)),
-                        _ => Err(count(b, &v)),
-                    };
-                }
-                if let Some(numbers_part) = b.strip_suffix(":below") {
-                    let v = numbers(numbers_part)?;
-                    return match v[..] {
-                        [sigma, slope] => Ok(ExcessBlob::below_rest(sigma, slope).with_colour(colour)),
-                        _ => Err(count(b, &v)),
-                    };
+                // the two-number laws drawn below rest only, named by a suffix
+                let make_sunk: fn(f64, f64) -> ExcessBlob = ExcessBlob::sunk;
+                for (suffix, make) in [(":sunk", make_sunk), (":below", ExcessBlob::below_rest)] {
+                    if let Some(numbers_part) = b.strip_suffix(suffix) {
+                        let v = numbers(numbers_part)?;
+                        return match v[..] {
+                            [sigma, number] => Ok(make(sigma, number).with_colour(colour)),
+                            _ => Err(count(b, &v)),
+                        };
+                    }
                 }
                 let v = numbers(b)?;
                 let blob = match v[..] {

@@ -537,6 +537,8 @@ fn a_sunk_blob_pulls_the_position_toward_a_far_target_below_rest_only() {
     ] {
         assert!(bad.parse::<CalibrationSpec>().is_err(), "{bad}");
     }
+    let e = "0.5:1.5:sunk@0.1:1".parse::<CalibrationSpec>().unwrap_err();
+    assert!(e.contains("strength below rest"), "{e}");
     // a red square 10 px to the right of a belief at the centre
     let target = |row: usize, col: usize| (14..18).contains(&row) && (24..28).contains(&col);
     let at = |z2: f32| [0.0f32, 0.0, z2, 0.0, 0.0, 0.0, 0.0, 0.0];
